@@ -1,0 +1,58 @@
+cmake_minimum_required(VERSION 3.18)
+project(loopid VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(LOOPID_WERROR "Treat warnings as errors" OFF)
+option(LOOPID_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(LOOPID_BUILD_SERVER "Build loopid-server (needs cpp-httplib, spdlog, sqlite3)" ON)
+option(LOOPID_BUILD_TESTS "Build the Catch2 test suite" ON)
+
+set(LOOPID_WARNINGS -Wall -Wextra -Wpedantic)
+if(LOOPID_WERROR)
+  list(APPEND LOOPID_WARNINGS -Werror)
+endif()
+if(LOOPID_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.10 REQUIRED)
+find_package(Threads REQUIRED)
+
+# ---- core: the identification library (Eigen + standard library only) ----
+file(GLOB LOOPID_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/core/*.cpp)
+add_library(loopid_core STATIC ${LOOPID_CORE_SOURCES})
+target_include_directories(loopid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(loopid_core PUBLIC Eigen3::Eigen Threads::Threads)
+target_compile_options(loopid_core PRIVATE ${LOOPID_WARNINGS})
+
+# ---- api: wire formats (CSV, JSON), job spec, result JSON ----
+file(GLOB LOOPID_API_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/api/*.cpp)
+add_library(loopid_api STATIC ${LOOPID_API_SOURCES})
+target_link_libraries(loopid_api PUBLIC loopid_core nlohmann_json::nlohmann_json)
+target_compile_options(loopid_api PRIVATE ${LOOPID_WARNINGS})
+
+# ---- the loopid command-line program ----
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/tools/loopid_main.cpp)
+  add_executable(loopid ${CMAKE_CURRENT_SOURCE_DIR}/tools/loopid_main.cpp)
+  target_link_libraries(loopid PRIVATE loopid_api)
+  target_compile_options(loopid PRIVATE ${LOOPID_WARNINGS})
+  set_target_properties(loopid PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})
+endif()
+
+if(LOOPID_BUILD_SERVER AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/server/CMakeLists.txt)
+  add_subdirectory(server)
+endif()
+
+if(LOOPID_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

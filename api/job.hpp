@@ -1,0 +1,58 @@
+#pragma once
+/// \file job.hpp
+/// A job: the JSON spec of API.md ("Job spec"), parsed and validated, and its
+/// execution into the result JSON of API.md ("Result"). The server and the
+/// CLI both go through these functions, so a job gives the same result in
+/// either.
+
+#include <functional>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+
+#include "api/errors.hpp"
+#include "core/controller.hpp"
+#include "core/dataset.hpp"
+#include "core/identify.hpp"
+#include "core/status.hpp"
+
+namespace loopid::api {
+
+/// Everything a job needs, with datasets already parsed.
+struct JobSpec {
+  Dataset data;                        ///< identification (or whole) dataset
+  std::optional<Dataset> validation;   ///< given validation dataset
+  double holdout = 0.3;                ///< used when `validation` is empty
+  IdentifyOptions options;             ///< method, order, markov_order, simulation
+  std::string method = "auto";         ///< as written in the spec
+  std::optional<StateSpace> prior;     ///< prior (analytical) model
+  std::optional<Controller> prior_controller;
+  std::optional<bool> diagnose;        ///< unset = API.md default
+  double timeout_s = 600;
+  nlohmann::json normalized;           ///< the spec as understood (echoed in results)
+};
+
+/// Source of dataset references {"id": "ds_..."}: returns the stored raw text
+/// and its content type ("text/csv" or "application/json"), or throws
+/// InputError (404-like detail) when unknown. May be empty (then ids are rejected).
+using DatasetResolver = std::function<std::pair<std::string, std::string>(const std::string& id)>;
+
+/// Parses and validates a JSON job spec; unknown fields are rejected naming
+/// them. Throws InputError.
+JobSpec parse_job_spec(const nlohmann::json& spec, const DatasetResolver& resolve = {});
+
+/// Builds the JSON spec for a raw CSV upload: the CSV text as the dataset and
+/// the spec's scalar fields from query parameters (?method=ocid&order=auto&dt=..).
+/// Unknown parameters are rejected. Throws InputError.
+nlohmann::json spec_from_query(const std::string& csv, const std::map<std::string, std::string>& query);
+
+/// Progress callback in [0, 1].
+using Progress = std::function<void(double)>;
+
+/// Runs the job: identification, validation, diagnosis when asked. Returns the
+/// result JSON. Throws IdentificationFailed (status string from core), or
+/// loopid::Cancelled when `cancel` fires at a checkpoint.
+nlohmann::json run_job(const JobSpec& spec, const CancelToken* cancel = nullptr, const Progress& progress = {});
+
+}  // namespace loopid::api

@@ -1,0 +1,86 @@
+#pragma once
+/// \file arx.hpp
+/// Observer (OKID) and observer/controller (OCID) ARX least squares.
+///
+/// OKID, seed eq. (18) of closed-loop-markov-recursions.txt and §7.1 of
+/// okid-ocid-ssfd-notes.txt: with v(k) = [u(k); y(k)] and the regressor
+/// φ(k) = [u(k); v(k−1); …; v(k−p)] (length m + p(m+q)), k = p … N−1,
+///   y(k) = D u(k) + Σ_{i=1..p} ( α_i u(k−i) + β_i y(k−i) ) + ε(k),
+/// α_i = C Ā^{i−1}(B − K D), β_i = C Ā^{i−1} K, Ā = A − K C.
+///
+/// OCID, seed eq. (19): the feedback signal as a second output with **no u(k)
+/// term** (notes §8.3, D̄ = [D 0; 0 0]; MATH.md):
+///   u_f(k) = Σ_{i=1..p} ( d_i u(k−i) + c_i y(k−i) ) + η(k).
+///
+/// The normal equations are formed once for the largest Markov order
+/// considered (Gram matrix of the column-scaled regressor) and factored by
+/// Cholesky; because the regressor is nested in p, the residual covariance of
+/// every p ≤ p_max follows from the same factor, which is how `markov_order`
+/// auto is chosen (BIC). When the scaled Gram matrix is too ill-conditioned
+/// for Cholesky (reciprocal condition estimate below `min_rcond`), the
+/// solution falls back to column-pivoted QR on the explicit regressor and the
+/// result says so.
+
+#include <Eigen/Dense>
+#include <string>
+#include <vector>
+
+#include "core/dataset.hpp"
+#include "core/status.hpp"
+
+namespace loopid {
+
+struct ArxOptions {
+  /// Observer (Markov) order p; 0 = choose by BIC in [min_markov_order, max_markov_order].
+  int markov_order = 0;
+  /// Smallest p considered by the automatic choice.
+  int min_markov_order = 2;
+  /// Largest p considered by the automatic choice; further capped so that the
+  /// number of regression rows is at least `samples_per_parameter` times the
+  /// number of regressors.
+  int max_markov_order = 60;
+  /// Required ratio of rows (N − p) to regressors m + p(m+q).
+  double samples_per_parameter = 5.0;
+  /// Also fit the feedback-signal regression (OCID). Needs u_f (or r and u).
+  bool feedback_regression = false;
+  /// Estimate the feedthrough D (the u(k) term). false forces D = 0.
+  bool estimate_feedthrough = true;
+  /// Relative ridge on the scaled Gram matrix (λ·I added, unit diagonal scale).
+  double ridge = 0.0;
+  /// Reciprocal condition threshold below which the QR path is used.
+  double min_rcond = 1e-10;
+  /// Criterion for automatic p: "bic" or "aic".
+  std::string criterion = "bic";
+
+  bool is_valid(std::string* why) const;
+};
+
+struct ArxResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  int markov_order = 0;          ///< p used
+  std::string markov_order_rule; ///< how p was chosen
+  std::vector<std::pair<int, double>> markov_order_candidates;  ///< (p, criterion)
+  int num_inputs = 0, num_outputs = 0;
+  Eigen::MatrixXd D;              ///< q×m (zero when not estimated)
+  std::vector<Eigen::MatrixXd> alpha;  ///< α_i, q×m, i = 1..p (index i−1)
+  std::vector<Eigen::MatrixXd> beta;   ///< β_i, q×q
+  bool has_feedback = false;
+  std::vector<Eigen::MatrixXd> d;      ///< d_i, m×m (OCID)
+  std::vector<Eigen::MatrixXd> c;      ///< c_i, m×q (OCID)
+  Eigen::MatrixXd residual_covariance;          ///< of ε, q×q
+  Eigen::MatrixXd feedback_residual_covariance; ///< of η, m×m
+  int rank = 0;                   ///< numerical rank of the regressor
+  int regressors = 0;             ///< columns of the regressor (y equation)
+  Eigen::Index rows = 0;          ///< regression rows N − p
+  double rcond = 0.0;             ///< reciprocal condition estimate of the scaled Gram matrix
+  std::string solver;             ///< "cholesky" or "qr"
+};
+
+/// Fits the OKID (and optionally OCID) ARX model to `data` (means are not
+/// removed here). Checks excitation: an input or output channel that is
+/// constant gives kNoExcitation naming the channel; N too small for p gives
+/// kNotEnoughData with the numbers.
+ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel = nullptr);
+
+}  // namespace loopid

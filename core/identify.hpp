@@ -1,0 +1,75 @@
+#pragma once
+/// \file identify.hpp
+/// The identification pipeline (DESIGN.md): detrend → ARX (OKID or OCID) →
+/// Markov recovery → ERA on the stacked [system, Kalman] sequence → F from the
+/// controller Markov parameters → validation (and the prior model simulated
+/// the same way).
+///
+/// Controller gain route (MATH.md "OCID"): F = −[W_1 … W_L][B, AB, …, A^{L−1}B]^+
+/// by least squares with the realised A, B ("controller Markov least squares");
+/// the joint realisation of [[Y Z],[W X]] (notes §8.3) is exact only when the
+/// rig's estimator is the Kalman filter, so it is not the default.
+
+#include <map>
+#include <string>
+
+#include "core/arx.hpp"
+#include "core/controller.hpp"
+#include "core/dataset.hpp"
+#include "core/era.hpp"
+#include "core/markov.hpp"
+#include "core/state_space.hpp"
+#include "core/validate.hpp"
+
+namespace loopid {
+
+enum class Method { kAuto, kOkid, kOcid };
+const char* to_string(Method method);
+
+struct IdentifyOptions {
+  Method method = Method::kAuto;  ///< auto: OCID when r or u_f is present, else OKID
+  ArxOptions arx;                 ///< observer order p and least-squares settings
+  EraOptions era;                 ///< model order and Hankel sizes
+  bool detrend = true;            ///< remove channel means of the identification data
+  bool estimate_feedthrough = true;  ///< estimate D (false: D = 0)
+  /// Horizon L of controller Markov parameters used for F (0 = min(p, 2n+10)).
+  int controller_horizon = 0;
+  ValidationOptions validation;
+  bool is_valid(std::string* why) const;
+};
+
+struct IdentifyResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  Method method = Method::kAuto;   ///< method actually used
+  std::string method_reason;
+  StateSpace model;                ///< A, B, C, D, K (+ F for OCID)
+  DetrendInfo detrend;             ///< means removed from the identification data
+  ArxResult arx;
+  MarkovParameters markov;
+  EraResult era;
+  std::string controller_route;    ///< how F was obtained
+  double controller_fit_residual = 0.0;  ///< relative LS residual of W_k = −F A^{k−1} B
+  Controller identified_controller;  ///< OCID feedback regression as a controller
+  std::vector<Mode> modes;
+  bool has_validation = false;
+  ValidationResult validation;     ///< identified model on the validation data
+  bool has_prior = false;
+  ValidationResult prior_validation;  ///< prior model on the same data, same way
+  /// Unit step responses (identified, prior) used when no validation data exist.
+  std::vector<Eigen::MatrixXd> step_identified, step_prior;
+  bool step_closed_loop = false;
+  std::map<std::string, double> timings_ms;
+};
+
+/// Identifies a model from `identification`; validates it on `validation`
+/// when given (the identification means are removed from it first: the model
+/// is linear about the identification operating point). `prior` and
+/// `prior_controller` (either may be null) describe the analytical model and
+/// the controller that ran; the given controller closes the loop in
+/// closed-loop validation, else the identified one.
+IdentifyResult identify(const Dataset& identification, const Dataset* validation, const IdentifyOptions& options,
+                        const StateSpace* prior = nullptr, const Controller* prior_controller = nullptr,
+                        const CancelToken* cancel = nullptr);
+
+}  // namespace loopid

@@ -1,0 +1,24 @@
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+# One Catch2 binary; one source file per module (tests/test_*.cpp), plus shared
+# helpers (the closed-loop experiment generator) in tests/support/.
+file(GLOB LOOPID_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+file(GLOB LOOPID_TEST_SUPPORT CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/support/*.cpp)
+add_executable(loopid_tests main.cpp ${LOOPID_TEST_SOURCES} ${LOOPID_TEST_SUPPORT})
+target_include_directories(loopid_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_SOURCE_DIR})
+target_link_libraries(loopid_tests PRIVATE loopid_api Catch2::Catch2)
+target_compile_options(loopid_tests PRIVATE ${LOOPID_WARNINGS})
+target_compile_definitions(loopid_tests PRIVATE
+  LOOPID_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+  LOOPID_SHARED_DIR="${CMAKE_SOURCE_DIR}/../shared"
+  LOOPID_BINARY_DIR="${CMAKE_BINARY_DIR}")
+catch_discover_tests(loopid_tests)
+
+# Tests of the loopid CLI and the service run real processes (see tests/cli, tests/service).
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cli/CMakeLists.txt)
+  add_subdirectory(cli)
+endif()
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/service/CMakeLists.txt)
+  add_subdirectory(service)
+endif()
