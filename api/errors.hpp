@@ -15,6 +15,9 @@ struct ErrorDetail {
   long line = -1;       ///< 1-based line in the source text (-1 when not applicable)
   long column = -1;     ///< 1-based column (CSV field index) (-1 when not applicable)
   std::string message;
+  /// Which text the line/column refer to (a dataset id, "dataset.csv", a file
+  /// name); "" = the source given to `describe`.
+  std::string source = "";
 };
 
 /// Bad input: a malformed dataset, spec, model or controller. HTTP 400 unless
@@ -27,6 +30,8 @@ class InputError : public std::runtime_error {
   int http_status() const { return http_status_; }
   /// "title: source:line:column: message; ..." for the CLI.
   std::string describe(const std::string& source = "") const;
+  /// One "source:line:column: message" (or "source: field: message") per detail.
+  std::vector<std::string> describe_lines(const std::string& source = "") const;
 
  private:
   std::vector<ErrorDetail> details_;

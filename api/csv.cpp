@@ -1,0 +1,783 @@
+#include "api/csv.hpp"
+
+#include <algorithm>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <map>
+#include <sstream>
+
+namespace loopid::api {
+
+namespace {
+
+constexpr const char* kDatasetTitle = "invalid dataset";
+constexpr double kPi = 3.14159265358979323846;
+
+std::string format_number(double v) {
+  std::ostringstream os;
+  os.precision(12);
+  os << v;
+  return os.str();
+}
+
+bool is_blank(char c) { return c == ' ' || c == '\t'; }
+
+std::string_view trim(std::string_view s) {
+  std::size_t b = 0, e = s.size();
+  while (b < e && is_blank(s[b])) ++b;
+  while (e > b && is_blank(s[e - 1])) --e;
+  return s.substr(b, e - b);
+}
+
+std::string lower(std::string_view s) {
+  std::string out(s);
+  for (char& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return out;
+}
+
+enum class NumberStatus { kOk, kEmpty, kNotNumber, kNonFinite, kOutOfRange };
+
+/// Parses a whole cell as a double (leading '+' allowed); no allocation.
+NumberStatus parse_number(std::string_view s, double* out) {
+  s = trim(s);
+  if (s.empty()) return NumberStatus::kEmpty;
+  const char* b = s.data();
+  const char* e = b + s.size();
+  if (*b == '+' && e - b > 1 && *(b + 1) != '-' && *(b + 1) != '+') ++b;
+  const auto [p, ec] = std::from_chars(b, e, *out, std::chars_format::general);
+  if (ec == std::errc::result_out_of_range && p == e) return NumberStatus::kOutOfRange;
+  if (ec != std::errc() || p != e) return NumberStatus::kNotNumber;
+  if (!std::isfinite(*out)) return NumberStatus::kNonFinite;
+  return NumberStatus::kOk;
+}
+
+/// Splits one line into cells (comma separated, optional double quotes with
+/// "" as an escaped quote). Calls on_cell(index, content, quoted); returns
+/// the number of cells. On a malformed quote calls on_error(index, message).
+template <class OnCell, class OnError>
+int for_each_cell(std::string_view line, OnCell&& on_cell, OnError&& on_error) {
+  const std::size_t n = line.size();
+  std::size_t i = 0;
+  int index = 0;
+  while (true) {
+    while (i < n && is_blank(line[i])) ++i;
+    std::string_view cell;
+    bool quoted = false;
+    if (i < n && line[i] == '"') {
+      quoted = true;
+      const std::size_t start = ++i;
+      std::size_t close = std::string_view::npos;
+      while (i < n) {
+        if (line[i] == '"') {
+          if (i + 1 < n && line[i + 1] == '"') {
+            i += 2;
+            continue;
+          }
+          close = i;
+          break;
+        }
+        ++i;
+      }
+      if (close == std::string_view::npos) on_error(index, "unterminated double quote");
+      cell = line.substr(start, close - start);
+      i = close + 1;
+      while (i < n && is_blank(line[i])) ++i;
+      if (i < n && line[i] != ',') on_error(index, "unexpected text after a closing double quote");
+    } else {
+      const std::size_t start = i;
+      const void* hit = i < n ? std::memchr(line.data() + i, ',', n - i) : nullptr;
+      const std::size_t comma = hit ? static_cast<std::size_t>(static_cast<const char*>(hit) - line.data()) : n;
+      cell = trim(line.substr(start, comma - start));
+      i = comma;
+    }
+    on_cell(index, cell, quoted);
+    ++index;
+    if (i >= n) break;
+    ++i;  // the comma
+  }
+  return index;
+}
+
+std::string unescape_quotes(std::string_view s) {
+  std::string out;
+  out.reserve(s.size());
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    out.push_back(s[i]);
+    if (s[i] == '"' && i + 1 < s.size() && s[i + 1] == '"') ++i;
+  }
+  return out;
+}
+
+/// Iterates physical lines ('\n' separated, trailing '\r' removed), calling
+/// fn(line_number, line) for lines that are not blank and not `#` comments.
+/// fn returns false to stop.
+template <class Fn>
+void for_each_line(std::string_view text, Fn&& fn) {
+  std::size_t pos = 0;
+  long line_no = 0;
+  if (text.size() >= 3 && static_cast<unsigned char>(text[0]) == 0xEF &&
+      static_cast<unsigned char>(text[1]) == 0xBB && static_cast<unsigned char>(text[2]) == 0xBF)
+    pos = 3;
+  while (pos < text.size()) {
+    ++line_no;
+    const void* hit = std::memchr(text.data() + pos, '\n', text.size() - pos);
+    const std::size_t end = hit ? static_cast<std::size_t>(static_cast<const char*>(hit) - text.data()) : text.size();
+    std::string_view line = text.substr(pos, end - pos);
+    pos = end + 1;
+    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+    std::size_t first = 0;
+    while (first < line.size() && is_blank(line[first])) ++first;
+    if (first == line.size() || line[first] == '#') continue;
+    if (!fn(line_no, line)) return;
+  }
+}
+
+/// A parsed numeric table with where each value came from.
+struct Table {
+  std::vector<std::string> names;
+  Eigen::Index rows = 0;
+  std::vector<double> values;  ///< row-major rows × names.size()
+  bool csv = true;
+  std::string source;          ///< ErrorDetail::source
+  long header_line = 1;
+  std::vector<long> row_lines;  ///< CSV: physical line of each row
+  std::string json_field;       ///< JSON: path of the dataset object
+  bool json_has_time_field = false;
+
+  int cols() const { return static_cast<int>(names.size()); }
+  double at(Eigen::Index r, int c) const { return values[static_cast<std::size_t>(r) * names.size() + c]; }
+
+  ErrorDetail header(int col, std::string message) const {
+    ErrorDetail d;
+    d.source = source;
+    d.message = std::move(message);
+    if (csv) {
+      d.line = header_line;
+      d.column = col + 1;
+      d.field = names[col];
+    } else {
+      d.field = json_field + ".signals." + names[col];
+    }
+    return d;
+  }
+  ErrorDetail cell(Eigen::Index row, int col, std::string message) const {
+    ErrorDetail d;
+    d.source = source;
+    d.message = std::move(message);
+    if (csv) {
+      d.line = row_lines[static_cast<std::size_t>(row)];
+      d.column = col + 1;
+      d.field = names[col];
+    } else {
+      d.field = json_field + ".signals." + names[col] + "[" + std::to_string(row) + "]";
+    }
+    return d;
+  }
+  ErrorDetail whole(std::string message, std::string field = "") const {
+    ErrorDetail d;
+    d.source = source;
+    d.message = std::move(message);
+    d.field = field.empty() ? (csv ? std::string() : json_field) : std::move(field);
+    if (csv && field.empty()) d.line = header_line;
+    return d;
+  }
+};
+
+[[noreturn]] void fail(ErrorDetail d, const char* title = kDatasetTitle, int status = 400) {
+  throw InputError(title, {std::move(d)}, status);
+}
+
+ErrorDetail plain(std::string field, std::string message, std::string source = "") {
+  ErrorDetail d;
+  d.field = std::move(field);
+  d.message = std::move(message);
+  d.source = std::move(source);
+  return d;
+}
+
+const char* number_problem(NumberStatus s) {
+  switch (s) {
+    case NumberStatus::kEmpty: return "empty cell";
+    case NumberStatus::kNotNumber: return "non-numeric cell";
+    case NumberStatus::kNonFinite: return "NaN or Inf";
+    case NumberStatus::kOutOfRange: return "number out of range";
+    case NumberStatus::kOk: break;
+  }
+  return "";
+}
+
+/// Reads the header and all numeric rows of a CSV text.
+Table read_csv_table(std::string_view text, const std::string& source) {
+  Table table;
+  table.source = source;
+  bool have_header = false;
+  long last_line = 0;
+  int ncols = 0;
+  // Rough reservation: one row per newline.
+  const auto newlines = static_cast<std::size_t>(std::count(text.begin(), text.end(), '\n')) + 1;
+  for_each_line(text, [&](long line_no, std::string_view line) {
+    last_line = line_no;
+    if (!have_header) {
+      table.header_line = line_no;
+      for_each_cell(
+          line,
+          [&](int, std::string_view cell, bool quoted) {
+            table.names.push_back(quoted ? unescape_quotes(cell) : std::string(trim(cell)));
+          },
+          [&](int index, const char* message) {
+            ErrorDetail d = plain("", std::string("header: ") + message, source);
+            d.line = line_no;
+            d.column = index + 1;
+            fail(d);
+          });
+      ncols = table.cols();
+      for (int c = 0; c < ncols; ++c) {
+        if (table.names[c].empty()) fail(table.header(c, "empty column name in the header"));
+        for (int prev = 0; prev < c; ++prev)
+          if (table.names[prev] == table.names[c])
+            fail(table.header(c, "duplicated column name '" + table.names[c] + "' (also column " +
+                                     std::to_string(prev + 1) + ")"));
+      }
+      table.values.reserve(newlines * static_cast<std::size_t>(ncols));
+      table.row_lines.reserve(newlines);
+      have_header = true;
+      return true;
+    }
+    const Eigen::Index row = table.rows;
+    table.row_lines.push_back(line_no);
+    const int count = for_each_cell(
+        line,
+        [&](int index, std::string_view cell, bool) {
+          if (index >= ncols) {
+            int total = index;
+            for_each_cell(line, [&](int i, std::string_view, bool) { total = i + 1; }, [](int, const char*) {});
+            ErrorDetail d = plain("", "ragged row: " + std::to_string(total) + " fields, the header has " +
+                                          std::to_string(ncols),
+                                  source);
+            d.line = line_no;
+            d.column = ncols + 1;
+            fail(d);
+          }
+          double v = 0.0;
+          const NumberStatus st = parse_number(cell, &v);
+          if (st != NumberStatus::kOk)
+            fail(table.cell(row, index,
+                            std::string(number_problem(st)) + " '" + std::string(cell) + "' in column " +
+                                table.names[index]));
+          table.values.push_back(v);
+        },
+        [&](int index, const char* message) {
+          ErrorDetail d = plain(index < ncols ? table.names[index] : "", message, source);
+          d.line = line_no;
+          d.column = index + 1;
+          fail(d);
+        });
+    if (count < ncols) {
+      ErrorDetail d = plain("", "ragged row: " + std::to_string(count) + " fields, the header has " +
+                                    std::to_string(ncols),
+                            source);
+      d.line = line_no;
+      d.column = count + 1;
+      fail(d);
+    }
+    ++table.rows;
+    return true;
+  });
+  if (!have_header) {
+    ErrorDetail d = plain("", last_line == 0 ? "empty file: no header row" : "no header row (only comments)", source);
+    d.line = std::max(1L, last_line);
+    fail(d);
+  }
+  return table;
+}
+
+enum class Role { kNone, kTime, kInput, kOutput, kReference, kFeedback };
+
+bool starts_with(std::string_view s, std::string_view prefix) { return s.substr(0, prefix.size()) == prefix; }
+
+Role role_by_prefix(const std::string& name) {
+  const std::string n = lower(name);
+  auto word_then_separator = [&](std::string_view w) {
+    return starts_with(n, w) && (n.size() == w.size() || !std::isalnum(static_cast<unsigned char>(n[w.size()])));
+  };
+  if (word_then_separator("t") || word_then_separator("time")) return Role::kTime;
+  if (starts_with(n, "uf")) return Role::kFeedback;
+  if (starts_with(n, "u")) return Role::kInput;
+  if (starts_with(n, "y")) return Role::kOutput;
+  if (starts_with(n, "r")) return Role::kReference;
+  return Role::kNone;
+}
+
+struct Roles {
+  int time = -1;
+  std::vector<int> inputs, outputs, references, feedback;
+};
+
+std::string join_names(const std::vector<std::string>& names) {
+  std::string s;
+  for (std::size_t i = 0; i < names.size(); ++i) s += (i ? ", " : "") + names[i];
+  return s;
+}
+
+Roles assign_roles(const Table& table, const std::optional<ColumnMap>& map) {
+  Roles roles;
+  std::vector<Role> assigned(table.names.size(), Role::kNone);
+  auto find = [&](const std::string& name, const std::string& field) {
+    for (int c = 0; c < table.cols(); ++c)
+      if (table.names[c] == name) return c;
+    fail(plain(field, "column '" + name + "' not found (columns: " + join_names(table.names) + ")", table.source));
+  };
+  auto take = [&](int c, Role role, const std::string& field) {
+    if (assigned[c] != Role::kNone) fail(plain(field, "column '" + table.names[c] + "' is listed twice", table.source));
+    assigned[c] = role;
+  };
+  const bool mapped = map.has_value() && !map->empty();
+  if (mapped) {
+    if (map->time && !map->time->empty()) {
+      roles.time = find(*map->time, "columns.time");
+      take(roles.time, Role::kTime, "columns.time");
+    }
+    auto list = [&](const std::optional<std::vector<std::string>>& names, const char* key, Role role,
+                    std::vector<int>* out) {
+      if (!names) return;
+      for (std::size_t i = 0; i < names->size(); ++i) {
+        const std::string field = std::string("columns.") + key + "[" + std::to_string(i) + "]";
+        const int c = find((*names)[i], field);
+        take(c, role, field);
+        out->push_back(c);
+      }
+    };
+    list(map->inputs, "inputs", Role::kInput, &roles.inputs);
+    list(map->outputs, "outputs", Role::kOutput, &roles.outputs);
+    list(map->references, "references", Role::kReference, &roles.references);
+    list(map->feedback, "feedback", Role::kFeedback, &roles.feedback);
+  }
+  auto role_open = [&](Role role) {
+    if (!mapped) return true;
+    switch (role) {
+      case Role::kTime: return !map->time.has_value();
+      case Role::kInput: return !map->inputs.has_value();
+      case Role::kOutput: return !map->outputs.has_value();
+      case Role::kReference: return !map->references.has_value();
+      case Role::kFeedback: return !map->feedback.has_value();
+      case Role::kNone: break;
+    }
+    return false;
+  };
+  for (int c = 0; c < table.cols(); ++c) {
+    if (assigned[c] != Role::kNone) continue;
+    const Role role = role_by_prefix(table.names[c]);
+    if (role == Role::kNone) {
+      if (mapped) continue;  // columns outside the map are ignored
+      fail(table.header(c, "unknown column role '" + table.names[c] +
+                               "' (expected t, r*, u*, y* or uf*, or give \"columns\")"));
+    }
+    if (!role_open(role)) continue;
+    assigned[c] = role;
+    switch (role) {
+      case Role::kTime:
+        if (roles.time >= 0)
+          fail(table.header(c, "second time column '" + table.names[c] + "' (also '" + table.names[roles.time] + "')"));
+        roles.time = c;
+        break;
+      case Role::kInput: roles.inputs.push_back(c); break;
+      case Role::kOutput: roles.outputs.push_back(c); break;
+      case Role::kReference: roles.references.push_back(c); break;
+      case Role::kFeedback: roles.feedback.push_back(c); break;
+      case Role::kNone: break;
+    }
+  }
+  return roles;
+}
+
+Dataset build_dataset(const Table& table, const DatasetOptions& options, std::optional<double> own_dt,
+                      std::optional<double> own_t0) {
+  const Roles roles = assign_roles(table, options.columns);
+  if (options.require_outputs && roles.outputs.empty())
+    fail(table.whole("no output column (names starting with 'y', or columns.outputs)"));
+  if (options.require_inputs && roles.inputs.empty())
+    fail(table.whole("no input column (names starting with 'u', or columns.inputs)"));
+  const auto m = roles.inputs.size();
+  if (!roles.references.empty() && roles.references.size() != m)
+    fail(table.header(roles.references.front(), std::to_string(roles.references.size()) +
+                                                    " reference column(s) but " + std::to_string(m) +
+                                                    " input column(s): they must pair up"));
+  if (!roles.feedback.empty() && roles.feedback.size() != m)
+    fail(table.header(roles.feedback.front(), std::to_string(roles.feedback.size()) + " feedback column(s) but " +
+                                                  std::to_string(m) + " input column(s): they must pair up"));
+  const Eigen::Index N = table.rows;
+  if (N < options.min_samples)
+    fail(table.whole("too few samples: " + std::to_string(N) + " (at least " + std::to_string(options.min_samples) +
+                     " needed)"));
+
+  // Sample time.
+  std::optional<double> given = options.dt;
+  if (own_dt) {
+    if (given && std::abs(*own_dt - *given) > options.time_tolerance * *given)
+      fail(plain(table.json_field + ".dt",
+                 "dt " + format_number(*own_dt) + " disagrees with the job's dt " + format_number(*given),
+                 table.source));
+    given = own_dt;
+  }
+  double dt = 0.0;
+  double t0 = own_t0.value_or(0.0);
+  if (roles.time >= 0) {
+    const int tc = roles.time;
+    if (N >= 2) {
+      const double span = table.at(N - 1, tc) - table.at(0, tc);
+      const double step = span / static_cast<double>(N - 1);
+      double tmax = 0.0;
+      for (Eigen::Index k = 0; k < N; ++k) tmax = std::max(tmax, std::abs(table.at(k, tc)));
+      const double slack = 8.0 * std::numeric_limits<double>::epsilon() * tmax;
+      for (Eigen::Index k = 1; k < N; ++k) {
+        const double d = table.at(k, tc) - table.at(k - 1, tc);
+        if (!(d > 0.0))
+          fail(table.cell(k, tc, "time does not increase (t = " + format_number(table.at(k, tc)) +
+                                     " after " + format_number(table.at(k - 1, tc)) + ")"));
+        if (std::abs(d - step) > options.time_tolerance * step + slack)
+          fail(table.cell(k, tc, "non-uniform time step " + format_number(d) + " s (mean step " +
+                                     format_number(step) + " s; must be uniform within " +
+                                     format_number(options.time_tolerance) +
+                                     " relative; give dt and drop the time column to override)"));
+      }
+      dt = step;
+      if (given && std::abs(dt - *given) > options.time_tolerance * *given)
+        fail(plain(table.csv ? "dt" : table.json_field + ".dt",
+                   "dt " + format_number(*given) + " disagrees with the time column " + table.names[tc] + " (step " +
+                       format_number(dt) + " s)",
+                   table.source));
+    }
+    if (given) dt = *given;
+    t0 = table.at(0, tc);
+  } else if (given) {
+    dt = *given;
+  }
+  if (!(dt > 0.0) || !std::isfinite(dt))
+    fail(plain(table.csv ? "dt" : table.json_field + ".dt",
+               "no sample time: give a time column 't' or dt", table.source));
+
+  // Excitation of the inputs.
+  if (options.require_excitation) {
+    for (int c : roles.inputs) {
+      double lo = table.at(0, c), hi = lo;
+      for (Eigen::Index k = 1; k < N; ++k) {
+        const double v = table.at(k, c);
+        lo = std::min(lo, v);
+        hi = std::max(hi, v);
+      }
+      if (hi - lo <= 1e-14 * std::max(std::abs(hi), std::abs(lo)))
+        fail(table.header(c, "input " + table.names[c] + " is constant: no excitation"));
+    }
+  }
+
+  Dataset data;
+  data.dt = dt;
+  data.t0 = t0;
+  auto fill = [&](const std::vector<int>& cols, Eigen::MatrixXd* out, std::vector<std::string>* names) {
+    out->resize(static_cast<Eigen::Index>(cols.size()), N);
+    names->clear();
+    for (std::size_t i = 0; i < cols.size(); ++i) {
+      const int c = cols[i];
+      names->push_back(table.names[c]);
+      const Eigen::Index row = static_cast<Eigen::Index>(i);
+      for (Eigen::Index k = 0; k < N; ++k) (*out)(row, k) = table.at(k, c);
+    }
+  };
+  fill(roles.inputs, &data.u, &data.input_names);
+  fill(roles.outputs, &data.y, &data.output_names);
+  fill(roles.references, &data.r, &data.reference_names);
+  fill(roles.feedback, &data.uf, &data.feedback_names);
+  return data;
+}
+
+/// Natural order of signal names (u2 before u10).
+bool natural_less(const std::string& a, const std::string& b) {
+  std::size_t i = 0, j = 0;
+  while (i < a.size() && j < b.size()) {
+    if (std::isdigit(static_cast<unsigned char>(a[i])) && std::isdigit(static_cast<unsigned char>(b[j]))) {
+      std::size_t i2 = i, j2 = j;
+      while (i2 < a.size() && std::isdigit(static_cast<unsigned char>(a[i2]))) ++i2;
+      while (j2 < b.size() && std::isdigit(static_cast<unsigned char>(b[j2]))) ++j2;
+      std::string_view da(a.data() + i, i2 - i), db(b.data() + j, j2 - j);
+      while (da.size() > 1 && da.front() == '0') da.remove_prefix(1);
+      while (db.size() > 1 && db.front() == '0') db.remove_prefix(1);
+      if (da.size() != db.size()) return da.size() < db.size();
+      if (da != db) return da < db;
+      i = i2;
+      j = j2;
+    } else {
+      if (a[i] != b[j]) return a[i] < b[j];
+      ++i;
+      ++j;
+    }
+  }
+  return a.size() - i < b.size() - j;
+}
+
+double positive_number(const nlohmann::json& j, const std::string& field) {
+  if (!j.is_number()) fail(plain(field, "must be a number"));
+  const double v = j.get<double>();
+  if (!(v > 0.0) || !std::isfinite(v)) fail(plain(field, "must be a positive finite number"));
+  return v;
+}
+
+std::vector<std::string> string_list(const nlohmann::json& j, const std::string& field) {
+  if (!j.is_array()) fail(plain(field, "must be an array of column names"), "invalid columns");
+  std::vector<std::string> out;
+  for (std::size_t i = 0; i < j.size(); ++i) {
+    if (!j[i].is_string()) fail(plain(field + "[" + std::to_string(i) + "]", "must be a string"), "invalid columns");
+    out.push_back(j[i].get<std::string>());
+  }
+  return out;
+}
+
+}  // namespace
+
+ColumnMap parse_column_map(const nlohmann::json& j, const std::string& field) {
+  if (!j.is_object()) fail(plain(field, "must be an object"), "invalid columns");
+  ColumnMap map;
+  std::vector<ErrorDetail> unknown;
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    const std::string key = it.key();
+    const std::string path = field + "." + key;
+    if (key == "time") {
+      if (it->is_null()) map.time = std::string();
+      else if (it->is_string()) map.time = it->get<std::string>();
+      else fail(plain(path, "must be a column name or null"), "invalid columns");
+    } else if (key == "inputs") {
+      map.inputs = string_list(*it, path);
+    } else if (key == "outputs") {
+      map.outputs = string_list(*it, path);
+    } else if (key == "references") {
+      map.references = string_list(*it, path);
+    } else if (key == "feedback") {
+      map.feedback = string_list(*it, path);
+    } else {
+      unknown.push_back(plain(path, "unknown field '" + key + "' (expected time, inputs, outputs, references, feedback)"));
+    }
+  }
+  if (!unknown.empty()) throw InputError("invalid columns", unknown);
+  return map;
+}
+
+nlohmann::json to_json(const ColumnMap& map) {
+  nlohmann::json j = nlohmann::json::object();
+  if (map.time) j["time"] = map.time->empty() ? nlohmann::json(nullptr) : nlohmann::json(*map.time);
+  if (map.inputs) j["inputs"] = *map.inputs;
+  if (map.outputs) j["outputs"] = *map.outputs;
+  if (map.references) j["references"] = *map.references;
+  if (map.feedback) j["feedback"] = *map.feedback;
+  return j;
+}
+
+Dataset parse_csv_dataset(std::string_view text, const DatasetOptions& options) {
+  const Table table = read_csv_table(text, options.source);
+  return build_dataset(table, options, std::nullopt, std::nullopt);
+}
+
+Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& options, const std::string& field) {
+  if (!j.is_object()) fail(plain(field, "must be an object {\"dt\": .., \"signals\": {..}}", options.source));
+  std::optional<double> dt, t0;
+  const nlohmann::json* signals = nullptr;
+  std::vector<ErrorDetail> unknown;
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    if (it.key() == "dt") dt = positive_number(*it, field + ".dt");
+    else if (it.key() == "t0") {
+      if (!it->is_number()) fail(plain(field + ".t0", "must be a number", options.source));
+      t0 = it->get<double>();
+    } else if (it.key() == "signals") signals = &*it;
+    else unknown.push_back(plain(field + "." + it.key(), "unknown field '" + it.key() + "' (expected dt, t0, signals)",
+                                 options.source));
+  }
+  if (!unknown.empty()) throw InputError(kDatasetTitle, unknown);
+  if (signals == nullptr) fail(plain(field + ".signals", "required", options.source));
+  if (!signals->is_object() || signals->empty())
+    fail(plain(field + ".signals", "must be a non-empty object of name: [numbers]", options.source));
+
+  Table table;
+  table.csv = false;
+  table.source = options.source;
+  table.json_field = field;
+  for (auto it = signals->begin(); it != signals->end(); ++it) table.names.push_back(it.key());
+  std::sort(table.names.begin(), table.names.end(), natural_less);
+  const int C = table.cols();
+  std::size_t N = 0;
+  for (int c = 0; c < C; ++c) {
+    const nlohmann::json& a = (*signals)[table.names[c]];
+    const std::string path = field + ".signals." + table.names[c];
+    if (!a.is_array()) fail(plain(path, "must be an array of numbers", options.source));
+    if (c == 0) N = a.size();
+    else if (a.size() != N)
+      fail(plain(path, "has " + std::to_string(a.size()) + " samples, " + table.names[0] + " has " + std::to_string(N),
+                 options.source));
+  }
+  table.rows = static_cast<Eigen::Index>(N);
+  table.values.resize(N * static_cast<std::size_t>(C));
+  for (int c = 0; c < C; ++c) {
+    const nlohmann::json& a = (*signals)[table.names[c]];
+    for (std::size_t k = 0; k < N; ++k) {
+      const nlohmann::json& v = a[k];
+      if (!v.is_number()) fail(table.cell(static_cast<Eigen::Index>(k), c, "not a number"));
+      const double x = v.get<double>();
+      if (!std::isfinite(x)) fail(table.cell(static_cast<Eigen::Index>(k), c, "NaN or Inf"));
+      table.values[k * static_cast<std::size_t>(C) + static_cast<std::size_t>(c)] = x;
+    }
+  }
+  return build_dataset(table, options, dt, t0);
+}
+
+nlohmann::json parse_json_text(std::string_view text, const std::string& source) {
+  try {
+    return nlohmann::json::parse(text.begin(), text.end());
+  } catch (const nlohmann::json::parse_error& e) {
+    std::size_t byte = e.byte == 0 ? 0 : e.byte - 1;
+    byte = std::min(byte, text.size());
+    long line = 1, column = 1;
+    for (std::size_t i = 0; i < byte; ++i) {
+      if (text[i] == '\n') {
+        ++line;
+        column = 1;
+      } else {
+        ++column;
+      }
+    }
+    std::string message = e.what();
+    const auto close = message.find("] ");
+    if (close != std::string::npos) message = message.substr(close + 2);
+    ErrorDetail d = plain("", "invalid JSON: " + message, source);
+    d.line = line;
+    d.column = column;
+    throw InputError("invalid JSON", {d});
+  }
+}
+
+Dataset parse_dataset_text(std::string_view text, const std::string& content_type, const DatasetOptions& options) {
+  const std::string type = lower(content_type);
+  bool json = type.find("json") != std::string::npos;
+  if (!json && type.find("csv") == std::string::npos) {
+    std::size_t i = 0;
+    while (i < text.size() && std::isspace(static_cast<unsigned char>(text[i]))) ++i;
+    json = i < text.size() && text[i] == '{';
+  }
+  if (json) return parse_json_dataset(parse_json_text(text, options.source), options, "dataset");
+  return parse_csv_dataset(text, options);
+}
+
+FrequencyResponseData parse_frf_csv(std::string_view text, double dt, const std::string& source) {
+  if (!(dt > 0.0)) fail(plain("dt", "frequency-response data need dt > 0 (the fitted model is discrete)", source));
+  const Table table = read_csv_table(text, source);
+  int fcol = -1, wcol = -1;
+  // (i, j) -> columns of the two parts; polar = mag_db/phase_deg.
+  struct Parts {
+    int a = -1, b = -1;
+    bool polar = false;
+  };
+  std::map<std::pair<int, int>, Parts> entries;
+  int q = 0, m = 0;
+  for (int c = 0; c < table.cols(); ++c) {
+    const std::string& name = table.names[c];
+    const std::string n = lower(name);
+    if (n == "f") {
+      fcol = c;
+      continue;
+    }
+    if (n == "w") {
+      wcol = c;
+      continue;
+    }
+    // G{i}{j}_part with single-digit indices, or G{i}_{j}_part.
+    int i = 0, j = 0;
+    std::size_t pos = 1;
+    bool ok = n.size() > 3 && n[0] == 'g';
+    auto read_int = [&](int* out) {
+      std::size_t start = pos;
+      while (pos < n.size() && std::isdigit(static_cast<unsigned char>(n[pos]))) ++pos;
+      if (pos == start) return false;
+      *out = std::stoi(n.substr(start, pos - start));
+      return true;
+    };
+    if (ok) {
+      const std::size_t under = n.find('_', 1);
+      const std::string idx = n.substr(1, under == std::string::npos ? std::string::npos : under - 1);
+      if (idx.size() == 2 && std::isdigit(static_cast<unsigned char>(idx[0])) &&
+          std::isdigit(static_cast<unsigned char>(idx[1]))) {
+        i = idx[0] - '0';
+        j = idx[1] - '0';
+        pos = 3;
+      } else {
+        ok = read_int(&i) && pos < n.size() && n[pos] == '_' && (++pos, read_int(&j));
+      }
+    }
+    std::string part;
+    if (ok && pos < n.size() && n[pos] == '_') part = n.substr(pos + 1);
+    ok = ok && i >= 1 && j >= 1 && (part == "re" || part == "im" || part == "mag_db" || part == "phase_deg");
+    if (!ok)
+      fail(table.header(c, "unknown column '" + name + "' (expected f, w, G{i}{j}_re/_im or G{i}{j}_mag_db/_phase_deg)"));
+    Parts& p = entries[{i, j}];
+    const bool polar = part == "mag_db" || part == "phase_deg";
+    if ((p.a >= 0 || p.b >= 0) && p.polar != polar)
+      fail(table.header(c, "G" + std::to_string(i) + std::to_string(j) + " mixes re/im and mag_db/phase_deg"));
+    p.polar = polar;
+    int& slot = (part == "re" || part == "mag_db") ? p.a : p.b;
+    slot = c;
+    q = std::max(q, i);
+    m = std::max(m, j);
+  }
+  if (fcol < 0) fail(table.whole("no frequency column 'f'"));
+  if (entries.empty()) fail(table.whole("no response columns G{i}{j}_re/_im"));
+  for (int i = 1; i <= q; ++i)
+    for (int j = 1; j <= m; ++j) {
+      const auto it = entries.find({i, j});
+      const std::string g = "G" + std::to_string(i) + std::to_string(j);
+      if (it == entries.end() || it->second.a < 0 || it->second.b < 0)
+        fail(table.whole("missing column(s) of " + g + " (need both parts for every output/input pair)"));
+    }
+  const Eigen::Index K = table.rows;
+  if (K < 2) fail(table.whole("too few frequencies: " + std::to_string(K)));
+  const double nyquist = 0.5 / dt;
+  FrequencyResponseData frf;
+  frf.num_outputs = q;
+  frf.num_inputs = m;
+  frf.f.resize(K);
+  if (wcol >= 0) frf.w.resize(K);
+  frf.G.assign(static_cast<std::size_t>(K), Eigen::MatrixXcd::Zero(q, m));
+  for (Eigen::Index k = 0; k < K; ++k) {
+    const double f = table.at(k, fcol);
+    if (f < 0.0) fail(table.cell(k, fcol, "negative frequency"));
+    if (k > 0 && !(f > table.at(k - 1, fcol))) fail(table.cell(k, fcol, "frequencies must increase"));
+    if (f >= nyquist)
+      fail(table.cell(k, fcol, "frequency " + format_number(f) + " Hz is not below the Nyquist frequency " +
+                                   format_number(nyquist) + " Hz of dt"));
+    frf.f(k) = f;
+    if (wcol >= 0) {
+      const double w = table.at(k, wcol);
+      if (w < 0.0) fail(table.cell(k, wcol, "negative weight"));
+      frf.w(k) = w;
+    }
+    for (const auto& [ij, p] : entries) {
+      const double a = table.at(k, p.a), b = table.at(k, p.b);
+      std::complex<double> g;
+      if (p.polar) g = std::polar(std::pow(10.0, a / 20.0), b * kPi / 180.0);
+      else g = {a, b};
+      frf.G[static_cast<std::size_t>(k)](ij.first - 1, ij.second - 1) = g;
+    }
+  }
+  return frf;
+}
+
+nlohmann::json dataset_summary(const Dataset& data) {
+  nlohmann::json j;
+  j["samples"] = data.samples();
+  j["dt"] = data.dt;
+  j["t0"] = data.t0;
+  j["inputs"] = data.input_names;
+  j["outputs"] = data.output_names;
+  j["references"] = data.reference_names;
+  j["feedback"] = data.feedback_names;
+  return j;
+}
+
+}  // namespace loopid::api
