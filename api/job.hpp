@@ -11,6 +11,7 @@
 #include <optional>
 #include <string>
 
+#include "api/csv.hpp"
 #include "api/errors.hpp"
 #include "core/controller.hpp"
 #include "core/dataset.hpp"
@@ -54,5 +55,20 @@ using Progress = std::function<void(double)>;
 /// result JSON. Throws IdentificationFailed (status string from core), or
 /// loopid::Cancelled when `cancel` fires at a checkpoint.
 nlohmann::json run_job(const JobSpec& spec, const CancelToken* cancel = nullptr, const Progress& progress = {});
+
+/// Parses one dataset value of a spec ({"id"}, {"csv"}, {"dt", "signals"}) at
+/// JSON path `field`, with the spec's columns and dt in `options`.
+Dataset parse_dataset_value(const nlohmann::json& value, const std::string& field, const DatasetOptions& options,
+                            const DatasetResolver& resolve = {});
+
+/// Whether the diagnosis should run (API.md defaults): `spec.diagnose` when
+/// given, else when a prior model is given or the identified model fails its
+/// residual tests (whiteness or independence p-value below 0.05).
+bool diagnosis_wanted(const JobSpec& spec, const IdentifyResult& result);
+
+/// The diagnosis of API.md ("Diagnosis") for a finished identification.
+/// Returns null while the diagnosis is not available.
+nlohmann::json run_diagnosis(const JobSpec& spec, const Dataset& identification, const Dataset& validation,
+                             const IdentifyResult& result, const CancelToken* cancel = nullptr);
 
 }  // namespace loopid::api

@@ -1,0 +1,230 @@
+#include "api/result_json.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "api/model_json.hpp"
+
+namespace loopid::api {
+
+namespace {
+
+using nlohmann::json;
+
+std::vector<Eigen::Index> decimation(Eigen::Index n, int max_points) {
+  std::vector<Eigen::Index> idx;
+  if (n <= 0) return idx;
+  const Eigen::Index stride = max_points > 0 ? std::max<Eigen::Index>(1, (n + max_points - 1) / max_points) : 1;
+  for (Eigen::Index k = 0; k < n; k += stride) idx.push_back(k);
+  return idx;
+}
+
+/// Rows of M at the given columns, with `offset(i)` added to row i (when sized).
+json traces(const Eigen::MatrixXd& M, const std::vector<Eigen::Index>& idx, const Eigen::VectorXd& offset) {
+  json rows = json::array();
+  for (Eigen::Index i = 0; i < M.rows(); ++i) {
+    const double add = i < offset.size() ? offset(i) : 0.0;
+    json row = json::array();
+    for (Eigen::Index k : idx) row.push_back(k < M.cols() ? number_json(M(i, k) + add) : json(nullptr));
+    rows.push_back(std::move(row));
+  }
+  return rows;
+}
+
+json matrices_json(const std::vector<Eigen::MatrixXd>& seq, std::size_t first, int max_count) {
+  json a = json::array();
+  for (std::size_t k = first; k < seq.size() && a.size() < static_cast<std::size_t>(std::max(0, max_count)); ++k)
+    a.push_back(matrix_json(seq[k]));
+  return a;
+}
+
+json residuals_json(const ResidualAnalysis& r) {
+  json j;
+  j["max_lag"] = r.max_lag;
+  j["confidence_95"] = number_json(r.confidence_95);
+  j["whiteness_p_value"] = vector_json(r.whiteness_p_value);
+  j["independence_p_value"] = vector_json(r.independence_p_value);
+  j["autocorrelation"] = matrix_json(r.autocorrelation);
+  json cross = json::array();
+  for (const auto& per_output : r.cross_correlation) {
+    json row = json::array();
+    for (const Eigen::VectorXd& c : per_output) row.push_back(vector_json(c));
+    cross.push_back(std::move(row));
+  }
+  j["cross_correlation"] = std::move(cross);
+  return j;
+}
+
+json fits_json(const ValidationResult& v) {
+  json j;
+  j["simulation"] = to_string(v.simulation);
+  j["simulation_reason"] = v.simulation_reason;
+  j["controller"] = v.controller_origin.empty() ? json(nullptr) : json(v.controller_origin);
+  j["fit_percent"] = vector_json(v.fit_percent);
+  j["prediction_fit_percent"] = v.prediction_fit_percent.size() > 0 ? vector_json(v.prediction_fit_percent) : json(nullptr);
+  j["input_fit_percent"] = v.simulation == SimulationMode::kClosedLoop ? vector_json(v.input_fit_percent) : json(nullptr);
+  j["x0"] = vector_json(v.x0);
+  if (!v.message.empty()) j["message"] = v.message;
+  return j;
+}
+
+json step_response_json(const IdentifyResult& res, const ResultJsonOptions& options) {
+  json s;
+  const Eigen::VectorXd& y_mean = res.detrend.y_mean;
+  const Eigen::VectorXd& u_mean = res.detrend.u_mean;
+  if (res.has_validation) {
+    const ValidationResult& v = res.validation;
+    const Eigen::Index N = v.simulated_y.cols();
+    const auto idx = decimation(N, options.max_points);
+    const double dt = options.validation ? options.validation->dt : res.model.dt;
+    const double t0 = options.validation ? options.validation->t0 : 0.0;
+    json t = json::array();
+    for (Eigen::Index k : idx) t.push_back(number_json(t0 + static_cast<double>(k) * dt));
+    s["kind"] = "validation";
+    s["t"] = std::move(t);
+    s["decimation"] = idx.size() > 1 ? idx[1] - idx[0] : 1;
+    s["measured"] = options.validation ? traces(options.validation->y, idx, Eigen::VectorXd()) : json(nullptr);
+    s["identified"] = traces(v.simulated_y, idx, y_mean);
+    s["prior"] = res.has_prior ? traces(res.prior_validation.simulated_y, idx, y_mean) : json(nullptr);
+    if (v.simulation == SimulationMode::kClosedLoop) {
+      s["input_measured"] = options.validation ? traces(options.validation->u, idx, Eigen::VectorXd()) : json(nullptr);
+      s["input_identified"] = traces(v.simulated_u, idx, u_mean);
+      if (res.has_prior && res.prior_validation.simulated_u.size() > 0)
+        s["input_prior"] = traces(res.prior_validation.simulated_u, idx, u_mean);
+    }
+    return s;
+  }
+  // No validation data: unit step responses (closed loop where a controller is known).
+  s["kind"] = res.step_closed_loop ? "closed_loop_unit_step" : "unit_step";
+  const Eigen::Index steps = res.step_identified.empty() ? 0 : res.step_identified.front().cols();
+  const auto idx = decimation(steps, options.max_points);
+  json t = json::array();
+  for (Eigen::Index k : idx) t.push_back(number_json(static_cast<double>(k) * res.model.dt));
+  s["t"] = std::move(t);
+  s["measured"] = nullptr;
+  auto per_input = [&](const std::vector<Eigen::MatrixXd>& steps_by_input) {
+    json a = json::array();
+    for (const auto& M : steps_by_input) a.push_back(traces(M, idx, Eigen::VectorXd()));
+    return a;
+  };
+  s["identified"] = res.step_identified.empty() ? json(nullptr) : traces(res.step_identified.front(), idx, Eigen::VectorXd());
+  s["prior"] = res.step_prior.empty() ? json(nullptr) : traces(res.step_prior.front(), idx, Eigen::VectorXd());
+  s["identified_per_input"] = per_input(res.step_identified);
+  s["prior_per_input"] = res.step_prior.empty() ? json(nullptr) : per_input(res.step_prior);
+  return s;
+}
+
+}  // namespace
+
+json modes_json(const std::vector<Mode>& modes) {
+  json a = json::array();
+  for (const Mode& m : modes) {
+    json j;
+    j["eigenvalue"] = json::array({number_json(m.eigenvalue.real()), number_json(m.eigenvalue.imag())});
+    j["magnitude"] = number_json(std::abs(m.eigenvalue));
+    j["frequency_hz"] = number_json(m.frequency_hz);
+    j["damping_ratio"] = number_json(m.damping_ratio);
+    j["stable"] = m.stable;
+    a.push_back(std::move(j));
+  }
+  return a;
+}
+
+json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
+  json j;
+  j["status"] = to_string(res.status);
+  if (!res.message.empty()) j["message"] = res.message;
+  j["method"] = to_string(res.method);
+  j["method_reason"] = res.method_reason;
+  j["model"] = model_json(res.model);
+
+  const Eigen::VectorXd& sv = res.era.hankel_singular_values;
+  const Eigen::Index nsv = options.max_singular_values > 0
+                               ? std::min<Eigen::Index>(sv.size(), options.max_singular_values)
+                               : sv.size();
+  j["hankel_singular_values"] = vector_json(sv.head(nsv));
+  j["hankel"] = {{"block_rows", res.era.block_rows},
+                 {"block_columns", res.era.block_columns},
+                 {"singular_values_total", sv.size()}};
+
+  json candidates = json::array();
+  for (const OrderCandidate& c : res.era.candidates)
+    candidates.push_back({{"order", c.order}, {"score", number_json(c.score)}});
+  j["order_selection"] = {{"order", res.era.order}, {"rule", res.era.order_rule}, {"candidates", candidates}};
+
+  json p_candidates = json::array();
+  for (const auto& [p, crit] : res.arx.markov_order_candidates)
+    p_candidates.push_back({{"p", p}, {"score", number_json(crit)}});
+  j["markov_order"] = {{"p", res.arx.markov_order}, {"rule", res.arx.markov_order_rule}, {"candidates", p_candidates}};
+
+  j["modes"] = modes_json(res.modes);
+
+  const int cap = options.max_markov_parameters;
+  json markov;
+  markov["system"] = matrices_json(res.markov.system, 0, cap);
+  markov["kalman"] = matrices_json(res.markov.kalman, 1, cap);
+  markov["controller"] = matrices_json(res.markov.controller, 1, cap);
+  markov["controller_kalman"] = matrices_json(res.markov.controller_kalman, 1, cap);
+  markov["count"] = res.markov.count();
+  j["markov_parameters"] = std::move(markov);
+
+  if (res.has_validation) {
+    json v = fits_json(res.validation);
+    v["step_response"] = step_response_json(res, options);
+    v["residuals"] = residuals_json(res.validation.residuals);
+    v["residuals"]["of"] = res.model.has_kalman_gain() ? "one-step prediction errors" : "simulation errors";
+    if (options.validation) v["samples"] = options.validation->samples();
+    if (res.has_prior) {
+      json p = fits_json(res.prior_validation);
+      p["residuals"] = residuals_json(res.prior_validation.residuals);
+      v["prior"] = std::move(p);
+    } else {
+      v["prior"] = nullptr;
+    }
+    j["validation"] = std::move(v);
+  } else {
+    json v;
+    v["simulation"] = res.step_closed_loop ? "closed_loop" : "open_loop";
+    v["fit_percent"] = nullptr;
+    v["prediction_fit_percent"] = nullptr;
+    v["input_fit_percent"] = nullptr;
+    v["x0"] = nullptr;
+    v["residuals"] = nullptr;
+    v["step_response"] = step_response_json(res, options);
+    j["validation"] = std::move(v);
+  }
+
+  json detrend;
+  detrend["u_mean"] = vector_json(res.detrend.u_mean);
+  detrend["y_mean"] = vector_json(res.detrend.y_mean);
+  detrend["r_mean"] = vector_json(res.detrend.r_mean);
+  detrend["uf_mean"] = vector_json(res.detrend.uf_mean);
+  j["detrend"] = std::move(detrend);
+
+  j["controller_route"] = res.controller_route.empty() ? json(nullptr) : json(res.controller_route);
+  j["controller_fit_residual"] = res.controller_route.empty() ? json(nullptr) : number_json(res.controller_fit_residual);
+  j["identified_controller"] =
+      res.identified_controller.empty()
+          ? json(nullptr)
+          : json{{"origin", res.identified_controller.origin}, {"order", res.identified_controller.order()}};
+
+  json arx;
+  arx["solver"] = res.arx.solver;
+  arx["rank"] = res.arx.rank;
+  arx["regressors"] = res.arx.regressors;
+  arx["rows"] = res.arx.rows;
+  arx["rcond"] = number_json(res.arx.rcond);
+  arx["residual_covariance"] = matrix_json(res.arx.residual_covariance);
+  arx["feedback_regression"] = res.arx.has_feedback;
+  if (res.arx.has_feedback) arx["feedback_residual_covariance"] = matrix_json(res.arx.feedback_residual_covariance);
+  j["arx"] = std::move(arx);
+
+  j["diagnosis"] = nullptr;
+  json timings = json::object();
+  for (const auto& [name, ms] : res.timings_ms) timings[name] = number_json(ms);
+  j["timings_ms"] = std::move(timings);
+  if (!options.spec.is_null()) j["spec"] = options.spec;
+  return j;
+}
+
+}  // namespace loopid::api

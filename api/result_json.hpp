@@ -1,0 +1,34 @@
+#pragma once
+/// \file result_json.hpp
+/// The result JSON of API.md ("Result") from core::IdentifyResult, plus the
+/// decisions behind it (Markov order, Hankel size, detrend means, controller
+/// route, ARX solver). Non-finite numbers are written as null.
+
+#include <nlohmann/json.hpp>
+
+#include "core/dataset.hpp"
+#include "core/identify.hpp"
+
+namespace loopid::api {
+
+struct ResultJsonOptions {
+  /// Markov parameters written per sequence (Y_0..Y_{n−1}, Z_1..Z_n, W_1..W_n).
+  int max_markov_parameters = 50;
+  /// Step-response / validation traces are decimated to at most this many points.
+  int max_points = 2000;
+  /// Hankel singular values written (all when ≤ 0).
+  int max_singular_values = 200;
+  /// The validation data the result was validated on (raw units), for
+  /// `step_response.measured` and its time axis; null = none.
+  const Dataset* validation = nullptr;
+  /// The normalized job spec, echoed as `spec` (null = omitted).
+  nlohmann::json spec;
+};
+
+/// Converts a successful identification into the result JSON.
+nlohmann::json result_json(const IdentifyResult& result, const ResultJsonOptions& options = {});
+
+/// Modes as [{eigenvalue: [re, im], frequency_hz, damping_ratio, stable}].
+nlohmann::json modes_json(const std::vector<Mode>& modes);
+
+}  // namespace loopid::api
