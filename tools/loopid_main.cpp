@@ -1,0 +1,480 @@
+// loopid: identification of plants under feedback from local files (no server).
+//
+//   loopid identify DATA.csv [options]    identify, print a summary, write the result JSON
+//   loopid diagnose DATA.csv [options]    the same; the diagnosis is not available yet
+//   loopid simulate MODEL.json INPUT.csv  free-run simulation of a model on the input columns
+//
+// Exit codes: 0 success, 1 internal error, 2 bad input (the message names the
+// file and line/column or field), 3 identification failed.
+
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <map>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "api/csv.hpp"
+#include "api/errors.hpp"
+#include "api/job.hpp"
+#include "api/model_json.hpp"
+#include "core/simulate.hpp"
+#include "core/status.hpp"
+
+namespace {
+
+using nlohmann::json;
+using loopid::api::ErrorDetail;
+using loopid::api::InputError;
+
+constexpr const char* kVersion = "0.1.0";
+
+constexpr int kExitOk = 0;
+constexpr int kExitInternal = 1;
+constexpr int kExitBadInput = 2;
+constexpr int kExitFailed = 3;
+
+const char* kUsage =
+    "usage:\n"
+    "  loopid identify DATA.csv [options]\n"
+    "  loopid diagnose DATA.csv [--prior PRIOR.json] [options]\n"
+    "  loopid simulate MODEL.json INPUT.csv [--out OUT.csv] [--quiet]\n"
+    "  loopid --help | --version\n"
+    "\n"
+    "identify / diagnose options:\n"
+    "  --method ocid|okid|auto        identification method (auto: OCID when r* or uf* columns exist)\n"
+    "  --order N|auto                 model order (auto: from the Hankel singular values)\n"
+    "  --markov-order P|auto          observer (ARX) order p (auto: information criterion)\n"
+    "  --prior PRIOR.json             prior model {\"model\": MODEL, \"controller\": ..} or a bare MODEL\n"
+    "  --validate STEP.csv            validation dataset (default: hold out the last 30 %)\n"
+    "  --holdout F                    fraction held out for validation, 0 < F < 1 (default 0.3)\n"
+    "  --dt T                         sample time [s] (needed without a 't' column)\n"
+    "  --simulation auto|open_loop|closed_loop   how validation simulates the model\n"
+    "  --time NAME, --inputs A,B, --outputs A,B, --references A,B, --feedback A,B\n"
+    "                                 explicit column roles (default: by name prefix t, r*, u*, y*, uf*)\n"
+    "  --out RESULT.json              write the result JSON (the same as the service's; '-' = stdout)\n"
+    "  --quiet                        print nothing but errors\n"
+    "\n"
+    "'loopid diagnose' runs the identification with the diagnosis requested; the\n"
+    "diagnosis itself is not available yet, so it prints that note, writes the\n"
+    "result with \"diagnosis\": null and exits 0.\n"
+    "\n"
+    "exit codes: 0 success, 2 bad input (file:line:column: message), 3 identification failed\n";
+
+struct UsageError {
+  std::string message;
+};
+
+std::string read_file(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    ErrorDetail d;
+    d.source = path;
+    d.message = std::string("cannot open file: ") + std::strerror(errno);
+    throw InputError("cannot read input", {d});
+  }
+  std::ostringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+/// Parsed command line: positionals and --flag values.
+struct Args {
+  std::vector<std::string> positional;
+  std::map<std::string, std::string> values;
+  std::map<std::string, bool> switches;
+  bool has(const std::string& k) const { return values.count(k) > 0; }
+  std::string get(const std::string& k) const { return values.count(k) ? values.at(k) : std::string(); }
+};
+
+Args parse_args(int argc, char** argv, int first, const std::vector<std::string>& value_flags,
+                const std::vector<std::string>& switch_flags) {
+  Args args;
+  auto known = [](const std::vector<std::string>& list, const std::string& f) {
+    for (const auto& x : list)
+      if (x == f) return true;
+    return false;
+  };
+  for (int i = first; i < argc; ++i) {
+    std::string a = argv[i];
+    if (a.size() > 2 && a.compare(0, 2, "--") == 0) {
+      std::string name = a.substr(2), value;
+      bool inline_value = false;
+      if (const auto eq = name.find('='); eq != std::string::npos) {
+        value = name.substr(eq + 1);
+        name = name.substr(0, eq);
+        inline_value = true;
+      }
+      if (known(switch_flags, name)) {
+        if (inline_value) throw UsageError{"option --" + name + " takes no value"};
+        args.switches[name] = true;
+      } else if (known(value_flags, name)) {
+        if (!inline_value) {
+          if (i + 1 >= argc) throw UsageError{"option --" + name + " needs a value"};
+          value = argv[++i];
+        }
+        args.values[name] = value;
+      } else {
+        throw UsageError{"unknown option '" + a + "'"};
+      }
+    } else if (a.size() > 1 && a[0] == '-' && a != "-") {
+      throw UsageError{"unknown option '" + a + "'"};
+    } else {
+      args.positional.push_back(a);
+    }
+  }
+  return args;
+}
+
+double number_arg(const std::string& flag, const std::string& value) {
+  double v = 0.0;
+  const char* b = value.data();
+  const char* e = b + value.size();
+  const auto [p, ec] = std::from_chars(b, e, v);
+  if (ec != std::errc() || p != e || !std::isfinite(v)) throw UsageError{"--" + flag + ": '" + value + "' is not a number"};
+  return v;
+}
+
+json auto_or_int_arg(const std::string& flag, const std::string& value) {
+  if (value == "auto") return "auto";
+  long v = 0;
+  const auto [p, ec] = std::from_chars(value.data(), value.data() + value.size(), v);
+  if (ec != std::errc() || p != value.data() + value.size() || v < 1)
+    throw UsageError{"--" + flag + ": '" + value + "' is not 'auto' or a positive integer"};
+  return v;
+}
+
+json name_list(const std::string& value) {
+  json a = json::array();
+  std::stringstream ss(value);
+  std::string item;
+  while (std::getline(ss, item, ','))
+    if (!item.empty()) a.push_back(item);
+  return a;
+}
+
+/// Moves prior/validation field errors onto the file they came from.
+InputError relocate(const InputError& e, const std::string& data, const std::string& prior, const std::string& validate) {
+  std::vector<ErrorDetail> details = e.details();
+  for (ErrorDetail& d : details) {
+    if (!d.source.empty()) continue;
+    if (!prior.empty() && d.field.rfind("prior_model", 0) == 0) {
+      d.source = prior;
+      d.field = d.field.size() > 12 ? d.field.substr(12) : std::string();
+    } else if (!validate.empty() && d.field.rfind("validation.dataset", 0) == 0) {
+      d.source = validate;
+      d.field = d.field.size() > 19 ? d.field.substr(19) : std::string();
+    } else if (d.field.rfind("dataset", 0) == 0) {
+      d.source = data;
+      d.field = d.field.size() > 8 ? d.field.substr(8) : std::string();
+    } else if (d.field == "validation.holdout") {
+      d.field = "--holdout";
+    } else if (!d.field.empty()) {
+      d.field = "--" + d.field;  // a job-spec field set from a flag
+      for (char& c : d.field)
+        if (c == '_') c = '-';
+    }
+  }
+  return InputError(e.what(), details, e.http_status());
+}
+
+// ---- summary printing -------------------------------------------------------
+
+std::string fmt(const json& v, int precision = 4) {
+  if (v.is_null()) return "n/a";
+  if (!v.is_number()) return v.dump();
+  std::ostringstream os;
+  os << std::setprecision(precision) << v.get<double>();
+  return os.str();
+}
+
+std::string names(const json& a) {
+  std::string s;
+  for (const auto& x : a) s += (s.empty() ? "" : ", ") + x.get<std::string>();
+  return s;
+}
+
+std::string per_channel(const json& values, const json& channel_names, const char* unit) {
+  if (!values.is_array()) return "n/a";
+  std::string s;
+  for (std::size_t i = 0; i < values.size(); ++i) {
+    const std::string name = i < channel_names.size() ? channel_names[i].get<std::string>() : std::to_string(i + 1);
+    s += (s.empty() ? "" : ", ") + name + " " + fmt(values[i], 4) + unit;
+  }
+  return s;
+}
+
+void print_summary(const json& r, const std::string& data_path, std::ostream& os) {
+  const json& data = r["data"];
+  const json& id = data["identification"];
+  const json& val = data["validation"];
+  os << "loopid identify " << data_path << "\n";
+  os << "  data        " << (id["samples"].get<long>() + val["samples"].get<long>()) << " samples, dt "
+     << fmt(id["dt"], 6) << " s; identification " << id["samples"] << ", validation " << val["samples"] << " ("
+     << data["validation_source"].get<std::string>() << ")\n";
+  os << "              inputs [" << names(id["inputs"]) << "], outputs [" << names(id["outputs"]) << "]";
+  if (!id["references"].empty()) os << ", references [" << names(id["references"]) << "]";
+  if (!id["feedback"].empty()) os << ", feedback [" << names(id["feedback"]) << "]";
+  os << "\n";
+  os << "  method      " << r["method"].get<std::string>() << " (" << r["method_reason"].get<std::string>() << ")\n";
+  const json& mo = r["markov_order"];
+  os << "  markov p    " << mo["p"] << " (" << mo["rule"].get<std::string>() << ")\n";
+  os << "  ARX         " << r["arx"]["rows"] << " rows x " << r["arx"]["regressors"] << " regressors, solver "
+     << r["arx"]["solver"].get<std::string>() << ", rank " << r["arx"]["rank"] << ", rcond " << fmt(r["arx"]["rcond"], 3)
+     << "\n";
+  os << "  Hankel      " << r["hankel"]["block_rows"] << " block rows x " << r["hankel"]["block_columns"]
+     << " block columns\n";
+  const json& os_ = r["order_selection"];
+  os << "  order       n = " << os_["order"] << " (" << os_["rule"].get<std::string>() << ")\n";
+  os << "  HSV        ";
+  const json& hsv = r["hankel_singular_values"];
+  for (std::size_t i = 0; i < hsv.size() && i < 12; ++i) os << " " << fmt(hsv[i], 4);
+  if (hsv.size() > 12) os << " ... (" << hsv.size() << ")";
+  os << "\n";
+  os << "  modes       " << std::left << std::setw(28) << "eigenvalue" << std::setw(12) << "Hz" << std::setw(12)
+     << "damping"
+     << "stable\n";
+  for (const json& m : r["modes"]) {
+    std::ostringstream ev;
+    const double re = m["eigenvalue"][0].is_number() ? m["eigenvalue"][0].get<double>() : NAN;
+    const double im = m["eigenvalue"][1].is_number() ? m["eigenvalue"][1].get<double>() : NAN;
+    ev << std::setprecision(6) << re << (im < 0 ? " - " : " + ") << std::abs(im) << "i";
+    os << "              " << std::setw(28) << ev.str() << std::setw(12) << fmt(m["frequency_hz"], 4) << std::setw(12)
+       << fmt(m["damping_ratio"], 4) << (m["stable"].get<bool>() ? "yes" : "NO") << "\n";
+  }
+  os << std::right;
+  const json& v = r["validation"];
+  const json& outs = id["outputs"];
+  const json& ins = id["inputs"];
+  os << "  simulation  " << v["simulation"].get<std::string>();
+  if (v.contains("simulation_reason")) os << " (" << v["simulation_reason"].get<std::string>() << ")";
+  os << "\n";
+  os << "  fit         " << per_channel(v["fit_percent"], outs, " %") << "\n";
+  os << "  prediction  " << per_channel(v["prediction_fit_percent"], outs, " %") << "\n";
+  if (v["input_fit_percent"].is_array()) os << "  input fit   " << per_channel(v["input_fit_percent"], ins, " %") << "\n";
+  if (v.contains("prior") && v["prior"].is_object()) {
+    os << "  prior fit   " << per_channel(v["prior"]["fit_percent"], outs, " %");
+    if (v["prior"]["input_fit_percent"].is_array())
+      os << "; input " << per_channel(v["prior"]["input_fit_percent"], ins, " %");
+    os << "\n";
+  }
+  if (v["residuals"].is_object()) {
+    const json& res = v["residuals"];
+    os << "  residuals   whiteness p: " << per_channel(res["whiteness_p_value"], outs, "")
+       << "; independence p: " << per_channel(res["independence_p_value"], outs, "") << " (95 % band "
+       << fmt(res["confidence_95"], 3) << ", " << res["max_lag"] << " lags)\n";
+    bool white = true;
+    for (const auto& p : res["whiteness_p_value"])
+      if (!p.is_number() || p.get<double>() < 0.05) white = false;
+    for (const auto& p : res["independence_p_value"])
+      if (!p.is_number() || p.get<double>() < 0.05) white = false;
+    os << "              " << (white ? "white and independent of u at the 5 % level" : "NOT white / independent at the 5 % level")
+       << "\n";
+  }
+  os << "  timings     total " << fmt(r["timings_ms"]["total"], 4) << " ms (";
+  bool first = true;
+  for (auto it = r["timings_ms"].begin(); it != r["timings_ms"].end(); ++it) {
+    if (it.key() == "total") continue;
+    os << (first ? "" : ", ") << it.key() << " " << fmt(*it, 3);
+    first = false;
+  }
+  os << ")\n";
+}
+
+void write_text(const std::string& path, const std::string& text) {
+  if (path == "-") {
+    std::cout << text;
+    std::cout.flush();
+    return;
+  }
+  std::ofstream out(path, std::ios::binary | std::ios::trunc);
+  if (out) out << text;
+  if (!out) {
+    ErrorDetail d;
+    d.source = path;
+    d.message = std::string("cannot write file: ") + std::strerror(errno);
+    throw InputError("cannot write output", {d});
+  }
+}
+
+// ---- commands ----------------------------------------------------------------
+
+int cmd_identify(int argc, char** argv, bool diagnose) {
+  const Args args = parse_args(argc, argv, 2,
+                               {"method", "order", "markov-order", "prior", "validate", "holdout", "dt", "simulation",
+                                "out", "time", "inputs", "outputs", "references", "feedback"},
+                               {"quiet"});
+  if (args.positional.size() != 1)
+    throw UsageError{args.positional.empty() ? "missing DATA.csv" : "more than one data file given"};
+  const std::string data_path = args.positional[0];
+  const bool quiet = args.switches.count("quiet") > 0;
+  const std::string prior_path = args.get("prior"), validate_path = args.get("validate");
+  if (args.has("validate") && args.has("holdout")) throw UsageError{"give either --validate or --holdout, not both"};
+
+  json spec;
+  spec["dataset"] = {{"id", data_path}};
+  if (args.has("method")) spec["method"] = args.get("method");
+  if (args.has("order")) spec["order"] = auto_or_int_arg("order", args.get("order"));
+  if (args.has("markov-order")) spec["markov_order"] = auto_or_int_arg("markov-order", args.get("markov-order"));
+  if (args.has("dt")) spec["dt"] = number_arg("dt", args.get("dt"));
+  if (args.has("simulation")) spec["simulation"] = args.get("simulation");
+  if (args.has("holdout")) spec["validation"] = {{"holdout", number_arg("holdout", args.get("holdout"))}};
+  if (args.has("validate")) spec["validation"] = {{"dataset", {{"id", validate_path}}}};
+  json columns = json::object();
+  if (args.has("time")) columns["time"] = args.get("time").empty() ? json(nullptr) : json(args.get("time"));
+  for (const char* role : {"inputs", "outputs", "references", "feedback"})
+    if (args.has(role)) columns[role] = name_list(args.get(role));
+  if (!columns.empty()) spec["columns"] = columns;
+  if (diagnose) spec["diagnose"] = true;
+
+  loopid::api::JobSpec job;
+  try {
+    if (!prior_path.empty()) spec["prior_model"] = loopid::api::parse_json_text(read_file(prior_path), prior_path);
+    const loopid::api::DatasetResolver resolve = [](const std::string& path) {
+      const std::string type = ends_with(path, ".json") ? "application/json" : "text/csv";
+      return std::make_pair(read_file(path), type);
+    };
+    job = loopid::api::parse_job_spec(spec, resolve);
+  } catch (const InputError& e) {
+    throw relocate(e, data_path, prior_path, validate_path);
+  }
+  json result;
+  try {
+    result = loopid::api::run_job(job);
+  } catch (const InputError& e) {
+    throw relocate(e, data_path, prior_path, validate_path);
+  }
+  if (!quiet) {
+    print_summary(result, data_path, std::cout);
+    if (diagnose) std::cout << "  diagnosis   diagnosis not available yet\n";
+  }
+  if (args.has("out")) {
+    write_text(args.get("out"), result.dump(2) + "\n");
+    if (!quiet && args.get("out") != "-") std::cout << "  result      " << args.get("out") << "\n";
+  }
+  return kExitOk;
+}
+
+void append_number(std::string* out, double v) {
+  char buf[64];
+  const auto [p, ec] = std::to_chars(buf, buf + sizeof buf, v);
+  if (ec == std::errc()) out->append(buf, p);
+  else out->append("nan");
+}
+
+int cmd_simulate(int argc, char** argv) {
+  const Args args = parse_args(argc, argv, 2, {"out"}, {"quiet"});
+  if (args.positional.size() != 2) throw UsageError{"simulate needs MODEL.json and INPUT.csv"};
+  const std::string model_path = args.positional[0], input_path = args.positional[1];
+  const bool quiet = args.switches.count("quiet") > 0;
+
+  loopid::StateSpace model;
+  try {
+    json j = loopid::api::parse_json_text(read_file(model_path), model_path);
+    // A result file or a prior file carries the model under "model".
+    if (j.is_object() && j.contains("model")) j = j["model"];
+    model = loopid::api::parse_model(j, "model");
+  } catch (const InputError& e) {
+    std::vector<ErrorDetail> details = e.details();
+    for (auto& d : details)
+      if (d.source.empty()) d.source = model_path;
+    throw InputError(e.what(), details);
+  }
+  loopid::api::DatasetOptions options;
+  options.source = input_path;
+  options.dt = model.dt;
+  options.require_outputs = false;
+  options.require_excitation = false;
+  options.min_samples = 1;
+  const loopid::Dataset data = loopid::api::parse_csv_dataset(read_file(input_path), options);
+  if (data.num_inputs() != model.num_inputs()) {
+    ErrorDetail d;
+    d.source = input_path;
+    d.message = std::to_string(data.num_inputs()) + " input column(s), the model has " +
+                std::to_string(model.num_inputs()) + " input(s)";
+    throw InputError("inputs do not match the model", {d});
+  }
+  const Eigen::MatrixXd y = loopid::simulate(model, data.u);
+
+  const int m = data.num_inputs(), q = model.num_outputs();
+  std::string out = "t";
+  for (const auto& n : data.input_names) out += "," + n;
+  for (int i = 0; i < q; ++i) out += ",y" + std::to_string(i + 1);
+  out += "\n";
+  out.reserve(out.size() + static_cast<std::size_t>(data.samples()) * static_cast<std::size_t>(1 + m + q) * 12);
+  for (Eigen::Index k = 0; k < data.samples(); ++k) {
+    append_number(&out, data.t0 + static_cast<double>(k) * data.dt);
+    for (int j = 0; j < m; ++j) {
+      out += ',';
+      append_number(&out, data.u(j, k));
+    }
+    for (int i = 0; i < q; ++i) {
+      out += ',';
+      append_number(&out, y(i, k));
+    }
+    out += '\n';
+  }
+  const std::string out_path = args.has("out") ? args.get("out") : "-";
+  write_text(out_path, out);
+  if (!quiet && out_path != "-")
+    std::cout << "simulated " << data.samples() << " samples of a " << model.order() << "-state model (" << m
+              << " input(s), " << q << " output(s), dt " << model.dt << " s, x0 = 0) -> " << out_path << "\n";
+  if (!y.allFinite()) std::cerr << "loopid: warning: the simulation diverged (non-finite outputs)\n";
+  return kExitOk;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::ios::sync_with_stdio(false);
+  if (argc < 2) {
+    std::cerr << kUsage;
+    return kExitBadInput;
+  }
+  const std::string command = argv[1];
+  try {
+    if (command == "--help" || command == "-h" || command == "help") {
+      std::cout << kUsage;
+      return kExitOk;
+    }
+    if (command == "--version") {
+      std::cout << "loopid " << kVersion << "\n";
+      return kExitOk;
+    }
+    for (int i = 2; i < argc; ++i)
+      if (std::strcmp(argv[i], "--help") == 0 || std::strcmp(argv[i], "-h") == 0) {
+        std::cout << kUsage;
+        return kExitOk;
+      }
+    if (command == "identify") return cmd_identify(argc, argv, false);
+    if (command == "diagnose") return cmd_identify(argc, argv, true);
+    if (command == "simulate") return cmd_simulate(argc, argv);
+    throw UsageError{"unknown command '" + command + "'"};
+  } catch (const UsageError& e) {
+    std::cerr << "loopid: " << e.message << "\n\n" << kUsage;
+    return kExitBadInput;
+  } catch (const InputError& e) {
+    for (const std::string& line : e.describe_lines()) std::cerr << line << "\n";
+    if (!e.details().empty()) std::cerr << "loopid: " << e.what() << "\n";
+    return kExitBadInput;
+  } catch (const loopid::api::IdentificationFailed& e) {
+    std::cerr << "loopid: identification failed (" << e.status() << "): " << e.what() << "\n";
+    return kExitFailed;
+  } catch (const std::invalid_argument& e) {
+    std::cerr << "loopid: invalid input: " << e.what() << "\n";
+    return kExitBadInput;
+  } catch (const std::exception& e) {
+    std::cerr << "loopid: internal error: " << e.what() << "\n";
+    return kExitInternal;
+  }
+}
