@@ -1,0 +1,142 @@
+#include "server/config.hpp"
+
+#include <cstdlib>
+#include <map>
+#include <stdexcept>
+#include <thread>
+
+#include "server/util.hpp"
+
+namespace loopid::server {
+namespace {
+
+int to_int(const std::string& flag, const std::string& value, long min, long max) {
+  const auto parsed = parse_int(value);
+  if (!parsed || *parsed < min || *parsed > max) {
+    throw std::invalid_argument(flag + ": expected an integer in [" + std::to_string(min) + ", " +
+                                std::to_string(max) + "], got '" + value + "'");
+  }
+  return static_cast<int>(*parsed);
+}
+
+void parse_listen(const std::string& value, ServerConfig* config) {
+  std::string host, port;
+  if (!value.empty() && value[0] == '[') {
+    const auto close = value.find(']');
+    if (close == std::string::npos || close + 1 >= value.size() || value[close + 1] != ':') {
+      throw std::invalid_argument("--listen: expected HOST:PORT or [IPV6]:PORT, got '" + value + "'");
+    }
+    host = value.substr(1, close - 1);
+    port = value.substr(close + 2);
+  } else {
+    const auto colon = value.rfind(':');
+    if (colon == std::string::npos) throw std::invalid_argument("--listen: expected HOST:PORT, got '" + value + "'");
+    host = value.substr(0, colon);
+    port = value.substr(colon + 1);
+  }
+  if (host.empty()) host = "0.0.0.0";
+  config->host = host;
+  config->port = to_int("--listen", port, 0, 65535);
+}
+
+struct Option {
+  const char* flag;
+  const char* env;
+  void (*apply)(const std::string& flag, const std::string& value, ServerConfig* config);
+};
+
+const Option kOptions[] = {
+    {"--listen", "LOOPID_LISTEN", [](const std::string&, const std::string& v, ServerConfig* c) { parse_listen(v, c); }},
+    {"--store", "LOOPID_STORE", [](const std::string& f, const std::string& v, ServerConfig* c) {
+       if (v.empty()) throw std::invalid_argument(f + ": empty store URL");
+       c->store = v;
+     }},
+    {"--workers", "LOOPID_WORKERS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->workers = to_int(f, v, 1, 1024); }},
+    {"--max-upload-mb", "LOOPID_MAX_UPLOAD_MB", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_upload_mb = to_int(f, v, 1, 1 << 20); }},
+    {"--api-keys", "LOOPID_API_KEYS", [](const std::string&, const std::string& v, ServerConfig* c) { c->api_keys_file = v; }},
+    {"--queue-size", "LOOPID_QUEUE_SIZE", [](const std::string& f, const std::string& v, ServerConfig* c) { c->queue_size = to_int(f, v, 1, 1000000); }},
+    {"--max-jobs-per-key", "LOOPID_MAX_JOBS_PER_KEY", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_jobs_per_key = to_int(f, v, 1, 1000000); }},
+    {"--http-threads", "LOOPID_HTTP_THREADS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->http_threads = to_int(f, v, 2, 4096); }},
+    {"--read-timeout", "LOOPID_READ_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->read_timeout_s = to_int(f, v, 1, 3600); }},
+    {"--write-timeout", "LOOPID_WRITE_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->write_timeout_s = to_int(f, v, 1, 3600); }},
+    {"--keep-alive-max", "LOOPID_KEEP_ALIVE_MAX", [](const std::string& f, const std::string& v, ServerConfig* c) { c->keep_alive_max = to_int(f, v, 1, 100000); }},
+    {"--keep-alive-timeout", "LOOPID_KEEP_ALIVE_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->keep_alive_timeout_s = to_int(f, v, 1, 3600); }},
+    {"--drain-timeout", "LOOPID_DRAIN_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->drain_timeout_s = to_int(f, v, 0, 86400); }},
+    {"--lease", "LOOPID_LEASE", [](const std::string& f, const std::string& v, ServerConfig* c) { c->lease_s = to_int(f, v, 3, 86400); }},
+    {"--log-level", "LOOPID_LOG_LEVEL", [](const std::string& f, const std::string& v, ServerConfig* c) {
+       if (v != "debug" && v != "info" && v != "warn" && v != "error") {
+         throw std::invalid_argument(f + ": expected debug, info, warn or error, got '" + v + "'");
+       }
+       c->log_level = v;
+     }},
+};
+
+}  // namespace
+
+std::string usage() {
+  return "usage: loopid-server [options]\n"
+         "  --listen HOST:PORT      address to listen on (LOOPID_LISTEN, default 127.0.0.1:8080; port 0 = any free)\n"
+         "  --store URL             job store (LOOPID_STORE, default sqlite:./loopid-data/loopid.db)\n"
+         "  --workers N             identification worker threads (LOOPID_WORKERS, default: hardware threads)\n"
+         "  --max-upload-mb N       largest request body (LOOPID_MAX_UPLOAD_MB, default 256)\n"
+         "  --api-keys FILE         require Bearer keys from FILE, one 'name:key' per line (LOOPID_API_KEYS)\n"
+         "  --queue-size N          queued jobs before new ones get 503 (LOOPID_QUEUE_SIZE, default 64)\n"
+         "  --max-jobs-per-key N    queued+running jobs per key before 429 (default queue size + workers)\n"
+         "  --http-threads N        connection threads (default 32)\n"
+         "  --read-timeout S        socket read timeout (default 30)\n"
+         "  --write-timeout S       socket write timeout (default 30)\n"
+         "  --keep-alive-max N      requests per keep-alive connection (default 100)\n"
+         "  --keep-alive-timeout S  idle keep-alive timeout (default 5)\n"
+         "  --drain-timeout S       on SIGTERM, wait this long for running jobs before re-queuing them (default 20)\n"
+         "  --lease S               job lease duration (default 30)\n"
+         "  --log-level LEVEL       debug, info, warn, error (LOOPID_LOG_LEVEL, default info)\n"
+         "  --help                  this text\n"
+         "Each flag may also be written --flag=value. Environment variables are LOOPID_ + the flag name.\n";
+}
+
+ServerConfig parse_config(const std::vector<std::string>& args, bool* help) {
+  ServerConfig config;
+  if (help != nullptr) *help = false;
+  // Environment first, flags override.
+  for (const auto& option : kOptions) {
+    if (const char* value = std::getenv(option.env); value != nullptr && *value != '\0') {
+      try {
+        option.apply(option.flag, value, &config);
+      } catch (const std::invalid_argument& e) {
+        throw std::invalid_argument(std::string(option.env) + " (" + e.what() + ")");
+      }
+    }
+  }
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    std::string flag = args[i];
+    if (flag == "--help" || flag == "-h") {
+      if (help != nullptr) *help = true;
+      return config;
+    }
+    std::string value;
+    bool has_value = false;
+    if (const auto eq = flag.find('='); flag.rfind("--", 0) == 0 && eq != std::string::npos) {
+      value = flag.substr(eq + 1);
+      flag = flag.substr(0, eq);
+      has_value = true;
+    }
+    const Option* found = nullptr;
+    for (const auto& option : kOptions) {
+      if (flag == option.flag) found = &option;
+    }
+    if (found == nullptr) throw std::invalid_argument("unknown option '" + args[i] + "' (see --help)");
+    if (!has_value) {
+      if (i + 1 >= args.size()) throw std::invalid_argument(flag + " needs a value");
+      value = args[++i];
+    }
+    found->apply(flag, value, &config);
+  }
+  if (config.workers <= 0) {
+    config.workers = static_cast<int>(std::thread::hardware_concurrency());
+    if (config.workers <= 0) config.workers = 2;
+  }
+  if (config.max_jobs_per_key <= 0) config.max_jobs_per_key = config.queue_size + config.workers;
+  return config;
+}
+
+}  // namespace loopid::server

@@ -1,0 +1,38 @@
+#pragma once
+/// \file config.hpp
+/// Everything `loopid-server` can be told, from flags and environment
+/// variables (a flag wins over its variable; API.md "Programs").
+
+#include <string>
+#include <vector>
+
+namespace loopid::server {
+
+struct ServerConfig {
+  std::string host = "127.0.0.1";     ///< --listen HOST:PORT / LOOPID_LISTEN
+  int port = 8080;                    ///< 0 = any free port (the real one is printed)
+  std::string store = "sqlite:./loopid-data/loopid.db";  ///< --store / LOOPID_STORE
+  int workers = 0;                    ///< --workers / LOOPID_WORKERS (0 = hardware threads)
+  long max_upload_mb = 256;           ///< --max-upload-mb / LOOPID_MAX_UPLOAD_MB
+  std::string api_keys_file;          ///< --api-keys / LOOPID_API_KEYS ("" = no auth)
+  int queue_size = 64;                ///< --queue-size / LOOPID_QUEUE_SIZE: queued jobs before 503
+  int max_jobs_per_key = 0;           ///< --max-jobs-per-key: queued+running per key before 429 (0 = queue_size + workers)
+  int http_threads = 32;              ///< --http-threads: connection threads
+  int read_timeout_s = 30;            ///< --read-timeout: socket read timeout [s]
+  int write_timeout_s = 30;           ///< --write-timeout: socket write timeout [s]
+  int keep_alive_max = 100;           ///< --keep-alive-max: requests per connection
+  int keep_alive_timeout_s = 5;       ///< --keep-alive-timeout: idle keep-alive [s]
+  int drain_timeout_s = 20;           ///< --drain-timeout: on SIGTERM, wait this long for running jobs [s]
+  int lease_s = 30;                   ///< --lease: job lease; heartbeat every third of it [s]
+  int retry_after_s = 5;              ///< Retry-After for 503/429 [s]
+  std::string log_level = "info";     ///< --log-level / LOOPID_LOG_LEVEL
+
+  long max_upload_bytes() const { return max_upload_mb * 1024L * 1024L; }
+};
+
+/// Parses flags and environment. Throws std::invalid_argument with a message
+/// for the user. Sets `*help` when --help was given (then nothing else matters).
+ServerConfig parse_config(const std::vector<std::string>& args, bool* help);
+std::string usage();
+
+}  // namespace loopid::server

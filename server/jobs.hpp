@@ -1,0 +1,111 @@
+#pragma once
+/// \file jobs.hpp
+/// The job service: admission into the store, a worker pool that claims jobs
+/// from the store and runs them with api::run_job, leases kept alive by a
+/// keeper thread (heartbeat, timeouts, cancellation seen by other nodes,
+/// reaper), and waiting for a job to end without polling.
+///
+/// Identification never runs on an HTTP connection thread.
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "api/job.hpp"
+#include "core/status.hpp"
+#include "server/metrics.hpp"
+#include "server/store.hpp"
+
+namespace loopid::server {
+
+struct JobServiceOptions {
+  int workers = 2;
+  int queue_size = 64;          ///< queued jobs before 503
+  int max_jobs_per_owner = 66;  ///< queued + running per owner before 429
+  int lease_s = 30;
+  int drain_timeout_s = 20;
+  std::string node_id;          ///< lease owner name of this process
+};
+
+/// Builds the dataset resolver for `{"dataset": {"id": ...}}` of one owner.
+api::DatasetResolver make_dataset_resolver(JobStore& store, const std::string& owner, bool all_owners);
+
+class JobService {
+ public:
+  JobService(JobStore& store, Metrics& metrics, JobServiceOptions options);
+  ~JobService();
+  JobService(const JobService&) = delete;
+  JobService& operator=(const JobService&) = delete;
+
+  /// Re-queues jobs abandoned by a dead process (all `running` jobs when the
+  /// store is exclusive), then starts workers and the keeper.
+  void start();
+  /// Stops claiming, lets running jobs finish for up to drain_timeout_s,
+  /// then cancels and re-queues the rest. Returns when all workers stopped
+  /// (or gave up waiting for a job that ignores cancellation: then false,
+  /// and the caller should exit without running destructors).
+  bool shutdown();
+  bool draining() const { return stopping_.load(); }
+
+  AdmitResult submit(const NewJob& job);
+  /// Cancels: queued → cancelled now; running → its CancelToken fires.
+  std::optional<JobState> cancel(const std::string& job_id, const std::string& request_id);
+  /// Blocks until the job is in a terminal state, `timeout` passed or the
+  /// service shuts down; returns the job as it is then.
+  std::optional<JobRecord> wait(const std::string& job_id, std::chrono::milliseconds timeout);
+
+  int workers() const { return options_.workers; }
+  int busy_workers() const { return busy_.load(); }
+  const JobServiceOptions& options() const { return options_; }
+
+ private:
+  enum class StopReason : int { kNone = 0, kUserCancel, kTimeout, kLeaseLost, kShutdown };
+  struct Running {
+    std::string job_id;
+    std::string lease_token;
+    std::string request_id;
+    CancelToken token;
+    std::atomic<int> reason{0};
+    std::chrono::steady_clock::time_point deadline;
+  };
+
+  void worker_loop(int index);
+  void keeper_loop();
+  void run_one(const JobRecord& job, const std::string& lease_token);
+  void stop_running(Running& running, StopReason reason);
+  void notify_job_ended();
+  void rescue(bool all_running);
+
+  JobStore& store_;
+  Metrics& metrics_;
+  JobServiceOptions options_;
+
+  std::atomic<bool> stopping_{false};
+  std::atomic<bool> hard_stop_{false};
+  std::atomic<int> busy_{0};
+
+  std::mutex work_mutex_;
+  std::condition_variable work_cv_;
+  std::uint64_t work_signals_ = 0;
+
+  std::mutex events_mutex_;
+  std::condition_variable events_cv_;
+  std::uint64_t ended_jobs_ = 0;
+
+  std::mutex running_mutex_;
+  std::condition_variable running_cv_;
+  std::map<std::string, std::shared_ptr<Running>> running_;
+
+  std::vector<std::thread> threads_;
+  std::thread keeper_;
+};
+
+}  // namespace loopid::server

@@ -1,0 +1,136 @@
+// loopid-server: the HTTP service (API.md "Programs").
+
+#include <pthread.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <iostream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "server/auth.hpp"
+#include "server/config.hpp"
+#include "server/http.hpp"
+#include "server/jobs.hpp"
+#include "server/log.hpp"
+#include "server/metrics.hpp"
+#include "server/sqlite_store.hpp"
+#include "server/util.hpp"
+
+using namespace loopid::server;
+
+namespace {
+
+std::string node_name() {
+  char host[256] = {0};
+  if (::gethostname(host, sizeof host - 1) != 0) host[0] = '\0';
+  return std::string(host[0] != '\0' ? host : "node") + ":" + std::to_string(::getpid()) + ":" + random_hex(2);
+}
+
+std::string url_host(const std::string& host) {
+  return host.find(':') != std::string::npos ? "[" + host + "]" : host;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  // Signals go to one thread that waits for them; every other thread
+  // (created below) inherits this mask.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  ::signal(SIGPIPE, SIG_IGN);
+
+  ServerConfig config;
+  try {
+    bool help = false;
+    config = parse_config(std::vector<std::string>(argv + 1, argv + argc), &help);
+    if (help) {
+      std::cout << usage();
+      return 0;
+    }
+  } catch (const std::exception& e) {
+    std::cerr << "loopid-server: " << e.what() << "\n" << usage();
+    return 2;
+  }
+  log::init(config.log_level);
+
+  ApiKeys keys;
+  if (!config.api_keys_file.empty()) {
+    try {
+      keys = ApiKeys::load(config.api_keys_file);
+    } catch (const std::exception& e) {
+      std::cerr << "loopid-server: " << e.what() << "\n";
+      return 2;
+    }
+  }
+
+  std::unique_ptr<JobStore> store;
+  try {
+    store = open_store(config.store);
+  } catch (const std::exception& e) {
+    std::cerr << "loopid-server: cannot open store: " << e.what() << "\n";
+    return 1;
+  }
+
+  Metrics metrics;
+  JobServiceOptions job_options;
+  job_options.workers = config.workers;
+  job_options.queue_size = config.queue_size;
+  job_options.max_jobs_per_owner = config.max_jobs_per_key;
+  job_options.lease_s = config.lease_s;
+  job_options.drain_timeout_s = config.drain_timeout_s;
+  job_options.node_id = node_name();
+  JobService jobs(*store, metrics, job_options);
+
+  HttpApi http(config, jobs, *store, metrics, keys);
+  std::string error;
+  const int port = http.bind(&error);
+  if (port < 0) {
+    std::cerr << "loopid-server: " << error << "\n";
+    return 1;
+  }
+  jobs.start();
+
+  std::atomic<bool> serving_done{false};
+  std::atomic<bool> serve_ok{true};
+  std::thread serving([&] {
+    serve_ok = http.serve();
+    serving_done = true;
+  });
+
+  std::thread signal_waiter([&] {
+    int received = 0;
+    if (sigwait(&signals, &received) != 0) return;
+    log::info("shutdown requested", {{"signal", received == SIGTERM ? "SIGTERM" : "SIGINT"}});
+    while (!serving_done) {
+      http.stop();
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+  });
+  signal_waiter.detach();
+
+  log::info("loopid-server started", {{"listen", config.host + ":" + std::to_string(port)},
+                                      {"store", config.store},
+                                      {"workers", config.workers},
+                                      {"queue_size", config.queue_size},
+                                      {"auth", keys.enabled() ? "api-keys" : "none"},
+                                      {"max_upload_mb", config.max_upload_mb}});
+  std::printf("listening on http://%s:%d\n", url_host(config.host).c_str(), port);
+  std::fflush(stdout);
+
+  serving.join();
+  log::info("stopped accepting requests; draining jobs");
+  const bool clean = jobs.shutdown();
+  log::info("loopid-server stopped", {{"clean", clean}});
+  log::flush();
+  if (!clean) std::_Exit(serve_ok ? 0 : 1);
+  return serve_ok ? 0 : 1;
+}

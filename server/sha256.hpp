@@ -1,0 +1,44 @@
+#pragma once
+/// \file sha256.hpp
+/// SHA-256 (FIPS 180-4). Used for content-addressed datasets, request body
+/// hashes (idempotency) and hashed API keys.
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <string_view>
+
+namespace loopid::server {
+
+class Sha256 {
+ public:
+  using Digest = std::array<std::uint8_t, 32>;
+
+  Sha256();
+  /// Feeds more bytes; may be called any number of times before `finish`.
+  void update(const void* data, std::size_t size);
+  void update(std::string_view text) { update(text.data(), text.size()); }
+  /// Pads, returns the digest and resets the object for reuse.
+  Digest finish();
+
+ private:
+  void reset();
+  void compress(const std::uint8_t* block);
+
+  std::array<std::uint32_t, 8> state_{};
+  std::array<std::uint8_t, 64> buffer_{};
+  std::size_t buffered_ = 0;
+  std::uint64_t total_bytes_ = 0;
+};
+
+Sha256::Digest sha256(std::string_view data);
+/// Lower-case hexadecimal SHA-256 of `data` (64 characters).
+std::string sha256_hex(std::string_view data);
+std::string to_hex(const std::uint8_t* data, std::size_t size);
+
+/// Compares two equal-purpose byte strings in time that depends only on their
+/// lengths, not on where they differ.
+bool constant_time_equal(std::string_view a, std::string_view b);
+
+}  // namespace loopid::server

@@ -1,0 +1,26 @@
+#pragma once
+/// \file util.hpp
+/// Small helpers shared by the server files: clock, ids, encodings.
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <string_view>
+
+namespace loopid::server {
+
+/// Milliseconds since the Unix epoch (system clock, UTC).
+std::int64_t now_ms();
+/// RFC 3339 UTC time with milliseconds: 2024-05-01T12:30:00.123Z.
+std::string rfc3339(std::int64_t ms);
+/// `bytes` random bytes from the OS generator, hex encoded.
+std::string random_hex(std::size_t bytes);
+std::string base64url_encode(std::string_view data);
+std::optional<std::string> base64url_decode(std::string_view text);
+/// HTML escaping of &, <, >, ", '.
+std::string html_escape(std::string_view text);
+/// Parses a whole string as a finite double / non-negative integer.
+std::optional<double> parse_double(const std::string& text);
+std::optional<long long> parse_int(const std::string& text);
+
+}  // namespace loopid::server
