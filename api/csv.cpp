@@ -214,12 +214,10 @@ Table read_csv_table(std::string_view text, const std::string& source) {
   Table table;
   table.source = source;
   bool have_header = false;
-  long last_line = 0;
   int ncols = 0;
   // Rough reservation: one row per newline.
   const auto newlines = static_cast<std::size_t>(std::count(text.begin(), text.end(), '\n')) + 1;
   for_each_line(text, [&](long line_no, std::string_view line) {
-    last_line = line_no;
     if (!have_header) {
       table.header_line = line_no;
       for_each_cell(
@@ -287,8 +285,14 @@ Table read_csv_table(std::string_view text, const std::string& source) {
     return true;
   });
   if (!have_header) {
-    ErrorDetail d = plain("", last_line == 0 ? "empty file: no header row" : "no header row (only comments)", source);
-    d.line = std::max(1L, last_line);
+    bool blank = true;
+    for (char c : text)
+      if (!std::isspace(static_cast<unsigned char>(c))) blank = false;
+    long lines = static_cast<long>(newlines) - 1;
+    if (!text.empty() && text.back() != '\n') ++lines;
+    ErrorDetail d = plain("", blank ? "empty file: no header row" : "no header row (only comments and blank lines)",
+                          source);
+    d.line = std::max(1L, lines);
     fail(d);
   }
   return table;

@@ -129,7 +129,8 @@ StateSpace parse_model(const nlohmann::json& j, const std::string& field, std::o
   model.A = parse_matrix(required(j, "A", field, kModelTitle), field + ".A");
   const Eigen::Index n = model.A.rows();
   if (n == 0) fail(field + ".A", "empty: the model order must be at least 1");
-  expect_size(model.A, n, n, field + ".A", "A must be square", "A must be square");
+  if (model.A.cols() != n)
+    fail(field + ".A", std::to_string(n) + " rows and " + std::to_string(model.A.cols()) + " columns: A must be square");
   model.B = parse_matrix(required(j, "B", field, kModelTitle), field + ".B");
   if (model.B.rows() != n)
     fail(field + ".B", std::to_string(model.B.rows()) + " rows, expected " + std::to_string(n) + " (rows of A)");
