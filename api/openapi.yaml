@@ -1,5 +1,419 @@
 openapi: 3.0.3
 info:
   title: loopid
-  version: 0.1.0
-paths: {}
+  version: 1.0.0
+  description: |
+    Identification of linear state-space models of plants under feedback
+    control (OKID / OCID + ERA), from data that test rigs upload.
+
+    Jobs are asynchronous: `POST /v1/jobs` answers `202` with a `Location`;
+    `GET` it (optionally with `?wait=S`, long polling up to 60 s) until
+    `status` is `succeeded`, `failed` or `cancelled`.
+
+    Errors are RFC 9457 problem documents (`application/problem+json`) with
+    `errors[]` naming the field, CSV line and column where that helps.
+    Every response carries `X-Request-Id` (echoed when the client sent a
+    plain one of at most 128 characters, generated otherwise); the same id
+    appears in every server log line of the request and of the job it made.
+
+    With `--api-keys FILE` every `/v1` request needs `Authorization: Bearer
+    KEY`, and a key sees only its own jobs and datasets (others answer 404).
+
+    Limits: bodies over `--max-upload-mb` get `413` (checked against
+    `Content-Length` before the body is read, also for `Expect:
+    100-continue`); uploads without `Content-Length` (chunked) get `411`.
+    A full queue answers `503`, a key over its share of queued and running
+    jobs `429`, both with `Retry-After` (seconds).
+servers:
+  - url: http://127.0.0.1:8080
+security:
+  - {}
+  - bearer: []
+paths:
+  /v1/jobs:
+    post:
+      summary: Submit an identification job
+      description: |
+        Three forms of body:
+        * `application/json`: a job spec.
+        * `text/csv`: the dataset itself; the spec's scalar fields as query
+          parameters (`method`, `order`, `markov_order`, `dt`, `holdout`,
+          `simulation`, `diagnose`, `timeout_s`, and column roles `time`,
+          `inputs`, `outputs`, `references`, `feedback` as comma lists), so a
+          rig can `curl --data-binary @run.csv -H 'Content-Type: text/csv'`.
+        * `multipart/form-data`: parts `data` (CSV), optional `spec` (JSON
+          object with further fields), `validation` (CSV), `prior` (JSON
+          model); query parameters as for CSV. A field given twice is 400.
+
+        The spec is validated completely before anything is stored; a
+        rejected submission leaves nothing behind.
+
+        `Idempotency-Key` (1 to 255 printable characters, per API key): a
+        repeat with the same key and the same spec answers `200` with the
+        original job (and `Idempotent-Replayed: true`); the same key with a
+        different spec answers `422`. Specs are compared after parsing, so
+        the same CSV with the same parameters matches whichever form sent it.
+      parameters:
+        - $ref: '#/components/parameters/IdempotencyKey'
+        - $ref: '#/components/parameters/RequestId'
+        - {name: method, in: query, schema: {type: string, enum: [auto, ocid, okid, frequency, recursive]}}
+        - {name: order, in: query, schema: {type: string}, description: '"auto" or an integer'}
+        - {name: markov_order, in: query, schema: {type: string}, description: '"auto" or an integer'}
+        - {name: dt, in: query, schema: {type: number}}
+        - {name: holdout, in: query, schema: {type: number}}
+        - {name: simulation, in: query, schema: {type: string, enum: [auto, open_loop, closed_loop]}}
+        - {name: diagnose, in: query, schema: {type: boolean}}
+        - {name: timeout_s, in: query, schema: {type: number}}
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/JobSpec'}
+          text/csv:
+            schema: {type: string}
+          multipart/form-data:
+            schema:
+              type: object
+              properties:
+                data: {type: string, format: binary}
+                spec: {type: string, format: binary}
+                validation: {type: string, format: binary}
+                prior: {type: string, format: binary}
+      responses:
+        '202':
+          description: Accepted and queued.
+          headers:
+            Location: {schema: {type: string}, description: '/v1/jobs/{id}'}
+            X-Request-Id: {$ref: '#/components/headers/RequestId'}
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/JobStatus'}
+        '200':
+          description: Idempotent replay of an earlier submission with the same key and spec.
+          headers:
+            Location: {schema: {type: string}}
+            Idempotent-Replayed: {schema: {type: string, enum: ['true']}}
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/JobStatus'}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '411': {$ref: '#/components/responses/Problem'}
+        '413': {$ref: '#/components/responses/Problem'}
+        '415': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+        '429': {$ref: '#/components/responses/Busy'}
+        '503': {$ref: '#/components/responses/Busy'}
+    get:
+      summary: List own jobs, newest first
+      description: Items are job statuses without `result` (always null here; fetch a job for it).
+      parameters:
+        - {name: status, in: query, schema: {$ref: '#/components/schemas/State'}}
+        - {name: page_size, in: query, schema: {type: integer, minimum: 1, maximum: 200, default: 50}}
+        - {name: page_token, in: query, schema: {type: string}, description: 'opaque, from next_page_token'}
+      responses:
+        '200':
+          description: One page.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [jobs, next_page_token]
+                properties:
+                  jobs: {type: array, items: {$ref: '#/components/schemas/JobStatus'}}
+                  next_page_token: {type: string, nullable: true}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+  /v1/jobs/{id}:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      summary: Job status (with the result once succeeded)
+      parameters:
+        - name: wait
+          in: query
+          description: Block up to this many seconds (at most 60) until the job ends.
+          schema: {type: number, minimum: 0, maximum: 60}
+      responses:
+        '200':
+          description: The job.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/JobStatus'}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '404': {$ref: '#/components/responses/Problem'}
+    delete:
+      summary: Cancel a job
+      description: |
+        A queued job ends `cancelled` at once; a running job stops at its
+        next cancellation checkpoint (a job that completes before reaching
+        one keeps its result). Cancelling a cancelled job is a no-op (202);
+        a job that already succeeded or failed answers 409.
+      responses:
+        '202':
+          description: Cancellation accepted; the body is the job as it is now.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/JobStatus'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '409': {$ref: '#/components/responses/Problem'}
+  /v1/jobs/{id}/result:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      summary: The result alone
+      responses:
+        '200':
+          description: The result JSON (API.md "Result").
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Result'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '409':
+          description: |
+            No result: the job is queued or running (with Retry-After), or
+            ended failed/cancelled (the problem has `job_status` and `job_error`).
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
+  /v1/jobs/{id}/report:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      summary: Human report (HTML)
+      description: Status, method, order, Hankel singular values, fits, modes, diagnosis.
+      responses:
+        '200':
+          description: HTML page.
+          content:
+            text/html: {schema: {type: string}}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/datasets:
+    post:
+      summary: Store a dataset for reuse
+      description: |
+        CSV (`text/csv`) or JSON (`application/json`, `{"dt": .., "signals":
+        {..}}`), validated like a job's dataset. Content addressed: the same
+        bytes from the same key give the same id (201 each time). Refer to
+        it in a job spec as `{"dataset": {"id": "ds_..."}}`.
+      requestBody:
+        required: true
+        content:
+          text/csv: {schema: {type: string}}
+          application/json: {schema: {type: object}}
+      responses:
+        '201':
+          description: Stored.
+          headers:
+            Location: {schema: {type: string}}
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Dataset'}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '413': {$ref: '#/components/responses/Problem'}
+        '415': {$ref: '#/components/responses/Problem'}
+  /v1/datasets/{id}:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: string, pattern: '^ds_[0-9a-f]{32}$'}}
+    get:
+      summary: Dataset metadata
+      responses:
+        '200':
+          description: Metadata.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/Dataset'}
+        '404': {$ref: '#/components/responses/Problem'}
+  /v1/openapi.yaml:
+    get:
+      summary: This document
+      responses:
+        '200':
+          description: OpenAPI 3 YAML.
+          content:
+            application/yaml: {schema: {type: string}}
+  /livez:
+    get:
+      summary: The process is alive
+      security: [{}]
+      responses:
+        '200':
+          description: Alive.
+          content:
+            application/json:
+              schema: {type: object, properties: {status: {type: string, enum: [alive]}}}
+  /readyz:
+    get:
+      summary: Ready to serve (store reachable, not draining)
+      security: [{}]
+      responses:
+        '200':
+          description: Ready.
+          content:
+            application/json:
+              schema: {type: object, properties: {status: {type: string, enum: [ready]}}}
+        '503': {$ref: '#/components/responses/Problem'}
+  /metrics:
+    get:
+      summary: Prometheus metrics
+      description: |
+        `loopid_http_requests_total{route,method,code}`,
+        `loopid_http_request_duration_seconds{route,method}` (histogram),
+        `loopid_jobs{state}`, `loopid_job_duration_seconds{outcome}`
+        (histogram), `loopid_queue_wait_seconds` (histogram),
+        `loopid_jobs_rescued_total`, `loopid_queue_capacity`,
+        `loopid_workers{state}`.
+      security: [{}]
+      responses:
+        '200':
+          description: Text exposition format 0.0.4.
+          content:
+            text/plain: {schema: {type: string}}
+components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+  headers:
+    RequestId:
+      description: Echoed or generated request id.
+      schema: {type: string}
+  parameters:
+    JobId:
+      name: id
+      in: path
+      required: true
+      schema: {type: string, pattern: '^job_[0-9a-f]{32}$'}
+    IdempotencyKey:
+      name: Idempotency-Key
+      in: header
+      schema: {type: string, minLength: 1, maxLength: 255}
+    RequestId:
+      name: X-Request-Id
+      in: header
+      schema: {type: string, maxLength: 128}
+  responses:
+    Problem:
+      description: RFC 9457 problem document.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Busy:
+      description: Too busy; retry after the given number of seconds.
+      headers:
+        Retry-After: {schema: {type: integer}}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+  schemas:
+    State:
+      type: string
+      enum: [queued, running, succeeded, failed, cancelled]
+    Problem:
+      type: object
+      required: [type, title, status, detail]
+      properties:
+        type: {type: string, description: 'urn:loopid:problem:<kind>'}
+        title: {type: string}
+        status: {type: integer}
+        detail: {type: string}
+        errors:
+          type: array
+          items:
+            type: object
+            properties:
+              field: {type: string}
+              line: {type: integer}
+              column: {type: integer}
+              message: {type: string}
+    JobStatus:
+      type: object
+      required: [id, status, created_at, started_at, finished_at, progress, attempt, error, result, links]
+      properties:
+        id: {type: string}
+        status: {$ref: '#/components/schemas/State'}
+        created_at: {type: string, format: date-time}
+        started_at: {type: string, format: date-time, nullable: true, description: start of the latest attempt}
+        finished_at: {type: string, format: date-time, nullable: true}
+        progress: {type: number, minimum: 0, maximum: 1}
+        attempt: {type: integer, minimum: 1, description: 'run attempt; > 1 after a worker died or a node drained'}
+        error:
+          allOf: [{$ref: '#/components/schemas/Problem'}]
+          nullable: true
+          description: |
+            For failed and cancelled jobs. Kinds: invalid-input (400),
+            identification-failed (422, with core_status), timeout (504,
+            the attempt ran past timeout_s), cancelled (409), internal (500).
+        result:
+          allOf: [{$ref: '#/components/schemas/Result'}]
+          nullable: true
+        timeout_s: {type: number}
+        cancel_requested: {type: boolean}
+        links:
+          type: object
+          properties:
+            self: {type: string}
+            result: {type: string}
+            report: {type: string}
+    JobSpec:
+      type: object
+      additionalProperties: false
+      required: [dataset]
+      properties:
+        dataset:
+          description: '{"id": "ds_..."} | {"csv": "t,r1,u1,y1\n..."} | {"dt": 0.01, "signals": {...}}'
+          type: object
+        columns:
+          type: object
+          properties:
+            time: {type: string}
+            inputs: {type: array, items: {type: string}}
+            outputs: {type: array, items: {type: string}}
+            references: {type: array, items: {type: string}}
+            feedback: {type: array, items: {type: string}}
+        dt: {type: number}
+        method: {type: string, enum: [auto, ocid, okid, frequency, recursive]}
+        order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
+        markov_order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
+        validation:
+          type: object
+          description: '{"dataset": {...}} | {"holdout": 0.3}'
+        prior_model: {type: object}
+        diagnose: {type: boolean}
+        simulation: {type: string, enum: [auto, open_loop, closed_loop]}
+        timeout_s: {type: number, description: 'run time limit of one attempt [s], default 600'}
+    Result:
+      type: object
+      description: API.md "Result"; more fields may be present.
+      properties:
+        method: {type: string}
+        model: {type: object}
+        hankel_singular_values: {type: array, items: {type: number}}
+        order_selection: {type: object}
+        modes: {type: array, items: {type: object}}
+        markov_parameters: {type: object}
+        validation: {type: object}
+        diagnosis: {type: object, nullable: true}
+        timings_ms: {type: object}
+    Dataset:
+      type: object
+      required: [id, sha256, samples, dt, columns]
+      properties:
+        id: {type: string}
+        sha256: {type: string, description: SHA-256 of the uploaded bytes}
+        samples: {type: integer}
+        dt: {type: number}
+        t0: {type: number}
+        columns:
+          type: object
+          properties:
+            inputs: {type: array, items: {type: string}}
+            outputs: {type: array, items: {type: string}}
+            references: {type: array, items: {type: string}}
+            feedback: {type: array, items: {type: string}}
+        content_type: {type: string}
+        bytes: {type: integer}
+        created_at: {type: string, format: date-time}

@@ -34,6 +34,7 @@ using json = nlohmann::json;
 
 struct RequestContext {
   bool active = false;
+  const void* request = nullptr;  ///< the httplib::Request this context belongs to
   std::string request_id;
   std::string route;
   std::string owner;
@@ -303,12 +304,16 @@ struct HttpApi::Impl {
   // ---- hooks -------------------------------------------------------------
 
   httplib::Server::HandlerResponse pre_routing(const httplib::Request& req, httplib::Response& res) {
-    t_context = RequestContext{};
-    t_context.active = true;
-    t_context.start = std::chrono::steady_clock::now();
-    t_context.request_id = request_id_from(req);
-    t_context.route = route_of(req.path);
-    res.set_header("X-Request-Id", t_context.request_id);
+    if (!(t_context.active && t_context.request == &req)) {
+      // (Already set up when an Expect: 100-continue check ran first.)
+      t_context = RequestContext{};
+      t_context.active = true;
+      t_context.request = &req;
+      t_context.start = std::chrono::steady_clock::now();
+      t_context.request_id = request_id_from(req);
+      t_context.route = route_of(req.path);
+    }
+    if (!res.has_header("X-Request-Id")) res.set_header("X-Request-Id", t_context.request_id);
 
     // Reject over-long and length-less uploads before the body is read.
     // The connection is closed after such an answer: its unread body cannot
@@ -360,6 +365,13 @@ struct HttpApi::Impl {
       return httplib::Server::HandlerResponse::Handled;
     }
     return httplib::Server::HandlerResponse::Unhandled;
+  }
+
+  /// "Expect: 100-continue": the same size and auth checks as pre-routing,
+  /// so a client that waits for the go-ahead never sends a rejected body.
+  int expect_continue(const httplib::Request& req, httplib::Response& res) {
+    if (pre_routing(req, res) == httplib::Server::HandlerResponse::Handled) return res.status;
+    return 100;
   }
 
   httplib::Server::HandlerResponse on_error(const httplib::Request& req, httplib::Response& res) {
@@ -423,6 +435,7 @@ struct HttpApi::Impl {
       log::info("request", fields);
     }
     t_context.active = false;
+    t_context.request = nullptr;
   }
 
   // ---- routes ------------------------------------------------------------
@@ -780,6 +793,8 @@ struct HttpApi::Impl {
     server.set_keep_alive_timeout(config.keep_alive_timeout_s);
     server.set_payload_max_length(static_cast<std::size_t>(config.max_upload_bytes()));
     server.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) { return pre_routing(req, res); });
+    server.set_expect_100_continue_handler(
+        [this](const httplib::Request& req, httplib::Response& res) { return expect_continue(req, res); });
     server.set_post_routing_handler([this](const httplib::Request& req, httplib::Response& res) { post_routing(req, res); });
     server.set_error_handler(httplib::Server::HandlerWithResponse(
         [this](const httplib::Request& req, httplib::Response& res) { return on_error(req, res); }));

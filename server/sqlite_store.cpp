@@ -44,10 +44,17 @@ class Statement {
   Statement(const Statement&) = delete;
   Statement& operator=(const Statement&) = delete;
 
+  /// Binds a copy of the text (safe with temporaries).
   Statement& bind(int index, const std::string& value) {
+    check(sqlite3_bind_text64(stmt_, index, value.data(), value.size(), SQLITE_TRANSIENT, SQLITE_UTF8));
+    return *this;
+  }
+  /// Binds large text without copying: `value` must outlive the step.
+  Statement& bind_large(int index, const std::string& value) {
     check(sqlite3_bind_text64(stmt_, index, value.data(), value.size(), SQLITE_STATIC, SQLITE_UTF8));
     return *this;
   }
+  /// Binds bytes without copying: `value` must outlive the step.
   Statement& bind_blob(int index, const std::string& value) {
     check(sqlite3_bind_blob64(stmt_, index, value.data(), value.size(), SQLITE_STATIC));
     return *this;
@@ -323,7 +330,7 @@ AdmitResult SqliteStore::create_job(const NewJob& job, int max_queued, int max_o
   }
   {
     Statement s(db_, "INSERT INTO job_specs (job_id, spec) VALUES (?1, ?2)");
-    s.bind(1, job.id).bind(2, job.spec);
+    s.bind(1, job.id).bind_large(2, job.spec);
     s.step();
   }
   tx.commit();
@@ -450,7 +457,7 @@ bool SqliteStore::finish_job(const std::string& job_id, const std::string& lease
   {
     // A result is written once per job: a re-run after a lost lease cannot add a second one.
     Statement s(db_, "INSERT INTO results (job_id, result, created_at) VALUES (?1, ?2, ?3) ON CONFLICT(job_id) DO NOTHING");
-    s.bind(1, job_id).bind(2, result).bind(3, now);
+    s.bind(1, job_id).bind_large(2, result).bind(3, now);
     s.step();
   }
   tx.commit();
