@@ -4,8 +4,8 @@
 ///
 /// OKID, seed eq. (18) of closed-loop-markov-recursions.txt and §7.1 of
 /// okid-ocid-ssfd-notes.txt: with v(k) = [u(k); y(k)] and the regressor
-/// φ(k) = [u(k); v(k−1); …; v(k−p)] (length m + p(m+q)), k = p … N−1,
-///   y(k) = D u(k) + Σ_{i=1..p} ( α_i u(k−i) + β_i y(k−i) ) + ε(k),
+/// φ(k) = [u(k); 1; v(k−1); …; v(k−p)] (length m + 1 + p(m+q)), k = p … N−1,
+///   y(k) = D u(k) + c_y + Σ_{i=1..p} ( α_i u(k−i) + β_i y(k−i) ) + ε(k),
 /// α_i = C Ā^{i−1}(B − K D), β_i = C Ā^{i−1} K, Ā = A − K C.
 ///
 /// OCID, seed eq. (19): the feedback signal as a second output with **no u(k)
@@ -16,10 +16,12 @@
 /// considered (Gram matrix of the column-scaled regressor) and factored by
 /// Cholesky; because the regressor is nested in p, the residual covariance of
 /// every p ≤ p_max follows from the same factor, which is how `markov_order`
-/// auto is chosen (BIC). When the scaled Gram matrix is too ill-conditioned
-/// for Cholesky (reciprocal condition estimate below `min_rcond`), the
-/// solution falls back to column-pivoted QR on the explicit regressor and the
-/// result says so.
+/// auto is chosen (BIC). The factorization stops at the first regressor
+/// column whose pivot falls below `min_rcond` (a column that is numerically a
+/// combination of the previous ones, as on noise-free data for p above the
+/// observability index); the automatic choice then stays below that p. A
+/// given p beyond it is solved by column-pivoted QR on the explicit
+/// regressor, and the result says so (`solver`, `rank`, `message`).
 
 #include <Eigen/Dense>
 #include <string>
@@ -33,8 +35,11 @@ namespace loopid {
 struct ArxOptions {
   /// Observer (Markov) order p; 0 = choose by BIC in [min_markov_order, max_markov_order].
   int markov_order = 0;
-  /// Smallest p considered by the automatic choice.
-  int min_markov_order = 2;
+  /// Smallest p considered by the automatic choice; 0 = ceil(20 / q) (at least
+  /// 10), so that the ARX-implied order p·q leaves room above the plant order
+  /// for the Hankel singular values to show a noise floor. Noise-free data
+  /// lower it to where the regressor loses rank.
+  int min_markov_order = 0;
   /// Largest p considered by the automatic choice; further capped so that the
   /// number of regression rows is at least `samples_per_parameter` times the
   /// number of regressors.
@@ -45,12 +50,19 @@ struct ArxOptions {
   bool feedback_regression = false;
   /// Estimate the feedthrough D (the u(k) term). false forces D = 0.
   bool estimate_feedthrough = true;
+  /// Add a constant regressor (affine ARX) so operating-point offsets that
+  /// remain after mean removal (a finite record's means are not the
+  /// equilibrium) do not bias the Markov parameters.
+  bool estimate_offset = true;
   /// Relative ridge on the scaled Gram matrix (λ·I added, unit diagonal scale).
   double ridge = 0.0;
-  /// Reciprocal condition threshold below which the QR path is used.
+  /// Relative pivot threshold of the Cholesky factorization of the scaled Gram
+  /// matrix (squared sine of the angle between a column and the span of the
+  /// previous ones); below it the column counts as dependent.
   double min_rcond = 1e-10;
-  /// Criterion for automatic p: "bic" or "aic".
-  std::string criterion = "bic";
+  /// Criterion for automatic p: "aic" (default: the truncation bias C Ā^p x
+  /// matters more for the Markov parameters than BIC's parsimony admits) or "bic".
+  std::string criterion = "aic";
 
   bool is_valid(std::string* why) const;
 };
@@ -63,6 +75,8 @@ struct ArxResult {
   std::vector<std::pair<int, double>> markov_order_candidates;  ///< (p, criterion)
   int num_inputs = 0, num_outputs = 0;
   Eigen::MatrixXd D;              ///< q×m (zero when not estimated)
+  Eigen::VectorXd offset;         ///< constant term of the y equation, q
+  Eigen::VectorXd feedback_offset;  ///< constant term of the u_f equation, m
   std::vector<Eigen::MatrixXd> alpha;  ///< α_i, q×m, i = 1..p (index i−1)
   std::vector<Eigen::MatrixXd> beta;   ///< β_i, q×q
   bool has_feedback = false;
@@ -75,6 +89,9 @@ struct ArxResult {
   Eigen::Index rows = 0;          ///< regression rows N − p
   double rcond = 0.0;             ///< reciprocal condition estimate of the scaled Gram matrix
   std::string solver;             ///< "cholesky" or "qr"
+  /// True when p was limited by the regressor losing rank (noise-free data):
+  /// the observer is then deadbeat of minimal order.
+  bool rank_limited = false;
 };
 
 /// Fits the OKID (and optionally OCID) ARX model to `data` (means are not

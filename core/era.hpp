@@ -40,7 +40,9 @@ struct EraOptions {
 
 struct OrderCandidate {
   int order = 0;
-  double score = 0.0;  ///< log(σ_n/σ_{n+1}) (larger is a clearer gap)
+  double hsv_gap = 0.0;  ///< log(σ_n/σ_{n+1}) (larger is a clearer gap)
+  /// Score of the rule that chose the order (here the HSV gap, larger is better).
+  double score = 0.0;
 };
 
 struct EraResult {
@@ -53,7 +55,13 @@ struct EraResult {
   std::vector<OrderCandidate> candidates;
   /// Realisation: A (n×n), Bw = first w columns of Σ^{1/2}Vᵀ (n×w), C (q×n).
   Eigen::MatrixXd A, Bw, C;
+  /// Kept so other orders can be realised without a new SVD (`era_realize`).
+  Eigen::MatrixXd U, V, H1;
+  int block_height = 0, block_width = 0;  ///< q and w
 };
+
+/// Realises order n from the SVD kept in `result` (1 ≤ n ≤ rank); sets A, Bw, C, order.
+void era_realize(EraResult* result, int n);
 
 /// Runs ERA on blocks `markov[1..]` (markov[0] is ignored: D is added by the
 /// caller). Needs at least α + β + 1 blocks after index 0.

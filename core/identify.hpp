@@ -45,9 +45,18 @@ struct IdentifyResult {
   std::string method_reason;
   StateSpace model;                ///< A, B, C, D, K (+ F for OCID)
   DetrendInfo detrend;             ///< means removed from the identification data
+  /// Equilibrium of the identification data (u0, y0, r0, uf0 in the `*_mean`
+  /// fields): the channel means corrected by the constant term of the affine
+  /// ARX, y0 = ȳ + (I − Σβ_i)^{−1} c_y (and, for OCID, r0 = r̄ − (Σc_i (y0 − ȳ) + c_f)).
+  /// Every model is validated as a deviation model about this point:
+  /// y − y0 = G (u − u0).
+  DetrendInfo operating_point;
   ArxResult arx;
   MarkovParameters markov;
-  EraResult era;
+  EraResult era;          ///< realisation of [Y_k Z_k] (A, B, K, C) at the chosen order
+  /// ERA of the system Markov parameters Y_k alone: its Hankel singular values
+  /// (`hankel_singular_values` of the result) choose the order.
+  EraResult era_system;
   std::string controller_route;    ///< how F was obtained
   double controller_fit_residual = 0.0;  ///< relative LS residual of W_k = −F A^{k−1} B
   Controller identified_controller;  ///< OCID feedback regression as a controller
@@ -63,8 +72,8 @@ struct IdentifyResult {
 };
 
 /// Identifies a model from `identification`; validates it on `validation`
-/// when given (the identification means are removed from it first: the model
-/// is linear about the identification operating point). `prior` and
+/// when given (the operating point of the identification data is removed from
+/// it first: the models are linear about that point). `prior` and
 /// `prior_controller` (either may be null) describe the analytical model and
 /// the controller that ran; the given controller closes the loop in
 /// closed-loop validation, else the identified one.

@@ -36,8 +36,10 @@ struct ClosedLoopSignals {
 /// from x0 (empty = zero), controller state from zero. `input_disturbance`
 /// (m×N or empty) is added to u before it reaches the plant (not seen by the
 /// controller's u history, which is the commanded u).
+/// `xc0` (empty = zero) is the initial state of a kStateSpace controller.
 ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller& controller,
-                                       const Eigen::MatrixXd& r, const Eigen::VectorXd& x0 = Eigen::VectorXd());
+                                       const Eigen::MatrixXd& r, const Eigen::VectorXd& x0 = Eigen::VectorXd(),
+                                       const Eigen::VectorXd& xc0 = Eigen::VectorXd());
 
 /// Least-squares x0 for the free run (minimises ‖y − simulate(u, x0)‖).
 Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u,
@@ -45,9 +47,11 @@ Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::Mat
 /// Least-squares x0 for the one-step predictor.
 Eigen::VectorXd estimate_initial_state_predictor(const StateSpace& model, const Eigen::MatrixXd& u,
                                                  const Eigen::MatrixXd& y);
-/// Least-squares plant x0 for the closed loop, fitting outputs y (and, with
-/// weight `input_weight` after scaling each channel by its standard deviation,
-/// the measured u).
+/// Least-squares initial state for the closed loop, fitting outputs y (and,
+/// with weight `input_weight` after scaling each channel by its standard
+/// deviation, the measured u). Returns [x0; xc0] for a kStateSpace controller
+/// (plant and controller states), x0 alone for a kArx controller (whose
+/// history starts at zero).
 Eigen::VectorXd estimate_initial_state_closed_loop(const StateSpace& plant, const Controller& controller,
                                                    const Eigen::MatrixXd& r, const Eigen::MatrixXd& y,
                                                    const Eigen::MatrixXd& u, double input_weight = 0.0);

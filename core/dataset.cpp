@@ -1,0 +1,100 @@
+#include "core/dataset.hpp"
+
+#include <sstream>
+#include <stdexcept>
+
+#include "core/status.hpp"
+
+namespace loopid {
+
+Eigen::MatrixXd Dataset::feedback() const {
+  if (has_feedback()) return uf;
+  if (has_reference()) return u - r;
+  return Eigen::MatrixXd(0, samples());
+}
+
+Eigen::MatrixXd Dataset::reference() const {
+  if (has_reference()) return r;
+  if (has_feedback()) return u - uf;
+  return Eigen::MatrixXd(0, samples());
+}
+
+void Dataset::check_consistent() const {
+  const Eigen::Index n = y.cols();
+  std::ostringstream why;
+  if (u.cols() != n) why << "u has " << u.cols() << " samples, y has " << n << "; ";
+  if (r.rows() > 0 && (r.cols() != n || r.rows() != u.rows()))
+    why << "r is " << r.rows() << "x" << r.cols() << ", expected " << u.rows() << "x" << n << "; ";
+  if (uf.rows() > 0 && (uf.cols() != n || uf.rows() != u.rows()))
+    why << "uf is " << uf.rows() << "x" << uf.cols() << ", expected " << u.rows() << "x" << n << "; ";
+  if (!(dt > 0)) why << "dt = " << dt << " must be positive; ";
+  const std::string s = why.str();
+  LOOPID_THROW_UNLESS(s.empty(), s);
+}
+
+static void fill_names(std::vector<std::string>* names, Eigen::Index count, const char* prefix) {
+  if (static_cast<Eigen::Index>(names->size()) == count) return;
+  names->clear();
+  for (Eigen::Index i = 0; i < count; ++i) names->push_back(prefix + std::to_string(i + 1));
+}
+
+void Dataset::fill_default_names() {
+  fill_names(&input_names, u.rows(), "u");
+  fill_names(&output_names, y.rows(), "y");
+  fill_names(&reference_names, r.rows(), "r");
+  fill_names(&feedback_names, uf.rows(), "uf");
+}
+
+Dataset Dataset::segment(Eigen::Index start, Eigen::Index length) const {
+  LOOPID_THROW_UNLESS(start >= 0 && length >= 0 && start + length <= samples(),
+                      "segment [" + std::to_string(start) + ", " + std::to_string(start + length) +
+                          ") outside 0.." + std::to_string(samples()));
+  Dataset out = *this;
+  out.t0 = t0 + static_cast<double>(start) * dt;
+  out.u = u.middleCols(start, length);
+  out.y = y.middleCols(start, length);
+  if (has_reference()) out.r = r.middleCols(start, length);
+  if (has_feedback()) out.uf = uf.middleCols(start, length);
+  return out;
+}
+
+static Eigen::VectorXd row_means(const Eigen::MatrixXd& x) {
+  if (x.rows() == 0 || x.cols() == 0) return Eigen::VectorXd(x.rows()).setZero();
+  return x.rowwise().mean();
+}
+
+Dataset remove_means(const Dataset& data, const DetrendInfo& m) {
+  Dataset out = data;
+  auto sub = [](Eigen::MatrixXd* x, const Eigen::VectorXd& mean) {
+    if (x->rows() > 0 && mean.size() == x->rows()) x->colwise() -= mean;
+  };
+  sub(&out.u, m.u_mean);
+  sub(&out.y, m.y_mean);
+  sub(&out.r, m.r_mean);
+  sub(&out.uf, m.uf_mean);
+  return out;
+}
+
+Dataset detrend(const Dataset& data, DetrendInfo* info) {
+  DetrendInfo m;
+  m.u_mean = row_means(data.u);
+  m.y_mean = row_means(data.y);
+  m.r_mean = row_means(data.r);
+  m.uf_mean = row_means(data.uf);
+  // Keep u = r + u_f consistent: when u_f is derived from u − r, its mean is
+  // that of u − r, which the separate means already satisfy.
+  if (info) *info = m;
+  return remove_means(data, m);
+}
+
+void split(const Dataset& data, double holdout, Dataset* identification, Dataset* validation) {
+  LOOPID_THROW_UNLESS(holdout > 0.0 && holdout < 1.0, "holdout " + std::to_string(holdout) + " not in (0, 1)");
+  const Eigen::Index n = data.samples();
+  const Eigen::Index n_val = static_cast<Eigen::Index>(static_cast<double>(n) * holdout + 0.5);
+  const Eigen::Index n_id = n - n_val;
+  LOOPID_THROW_UNLESS(n_id > 0 && n_val > 0, "cannot split " + std::to_string(n) + " samples");
+  if (identification) *identification = data.segment(0, n_id);
+  if (validation) *validation = data.segment(n_id, n_val);
+}
+
+}  // namespace loopid

@@ -1,0 +1,257 @@
+#include "core/identify.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+#include "core/simulate.hpp"
+
+namespace loopid {
+
+const char* to_string(Method method) {
+  switch (method) {
+    case Method::kAuto: return "auto";
+    case Method::kOkid: return "okid";
+    case Method::kOcid: return "ocid";
+  }
+  return "unknown";
+}
+
+bool IdentifyOptions::is_valid(std::string* why) const {
+  std::string a, e;
+  const bool ok_a = arx.is_valid(&a), ok_e = era.is_valid(&e);
+  std::ostringstream s;
+  s << a << e;
+  if (controller_horizon < 0) s << "controller_horizon must be >= 0; ";
+  if (validation.max_lag < 1) s << "validation.max_lag must be >= 1; ";
+  if (why) *why = s.str();
+  return ok_a && ok_e && s.str().empty();
+}
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+// F = −[W_1 … W_L] [B, AB, …, A^{L−1}B]^+ (least squares); returns the relative residual.
+double controller_gain_from_markov(const MarkovParameters& mp, const Eigen::MatrixXd& A, const Eigen::MatrixXd& B,
+                                   int L, Eigen::MatrixXd* F) {
+  const Eigen::Index n = A.rows(), m = B.cols();
+  Eigen::MatrixXd ctrb(n, m * L), W(m, m * L);
+  Eigen::MatrixXd AkB = B;
+  for (int k = 1; k <= L; ++k) {
+    ctrb.middleCols((k - 1) * m, m) = AkB;
+    W.middleCols((k - 1) * m, m) = mp.controller[k];
+    AkB = A * AkB;
+  }
+  // Solve ctrbᵀ Fᵀ = −Wᵀ.
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(ctrb.transpose());
+  *F = qr.solve(Eigen::MatrixXd(-W.transpose())).transpose();
+  const double wn = W.norm();
+  return wn > 0 ? (W + (*F) * ctrb).norm() / wn : 0.0;
+}
+
+}  // namespace
+
+IdentifyResult identify(const Dataset& identification, const Dataset* validation, const IdentifyOptions& options,
+                        const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel) {
+  const auto t_start = Clock::now();
+  IdentifyResult res;
+  std::string why;
+  if (!options.is_valid(&why)) {
+    res.status = Status::kInvalidInput;
+    res.message = why;
+    return res;
+  }
+  try {
+    identification.check_consistent();
+    const bool closed_loop_signals = identification.has_reference() || identification.has_feedback();
+    Method method = options.method;
+    if (method == Method::kAuto) {
+      method = closed_loop_signals ? Method::kOcid : Method::kOkid;
+      res.method_reason = closed_loop_signals
+                              ? "auto: a reference or feedback signal is present, so the controller is identified too (OCID)"
+                              : "auto: no reference or feedback signal, so OKID";
+    } else {
+      res.method_reason = "given";
+    }
+    if (method == Method::kOcid && !closed_loop_signals) {
+      res.status = Status::kInvalidInput;
+      res.message = "method ocid needs a reference r (with u) or a measured feedback signal u_f";
+      return res;
+    }
+    res.method = method;
+    if (prior) {
+      prior->check_consistent();
+      LOOPID_THROW_UNLESS(prior->num_inputs() == identification.num_inputs() &&
+                              prior->num_outputs() == identification.num_outputs(),
+                          "prior model has " + std::to_string(prior->num_inputs()) + " inputs and " +
+                              std::to_string(prior->num_outputs()) + " outputs, the data " +
+                              std::to_string(identification.num_inputs()) + " and " +
+                              std::to_string(identification.num_outputs()));
+      LOOPID_THROW_UNLESS(std::abs(prior->dt - identification.dt) <= 1e-6 * identification.dt,
+                          "prior model dt = " + std::to_string(prior->dt) + " differs from the data dt = " +
+                              std::to_string(identification.dt));
+    }
+
+    // 1. Detrend.
+    auto t = Clock::now();
+    Dataset id = options.detrend ? detrend(identification, &res.detrend) : identification;
+    if (!options.detrend) {
+      res.detrend.u_mean = Eigen::VectorXd::Zero(id.num_inputs());
+      res.detrend.y_mean = Eigen::VectorXd::Zero(id.num_outputs());
+      res.detrend.r_mean = Eigen::VectorXd::Zero(id.r.rows());
+      res.detrend.uf_mean = Eigen::VectorXd::Zero(id.uf.rows());
+    }
+    id.fill_default_names();
+    res.timings_ms["detrend"] = ms_since(t);
+
+    // 2. Observer (/controller) ARX.
+    t = Clock::now();
+    ArxOptions ao = options.arx;
+    ao.feedback_regression = method == Method::kOcid;
+    ao.estimate_feedthrough = options.estimate_feedthrough && options.arx.estimate_feedthrough;
+    res.arx = fit_arx(id, ao, cancel);
+    res.timings_ms["arx"] = ms_since(t);
+    if (res.arx.status != Status::kSuccess) {
+      res.status = res.arx.status;
+      res.message = res.arx.message;
+      return res;
+    }
+    check_cancel(cancel);
+
+    // Operating point (equilibrium of the affine ARX) in physical units.
+    {
+      const int mm = id.num_inputs(), qq = id.num_outputs();
+      Eigen::MatrixXd sum_beta = Eigen::MatrixXd::Zero(qq, qq);
+      for (const auto& b : res.arx.beta) sum_beta += b;
+      Eigen::VectorXd yc = Eigen::VectorXd::Zero(qq);
+      Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(qq, qq) - sum_beta);
+      if (lu.isInvertible() && res.arx.offset.size() == qq) yc = lu.solve(res.arx.offset);
+      if (!yc.allFinite()) yc.setZero();
+      res.operating_point = res.detrend;
+      res.operating_point.y_mean = res.detrend.y_mean + yc;
+      if (res.arx.has_feedback && res.arx.feedback_offset.size() == mm) {
+        Eigen::MatrixXd sum_c = Eigen::MatrixXd::Zero(mm, qq);
+        for (const auto& c : res.arx.c) sum_c += c;
+        const Eigen::VectorXd uf0 = sum_c * yc + res.arx.feedback_offset;
+        if (res.operating_point.r_mean.size() == mm) res.operating_point.r_mean = res.detrend.r_mean - uf0;
+        if (res.operating_point.uf_mean.size() == mm) res.operating_point.uf_mean = res.detrend.uf_mean + uf0;
+      }
+    }
+
+    // 3. Markov parameters.
+    t = Clock::now();
+    const int p = res.arx.markov_order;
+    const int count = std::max({2 * p + 1, 2 * options.era.max_order + 4, 40});
+    res.markov = recover_markov(res.arx, count);
+    res.timings_ms["markov"] = ms_since(t);
+
+    // 4. ERA on [Y_k Z_k].
+    t = Clock::now();
+    const int m = id.num_inputs(), q = id.num_outputs();
+    std::vector<Eigen::MatrixXd> stacked(count + 1);
+    for (int k = 0; k <= count; ++k) {
+      stacked[k].resize(q, m + q);
+      stacked[k] << res.markov.system[k], res.markov.kalman[k];
+    }
+    EraOptions eo = options.era;
+    // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
+    // Hankel gap is structural, not the plant's, unless p was limited by the
+    // regressor's rank (noise-free data, minimal deadbeat observer).
+    // Keep the candidates to at most half of it, so the plant order sits well
+    // inside the ARX-implied one.
+    if (!res.arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (p * q) / 2));
+    // Order from the Hankel singular values of the system Markov parameters
+    // alone (the deterministic part: the Kalman part's HSV carry the noise
+    // model and blur the gap); realisation of that order from [Y Z].
+    std::vector<Eigen::MatrixXd> system_blocks(res.markov.system.begin(), res.markov.system.end());
+    res.era_system = era(system_blocks, eo);
+    if (res.era_system.status != Status::kSuccess) {
+      res.status = res.era_system.status;
+      res.message = res.era_system.message;
+      return res;
+    }
+    EraOptions es = eo;
+    es.order = res.era_system.order;
+    res.era = era(stacked, es);
+    if (res.era.status != Status::kSuccess) {
+      res.status = res.era.status;
+      res.message = res.era.message;
+      return res;
+    }
+    res.era.order_rule = options.era.order > 0
+                             ? std::string("given")
+                             : "Hankel singular values of the system Markov parameters: " + res.era_system.order_rule;
+    res.era.candidates = res.era_system.candidates;
+    res.timings_ms["era"] = ms_since(t);
+    check_cancel(cancel);
+    StateSpace& model = res.model;
+    model.dt = id.dt;
+    model.A = res.era.A;
+    model.B = res.era.Bw.leftCols(m);
+    model.K = res.era.Bw.rightCols(q);
+    model.C = res.era.C;
+    model.D = res.arx.D;
+    const int n = model.order();
+
+    // 5. Controller gain from the controller Markov parameters.
+    if (method == Method::kOcid) {
+      int L = options.controller_horizon > 0 ? options.controller_horizon : std::min(p, 2 * n + 10);
+      L = std::max(L, (n + m - 1) / m);
+      L = std::min(L, count);
+      res.controller_fit_residual = controller_gain_from_markov(res.markov, model.A, model.B, L, &model.F);
+      std::ostringstream s;
+      s << "least squares F = -[W_1 .. W_" << L << "] [B, AB, .., A^" << L - 1
+        << " B]^+ from the controller Markov parameters (relative residual " << res.controller_fit_residual
+        << "); the joint realisation of [[Y Z],[W X]] was not used because it holds only when the rig's "
+           "estimator is the Kalman filter";
+      res.controller_route = s.str();
+      res.identified_controller = arx_controller(res.arx.d, res.arx.c);
+    }
+    res.modes = modes(model);
+
+    // 6. Validation of the identified model and of the prior, the same way.
+    t = Clock::now();
+    const Controller* loop_controller = nullptr;
+    if (prior_controller != nullptr && !prior_controller->empty()) loop_controller = prior_controller;
+    else if (!res.identified_controller.empty()) loop_controller = &res.identified_controller;
+    res.has_prior = prior != nullptr;
+    if (validation != nullptr) {
+      validation->check_consistent();
+      LOOPID_THROW_UNLESS(validation->num_inputs() == m && validation->num_outputs() == q,
+                          "validation data has " + std::to_string(validation->num_inputs()) + " inputs and " +
+                              std::to_string(validation->num_outputs()) + " outputs, the identification data " +
+                              std::to_string(m) + " and " + std::to_string(q));
+      const Dataset val = remove_means(*validation, res.operating_point);
+      res.has_validation = true;
+      res.validation = validate(model, val, loop_controller, options.validation);
+      check_cancel(cancel);
+      if (prior) {
+        ValidationOptions vo = options.validation;
+        // The prior is simulated the same way as the identified model.
+        if (vo.simulation == SimulationMode::kAuto) vo.simulation = res.validation.simulation;
+        if (vo.simulation == SimulationMode::kClosedLoop && loop_controller == nullptr) vo.simulation = SimulationMode::kOpenLoop;
+        res.prior_validation = validate(*prior, val, loop_controller, vo);
+      }
+    } else {
+      const int steps = 200;
+      const bool closed = !model.is_stable(1e-6) && loop_controller != nullptr;
+      res.step_closed_loop = closed;
+      res.step_identified = closed ? closed_loop_step_response(model, *loop_controller, steps) : step_response(model, steps);
+      if (prior) res.step_prior = closed ? closed_loop_step_response(*prior, *loop_controller, steps) : step_response(*prior, steps);
+    }
+    res.timings_ms["validation"] = ms_since(t);
+    res.status = Status::kSuccess;
+  } catch (const Cancelled&) {
+    res.status = Status::kCancelled;
+    res.message = "cancelled";
+  }
+  res.timings_ms["total"] = ms_since(t_start);
+  return res;
+}
+
+}  // namespace loopid
