@@ -16,7 +16,7 @@
 /// considered (Gram matrix of the column-scaled regressor) and factored by
 /// Cholesky; because the regressor is nested in p, the residual covariance of
 /// every p ≤ p_max follows from the same factor, which is how `markov_order`
-/// auto is chosen (BIC). The factorization stops at the first regressor
+/// auto is chosen (AIC by default, or BIC). The factorization stops at the first regressor
 /// column whose pivot falls below `min_rcond` (a column that is numerically a
 /// combination of the previous ones, as on noise-free data for p above the
 /// observability index); the automatic choice then stays below that p. A
