@@ -1,0 +1,242 @@
+// Tests of core/identify: the whole chain (ARX → Markov → ERA → F →
+// validation) on closed-loop data from tests/support. Models are compared
+// through basis-invariant quantities only: eigenvalues, Markov parameters.
+
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "core/identify.hpp"
+#include "matchers.hpp"
+#include "support/closed_loop.hpp"
+
+namespace lt = loopid::testing;
+using loopid::Status;
+
+namespace {
+
+struct Case {
+  const char* name;
+  lt::PlantOptions plant;
+  std::uint64_t seed;
+};
+
+struct Errors {
+  double eig = 0, system = 0, kalman = 0, controller = 0;
+};
+
+/// Errors of an identified model against the truth over k = 1..count.
+Errors model_errors(const loopid::StateSpace& M, const loopid::StateSpace& P, int count) {
+  const int m = P.num_inputs(), q = P.num_outputs();
+  Errors e;
+  e.eig = lt::spectrum_distance(M.poles(), P.poles());
+  e.system = lt::markov_relative_error(lt::markov_sequence(M.A, M.B, M.C, M.D, count),
+                                       lt::markov_sequence(P.A, P.B, P.C, P.D, count), 0, count);
+  if (M.has_kalman_gain())
+    e.kalman = lt::markov_relative_error(lt::markov_sequence(M.A, M.K, M.C, Eigen::MatrixXd::Zero(q, q), count),
+                                         lt::markov_sequence(P.A, P.K, P.C, Eigen::MatrixXd::Zero(q, q), count), 1,
+                                         count);
+  if (M.has_controller_gain())
+    e.controller =
+        lt::markov_relative_error(lt::markov_sequence(M.A, M.B, -M.F, Eigen::MatrixXd::Zero(m, m), count),
+                                  lt::markov_sequence(P.A, P.B, -P.F, Eigen::MatrixXd::Zero(m, m), count), 1, count);
+  else
+    e.controller = std::numeric_limits<double>::infinity();
+  return e;
+}
+
+std::vector<Case> plant_cases() {
+  return {{"SISO stable", lt::siso_stable(4), 1},
+          {"SISO unstable real pole", lt::siso_unstable(4), 2},
+          {"2x2 stable", lt::mimo_2x2(4), 3},
+          {"2x2 unstable real pole", lt::mimo_2x2(4, lt::PlantKind::kUnstableReal), 4}};
+}
+
+/// Innovations-form noise with Q/R = 225: a fast Kalman predictor (MATH.md),
+/// SNR of about 20 dB at the output for unit white excitation.
+lt::ExperimentOptions noisy_options(Eigen::Index samples) {
+  lt::ExperimentOptions o;
+  o.samples = samples;
+  o.noise = lt::NoiseForm::kInnovations;
+  o.process_noise = 0.06;
+  o.measurement_noise = 0.004;
+  return o;
+}
+
+/// Observer order from the true predictor radius ρ: ρ^p ≤ 1e-4, within [20, 60]
+/// (N = 8000 keeps ≥ 60 rows per regressor at p = 60 for SISO).
+int markov_order_for(double radius) {
+  return std::min(60, std::max(20, static_cast<int>(std::ceil(std::log(1e-4) / std::log(radius)))));
+}
+
+}  // namespace
+
+TEST_CASE("identify on exact closed-loop data returns the true order, poles and Markov parameters",
+          "[core][identify]") {
+  // Noise-free, x = x̂ = 0 at the start, p = n/q (unique deadbeat ARX). Every
+  // step is exact up to round-off, amplified by the conditioning of the
+  // lightly damped (and unstable) plants: 1e-8 relative (MATH.md reports ~1e-12).
+  for (const auto& c : plant_cases()) {
+    lt::ExperimentOptions o;
+    o.noise_free = true;
+    o.samples = 1000;
+    o.burn_in = 0;
+    const lt::Experiment ex = lt::make_experiment(c.plant, o, 700 + c.seed);
+    const auto& P = ex.truth.plant;
+    const int n = P.order(), q = P.num_outputs();
+    loopid::IdentifyOptions opt;
+    opt.arx.markov_order = (n + q - 1) / q;
+    opt.detrend = false;  // removing sample means breaks exactness at O(1/N)
+    const loopid::IdentifyResult res = loopid::identify(ex.data, nullptr, opt);
+    INFO(c.name << ": " << res.message);
+    REQUIRE(res.status == Status::kSuccess);
+    CHECK(res.method == loopid::Method::kOcid);  // r present: OCID chosen automatically
+    INFO("order rule: " << res.era.order_rule);
+    CHECK(res.model.order() == n);
+    // The order is chosen from the Hankel singular values of the system Markov parameters.
+    const auto& hsv = res.era_system.hankel_singular_values;
+    REQUIRE(hsv.size() > n);
+    INFO("HSV " << hsv.head(n + 1).transpose());
+    CHECK(hsv[n] < 1e-8 * hsv[n - 1]);
+    REQUIRE(res.model.order() == n);
+    REQUIRE(res.model.has_controller_gain());
+    const Errors e = model_errors(res.model, P, 3 * n);
+    INFO("eig " << lt::format_spectrum(res.model.poles()) << " vs " << lt::format_spectrum(P.poles()));
+    INFO("errors: eig " << e.eig << " Y " << e.system << " W " << e.controller);
+    CHECK(e.eig < 1e-8);
+    CHECK(e.system < 1e-8);
+    CHECK(e.controller < 1e-8);
+    CHECK(res.controller_fit_residual < 1e-8);
+    CHECK_FALSE(res.controller_route.empty());
+    CHECK(res.modes.size() == static_cast<size_t>(n));
+  }
+}
+
+TEST_CASE("identify on noisy closed-loop data: poles, system, Kalman and controller Markov parameters",
+          "[core][identify]") {
+  // Fast-predictor innovations data (|eig(A − KC)| < 0.86), p from the true
+  // predictor radius so that the truncation is below 1e-4 (and the order
+  // given, to test accuracy apart from the order choice). The parameter errors fall as c/√N (test_core_arx_markov measures
+  // c); with N = 8000: Y and W within 6/√N ≈ 0.067, Z within 10/√N ≈ 0.11.
+  // The poles move by the Markov error divided by the modal separation; across
+  // 4 plants × 3 seeds the largest error seen was 0.03, so 0.06 is the bound.
+  for (const auto& c : plant_cases()) {
+    for (std::uint64_t seed : {601u, 602u, 603u}) {
+      const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
+      const auto& P = ex.truth.plant;
+      loopid::IdentifyOptions opt;
+      opt.arx.markov_order = markov_order_for(ex.truth.predictor_radius);
+      opt.era.order = P.order();
+      const auto res = loopid::identify(ex.data, nullptr, opt);
+      INFO(c.name << " seed " << seed << ": " << res.message << " predictor radius " << ex.truth.predictor_radius);
+      REQUIRE(res.status == Status::kSuccess);
+      REQUIRE(res.model.order() == P.order());
+      REQUIRE(ex.truth.predictor_radius < 0.86);  // 0.86^60 ≈ 1e-4
+      const Errors e = model_errors(res.model, P, 12);
+      WARN(c.name << " seed " << seed << ": max|dlambda| " << e.eig << ", |dY| " << e.system << ", |dZ| " << e.kalman
+                  << ", |dW| " << e.controller);
+      const double s = 1.0 / std::sqrt(8000.0);
+      CHECK(e.eig < 0.06);
+      CHECK(e.system < 6 * s);
+      CHECK(e.kalman < 10 * s);
+      CHECK(e.controller < 6 * s);
+    }
+  }
+}
+
+TEST_CASE("identify chooses the true order automatically on noisy closed-loop data", "[core][identify][order]") {
+  // The Hankel singular values of these experiments show a clear gap after the
+  // true order (σ_n/σ_{n+1} ≈ 20–60 at this SNR), while the ARX-derived
+  // sequence is exactly realisable at order p·q, so an order rule that looks
+  // at the round-off floor instead of the noise floor picks p·q.
+  for (const auto& c : plant_cases()) {
+    for (std::uint64_t seed : {611u, 612u}) {
+      const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
+      const auto res = loopid::identify(ex.data, nullptr, loopid::IdentifyOptions());
+      REQUIRE(res.status == Status::kSuccess);
+      const auto& hsv = res.era_system.hankel_singular_values;
+      INFO(c.name << " seed " << seed << ": p = " << res.arx.markov_order << "; " << res.era.order_rule << "\nHSV "
+                  << hsv.head(std::min<Eigen::Index>(hsv.size(), 10)).transpose());
+      CHECK(res.model.order() == ex.truth.plant.order());
+    }
+  }
+}
+
+TEST_CASE("identified model's one-step residuals on fresh data are white", "[core][identify][validate]") {
+  // A consistent model leaves the innovations: under that hypothesis the
+  // Ljung–Box p-value is uniform on [0, 1], and p > 0.01 is expected in 99 % of
+  // draws. Fixed seeds make the outcome reproducible. SISO plants, p as above,
+  // order given, validation on an independent experiment of the same plant.
+  for (const auto& c : {plant_cases()[0], plant_cases()[1]}) {
+    for (std::uint64_t seed : {601u, 602u, 603u}) {
+      const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
+      const lt::Experiment val = lt::run_closed_loop(ex.truth.plant, noisy_options(3000), seed + 5000);
+      loopid::IdentifyOptions opt;
+      REQUIRE(ex.truth.predictor_radius < 0.86);
+      opt.arx.markov_order = markov_order_for(ex.truth.predictor_radius);
+      opt.era.order = ex.truth.plant.order();
+      const auto res = loopid::identify(ex.data, &val.data, opt);
+      INFO(c.name << " seed " << seed << ": " << res.message);
+      REQUIRE(res.status == Status::kSuccess);
+      REQUIRE(res.has_validation);
+      const auto& v = res.validation;
+      REQUIRE(v.status == Status::kSuccess);
+      REQUIRE(v.residuals.whiteness_p_value.size() == 1);
+      WARN(c.name << " seed " << seed << ": whiteness p " << v.residuals.whiteness_p_value[0] << ", independence p "
+                  << v.residuals.independence_p_value[0] << ", fit " << v.fit_percent[0] << " %, prediction fit "
+                  << v.prediction_fit_percent[0] << " %, " << loopid::to_string(v.simulation));
+      CHECK(v.residuals.whiteness_p_value[0] > 0.01);
+      // Prediction is at least as good as simulation (K uses the measured output).
+      CHECK(v.prediction_fit_percent[0] >= v.fit_percent[0] - 1.0);
+      // Unstable plants are validated in closed loop with the identified controller.
+      const bool unstable = !ex.truth.plant.is_stable();
+      CHECK((v.simulation == loopid::SimulationMode::kClosedLoop) == unstable);
+      // The simulation explains most of the output: the noise is ~20 dB below the signal.
+      CHECK(v.fit_percent[0] > 70.0);
+    }
+  }
+}
+
+TEST_CASE("identify reports bad inputs with statuses", "[core][identify]") {
+  lt::ExperimentOptions o;
+  o.noise_free = true;
+  o.samples = 400;
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), o, 901);
+  SECTION("too few samples for the requested Markov order: kNotEnoughData") {
+    loopid::IdentifyOptions opt;
+    opt.arx.markov_order = 150;
+    const auto res = loopid::identify(ex.data, nullptr, opt);
+    INFO(res.message);
+    CHECK(res.status == Status::kNotEnoughData);
+    CHECK_FALSE(res.message.empty());
+  }
+  SECTION("a constant input: kNoExcitation") {
+    loopid::Dataset d = ex.data;
+    d.u.setConstant(1.5);
+    d.r.setConstant(1.5);
+    const auto res = loopid::identify(d, nullptr, loopid::IdentifyOptions());
+    INFO(res.message);
+    CHECK(res.status == Status::kNoExcitation);
+  }
+  SECTION("OCID requested without r or u_f: kInvalidInput") {
+    loopid::Dataset d = ex.data;
+    d.r.resize(0, d.u.cols());
+    loopid::IdentifyOptions opt;
+    opt.method = loopid::Method::kOcid;
+    CHECK(loopid::identify(d, nullptr, opt).status == Status::kInvalidInput);
+  }
+  SECTION("without r, auto picks OKID and gives no F") {
+    loopid::Dataset d = ex.data;
+    d.r.resize(0, d.u.cols());
+    loopid::IdentifyOptions opt;
+    opt.arx.markov_order = 4;
+    opt.detrend = false;
+    const auto res = loopid::identify(d, nullptr, opt);
+    REQUIRE(res.status == Status::kSuccess);
+    CHECK(res.method == loopid::Method::kOkid);
+    CHECK_FALSE(res.model.has_controller_gain());
+    CHECK(lt::spectrum_distance(res.model.poles(), ex.truth.plant.poles()) < 1e-8);
+  }
+}

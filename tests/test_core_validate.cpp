@@ -1,0 +1,143 @@
+// Tests of core/validate: fit, χ² tail, residual correlation tests and the
+// validation of a known model on exact data.
+
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <random>
+
+#include "core/controller.hpp"
+#include "core/validate.hpp"
+#include "matchers.hpp"
+#include "support/closed_loop.hpp"
+
+namespace lt = loopid::testing;
+using loopid::Status;
+
+TEST_CASE("model_fit gives the NRMSE fit of known cases", "[core][validate]") {
+  // fit = 100 (1 − ‖y − ŷ‖/‖y − ȳ‖): ŷ = y → 100, ŷ = ȳ → 0,
+  // ŷ = y + 0.5 (y − ȳ) → 50, ŷ = y − 2 (y − ȳ) → −100. Exact up to round-off (1e-10).
+  std::mt19937_64 rng(1);
+  Eigen::MatrixXd y = lt::gaussian(2, 500, rng);
+  y.row(1).array() += 3.0;
+  const Eigen::VectorXd mean = y.rowwise().mean();
+  const Eigen::MatrixXd centred = y.colwise() - mean;
+  const Eigen::MatrixXd at_mean = Eigen::MatrixXd(mean.replicate(1, 500));
+  CHECK_THAT(loopid::model_fit(y, y), lt::IsApprox(Eigen::Vector2d(100, 100), 1e-10, lt::CompareType::kAbsolute));
+  CHECK_THAT(loopid::model_fit(y, at_mean), lt::IsApprox(Eigen::Vector2d(0, 0), 1e-10, lt::CompareType::kAbsolute));
+  CHECK_THAT(loopid::model_fit(y, y + 0.5 * centred), lt::IsApprox(Eigen::Vector2d(50, 50), 1e-10, lt::CompareType::kAbsolute));
+  CHECK_THAT(loopid::model_fit(y, y - 2.0 * centred),
+             lt::IsApprox(Eigen::Vector2d(-100, -100), 1e-10, lt::CompareType::kAbsolute));
+  // A constant measured channel gives a finite value (documented: 0), never NaN/inf.
+  Eigen::MatrixXd flat = Eigen::MatrixXd::Constant(1, 100, 2.0);
+  const Eigen::VectorXd f = loopid::model_fit(flat, flat + lt::gaussian(1, 100, rng));
+  REQUIRE(f.size() == 1);
+  CHECK(std::isfinite(f[0]));
+  CHECK(f[0] == 0.0);
+}
+
+TEST_CASE("chi_square_survival matches table values and closed forms", "[core][validate]") {
+  // Table values (5 % critical values, 3–4 significant digits in the tables,
+  // e.g. NIST/SEMATECH e-Handbook 1.3.6.7.4): 1e-4 absolute on the probability.
+  CHECK(loopid::chi_square_survival(18.307, 10) == Approx(0.05).margin(1e-4));
+  CHECK(loopid::chi_square_survival(3.841, 1) == Approx(0.05).margin(1e-4));
+  CHECK(loopid::chi_square_survival(37.652, 25) == Approx(0.05).margin(1e-4));
+  CHECK(loopid::chi_square_survival(124.342, 100) == Approx(0.05).margin(1e-4));
+  CHECK(loopid::chi_square_survival(23.209, 10) == Approx(0.01).margin(1e-4));
+  // Closed forms: Q(2, x) = e^{−x/2}, Q(4, x) = e^{−x/2}(1 + x/2); 1e-12 relative.
+  for (double x : {0.1, 1.0, 5.0, 20.0, 60.0}) {
+    INFO("x = " << x);
+    CHECK(loopid::chi_square_survival(x, 2) == Approx(std::exp(-x / 2)).epsilon(1e-12));
+    CHECK(loopid::chi_square_survival(x, 4) == Approx(std::exp(-x / 2) * (1 + x / 2)).epsilon(1e-12));
+    // dof = 1: Q = erfc(√(x/2)).
+    CHECK(loopid::chi_square_survival(x, 1) == Approx(std::erfc(std::sqrt(x / 2))).epsilon(1e-10));
+  }
+  CHECK(loopid::chi_square_survival(0.0, 7) == Approx(1.0).margin(1e-15));
+  CHECK(loopid::chi_square_survival(1e4, 25) < 1e-100);
+}
+
+TEST_CASE("residual analysis: white noise passes, correlated signals fail", "[core][validate]") {
+  const int N = 4000, L = 25;
+  std::mt19937_64 rng(5);
+  const Eigen::MatrixXd e = lt::gaussian(1, N, rng);
+  const Eigen::MatrixXd u = lt::gaussian(1, N, rng);
+  SECTION("white residual, independent input") {
+    const auto ra = loopid::analyze_residuals(e, u, L);
+    CHECK(ra.max_lag == L);
+    CHECK(ra.confidence_95 == Approx(1.96 / std::sqrt(double(N))).epsilon(1e-12));
+    CHECK(ra.autocorrelation(0, 0) == Approx(1.0).epsilon(1e-12));
+    // For i.i.d. data the p-values are uniform; with this fixed seed they are
+    // not in the 1 % tail (a failure would mean a wrong statistic or dof).
+    INFO("whiteness p " << ra.whiteness_p_value[0] << ", independence p " << ra.independence_p_value[0]);
+    CHECK(ra.whiteness_p_value[0] > 0.01);
+    CHECK(ra.independence_p_value[0] > 0.01);
+    // |ρ(k)| of white noise is within a few times 1/√N at every lag.
+    CHECK(ra.autocorrelation.rightCols(L).cwiseAbs().maxCoeff() < 4.0 / std::sqrt(double(N)));
+  }
+  SECTION("AR(1) residual is not white") {
+    Eigen::MatrixXd ar = e;
+    for (int k = 1; k < N; ++k) ar(0, k) += 0.5 * ar(0, k - 1);
+    const auto ra = loopid::analyze_residuals(ar, u, L);
+    // ρ(1) = 0.5: Ljung–Box Q ≈ N·0.25·(4/3) ≈ 1300 on 25 dof.
+    INFO("whiteness p " << ra.whiteness_p_value[0]);
+    CHECK(ra.whiteness_p_value[0] < 1e-10);
+    CHECK(ra.autocorrelation(0, 1) == Approx(0.5).margin(4.0 / std::sqrt(double(N))));
+  }
+  SECTION("residual that is the input delayed by 3 samples") {
+    Eigen::MatrixXd d = Eigen::MatrixXd::Zero(1, N);
+    d.rightCols(N - 3) = u.leftCols(N - 3);
+    d += 0.1 * e;
+    const auto ra = loopid::analyze_residuals(d, u, L);
+    INFO("independence p " << ra.independence_p_value[0]);
+    CHECK(ra.independence_p_value[0] < 1e-10);
+    // R_eu(L) = Σ e(k) u(k − L): the peak is at lag +3, ≈ 1/√1.01.
+    const Eigen::VectorXd& cc = ra.cross_correlation[0][0];
+    REQUIRE(cc.size() == 2 * L + 1);
+    Eigen::Index arg = 0;
+    cc.cwiseAbs().maxCoeff(&arg);
+    CHECK(arg - L == 3);
+    CHECK(cc[L + 3] == Approx(1.0 / std::sqrt(1.01)).margin(0.01));
+  }
+}
+
+TEST_CASE("validate: the true model on noise-free data fits 100 %", "[core][validate]") {
+  // Exact data and the true model: the least-squares x0 is exact and the
+  // simulation equals the data, fit = 100 up to round-off (≥ 100 − 1e-6).
+  lt::ExperimentOptions o;
+  o.noise_free = true;
+  o.samples = 1500;
+  o.burn_in = 300;  // the recorded part starts from a non-zero state
+  SECTION("stable plant: open-loop free run") {
+    const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 3);
+    loopid::StateSpace model = ex.truth.plant;
+    const auto v = loopid::validate(model, ex.data, nullptr, loopid::ValidationOptions());
+    REQUIRE(v.status == Status::kSuccess);
+    CHECK(v.simulation == loopid::SimulationMode::kOpenLoop);
+    INFO("fit " << v.fit_percent.transpose());
+    CHECK(v.fit_percent.minCoeff() > 100.0 - 1e-6);
+    CHECK(v.prediction_fit_percent.minCoeff() > 100.0 - 1e-6);
+    CHECK_THAT(v.x0, lt::IsApprox(ex.truth.x.col(0), 1e-7, lt::CompareType::kNormRelative));
+  }
+  SECTION("unstable plant: the loop is closed with the given controller") {
+    // From rest (the controller state of the simulation starts at zero).
+    lt::ExperimentOptions oc = o;
+    oc.burn_in = 0;
+    const lt::Experiment ex = lt::make_experiment(lt::siso_unstable(4), oc, 4);
+    const auto& P = ex.truth.plant;
+    const loopid::Controller ctrl = loopid::observer_state_feedback(P, P.F, ex.truth.L);
+    const auto v = loopid::validate(P, ex.data, &ctrl, loopid::ValidationOptions());
+    REQUIRE(v.status == Status::kSuccess);
+    CHECK(v.simulation == loopid::SimulationMode::kClosedLoop);
+    CHECK_FALSE(v.simulation_reason.empty());
+    INFO("fit " << v.fit_percent.transpose() << " input fit " << v.input_fit_percent.transpose());
+    CHECK(v.fit_percent.minCoeff() > 100.0 - 1e-6);
+    REQUIRE(v.input_fit_percent.size() == 1);
+    CHECK(v.input_fit_percent[0] > 100.0 - 1e-6);
+  }
+  SECTION("closed loop requested without a controller: kInvalidInput") {
+    const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), o, 5);
+    loopid::ValidationOptions vo;
+    vo.simulation = loopid::SimulationMode::kClosedLoop;
+    CHECK(loopid::validate(ex.truth.plant, ex.data, nullptr, vo).status == Status::kInvalidInput);
+  }
+}

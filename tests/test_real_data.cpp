@@ -1,0 +1,112 @@
+// Identification on measured DaISy data sets (shared/data/real, README there):
+// the splits and orders of Van Overschee & De Moor's application examples.
+// Reference fits: Octave n4sid on the same splits reached 85.7 % (hair dryer),
+// 95.2 % (robot arm), [53.3 75.5] (CD player arm) and
+// [38.1 36.6 37.8 66.2 70.1 43.5] (glass furnace), validation NRMSE fit of the
+// free-run simulation with x0 by least squares. OKID is a different estimator
+// on the same model class, so the fits must land in the same range: within a
+// margin below the reference (stated per set) and never above 100.
+
+#include <catch2/catch.hpp>
+
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "core/identify.hpp"
+
+namespace {
+
+/// Whitespace-separated numbers, one sample per line, no header.
+Eigen::MatrixXd read_columns(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error("cannot open " + path);
+  std::vector<std::vector<double>> rows;
+  std::string line;
+  while (std::getline(in, line)) {
+    std::istringstream ls(line);
+    std::vector<double> row;
+    double v;
+    while (ls >> v) row.push_back(v);
+    if (row.empty()) continue;
+    if (!rows.empty() && row.size() != rows.front().size())
+      throw std::runtime_error(path + ": ragged row " + std::to_string(rows.size() + 1));
+    rows.push_back(row);
+  }
+  if (rows.empty()) throw std::runtime_error(path + ": no data");
+  Eigen::MatrixXd m(rows.size(), rows.front().size());
+  for (size_t i = 0; i < rows.size(); ++i)
+    for (size_t j = 0; j < rows[i].size(); ++j) m(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(j)) = rows[i][j];
+  return m;
+}
+
+std::string real_path(const std::string& rel) { return std::string(LOOPID_SHARED_DIR) + "/data/real/" + rel; }
+
+struct RealCase {
+  const char* name;
+  const char* file;
+  std::vector<int> inputs, outputs;  // 0-based columns
+  Eigen::Index id_begin, id_len, val_begin, val_len;  // 0-based samples
+  int order;
+  std::vector<double> reference_fit;  // per output
+  double margin;                      // fit points allowed below the reference
+};
+
+loopid::Dataset make_dataset(const Eigen::MatrixXd& cols, const RealCase& c) {
+  loopid::Dataset d;
+  d.u.resize(static_cast<Eigen::Index>(c.inputs.size()), cols.rows());
+  d.y.resize(static_cast<Eigen::Index>(c.outputs.size()), cols.rows());
+  for (size_t j = 0; j < c.inputs.size(); ++j) d.u.row(static_cast<Eigen::Index>(j)) = cols.col(c.inputs[j]).transpose();
+  for (size_t j = 0; j < c.outputs.size(); ++j) d.y.row(static_cast<Eigen::Index>(j)) = cols.col(c.outputs[j]).transpose();
+  d.r.resize(0, cols.rows());
+  d.fill_default_names();
+  return d;
+}
+
+}  // namespace
+
+TEST_CASE("OKID on DaISy data reaches the fits reported for subspace identification", "[real][identify]") {
+  // Margins: 10 points on the SISO sets (smooth, well-excited data); the CD
+  // arm's inputs are highly coloured closed-loop-converted signals and the glass
+  // furnace fits are low for every method (3 inputs, 6 outputs, 900 samples),
+  // so 20 points there. A fit far below these means a broken pipeline, not
+  // a different estimator.
+  const std::vector<RealCase> cases = {
+      {"hair dryer", "hair_dryer/dryer.dat", {0}, {1}, 0, 500, 500, 500, 4, {85.7}, 10.0},
+      {"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 800, 800, 224, 4, {95.2}, 10.0},
+      {"CD player arm", "cd_player_arm/CD_player_arm.dat", {0, 1}, {2, 3}, 0, 1024, 1024, 1024, 8, {53.3, 75.5}, 20.0},
+      {"glass furnace", "glass_furnace/glassfurnace.dat", {1, 2, 3}, {4, 5, 6, 7, 8, 9}, 0, 900, 900, 347, 5,
+       {38.1, 36.6, 37.8, 66.2, 70.1, 43.5}, 20.0},
+  };
+  for (const auto& c : cases) {
+    const Eigen::MatrixXd cols = read_columns(real_path(c.file));
+    REQUIRE(cols.rows() >= c.val_begin + c.val_len);
+    const loopid::Dataset all = make_dataset(cols, c);
+    const loopid::Dataset id = all.segment(c.id_begin, c.id_len);
+    const loopid::Dataset val = all.segment(c.val_begin, c.val_len);
+    loopid::IdentifyOptions opt;
+    opt.era.order = c.order;
+    const auto res = loopid::identify(id, &val, opt);
+    INFO(c.name << ": " << res.message);
+    REQUIRE(res.status == loopid::Status::kSuccess);
+    CHECK(res.method == loopid::Method::kOkid);
+    CHECK(res.model.order() == c.order);
+    REQUIRE(res.has_validation);
+    const Eigen::VectorXd& fit = res.validation.fit_percent;
+    REQUIRE(fit.size() == static_cast<Eigen::Index>(c.reference_fit.size()));
+    std::ostringstream msg;
+    msg << c.name << " (n = " << c.order << ", p = " << res.arx.markov_order << ", "
+        << loopid::to_string(res.validation.simulation) << "): validation fit";
+    for (Eigen::Index i = 0; i < fit.size(); ++i) msg << " " << fit[i];
+    msg << " % (n4sid reference";
+    for (double r : c.reference_fit) msg << " " << r;
+    msg << " %)";
+    WARN(msg.str());
+    for (Eigen::Index i = 0; i < fit.size(); ++i) {
+      INFO("output " << i + 1);
+      CHECK(fit[i] >= c.reference_fit[static_cast<size_t>(i)] - c.margin);
+      CHECK(fit[i] <= 100.0);
+    }
+  }
+}
