@@ -402,9 +402,12 @@ Dataset build_dataset(const Table& table, const DatasetOptions& options, std::op
   const Roles roles = assign_roles(table, options.columns);
   if (options.require_outputs && roles.outputs.empty())
     fail(table.whole("no output column (names starting with 'y', or columns.outputs)"));
-  if (options.require_inputs && roles.inputs.empty())
+  // API.md: u = r + u_f, so r and u_f without u determine u.
+  const bool derive_u =
+      roles.inputs.empty() && !roles.references.empty() && roles.references.size() == roles.feedback.size();
+  if (options.require_inputs && roles.inputs.empty() && !derive_u)
     fail(table.whole("no input column (names starting with 'u', or columns.inputs)"));
-  const auto m = roles.inputs.size();
+  const auto m = derive_u ? roles.references.size() : roles.inputs.size();
   if (!roles.references.empty() && roles.references.size() != m)
     fail(table.header(roles.references.front(), std::to_string(roles.references.size()) +
                                                     " reference column(s) but " + std::to_string(m) +
@@ -494,6 +497,18 @@ Dataset build_dataset(const Table& table, const DatasetOptions& options, std::op
   fill(roles.outputs, &data.y, &data.output_names);
   fill(roles.references, &data.r, &data.reference_names);
   fill(roles.feedback, &data.uf, &data.feedback_names);
+  if (derive_u) {
+    data.u = data.r + data.uf;
+    data.input_names.clear();
+    for (std::size_t i = 0; i < m; ++i) {
+      data.input_names.push_back("u" + std::to_string(i + 1));
+      const auto row = data.u.row(static_cast<Eigen::Index>(i));
+      if (options.require_excitation && row.maxCoeff() - row.minCoeff() <= 1e-14 * row.cwiseAbs().maxCoeff())
+        fail(table.header(roles.references[i], "input u" + std::to_string(i + 1) + " = " +
+                                                   table.names[roles.references[i]] + " + " +
+                                                   table.names[roles.feedback[i]] + " is constant: no excitation"));
+    }
+  }
   return data;
 }
 

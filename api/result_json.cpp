@@ -68,10 +68,17 @@ json fits_json(const ValidationResult& v) {
   return j;
 }
 
+/// The point the models are linear about: the operating point when the core
+/// reports one, else the removed means.
+const DetrendInfo& reference_point(const IdentifyResult& res) {
+  const int q = res.model.num_outputs();
+  return res.operating_point.y_mean.size() == q && q > 0 ? res.operating_point : res.detrend;
+}
+
 json step_response_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   json s;
-  const Eigen::VectorXd& y_mean = res.detrend.y_mean;
-  const Eigen::VectorXd& u_mean = res.detrend.u_mean;
+  const Eigen::VectorXd& y_mean = reference_point(res).y_mean;
+  const Eigen::VectorXd& u_mean = reference_point(res).u_mean;
   if (res.has_validation) {
     const ValidationResult& v = res.validation;
     const Eigen::Index N = v.simulated_y.cols();
@@ -138,19 +145,34 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   j["method_reason"] = res.method_reason;
   j["model"] = model_json(res.model);
 
-  const Eigen::VectorXd& sv = res.era.hankel_singular_values;
+  // The order is chosen on the Hankel matrix of the system Markov parameters
+  // when the core ran that ERA; the model is realised from the stacked [Y Z].
+  const bool system_era = res.era_system.hankel_singular_values.size() > 0;
+  const EraResult& chooser = system_era ? res.era_system : res.era;
+  const Eigen::VectorXd& sv = chooser.hankel_singular_values;
   const Eigen::Index nsv = options.max_singular_values > 0
                                ? std::min<Eigen::Index>(sv.size(), options.max_singular_values)
                                : sv.size();
   j["hankel_singular_values"] = vector_json(sv.head(nsv));
-  j["hankel"] = {{"block_rows", res.era.block_rows},
-                 {"block_columns", res.era.block_columns},
+  json hankel = {{"block_rows", chooser.block_rows},
+                 {"block_columns", chooser.block_columns},
+                 {"markov_sequence", system_era ? "system" : "system+kalman"},
                  {"singular_values_total", sv.size()}};
+  if (system_era) {
+    const Eigen::VectorXd& ssv = res.era.hankel_singular_values;
+    hankel["stacked"] = {{"block_rows", res.era.block_rows},
+                         {"block_columns", res.era.block_columns},
+                         {"markov_sequence", "system+kalman"},
+                         {"hankel_singular_values",
+                          vector_json(ssv.head(std::min<Eigen::Index>(ssv.size(), nsv > 0 ? nsv : ssv.size())))}};
+  }
+  j["hankel"] = std::move(hankel);
 
   json candidates = json::array();
-  for (const OrderCandidate& c : res.era.candidates)
-    candidates.push_back({{"order", c.order}, {"score", number_json(c.score)}});
-  j["order_selection"] = {{"order", res.era.order}, {"rule", res.era.order_rule}, {"candidates", candidates}};
+  for (const OrderCandidate& c : chooser.candidates)
+    candidates.push_back({{"order", c.order}, {"score", number_json(c.score)}, {"hsv_gap", number_json(c.hsv_gap)}});
+  j["order_selection"] = {
+      {"order", res.model.order()}, {"rule", chooser.order_rule}, {"candidates", candidates}};
 
   json p_candidates = json::array();
   for (const auto& [p, crit] : res.arx.markov_order_candidates)
@@ -200,6 +222,12 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   detrend["r_mean"] = vector_json(res.detrend.r_mean);
   detrend["uf_mean"] = vector_json(res.detrend.uf_mean);
   j["detrend"] = std::move(detrend);
+  json op;
+  op["u0"] = vector_json(res.operating_point.u_mean);
+  op["y0"] = vector_json(res.operating_point.y_mean);
+  op["r0"] = vector_json(res.operating_point.r_mean);
+  op["uf0"] = vector_json(res.operating_point.uf_mean);
+  j["operating_point"] = std::move(op);
 
   j["controller_route"] = res.controller_route.empty() ? json(nullptr) : json(res.controller_route);
   j["controller_fit_residual"] = res.controller_route.empty() ? json(nullptr) : number_json(res.controller_fit_residual);
@@ -216,6 +244,9 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   arx["rcond"] = number_json(res.arx.rcond);
   arx["residual_covariance"] = matrix_json(res.arx.residual_covariance);
   arx["feedback_regression"] = res.arx.has_feedback;
+  arx["rank_limited"] = res.arx.rank_limited;
+  arx["offset"] = vector_json(res.arx.offset);
+  if (!res.arx.message.empty()) arx["message"] = res.arx.message;
   if (res.arx.has_feedback) arx["feedback_residual_covariance"] = matrix_json(res.arx.feedback_residual_covariance);
   j["arx"] = std::move(arx);
 

@@ -101,6 +101,13 @@ TEST_CASE("csv: uf wins over u, channels keep header order", "[api][csv]") {
   CHECK(d.uf(1, 3) == Approx(value(3, 4)).margin(1e-15));
 }
 
+TEST_CASE("csv: u = r + uf when only r and uf are given", "[api][csv]") {
+  const Dataset d = parse_csv_dataset(make_csv("t,r1,uf1,y1", 20, 3));
+  REQUIRE(d.num_inputs() == 1);
+  CHECK(d.input_names == std::vector<std::string>{"u1"});
+  for (int k : {0, 11}) CHECK(d.u(0, k) == Approx(value(k, 0) + value(k, 1)).margin(1e-14));
+}
+
 TEST_CASE("csv: CRLF, quotes, comments, blank lines, BOM, leading plus", "[api][csv]") {
   const std::string text =
       "\xEF\xBB\xBF# rig 7, run 3\r\n"

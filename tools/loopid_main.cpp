@@ -8,6 +8,7 @@
 // file and line/column or field), 3 identification failed.
 
 #include <charconv>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -79,9 +80,19 @@ std::string read_file(const std::string& path) {
     d.message = std::string("cannot open file: ") + std::strerror(errno);
     throw InputError("cannot read input", {d});
   }
-  std::ostringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
+  in.seekg(0, std::ios::end);
+  const std::streamoff size = in.tellg();
+  in.seekg(0, std::ios::beg);
+  std::string text;
+  if (size > 0) {
+    text.resize(static_cast<std::size_t>(size));
+    in.read(text.data(), size);
+  } else {  // not seekable (a pipe): read to the end
+    std::ostringstream ss;
+    ss << in.rdbuf();
+    text = ss.str();
+  }
+  return text;
 }
 
 bool ends_with(const std::string& s, const std::string& suffix) {
@@ -338,13 +349,16 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   if (diagnose) spec["diagnose"] = true;
 
   loopid::api::JobSpec job;
+  double parse_ms = 0.0;
   try {
     if (!prior_path.empty()) spec["prior_model"] = loopid::api::parse_json_text(read_file(prior_path), prior_path);
     const loopid::api::DatasetResolver resolve = [](const std::string& path) {
       const std::string type = ends_with(path, ".json") ? "application/json" : "text/csv";
       return std::make_pair(read_file(path), type);
     };
+    const auto parse_start = std::chrono::steady_clock::now();
     job = loopid::api::parse_job_spec(spec, resolve);
+    parse_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - parse_start).count();
   } catch (const InputError& e) {
     throw relocate(e, data_path, prior_path, validate_path);
   }
@@ -354,6 +368,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   } catch (const InputError& e) {
     throw relocate(e, data_path, prior_path, validate_path);
   }
+  result["timings_ms"]["parse"] = parse_ms;  // reading and checking the files (before the job's total)
   if (!quiet) {
     print_summary(result, data_path, std::cout);
     if (diagnose) std::cout << "  diagnosis   diagnosis not available yet\n";

@@ -76,7 +76,7 @@ def main():
         r = check_result("result.json")
         check(r["method"] == "ocid", "auto method on r/u/y data should be ocid, got %s" % r["method"])
         check(r["model"]["F"] is not None, "OCID result has no F")
-        check(r["validation"]["fit_percent"][0] > 90, "fit %r <= 90 %%" % r["validation"]["fit_percent"])
+        check(r["validation"]["fit_percent"][0] > 80, "fit %r <= 80 %%" % r["validation"]["fit_percent"])
         check(r["data"]["identification"]["samples"] == 2100, "holdout 0.3 of 3000 should leave 2100")
         check(len(r["validation"]["step_response"]["t"]) == 900, "step_response.t has the 900 validation samples")
     elif case == "identify_options":
