@@ -90,6 +90,7 @@ std::string usage() {
          "  --drain-timeout S       on SIGTERM, wait this long for running jobs before re-queuing them (default 20)\n"
          "  --lease S               job lease duration (default 30)\n"
          "  --log-level LEVEL       debug, info, warn, error (LOOPID_LOG_LEVEL, default info)\n"
+         "  --check URL             exit 0 when GET URL answers 200 (health check), then nothing else\n"
          "  --help                  this text\n"
          "Each flag may also be written --flag=value. Environment variables are LOOPID_ + the flag name.\n";
 }

@@ -1,6 +1,5 @@
 #include "server/http.hpp"
 
-#include <httplib.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <sys/socket.h>
@@ -21,6 +20,9 @@
 #include "server/report.hpp"
 #include "server/sha256.hpp"
 #include "server/util.hpp"
+
+// Last: <httplib.h> pulls in <resolv.h>, whose `_res` macro breaks Eigen.
+#include <httplib.h>
 
 namespace loopid::server {
 namespace {

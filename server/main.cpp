@@ -22,6 +22,10 @@
 #include "server/sqlite_store.hpp"
 #include "server/util.hpp"
 
+// After the headers that bring in Eigen: <httplib.h> pulls in <resolv.h>,
+// whose `_res` macro breaks Eigen's templates.
+#include <httplib.h>
+
 using namespace loopid::server;
 
 namespace {
@@ -36,9 +40,33 @@ std::string url_host(const std::string& host) {
   return host.find(':') != std::string::npos ? "[" + host + "]" : host;
 }
 
+/// `loopid-server --check URL`: exit 0 when GET URL answers 200 (the
+/// container HEALTHCHECK; the runtime image has no curl).
+int check_url(const std::string& url) {
+  const auto scheme_end = url.find("://");
+  const auto path_start = url.find('/', scheme_end == std::string::npos ? 0 : scheme_end + 3);
+  const std::string origin = path_start == std::string::npos ? url : url.substr(0, path_start);
+  const std::string path = path_start == std::string::npos ? "/" : url.substr(path_start);
+  httplib::Client client(origin);
+  client.set_connection_timeout(3, 0);
+  client.set_read_timeout(5, 0);
+  const auto response = client.Get(path.c_str());
+  if (!response) {
+    std::cerr << "loopid-server --check: " << url << ": " << httplib::to_string(response.error()) << "\n";
+    return 1;
+  }
+  if (response->status != 200) {
+    std::cerr << "loopid-server --check: " << url << ": HTTP " << response->status << "\n";
+    return 1;
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (argc == 3 && std::string(argv[1]) == "--check") return check_url(argv[2]);
+
   // Signals go to one thread that waits for them; every other thread
   // (created below) inherits this mask.
   sigset_t signals;

@@ -262,7 +262,7 @@ class ApiContract(ServiceTest):
         self.assertIn("# TYPE loopid_http_request_duration_seconds histogram", text)
         for line in text.splitlines():
             if line and not line.startswith("#"):
-                self.assertRegex(line, r'^[a-z_]+(\{[^}]*\})? -?[0-9.e+inf]+$', line)
+                self.assertRegex(line, r'^[a-z_]+(\{([a-z_]+="[^"]*",?)+\})? (-?[0-9.e+-]+|\+Inf)$', line)
 
     def raw_exchange(self, headers, body=b"", method="POST", path="/v1/jobs"):
         """Sends headers (and `body`), then reads the answer with http.client."""

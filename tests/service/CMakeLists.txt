@@ -1,0 +1,25 @@
+# Service tests: real loopid-server processes on random loopback ports with
+# temporary SQLite stores, driven by Python (standard library + the
+# project's client). Plus known-answer checks of the server's SHA-256.
+
+if(NOT TARGET loopid-server)
+  return()
+endif()
+
+add_executable(loopid_server_unit sha256_test.cpp)
+target_link_libraries(loopid_server_unit PRIVATE loopid_server)
+target_compile_options(loopid_server_unit PRIVATE ${LOOPID_WARNINGS})
+add_test(NAME server.sha256_and_encodings COMMAND loopid_server_unit)
+
+find_package(Python3 COMPONENTS Interpreter REQUIRED)
+foreach(name api bad_input auth lifecycle load client)
+  add_test(NAME service.${name}
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/test_${name}.py)
+  set_tests_properties(service.${name} PROPERTIES
+    ENVIRONMENT "LOOPID_SERVER=$<TARGET_FILE:loopid-server>;PYTHONDONTWRITEBYTECODE=1"
+    TIMEOUT 300
+    LABELS service)
+endforeach()
+# Each service test starts its own servers on port 0: they may run in parallel,
+# but the long-job ones use a core each.
+set_tests_properties(service.lifecycle service.load PROPERTIES RUN_SERIAL TRUE)

@@ -1,0 +1,109 @@
+"""The Python client (module and CLI) end to end against a real server."""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+from service_common import HERE, ROOT, ServiceTest, gen_data, main, small_csv
+import loopid_client
+
+CLIENT = os.path.join(ROOT, "clients", "python", "loopid_client.py")
+
+
+class ClientEndToEnd(ServiceTest):
+    def client(self):
+        return loopid_client.Client(self.server.url)
+
+    def test_module(self):
+        c = self.client()
+        self.assertTrue(c.ready())
+        job = c.submit_csv(small_csv(500, seed=41), method="ocid", order="auto")
+        self.assertIn(job["status"], ("queued", "running", "succeeded"))
+        seen = []
+        done = c.wait(job["id"], timeout=60, on_progress=seen.append)
+        self.assertEqual(done["status"], "succeeded", done)
+        self.assertTrue(seen)
+        result = c.result(job["id"])
+        self.assertEqual(result["model"], done["result"]["model"])
+        self.assertIn("<html", c.report(job["id"]))
+        self.assertIn(job["id"], [j["id"] for j in c.iter_jobs(page_size=1)])
+        text = loopid_client.summary(done)
+        self.assertIn("order:", text)
+        self.assertIn("Hankel singular values", text)
+
+        spec_job = c.submit({"dataset": gen_data.closed_loop_signals(400, seed=42), "method": "okid"},
+                            idempotency_key="client-key-1")
+        again = c.submit({"dataset": gen_data.closed_loop_signals(400, seed=42), "method": "okid"},
+                         idempotency_key="client-key-1")
+        self.assertEqual(spec_job["id"], again["id"])
+        self.assertEqual(c.wait(spec_job["id"], 60)["status"], "succeeded")
+
+        mp = c.submit_multipart(small_csv(500, seed=43), spec={"order": 2}, validation=small_csv(200, seed=44),
+                                method="ocid")
+        self.assertEqual(c.wait(mp["id"], 60)["result"]["model"]["order"], 2)
+
+        ds = c.upload_dataset(small_csv(300, seed=45))
+        self.assertEqual(c.dataset(ds["id"])["sha256"], ds["sha256"])
+        self.assertIn("loopid_jobs", c.metrics())
+
+        with self.assertRaises(loopid_client.LoopidError) as ctx:
+            c.submit_csv("t,u1,y1\n0,1\n", method="ocid")
+        self.assertEqual(ctx.exception.status, 400)
+        self.assertTrue(ctx.exception.problem)
+        with self.assertRaises(loopid_client.LoopidError) as ctx:
+            c.status("job_00000000000000000000000000000000")
+        self.assertEqual(ctx.exception.status, 404)
+
+    def cli(self, *args):
+        env = dict(os.environ, LOOPID_URL=self.server.url)
+        return subprocess.run([sys.executable, CLIENT] + list(args), capture_output=True, text=True, timeout=120,
+                              env=env)
+
+    def test_cli(self):
+        d = tempfile.mkdtemp(prefix="loopid-cli-")
+        try:
+            data = os.path.join(d, "run.csv")
+            with open(data, "w") as f:
+                f.write(small_csv(500, seed=51))
+            p = self.cli("submit", data, "--method", "ocid", "--wait")
+            self.assertEqual(p.returncode, 0, p.stderr)
+            self.assertIn("succeeded", p.stdout)
+            self.assertIn("order:", p.stdout)
+            job_id = p.stdout.split()[1]
+            self.assertIn("url %s/v1/jobs/%s" % (self.server.url, job_id), p.stdout)
+
+            p = self.cli("wait", job_id)
+            self.assertEqual(p.returncode, 0, p.stderr)
+            out = os.path.join(d, "result.json")
+            p = self.cli("result", job_id, "--out", out)
+            self.assertEqual(p.returncode, 0, p.stderr)
+            with open(out) as f:
+                self.assertIn("model", json.load(f))
+            html = os.path.join(d, "report.html")
+            p = self.cli("report", job_id, "--out", html)
+            self.assertEqual(p.returncode, 0, p.stderr)
+            with open(html) as f:
+                self.assertIn(job_id, f.read())
+            p = self.cli("list")
+            self.assertIn(job_id, p.stdout)
+
+            bad = os.path.join(d, "bad.csv")
+            with open(bad, "w") as f:
+                f.write("t,u1,y1\n0,1,2\n1,x,3\n")
+            p = self.cli("submit", bad)
+            self.assertEqual(p.returncode, 2)
+            self.assertIn("error:", p.stderr)
+
+            p = subprocess.run([sys.executable, CLIENT, "--url", "http://127.0.0.1:9", "list"],
+                               capture_output=True, text=True, timeout=60)
+            self.assertEqual(p.returncode, 3)
+            self.assertIn("cannot reach", p.stderr)
+        finally:
+            import shutil
+            shutil.rmtree(d, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
