@@ -257,6 +257,7 @@ struct HttpApi::Impl {
   Metrics& metrics;
   const ApiKeys& keys;
   httplib::Server server;
+  socket_t listen_socket = INVALID_SOCKET;  ///< the last socket cpp-httplib created for listening
 
   Impl(const ServerConfig& c, JobService& j, JobStore& s, Metrics& m, const ApiKeys& k)
       : config(c), jobs(j), store(s), metrics(m), keys(k) {
@@ -431,6 +432,8 @@ struct HttpApi::Impl {
                    {"job_id", t_context.job_id},         {"owner", t_context.owner},    {"remote", req.remote_addr}};
     if (t_context.route == "unparsed") {
       log::debug("request", fields);
+    } else if (res.status == 503 || res.status == 429) {
+      log::warn("request", fields);
     } else if (res.status >= 500) {
       log::error("request", fields);
     } else {
@@ -783,11 +786,12 @@ struct HttpApi::Impl {
   void setup() {
     const std::size_t threads = static_cast<std::size_t>(std::max(2, config.http_threads));
     server.new_task_queue = [threads] { return new BoundedTaskQueue(threads, threads * 4); };
-    server.set_socket_options([](socket_t sock) {
+    server.set_socket_options([this](socket_t sock) {
       // SO_REUSEADDR only: cpp-httplib's default also sets SO_REUSEPORT,
       // which would let a second server bind a port that is in use.
       int yes = 1;
       ::setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);
+      listen_socket = sock;
     });
     server.set_read_timeout(config.read_timeout_s, 0);
     server.set_write_timeout(config.write_timeout_s, 0);
@@ -833,6 +837,12 @@ int HttpApi::bind(std::string* error) {
     port = impl_->server.bind_to_any_port(c.host);
   } else if (impl_->server.bind_to_port(c.host, c.port)) {
     port = c.port;
+  }
+  if (port > 0 && impl_->listen_socket != INVALID_SOCKET) {
+    // cpp-httplib 0.11.4 listens with a backlog of 5, so a burst of clients
+    // overflows the accept queue (dropped SYNs, resets). Listening again on
+    // the bound socket raises the backlog (the kernel caps it at somaxconn).
+    ::listen(impl_->listen_socket, 1024);
   }
   if (port <= 0) {
     if (error != nullptr) {

@@ -10,6 +10,7 @@ add_executable(loopid_server_unit sha256_test.cpp)
 target_link_libraries(loopid_server_unit PRIVATE loopid_server)
 target_compile_options(loopid_server_unit PRIVATE ${LOOPID_WARNINGS})
 add_test(NAME server.sha256_and_encodings COMMAND loopid_server_unit)
+set_tests_properties(server.sha256_and_encodings PROPERTIES LABELS service)
 
 find_package(Python3 COMPONENTS Interpreter REQUIRED)
 foreach(name api bad_input auth lifecycle load client)
