@@ -153,8 +153,11 @@ TEST_CASE("OKID with a fast Kalman predictor recovers Y_k and Z_k = C A^{k-1} K"
                                    << ", |dRe| " << ere);
       INFO(lt::describe_markov(mp.kalman, Z, 1, 5));
       const double scale = 1.0 / std::sqrt(static_cast<double>(o.samples));
+      // Z also grows with the number of estimated coefficients per output:
+      // 1.5·√(regressors/N) (0.13 for SISO p ≈ 30, 0.22 for 2×2 p ≈ 45).
+      const double z_tol = std::max(10 * scale, 1.5 * std::sqrt(double(arx.regressors) / double(o.samples)));
       CHECK(ey < 6 * scale);
-      CHECK(ez < 10 * scale);
+      CHECK(ez < z_tol);
       CHECK(ew < 6 * scale);
       // Sample covariance of N i.i.d. Gaussians: relative error ~√(2/N) ≈ 0.02.
       CHECK(ere < 0.08);

@@ -5,6 +5,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -71,6 +72,19 @@ int markov_order_for(double radius) {
   return std::min(60, std::max(20, static_cast<int>(std::ceil(std::log(1e-4) / std::log(radius)))));
 }
 
+/// The noisy tests are about the fast-predictor regime of MATH.md: draw the
+/// experiment again (seed + 1000 j) until max |eig(A − K C)| < 0.86, so that
+/// p ≤ 60 makes the truncation negligible. Unstable plants with a slow
+/// predictor are covered by the exact-data test and test_core_arx_markov.
+lt::Experiment fast_predictor_experiment(const lt::PlantOptions& po, const lt::ExperimentOptions& o,
+                                         std::uint64_t seed) {
+  for (int j = 0; j < 20; ++j) {
+    lt::Experiment ex = lt::make_experiment(po, o, seed + 1000u * static_cast<std::uint64_t>(j));
+    if (ex.truth.predictor_radius < 0.86) return ex;
+  }
+  throw std::runtime_error("no fast-predictor draw");
+}
+
 }  // namespace
 
 TEST_CASE("identify on exact closed-loop data returns the true order, poles and Markov parameters",
@@ -124,7 +138,7 @@ TEST_CASE("identify on noisy closed-loop data: poles, system, Kalman and control
   // 4 plants × 3 seeds the largest error seen was 0.03, so 0.06 is the bound.
   for (const auto& c : plant_cases()) {
     for (std::uint64_t seed : {601u, 602u, 603u}) {
-      const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
+      const lt::Experiment ex = fast_predictor_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
       const auto& P = ex.truth.plant;
       loopid::IdentifyOptions opt;
       opt.arx.markov_order = markov_order_for(ex.truth.predictor_radius);
@@ -171,7 +185,7 @@ TEST_CASE("identified model's one-step residuals on fresh data are white", "[cor
   // order given, validation on an independent experiment of the same plant.
   for (const auto& c : {plant_cases()[0], plant_cases()[1]}) {
     for (std::uint64_t seed : {601u, 602u, 603u}) {
-      const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
+      const lt::Experiment ex = fast_predictor_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
       const lt::Experiment val = lt::run_closed_loop(ex.truth.plant, noisy_options(3000), seed + 5000);
       loopid::IdentifyOptions opt;
       REQUIRE(ex.truth.predictor_radius < 0.86);

@@ -49,6 +49,7 @@ struct RealCase {
   std::vector<int> inputs, outputs;  // 0-based columns
   Eigen::Index id_begin, id_len, val_begin, val_len;  // 0-based samples
   int order;
+  int block_rows;                     // of the reference n4sid run; used as the ARX order p
   std::vector<double> reference_fit;  // per output
   double margin;                      // fit points allowed below the reference
 };
@@ -73,10 +74,10 @@ TEST_CASE("OKID on DaISy data reaches the fits reported for subspace identificat
   // so 20 points there. A fit far below these means a broken pipeline, not
   // a different estimator.
   const std::vector<RealCase> cases = {
-      {"hair dryer", "hair_dryer/dryer.dat", {0}, {1}, 0, 500, 500, 500, 4, {85.7}, 10.0},
-      {"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 800, 800, 224, 4, {95.2}, 10.0},
-      {"CD player arm", "cd_player_arm/CD_player_arm.dat", {0, 1}, {2, 3}, 0, 1024, 1024, 1024, 8, {53.3, 75.5}, 20.0},
-      {"glass furnace", "glass_furnace/glassfurnace.dat", {1, 2, 3}, {4, 5, 6, 7, 8, 9}, 0, 900, 900, 347, 5,
+      {"hair dryer", "hair_dryer/dryer.dat", {0}, {1}, 0, 500, 500, 500, 4, 15, {85.7}, 10.0},
+      {"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 800, 800, 224, 4, 20, {95.2}, 10.0},
+      {"CD player arm", "cd_player_arm/CD_player_arm.dat", {0, 1}, {2, 3}, 0, 1024, 1024, 1024, 8, 15, {53.3, 75.5}, 20.0},
+      {"glass furnace", "glass_furnace/glassfurnace.dat", {1, 2, 3}, {4, 5, 6, 7, 8, 9}, 0, 900, 900, 347, 5, 10,
        {38.1, 36.6, 37.8, 66.2, 70.1, 43.5}, 20.0},
   };
   for (const auto& c : cases) {
@@ -87,6 +88,9 @@ TEST_CASE("OKID on DaISy data reaches the fits reported for subspace identificat
     const loopid::Dataset val = all.segment(c.val_begin, c.val_len);
     loopid::IdentifyOptions opt;
     opt.era.order = c.order;
+    // The observer order p equals the reference run's block rows: the same
+    // past horizon, and N ≫ p(m+q) on every set (1024 samples vs 60 for the CD arm).
+    opt.arx.markov_order = c.block_rows;
     const auto res = loopid::identify(id, &val, opt);
     INFO(c.name << ": " << res.message);
     REQUIRE(res.status == loopid::Status::kSuccess);
