@@ -533,6 +533,10 @@ struct HttpApi::Impl {
   }
 
   void post_job(const httplib::Request& req, httplib::Response& res) {
+    if (jobs.draining()) {
+      retry_after(res);
+      fail(503, "draining", "Shutting down", "the server is shutting down and takes no new jobs; retry shortly");
+    }
     const auto params = query_map(req);
     const json spec = spec_from_request(req, params);
     const std::string canonical = json_text(spec);

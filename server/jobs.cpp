@@ -26,7 +26,7 @@ JobService::JobService(JobStore& store, Metrics& metrics, JobServiceOptions opti
 }
 
 JobService::~JobService() {
-  if (!threads_.empty() || keeper_.joinable()) static_cast<void>(shutdown());
+  if (!threads_.empty() || keeper_.joinable()) static_cast<void>(stop());
 }
 
 void JobService::rescue(bool all_running) {
@@ -98,11 +98,11 @@ std::optional<JobRecord> JobService::wait(const std::string& job_id, std::chrono
     }
     auto job = store_.get_job(job_id);
     const auto now = std::chrono::steady_clock::now();
-    if (!job || is_terminal(job->state) || now >= deadline || stopping_) return job;
+    if (!job || is_terminal(job->state) || now >= deadline || waits_released_) return job;
     // Re-read at least every 5 s: another node sharing the store may end the job.
     const auto until = std::min(deadline, now + std::chrono::seconds(5));
     std::unique_lock<std::mutex> lock(events_mutex_);
-    events_cv_.wait_until(lock, until, [&] { return ended_jobs_ != seen || stopping_; });
+    events_cv_.wait_until(lock, until, [&] { return ended_jobs_ != seen || waits_released_.load(); });
   }
 }
 
@@ -291,10 +291,14 @@ void JobService::keeper_loop() {
   }
 }
 
-bool JobService::shutdown() {
-  stopping_ = true;
+void JobService::drain() {
+  if (stopping_.exchange(true)) {
+    // Already draining (a second signal): wait for the first drain to end.
+    std::unique_lock<std::mutex> lock(events_mutex_);
+    events_cv_.wait(lock, [&] { return waits_released_.load(); });
+    return;
+  }
   work_cv_.notify_all();
-  events_cv_.notify_all();
   {
     std::unique_lock<std::mutex> lock(running_mutex_);
     if (!running_.empty()) {
@@ -316,6 +320,15 @@ bool JobService::shutdown() {
       }
     }
   }
+  {
+    std::lock_guard<std::mutex> lock(events_mutex_);
+    waits_released_ = true;
+  }
+  events_cv_.notify_all();
+}
+
+bool JobService::stop() {
+  drain();
   hard_stop_ = true;
   running_cv_.notify_all();
   if (keeper_.joinable()) keeper_.join();
@@ -328,7 +341,6 @@ bool JobService::shutdown() {
     }
   }
   threads_.clear();
-  notify_job_ended();
   return clean;
 }
 

@@ -48,11 +48,15 @@ class JobService {
   /// Re-queues jobs abandoned by a dead process (all `running` jobs when the
   /// store is exclusive), then starts workers and the keeper.
   void start();
-  /// Stops claiming, lets running jobs finish for up to drain_timeout_s,
-  /// then cancels and re-queues the rest. Returns when all workers stopped
-  /// (or gave up waiting for a job that ignores cancellation: then false,
-  /// and the caller should exit without running destructors).
-  bool shutdown();
+  /// Stops claiming (submissions are refused from now on), lets running
+  /// jobs finish for up to drain_timeout_s, then cancels and re-queues the
+  /// rest, and finally releases every long-poll waiter. HTTP keeps serving
+  /// status requests meanwhile. Idempotent.
+  void drain();
+  /// drain(), then stops the keeper and joins the workers. Returns false
+  /// when a job ignored cancellation (its worker is abandoned; the caller
+  /// should exit without running destructors).
+  bool stop();
   bool draining() const { return stopping_.load(); }
 
   AdmitResult submit(const NewJob& job);
@@ -90,6 +94,7 @@ class JobService {
 
   std::atomic<bool> stopping_{false};
   std::atomic<bool> hard_stop_{false};
+  std::atomic<bool> waits_released_{false};
   std::atomic<int> busy_{0};
 
   std::mutex work_mutex_;

@@ -137,7 +137,11 @@ int main(int argc, char** argv) {
   std::thread signal_waiter([&] {
     int received = 0;
     if (sigwait(&signals, &received) != 0) return;
-    log::info("shutdown requested", {{"signal", received == SIGTERM ? "SIGTERM" : "SIGINT"}});
+    log::info("shutdown requested: draining", {{"signal", received == SIGTERM ? "SIGTERM" : "SIGINT"}});
+    // Refuse new work, let running jobs finish or re-queue them, while
+    // status requests are still answered; then close the listener.
+    jobs.drain();
+    log::info("jobs drained; closing the listener");
     while (!serving_done) {
       http.stop();
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
@@ -155,8 +159,7 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
 
   serving.join();
-  log::info("stopped accepting requests; draining jobs");
-  const bool clean = jobs.shutdown();
+  const bool clean = jobs.stop();
   log::info("loopid-server stopped", {{"clean", clean}});
   log::flush();
   if (!clean) std::_Exit(serve_ok ? 0 : 1);

@@ -10,7 +10,7 @@ import tempfile
 import time
 import unittest
 
-from service_common import Server, gen_data, main, server_binary, small_csv
+from service_common import Server, ServiceTest, gen_data, main, server_binary, small_csv
 
 # A job that takes several seconds (markov_order 600 on 200 000 samples:
 # ~25 s alone on one core) and passes a cancellation checkpoint every
@@ -38,6 +38,8 @@ def wait_for_state(server, job_id, states, timeout=30, headers=None):
 
 
 class Lifecycle(unittest.TestCase):
+    assertProblem = ServiceTest.assertProblem
+
     def setUp(self):
         self.dir = tempfile.mkdtemp(prefix="loopid-life-")
         self.servers = []
@@ -103,7 +105,7 @@ class Lifecycle(unittest.TestCase):
         self.assertEqual(doc["status"], "running")
         self.assertGreater(waited, 1.2)
         self.assertLess(waited, 5)
-        self.assertGreaterEqual(doc["progress"], 0.0)
+        self.assertGreater(doc["progress"], 0.0)  # reported while running
         # A waiter is woken when the job ends (here: by cancellation).
         s.json("DELETE", "/v1/jobs/" + job["id"])
         t0 = time.time()
@@ -166,11 +168,20 @@ class Lifecycle(unittest.TestCase):
         self.assertEqual(s2.stop(), 0)
 
     def test_sigterm_drains_then_requeues(self):
-        s = self.server("--workers", "1", "--drain-timeout", "1")
+        import signal
+        s = self.server("--workers", "1", "--drain-timeout", "3")
         code, _, job = s.submit_csv(long_csv(), LONG_QUERY)
         self.assertEqual(code, 202)
         wait_for_state(s, job["id"], ("running",))
         t0 = time.time()
+        s.proc.send_signal(signal.SIGTERM)
+        time.sleep(0.5)
+        # While draining: not ready, no new jobs, status still answered.
+        self.assertProblem(s.json("GET", "/readyz"), 503)
+        resp = s.submit_csv(small_csv(), "method=ocid")
+        self.assertProblem(resp, 503, "shutting down")
+        self.assertTrue(resp[1].get("retry-after"))
+        self.assertEqual(s.json("GET", "/v1/jobs/" + job["id"])[2]["status"], "running")
         self.assertEqual(s.stop(), 0)
         self.assertLess(time.time() - t0, 15)
         s2 = self.server("--workers", "1")
