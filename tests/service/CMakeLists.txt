@@ -13,7 +13,7 @@ add_test(NAME server.sha256_and_encodings COMMAND loopid_server_unit)
 set_tests_properties(server.sha256_and_encodings PROPERTIES LABELS service)
 
 find_package(Python3 COMPONENTS Interpreter REQUIRED)
-foreach(name api bad_input auth lifecycle load client)
+foreach(name api bad_input auth lifecycle load client container)
   add_test(NAME service.${name}
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/test_${name}.py)
   set_tests_properties(service.${name} PROPERTIES
