@@ -251,13 +251,23 @@ def summary(job, result=None):
         lines.append("Hankel singular values: %s" % ", ".join("%.4g" % v for v in hsv[:10] if v is not None))
         val = result.get("validation") or {}
         if val:
-            lines.append("fit [%%]: %s (%s)" % (val.get("fit_percent"), val.get("simulation")))
+            lines.append("fit [%%]: %s (%s simulation)" % (_numbers(val.get("fit_percent")), val.get("simulation")))
             if val.get("prediction_fit_percent") is not None:
-                lines.append("prediction fit [%%]: %s" % val.get("prediction_fit_percent"))
+                lines.append("prediction fit [%%]: %s" % _numbers(val.get("prediction_fit_percent")))
+            if val.get("input_fit_percent") is not None:
+                lines.append("input fit [%%]: %s" % _numbers(val.get("input_fit_percent")))
         for mode in (result.get("modes") or [])[:8]:
             lines.append("mode: %.4g Hz, damping %.4g%s" % (mode.get("frequency_hz") or 0.0, mode.get("damping_ratio") or 0.0,
                                                           "" if mode.get("stable", True) else ", unstable"))
     return "\n".join(lines)
+
+
+def _numbers(values, fmt="%.2f"):
+    if values is None:
+        return "n/a"
+    if not isinstance(values, (list, tuple)):
+        values = [values]
+    return ", ".join(fmt % v if isinstance(v, (int, float)) else str(v) for v in values)
 
 
 def _write_or_print(text, out):

@@ -163,6 +163,18 @@ class ApiContract(ServiceTest):
         self.server.wait_job(first["id"], 30)
         self.server.wait_job(other["id"], 30)
 
+    def test_idempotency_concurrent_repeats(self):
+        import concurrent.futures
+        csv = small_csv(400, seed=13)
+        key = {"Idempotency-Key": "concurrent-repeat"}
+        with concurrent.futures.ThreadPoolExecutor(8) as pool:
+            answers = list(pool.map(lambda _: self.server.submit_csv(csv, "method=ocid", key), range(8)))
+        codes = sorted(a[0] for a in answers)
+        self.assertEqual(codes.count(202), 1, codes)
+        self.assertTrue(all(c in (200, 202) for c in codes), codes)
+        self.assertEqual(len({a[2]["id"] for a in answers}), 1)
+        self.server.wait_job(answers[0][2]["id"], 30)
+
     def test_cancel_finished_and_queued(self):
         code, _, doc = self.server.submit_csv(small_csv(), "method=ocid")
         done = self.server.wait_job(doc["id"], 30)
