@@ -12,6 +12,12 @@ target_compile_options(loopid_server_unit PRIVATE ${LOOPID_WARNINGS})
 add_test(NAME server.sha256_and_encodings COMMAND loopid_server_unit)
 set_tests_properties(server.sha256_and_encodings PROPERTIES LABELS service)
 
+add_executable(loopid_store_test store_test.cpp)
+target_link_libraries(loopid_store_test PRIVATE loopid_server)
+target_compile_options(loopid_store_test PRIVATE ${LOOPID_WARNINGS})
+add_test(NAME server.sqlite_store COMMAND loopid_store_test)
+set_tests_properties(server.sqlite_store PROPERTIES LABELS service)
+
 find_package(Python3 COMPONENTS Interpreter REQUIRED)
 foreach(name api bad_input auth lifecycle load client container)
   add_test(NAME service.${name}
