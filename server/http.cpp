@@ -5,6 +5,7 @@
 #include <sys/socket.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <deque>
@@ -258,6 +259,9 @@ struct HttpApi::Impl {
   const ApiKeys& keys;
   httplib::Server server;
   socket_t listen_socket = INVALID_SOCKET;  ///< the last socket cpp-httplib created for listening
+  std::atomic<int> active_waits{0};         ///< GET ?wait= requests blocked right now
+
+  int max_waits() const { return std::max(1, config.http_threads * 3 / 4); }
 
   Impl(const ServerConfig& c, JobService& j, JobStore& s, Metrics& m, const ApiKeys& k)
       : config(c), jobs(j), store(s), metrics(m), keys(k) {
@@ -612,7 +616,21 @@ struct HttpApi::Impl {
       }
       const double capped = std::min(*seconds, 60.0);
       if (!is_terminal(job.state) && capped > 0) {
-        if (auto waited = jobs.wait(job.id, std::chrono::milliseconds(static_cast<long>(capped * 1000.0)))) job = *waited;
+        // Long polls hold a connection thread each; past the cap the answer
+        // comes at once with Retry-After, so the other routes keep threads.
+        if (active_waits.fetch_add(1) < max_waits()) {
+          try {
+            if (auto waited = jobs.wait(job.id, std::chrono::milliseconds(static_cast<long>(capped * 1000.0)))) {
+              job = *waited;
+            }
+          } catch (...) {
+            --active_waits;
+            throw;
+          }
+        } else {
+          res.set_header("Retry-After", "1");
+        }
+        --active_waits;
       }
     }
     send_json(res, 200, status_of(job));

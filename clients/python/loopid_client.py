@@ -150,10 +150,14 @@ class Client:
         return self._json("POST", "/v1/jobs" + ("?" + query if query else ""), body, content_type, headers)
 
     def status(self, job_id, wait=None):
+        return self._status(job_id, wait)[0]
+
+    def _status(self, job_id, wait=None):
         path = "/v1/jobs/" + urllib.parse.quote(job_id)
         if wait:
             path += "?wait=%g" % min(60.0, wait)
-        return self._json("GET", path, timeout=self.timeout + (wait or 0))
+        _, headers, raw = self.request("GET", path, timeout=self.timeout + (wait or 0))
+        return json.loads(raw), headers
 
     def wait(self, job_id, timeout=600.0, on_progress=None):
         """Long-polls until the job ends or `timeout` seconds pass; returns
@@ -161,11 +165,18 @@ class Client:
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
-            job = self.status(job_id, wait=max(1.0, min(60.0, left)))
+            job, headers = self._status(job_id, wait=max(1.0, min(60.0, left)))
             if on_progress:
                 on_progress(job)
             if job["status"] in TERMINAL_STATES or time.monotonic() >= deadline:
                 return job
+            # A busy server answers a long poll at once with Retry-After.
+            try:
+                pause = float(headers.get("retry-after", 0))
+            except ValueError:
+                pause = 1.0
+            if pause > 0:
+                time.sleep(min(pause, max(0.0, deadline - time.monotonic())))
 
     def result(self, job_id):
         return self._json("GET", "/v1/jobs/%s/result" % urllib.parse.quote(job_id))

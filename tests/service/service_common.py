@@ -165,11 +165,14 @@ class Server:
         deadline = time.time() + timeout
         while True:
             left = max(0.0, deadline - time.time())
-            status, _, doc = self.json("GET", "/v1/jobs/%s?wait=%d" % (job_id, min(60, max(1, int(left)))), headers=headers)
+            status, hdrs, doc = self.json("GET", "/v1/jobs/%s?wait=%d" % (job_id, min(60, max(1, int(left)))),
+                                          headers=headers)
             if status != 200:
                 raise AssertionError("GET job %s: %s %s" % (job_id, status, doc))
             if doc["status"] in ("succeeded", "failed", "cancelled") or time.time() >= deadline:
                 return doc
+            if "retry-after" in hdrs:  # too many long polls at once: answered without waiting
+                time.sleep(float(hdrs["retry-after"]))
 
     def wait_ready(self, timeout=10):
         deadline = time.time() + timeout

@@ -114,6 +114,31 @@ class Lifecycle(unittest.TestCase):
         self.assertLess(time.time() - t0, 15)
         self.assertEqual(s.stop(), 0)
 
+    def test_long_polls_are_capped(self):
+        import concurrent.futures
+        s = self.server("--workers", "1", "--http-threads", "4")  # at most 3 long polls at once
+        code, _, job = s.submit_csv(long_csv(), LONG_QUERY)
+        wait_for_state(s, job["id"], ("running",))
+
+        def poll(_):
+            t0 = time.time()
+            code, headers, doc = s.json("GET", "/v1/jobs/%s?wait=2" % job["id"])
+            return code, "retry-after" in headers, time.time() - t0
+
+        with concurrent.futures.ThreadPoolExecutor(5) as pool:
+            answers = list(pool.map(poll, range(5)))
+        self.assertTrue(all(a[0] == 200 for a in answers), answers)
+        blocked = [a for a in answers if not a[1]]
+        early = [a for a in answers if a[1]]
+        self.assertLessEqual(len(blocked), 3, answers)
+        self.assertGreaterEqual(len(early), 2, answers)
+        self.assertTrue(all(a[2] > 1.5 for a in blocked), answers)
+        self.assertTrue(all(a[2] < 1.5 for a in early), answers)
+        self.assertEqual(s.request("GET", "/livez")[0], 200)
+        s.json("DELETE", "/v1/jobs/" + job["id"])
+        self.assertEqual(s.wait_job(job["id"], 20)["status"], "cancelled")
+        self.assertEqual(s.stop(), 0)
+
     def test_restart_keeps_jobs_and_results(self):
         s = self.server("--workers", "2")
         ids = []
