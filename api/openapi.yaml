@@ -132,11 +132,17 @@ paths:
       parameters:
         - name: wait
           in: query
-          description: Block up to this many seconds (at most 60) until the job ends.
+          description: |
+            Block up to this many seconds (at most 60) until the job ends.
+            When too many long polls are open at once, the answer comes
+            without waiting and carries `Retry-After` (seconds to pause
+            before polling again).
           schema: {type: number, minimum: 0, maximum: 60}
       responses:
         '200':
           description: The job.
+          headers:
+            Retry-After: {schema: {type: integer}, description: 'set when a long poll was answered without waiting'}
           content:
             application/json:
               schema: {$ref: '#/components/schemas/JobStatus'}

@@ -115,11 +115,29 @@ void JobService::worker_loop(int index) {
       seen = work_signals_;
     }
     std::optional<JobRecord> job;
+    std::shared_ptr<Running> running;
     Lease lease{worker, random_hex(16), now_ms() + options_.lease_s * 1000L};
-    try {
-      job = store_.claim_next(lease, now_ms());
-    } catch (const std::exception& e) {
-      log::error("claiming a job failed", {{"error", e.what()}, {"worker", worker}});
+    {
+      // Claim and register under the lock drain() waits on, so a drain never
+      // misses a job claimed at the moment it began.
+      std::lock_guard<std::mutex> lock(running_mutex_);
+      if (stopping_) break;
+      try {
+        job = store_.claim_next(lease, now_ms());
+      } catch (const std::exception& e) {
+        log::error("claiming a job failed", {{"error", e.what()}, {"worker", worker}});
+      }
+      if (job) {
+        running = std::make_shared<Running>();
+        running->job_id = job->id;
+        running->lease_token = lease.token;
+        running->request_id = job->request_id;
+        running->deadline =
+            std::chrono::steady_clock::now() +
+            std::chrono::milliseconds(static_cast<std::int64_t>(std::max(0.0, job->timeout_s) * 1000.0));
+        running_[job->id] = running;
+        ++busy_;
+      }
     }
     if (!job) {
       // Sleep until a submission signals; wake now and then for jobs another
@@ -128,22 +146,12 @@ void JobService::worker_loop(int index) {
       work_cv_.wait_for(lock, std::chrono::seconds(2), [&] { return work_signals_ != seen || stopping_.load(); });
       continue;
     }
-    run_one(*job, lease.token);
+    run_one(*job, running);
   }
 }
 
-void JobService::run_one(const JobRecord& job, const std::string& lease_token) {
-  auto running = std::make_shared<Running>();
-  running->job_id = job.id;
-  running->lease_token = lease_token;
-  running->request_id = job.request_id;
-  running->deadline = std::chrono::steady_clock::now() +
-                      std::chrono::milliseconds(static_cast<std::int64_t>(std::max(0.0, job.timeout_s) * 1000.0));
-  {
-    std::lock_guard<std::mutex> lock(running_mutex_);
-    running_[job.id] = running;
-  }
-  ++busy_;
+void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& running) {
+  const std::string& lease_token = running->lease_token;
   const nlohmann::json ids = {{"job_id", job.id}, {"request_id", job.request_id}};
   const auto started = std::chrono::steady_clock::now();
   if (job.started_at) metrics_.observe_queue_wait(std::max<std::int64_t>(0, *job.started_at - job.created_at) / 1000.0);
@@ -239,8 +247,8 @@ void JobService::run_one(const JobRecord& job, const std::string& lease_token) {
   {
     std::lock_guard<std::mutex> lock(running_mutex_);
     running_.erase(job.id);
+    --busy_;
   }
-  --busy_;
   running_cv_.notify_all();
   notify_job_ended();
 }

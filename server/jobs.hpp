@@ -83,7 +83,7 @@ class JobService {
 
   void worker_loop(int index);
   void keeper_loop();
-  void run_one(const JobRecord& job, const std::string& lease_token);
+  void run_one(const JobRecord& job, const std::shared_ptr<Running>& running);
   void stop_running(Running& running, StopReason reason);
   void notify_job_ended();
   void rescue(bool all_running);
