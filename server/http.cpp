@@ -10,8 +10,8 @@
 #include <condition_variable>
 #include <deque>
 #include <mutex>
-#include <regex>
 #include <thread>
+#include <vector>
 
 #include "api/csv.hpp"
 #include "api/errors.hpp"
@@ -112,20 +112,31 @@ std::string request_id_from(const httplib::Request& req) {
   return ok ? id : "req_" + random_hex(12);
 }
 
-/// Route template for metrics and logs.
+/// Route template for metrics and logs (no std::regex: GCC 12 warns inside
+/// its templates under the sanitizers).
 std::string route_of(const std::string& path) {
-  static const std::regex job(R"(^/v1/jobs/[^/]+$)");
-  static const std::regex job_result(R"(^/v1/jobs/[^/]+/result$)");
-  static const std::regex job_report(R"(^/v1/jobs/[^/]+/report$)");
-  static const std::regex dataset(R"(^/v1/datasets/[^/]+$)");
   if (path == "/v1/jobs" || path == "/v1/datasets" || path == "/livez" || path == "/readyz" || path == "/metrics" ||
       path == "/v1/openapi.yaml") {
     return path;
   }
-  if (std::regex_match(path, job)) return "/v1/jobs/{id}";
-  if (std::regex_match(path, job_result)) return "/v1/jobs/{id}/result";
-  if (std::regex_match(path, job_report)) return "/v1/jobs/{id}/report";
-  if (std::regex_match(path, dataset)) return "/v1/datasets/{id}";
+  auto segments_after = [&](const std::string& prefix) -> std::vector<std::string> {
+    std::vector<std::string> parts;
+    if (path.compare(0, prefix.size(), prefix) != 0) return parts;
+    std::size_t pos = prefix.size();
+    while (true) {
+      const auto slash = path.find('/', pos);
+      parts.push_back(path.substr(pos, slash == std::string::npos ? std::string::npos : slash - pos));
+      if (slash == std::string::npos) break;
+      pos = slash + 1;
+    }
+    return parts;
+  };
+  const auto job = segments_after("/v1/jobs/");
+  if (job.size() == 1 && !job[0].empty()) return "/v1/jobs/{id}";
+  if (job.size() == 2 && !job[0].empty() && job[1] == "result") return "/v1/jobs/{id}/result";
+  if (job.size() == 2 && !job[0].empty() && job[1] == "report") return "/v1/jobs/{id}/report";
+  const auto dataset = segments_after("/v1/datasets/");
+  if (dataset.size() == 1 && !dataset[0].empty()) return "/v1/datasets/{id}";
   return "unmatched";
 }
 

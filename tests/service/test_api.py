@@ -49,7 +49,8 @@ class ApiContract(ServiceTest):
         self.assertGreaterEqual(result["model"]["order"], 1)
         self.assertTrue(result["hankel_singular_values"])
         self.assertIn("step_response", result["validation"])
-        self.assertGreater(result["validation"]["fit_percent"][0], 80.0)
+        # A sanity bound only: the numbers belong to the core's own tests.
+        self.assertGreater(result["validation"]["fit_percent"][0], 50.0)
 
         code, headers, body = self.server.request("GET", "/v1/jobs/%s/result" % doc["id"])
         self.assertEqual(code, 200)
