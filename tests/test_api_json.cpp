@@ -520,3 +520,48 @@ TEST_CASE("run_job: cancellation and identification failure", "[api][job]") {
     CHECK(std::string(e.what()).size() > 10);
   }
 }
+
+TEST_CASE("result_json without validation data: unit step responses; NaN written as null", "[api][result]") {
+  loopid::testing::ExperimentOptions eo;
+  eo.samples = 2000;
+  eo.process_noise = 0.01;
+  eo.measurement_noise = 0.01;
+  const loopid::testing::Experiment ex = loopid::testing::make_experiment(loopid::testing::siso_stable(4), eo, 11);
+  loopid::IdentifyOptions options;
+  options.era.order = 4;
+  loopid::IdentifyResult res = loopid::identify(ex.data, nullptr, options);
+  REQUIRE(res.status == loopid::Status::kSuccess);
+  REQUIRE_FALSE(res.has_validation);
+  res.timings_ms["bogus"] = std::nan("");
+  const json r = loopid::api::result_json(res);
+  const json& sr = r["validation"]["step_response"];
+  CHECK((sr["kind"] == "unit_step" || sr["kind"] == "closed_loop_unit_step"));
+  REQUIRE_FALSE(res.step_identified.empty());
+  const auto steps = static_cast<std::size_t>(res.step_identified.front().cols());
+  CHECK(sr["t"].size() == steps);
+  REQUIRE(sr["identified"].size() == 1);
+  CHECK(sr["identified"][0].size() == steps);
+  CHECK(sr["measured"].is_null());
+  CHECK(sr["prior"].is_null());
+  // The step response of the identified model at the last step is near its DC gain.
+  if (sr["kind"] == "unit_step") {
+    const double dc = res.model.dc_gain()(0, 0);
+    CHECK(sr["identified"][0].back().get<double>() == Approx(dc).margin(0.05 * std::max(1.0, std::abs(dc))));
+  }
+  CHECK(r["timings_ms"]["bogus"].is_null());
+  CHECK(json::parse(r.dump()) == r);
+  CHECK(r["validation"]["fit_percent"].is_null());
+}
+
+TEST_CASE("columns object: unknown keys and wrong types are rejected", "[api][job]") {
+  const json base = {{"dataset", {{"csv", csv_text(100)}}}};
+  json j = base;
+  j["columns"] = {{"inputs", {"u1"}}, {"output", {"y1"}}};
+  CHECK(expect_input_error([&] { loopid::api::parse_job_spec(j); }).details()[0].field == "columns.output");
+  j["columns"] = {{"inputs", "u1"}};
+  CHECK(expect_input_error([&] { loopid::api::parse_job_spec(j); }).details()[0].field == "columns.inputs");
+  j["columns"] = {{"inputs", {"u1"}}, {"outputs", {"y1"}}, {"references", {"r1"}}, {"time", "t"}};
+  const loopid::api::JobSpec s = loopid::api::parse_job_spec(j);
+  CHECK(s.data.reference_names == std::vector<std::string>{"r1"});
+  CHECK(s.normalized["columns"]["time"] == "t");
+}

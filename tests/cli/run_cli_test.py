@@ -65,7 +65,7 @@ def check_result(path):
 
 
 def main():
-    loopid, work, case = sys.argv[1], sys.argv[2], sys.argv[3]
+    loopid, work, case = os.path.abspath(sys.argv[1]), sys.argv[2], sys.argv[3]
     os.makedirs(work, exist_ok=True)
     make_data.main(work)
     os.chdir(work)
