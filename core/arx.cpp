@@ -169,7 +169,12 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
       return res;
     }
   }
-  const int P = p_hi;
+  // With a given p, one more lag is factored (when the data allow) only to
+  // see whether the regressor loses rank right above p (noise-free data).
+  const bool probe = options.markov_order > 0 &&
+                     N - (p_hi + 1) >= 2 * (hd + static_cast<Eigen::Index>(p_hi + 1) * w);
+  const int P = probe ? p_hi + 1 : p_hi;
+  res.rank_probe = probe;
   const Eigen::Index nreg = hd + static_cast<Eigen::Index>(P) * w;
   const Eigen::Index M = N - P;
   res.rows = M;
@@ -256,13 +261,16 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
       << options.max_markov_order << ", N >= " << spp << " x regressors";
     if (p_top < P) {
       r << ", and the regressor losing rank at p = " << p_top + 1 << " (exact or noise-free data)";
-      res.rank_limited = p_sel == p_top;
     }
     r << ")";
     res.markov_order_rule = r.str();
   }
+  if (options.markov_order > 0) p_sel = p_hi;
   const int p = p_sel;
   res.markov_order = p;
+  // Noise-free data: the regressor lost rank within the lags factored, at or
+  // right above the p used.
+  if (valid < nreg && p >= p_valid) res.rank_limited = true;
   const Eigen::Index len = hd + static_cast<Eigen::Index>(p) * w;
   res.regressors = static_cast<int>(len);
   const bool use_qr = len > valid;

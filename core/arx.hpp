@@ -92,6 +92,9 @@ struct ArxResult {
   /// True when p was limited by the regressor losing rank (noise-free data):
   /// the observer is then deadbeat of minimal order.
   bool rank_limited = false;
+  /// True when a given p was factored with one extra lag to probe for rank
+  /// loss (the regression then has N − p − 1 rows).
+  bool rank_probe = false;
 };
 
 /// Fits the OKID (and optionally OCID) ARX model to `data` (means are not

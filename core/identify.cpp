@@ -146,7 +146,14 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     // 3. Markov parameters.
     t = Clock::now();
     const int p = res.arx.markov_order;
-    const int count = std::max({2 * p + 1, 2 * options.era.max_order + 4, 40});
+    // Markov parameters up to k = p are estimated; beyond p the recursion only
+    // extrapolates the ARX (and grows with an unstable plant), so the Hankel
+    // matrix uses k ≤ p unless the candidate orders need more blocks
+    // (α q > n_max, β (m+q) > n_max), as with a minimal p on noise-free data.
+    const int q_out = identification.num_outputs(), w_in = identification.num_inputs() + q_out;
+    const int n_cap = std::min(options.era.order > 0 ? options.era.order : options.era.max_order, p * q_out);
+    const int blocks_needed = std::max((n_cap + q_out) / q_out, (n_cap + w_in) / w_in);
+    const int count = std::max({2 * p + 1, 2 * blocks_needed + 1, 2 * options.era.max_order + 4});
     res.markov = recover_markov(res.arx, count);
     res.timings_ms["markov"] = ms_since(t);
 
@@ -197,6 +204,69 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     model.C = res.era.C;
     model.D = res.arx.D;
     const int n = model.order();
+
+    // 4b. Open-loop data (OKID): refit B and D (and x0) to the simulation error
+    // with A and C fixed. The output is linear in them, the fit is consistent
+    // when u is independent of the noise (no feedback), and it puts the model's
+    // free-run error, not only its Markov parameters, at the least-squares
+    // optimum. Under feedback this would be biased, so OCID keeps the ERA B, D.
+    if (method == Method::kOkid && options.refit_input_matrices) {
+      const Dataset idop = remove_means(identification, res.operating_point);
+      const Eigen::Index N = idop.samples();
+      const int nx = model.order();
+      std::vector<Eigen::MatrixXd> cols;
+      StateSpace unit = model;
+      unit.D.setZero();
+      for (int j = 0; j < m; ++j) {
+        for (int i = 0; i < nx; ++i) {
+          unit.B.setZero();
+          unit.B(i, j) = 1.0;
+          cols.push_back(simulate(unit, idop.u));
+        }
+      }
+      if (options.estimate_feedthrough) {
+        for (int j = 0; j < m; ++j)
+          for (int i = 0; i < q; ++i) {
+            Eigen::MatrixXd c = Eigen::MatrixXd::Zero(q, N);
+            c.row(i) = idop.u.row(j);
+            cols.push_back(c);
+          }
+      }
+      // Free response from x0.
+      Eigen::MatrixXd X = Eigen::MatrixXd::Identity(nx, nx);
+      std::vector<Eigen::MatrixXd> freec(nx, Eigen::MatrixXd(q, N));
+      for (Eigen::Index k = 0; k < N; ++k) {
+        const Eigen::MatrixXd CX = model.C * X;
+        for (int i = 0; i < nx; ++i) freec[i].col(k) = CX.col(i);
+        X = model.A * X;
+      }
+      for (auto& c : freec) cols.push_back(c);
+      Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
+      for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
+      const Eigen::VectorXd target = idop.y.reshaped();
+      // A slightly unstable ERA pole (a lightly damped mode estimated at
+      // |z| > 1) is still fine for a least-squares fit over this record as long
+      // as the free response stays bounded.
+      const double radius = model.poles().cwiseAbs().maxCoeff();
+      const bool bounded = std::log(std::max(radius, 1e-300)) * static_cast<double>(N) < std::log(1e6);
+      if (Phi.allFinite() && bounded) {
+        Eigen::VectorXd sc = Phi.colwise().norm().transpose();
+        for (Eigen::Index i = 0; i < sc.size(); ++i)
+          if (!(sc(i) > 0)) sc(i) = 1.0;
+        Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * sc.cwiseInverse().asDiagonal());
+        qr.setThreshold(1e-10);
+        const Eigen::VectorXd theta = sc.cwiseInverse().asDiagonal() * qr.solve(target);
+        if (theta.allFinite()) {
+          Eigen::Index at = 0;
+          for (int j = 0; j < m; ++j)
+            for (int i = 0; i < nx; ++i) model.B(i, j) = theta(at++);
+          if (options.estimate_feedthrough)
+            for (int j = 0; j < m; ++j)
+              for (int i = 0; i < q; ++i) model.D(i, j) = theta(at++);
+          res.input_matrices_refit = true;
+        }
+      }
+    }
 
     // 5. Controller gain from the controller Markov parameters.
     if (method == Method::kOcid) {

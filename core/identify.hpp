@@ -32,6 +32,9 @@ struct IdentifyOptions {
   EraOptions era;                 ///< model order and Hankel sizes
   bool detrend = true;            ///< remove channel means of the identification data
   bool estimate_feedthrough = true;  ///< estimate D (false: D = 0)
+  /// OKID (open-loop data): refit B and D by least squares on the free-run
+  /// simulation error with A and C from ERA (consistent without feedback).
+  bool refit_input_matrices = true;
   /// Horizon L of controller Markov parameters used for F (0 = min(p, 2n+10)).
   int controller_horizon = 0;
   ValidationOptions validation;
@@ -57,6 +60,7 @@ struct IdentifyResult {
   /// ERA of the system Markov parameters Y_k alone: its Hankel singular values
   /// (`hankel_singular_values` of the result) choose the order.
   EraResult era_system;
+  bool input_matrices_refit = false;  ///< B, D refitted to the simulation error (OKID)
   std::string controller_route;    ///< how F was obtained
   double controller_fit_residual = 0.0;  ///< relative LS residual of W_k = −F A^{k−1} B
   Controller identified_controller;  ///< OCID feedback regression as a controller

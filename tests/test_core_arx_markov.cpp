@@ -67,7 +67,8 @@ TEST_CASE("OKID/OCID on exact closed-loop data recover system and controller Mar
     REQUIRE(arx.status == Status::kSuccess);
     CHECK(arx.markov_order == p);
     CHECK(arx.regressors == m + (opt.estimate_offset ? 1 : 0) + p * (m + q));
-    CHECK(arx.rows == ex.data.samples() - p);
+    // One more lag is factored to probe for rank loss right above a given p.
+    CHECK(arx.rows == ex.data.samples() - p - (arx.rank_probe ? 1 : 0));
     CHECK(arx.has_feedback);
     // The fit is exact: the residual covariance, formed from the Gram matrix as
     // YᵀY − YᵀΦθ, is then round-off of the mean square output (eps·‖y‖²/N; 1e-12 allows for the cancellation).
