@@ -478,7 +478,7 @@ bool SqliteStore::fail_job(const std::string& job_id, const std::string& lease_t
 bool SqliteStore::release_job(const std::string& job_id, const std::string& lease_token) {
   std::lock_guard<std::mutex> lock(mutex_);
   Statement s(db_,
-              "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, lease_owner = NULL, "
+              "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, started_at = NULL, lease_owner = NULL, "
               "lease_token = NULL, lease_expires_at = NULL WHERE id = ?1 AND state = 'running' AND lease_token = ?2");
   s.bind(1, job_id).bind(2, lease_token);
   s.step();
@@ -523,7 +523,7 @@ std::vector<std::string> SqliteStore::requeue_abandoned(std::int64_t now, bool a
   Transaction tx(db_);
   std::vector<std::string> ids;
   Statement s(db_,
-              "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, lease_owner = NULL, "
+              "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, started_at = NULL, lease_owner = NULL, "
               "lease_token = NULL, lease_expires_at = NULL "
               "WHERE state = 'running' AND (?1 OR lease_expires_at IS NULL OR lease_expires_at < ?2) RETURNING id");
   s.bind(1, static_cast<std::int64_t>(all_running ? 1 : 0)).bind(2, now);

@@ -88,6 +88,7 @@ int main() {
     CHECK(ids.size() == 1 && ids[0] == "j1");
     CHECK(store.get_job("j1")->state == JobState::kQueued);
     CHECK(store.get_job("j1")->attempt == 2);
+    CHECK(!store.get_job("j1")->started_at);  // the next attempt sets it again
     // The old worker comes back: nothing it does counts any more.
     CHECK(!store.finish_job("j1", "t1", "{\"stale\": true}", 10001));
     CHECK(!store.fail_job("j1", "t1", JobState::kFailed, "{}", 10001));
