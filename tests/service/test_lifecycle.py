@@ -139,6 +139,45 @@ class Lifecycle(unittest.TestCase):
         self.assertEqual(s.wait_job(job["id"], 20)["status"], "cancelled")
         self.assertEqual(s.stop(), 0)
 
+    def test_socket_timeouts(self):
+        s = self.server("--workers", "1", "--read-timeout", "1", "--keep-alive-timeout", "1", "--http-threads", "2")
+
+        def closed_within(sock, seconds):
+            sock.settimeout(seconds)
+            t0 = time.time()
+            data = b""
+            try:
+                while True:
+                    chunk = sock.recv(4096)
+                    if not chunk:
+                        return True, data, time.time() - t0
+                    data += chunk
+            except socket.timeout:
+                return False, data, time.time() - t0
+
+        # A body that never arrives (slow client): the read times out, the
+        # connection closes and the thread is free again.
+        stalled = []
+        for _ in range(2):
+            c = socket.create_connection(("127.0.0.1", s.port))
+            c.sendall(b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: text/csv\r\nContent-Length: 1000\r\n\r\nt,u1")
+            stalled.append(c)
+        for c in stalled:
+            closed, _, took = closed_within(c, 10)
+            self.assertTrue(closed)
+            self.assertLess(took, 6)
+            c.close()
+        # An idle keep-alive connection is closed after --keep-alive-timeout.
+        c = socket.create_connection(("127.0.0.1", s.port))
+        c.sendall(b"GET /livez HTTP/1.1\r\nHost: x\r\n\r\n")
+        closed, data, took = closed_within(c, 10)
+        self.assertTrue(data.startswith(b"HTTP/1.1 200"), data[:100])
+        self.assertTrue(closed)
+        self.assertLess(took, 6)
+        c.close()
+        self.assertEqual(s.request("GET", "/livez")[0], 200)
+        self.assertEqual(s.stop(), 0)
+
     def test_restart_keeps_jobs_and_results(self):
         s = self.server("--workers", "2")
         ids = []
