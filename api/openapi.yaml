@@ -46,7 +46,9 @@ paths:
           model); query parameters as for CSV. A field given twice is 400.
 
         The spec is validated completely before anything is stored; a
-        rejected submission leaves nothing behind.
+        rejected submission leaves nothing behind. Server resource limits
+        (`--max-samples`, `--max-channels`, `--max-regressors` =
+        markov_order × (inputs + outputs)) answer 422 `limit-exceeded`.
 
         `Idempotency-Key` (1 to 255 printable characters, per API key): a
         repeat with the same key and the same spec answers `200` with the

@@ -63,6 +63,9 @@ const Option kOptions[] = {
     {"--keep-alive-timeout", "LOOPID_KEEP_ALIVE_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->keep_alive_timeout_s = to_int(f, v, 1, 3600); }},
     {"--drain-timeout", "LOOPID_DRAIN_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->drain_timeout_s = to_int(f, v, 0, 86400); }},
     {"--lease", "LOOPID_LEASE", [](const std::string& f, const std::string& v, ServerConfig* c) { c->lease_s = to_int(f, v, 3, 86400); }},
+    {"--max-samples", "LOOPID_MAX_SAMPLES", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_samples = to_int(f, v, 10, 2000000000); }},
+    {"--max-channels", "LOOPID_MAX_CHANNELS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_channels = to_int(f, v, 2, 100000); }},
+    {"--max-regressors", "LOOPID_MAX_REGRESSORS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_regressors = to_int(f, v, 2, 10000000); }},
     {"--log-level", "LOOPID_LOG_LEVEL", [](const std::string& f, const std::string& v, ServerConfig* c) {
        if (v != "debug" && v != "info" && v != "warn" && v != "error") {
          throw std::invalid_argument(f + ": expected debug, info, warn or error, got '" + v + "'");
@@ -90,6 +93,9 @@ std::string usage() {
          "  --drain-timeout S       on SIGTERM, wait this long for running jobs before re-queuing them (default 20)\n"
          "  --lease S               job lease duration (default 30)\n"
          "  --log-level LEVEL       debug, info, warn, error (LOOPID_LOG_LEVEL, default info)\n"
+         "  --max-samples N         samples per dataset (default 20000000)\n"
+         "  --max-channels N        signals per dataset: inputs + outputs + references + feedback (default 64)\n"
+         "  --max-regressors N      markov_order x (inputs + outputs) of one job (default 4096)\n"
          "  --check URL             exit 0 when GET URL answers 200 (health check), then nothing else\n"
          "  --help                  this text\n"
          "Each flag may also be written --flag=value. Environment variables are LOOPID_ + the flag name.\n";

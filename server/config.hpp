@@ -26,6 +26,10 @@ struct ServerConfig {
   int lease_s = 30;                   ///< --lease: job lease; heartbeat every third of it [s]
   int retry_after_s = 5;              ///< Retry-After for 503/429 [s]
   std::string log_level = "info";     ///< --log-level / LOOPID_LOG_LEVEL
+  // Resource limits of one job, checked after the spec parsed (422):
+  long max_samples = 20000000;        ///< --max-samples: samples per dataset
+  int max_channels = 64;              ///< --max-channels: inputs + outputs + references + feedback signals
+  int max_regressors = 4096;          ///< --max-regressors: markov_order × (inputs + outputs), the ARX regression width
 
   long max_upload_bytes() const { return max_upload_mb * 1024L * 1024L; }
 };

@@ -566,6 +566,7 @@ struct HttpApi::Impl {
       if (replay_idempotent(key, body_hash, res)) return;
     }
     const api::JobSpec parsed = api::parse_job_spec(spec, make_dataset_resolver(store, t_context.owner, sees_everything()));
+    check_limits(parsed);
 
     NewJob job;
     job.id = "job_" + random_hex(16);
@@ -597,6 +598,41 @@ struct HttpApi::Impl {
     auto stored = store.get_job(job.id);
     res.set_header("Location", "/v1/jobs/" + job.id);
     send_json(res, 202, stored ? status_of(*stored) : json{{"id", job.id}, {"status", "queued"}, {"links", job_links(job.id)}});
+  }
+
+  /// Server resource limits on a parsed job (memory and time grow with the
+  /// data size and the ARX regression width); 422 naming the field.
+  void check_limits(const Dataset& data, const std::string& field) {
+    const long channels = data.num_inputs() + data.num_outputs() + static_cast<long>(data.r.rows()) +
+                          static_cast<long>(data.uf.rows());
+    if (channels > config.max_channels) {
+      fail(422, "limit-exceeded", "Too many signals",
+           field + " has " + std::to_string(channels) + " signals; this server takes at most " +
+               std::to_string(config.max_channels) + " (--max-channels)",
+           json::array({{{"field", field}, {"message", "too many signals"}}}));
+    }
+    if (data.samples() > config.max_samples) {
+      fail(422, "limit-exceeded", "Too many samples",
+           field + " has " + std::to_string(data.samples()) + " samples; this server takes at most " +
+               std::to_string(config.max_samples) + " (--max-samples)",
+           json::array({{{"field", field}, {"message", "too many samples"}}}));
+    }
+  }
+
+  void check_limits(const api::JobSpec& spec) {
+    check_limits(spec.data, "dataset");
+    if (spec.validation) check_limits(*spec.validation, "validation.dataset");
+    const auto& arx = spec.options.arx;
+    const long p = arx.markov_order > 0 ? arx.markov_order : arx.max_markov_order;
+    const long width = p * (spec.data.num_inputs() + spec.data.num_outputs());
+    if (width > config.max_regressors) {
+      fail(422, "limit-exceeded", "Regression too large",
+           "markov_order " + std::to_string(p) + " x " +
+               std::to_string(spec.data.num_inputs() + spec.data.num_outputs()) + " inputs and outputs = " +
+               std::to_string(width) + " regressors; this server takes at most " +
+               std::to_string(config.max_regressors) + " (--max-regressors)",
+           json::array({{{"field", "markov_order"}, {"message", "too large for this server"}}}));
+    }
   }
 
   /// Answers a repeated Idempotency-Key: true when the response was written.
@@ -736,6 +772,7 @@ struct HttpApi::Impl {
     api::DatasetOptions options;
     options.source = "request body";
     const Dataset data = api::parse_dataset_text(req.body, content_type, options);
+    check_limits(data, "dataset");
     const std::string digest = sha256_hex(req.body);
     DatasetRecord record;
     record.owner = t_context.owner;

@@ -40,6 +40,16 @@ def constant_input_csv():
     return csv_with(out)
 
 
+def wide_csv(inputs=35, outputs=35, rows=60):
+    import random
+    rng = random.Random(3)
+    header = ["t"] + ["u%d" % i for i in range(1, inputs + 1)] + ["y%d" % i for i in range(1, outputs + 1)]
+    lines = [",".join(header)]
+    for k in range(rows):
+        lines.append(",".join(["%.2f" % (k * 0.01)] + ["%.4f" % rng.gauss(0, 1) for _ in range(inputs + outputs)]))
+    return csv_with(lines)
+
+
 def multipart(parts):
     body, ctype = loopid_client.encode_multipart(parts)
     return body, {"Content-Type": ctype}
@@ -119,6 +129,10 @@ CORPUS = [
     ("dataset: malformed csv", "POST", "/v1/datasets", cell(10, 1, "x1"), CSV, (400,), ("x1", "numeric", "number"),
      True),
     ("dataset: query parameter", "POST", "/v1/datasets?dt=0.1", GOOD, CSV, (400,), ("dt",), False),
+    ("regression wider than the server allows", "POST", "/v1/jobs?markov_order=5000", GOOD, CSV, (422,),
+     ("regressors", "--max-regressors"), False),
+    ("more signals than the server allows", "POST", "/v1/jobs", wide_csv(), CSV, (422,), ("signals", "--max-channels"),
+     False),
     ("unsupported method on jobs", "PUT", "/v1/jobs", GOOD, CSV, (404, 405), ("put", "route"), False),
 ]
 
