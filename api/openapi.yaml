@@ -47,7 +47,7 @@ paths:
 
         The spec is validated completely before anything is stored; a
         rejected submission leaves nothing behind. Server resource limits
-        (`--max-samples`, `--max-channels`, `--max-regressors` =
+        (`--max-samples`, `--max-channels`, `--max-job-timeout`, `--max-regressors` =
         markov_order × (inputs + outputs)) answer 422 `limit-exceeded`.
 
         `Idempotency-Key` (1 to 255 printable characters, per API key): a

@@ -65,6 +65,7 @@ const Option kOptions[] = {
     {"--lease", "LOOPID_LEASE", [](const std::string& f, const std::string& v, ServerConfig* c) { c->lease_s = to_int(f, v, 3, 86400); }},
     {"--max-samples", "LOOPID_MAX_SAMPLES", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_samples = to_int(f, v, 10, 2000000000); }},
     {"--max-channels", "LOOPID_MAX_CHANNELS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_channels = to_int(f, v, 2, 100000); }},
+    {"--max-job-timeout", "LOOPID_MAX_JOB_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_job_timeout_s = to_int(f, v, 1, 31536000); }},
     {"--max-regressors", "LOOPID_MAX_REGRESSORS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_regressors = to_int(f, v, 2, 10000000); }},
     {"--log-level", "LOOPID_LOG_LEVEL", [](const std::string& f, const std::string& v, ServerConfig* c) {
        if (v != "debug" && v != "info" && v != "warn" && v != "error") {
@@ -96,6 +97,7 @@ std::string usage() {
          "  --max-samples N         samples per dataset (default 20000000)\n"
          "  --max-channels N        signals per dataset: inputs + outputs + references + feedback (default 64)\n"
          "  --max-regressors N      markov_order x (inputs + outputs) of one job (default 4096)\n"
+         "  --max-job-timeout S     largest timeout_s a job may ask for (default 3600)\n"
          "  --check URL             exit 0 when GET URL answers 200 (health check), then nothing else\n"
          "  --help                  this text\n"
          "Each flag may also be written --flag=value. Environment variables are LOOPID_ + the flag name.\n";

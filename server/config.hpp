@@ -29,6 +29,7 @@ struct ServerConfig {
   // Resource limits of one job, checked after the spec parsed (422):
   long max_samples = 20000000;        ///< --max-samples: samples per dataset
   int max_channels = 64;              ///< --max-channels: inputs + outputs + references + feedback signals
+  int max_job_timeout_s = 3600;       ///< --max-job-timeout: largest timeout_s a job may ask for [s]
   int max_regressors = 4096;          ///< --max-regressors: markov_order × (inputs + outputs), the ARX regression width
 
   long max_upload_bytes() const { return max_upload_mb * 1024L * 1024L; }

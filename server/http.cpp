@@ -620,6 +620,12 @@ struct HttpApi::Impl {
   }
 
   void check_limits(const api::JobSpec& spec) {
+    if (spec.timeout_s > config.max_job_timeout_s) {
+      fail(422, "limit-exceeded", "Timeout too long",
+           "timeout_s " + std::to_string(spec.timeout_s) + " is above this server's limit of " +
+               std::to_string(config.max_job_timeout_s) + " s (--max-job-timeout)",
+           json::array({{{"field", "timeout_s"}, {"message", "above the server limit"}}}));
+    }
     check_limits(spec.data, "dataset");
     if (spec.validation) check_limits(*spec.validation, "validation.dataset");
     const auto& arx = spec.options.arx;

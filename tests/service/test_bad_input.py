@@ -131,6 +131,8 @@ CORPUS = [
     ("dataset: query parameter", "POST", "/v1/datasets?dt=0.1", GOOD, CSV, (400,), ("dt",), False),
     ("regression wider than the server allows", "POST", "/v1/jobs?markov_order=5000", GOOD, CSV, (422,),
      ("regressors", "--max-regressors"), False),
+    ("timeout above the server limit", "POST", "/v1/jobs?timeout_s=99999", GOOD, CSV, (422,), ("--max-job-timeout",),
+     False),
     ("more signals than the server allows", "POST", "/v1/jobs", wide_csv(), CSV, (422,), ("signals", "--max-channels"),
      False),
     ("unsupported method on jobs", "PUT", "/v1/jobs", GOOD, CSV, (404, 405), ("put", "route"), False),
