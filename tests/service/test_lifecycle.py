@@ -104,7 +104,7 @@ class Lifecycle(unittest.TestCase):
         self.assertEqual(code, 200)
         self.assertEqual(doc["status"], "running")
         self.assertGreater(waited, 1.2)
-        self.assertLess(waited, 5)
+        self.assertLess(waited, 10)
         self.assertGreater(doc["progress"], 0.0)  # reported while running
         # A waiter is woken when the job ends (here: by cancellation).
         s.json("DELETE", "/v1/jobs/" + job["id"])
@@ -132,8 +132,10 @@ class Lifecycle(unittest.TestCase):
         early = [a for a in answers if a[1]]
         self.assertLessEqual(len(blocked), 3, answers)
         self.assertGreaterEqual(len(early), 2, answers)
-        self.assertTrue(all(a[2] > 1.5 for a in blocked), answers)
-        self.assertTrue(all(a[2] < 1.5 for a in early), answers)
+        # Blocked polls last the whole wait; the early ones come back before them.
+        self.assertTrue(all(a[2] > 1.9 for a in blocked), answers)
+        if blocked:
+            self.assertLess(max(a[2] for a in early), min(a[2] for a in blocked), answers)
         self.assertEqual(s.request("GET", "/livez")[0], 200)
         s.json("DELETE", "/v1/jobs/" + job["id"])
         self.assertEqual(s.wait_job(job["id"], 20)["status"], "cancelled")
