@@ -34,7 +34,12 @@ void JobService::rescue(bool all_running) {
   if (ids.empty()) return;
   metrics_.add_rescued(ids.size());
   for (const auto& id : ids) {
-    log::warn("job re-queued: its worker is gone", {{"job_id", id}, {"reason", all_running ? "restart" : "lease_expired"}});
+    const auto job = store_.get_job(id);
+    log::warn("job re-queued: its worker is gone",
+              {{"job_id", id},
+               {"request_id", job ? job->request_id : ""},
+               {"attempt", job ? job->attempt : 0},
+               {"reason", all_running ? "restart" : "lease_expired"}});
   }
   {
     std::lock_guard<std::mutex> lock(work_mutex_);
@@ -321,7 +326,7 @@ void JobService::drain() {
     // Jobs whose code ignores cancellation are given back to the queue from
     // here; their lease token no longer matches, so a late result is dropped.
     for (auto& [id, running] : running_) {
-      log::error("job does not stop: re-queued, worker abandoned", {{"job_id", id}});
+      log::error("job does not stop: re-queued, worker abandoned", {{"job_id", id}, {"request_id", running->request_id}});
       try {
         store_.release_job(id, running->lease_token);
       } catch (const std::exception&) {

@@ -230,7 +230,11 @@ class Lifecycle(unittest.TestCase):
         _, _, raw = s2.request("GET", "/metrics")
         self.assertIn("loopid_jobs_rescued_total 1", raw.decode())
         logs = [l for l in s2.log_lines() if l.get("job_id") == job["id"]]
-        self.assertTrue(any("re-queued" in l["msg"] for l in logs), logs)
+        requeued = [l for l in logs if "re-queued" in l["msg"]]
+        self.assertTrue(requeued, logs)
+        self.assertTrue(requeued[0]["request_id"].startswith("req_"), requeued)
+        self.assertTrue(all(l.get("request_id") == requeued[0]["request_id"] for l in logs if l["msg"].startswith("job ")),
+                        logs)
         self.assertEqual(s2.stop(), 0)
 
     def test_sigterm_drains_then_requeues(self):
