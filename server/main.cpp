@@ -1,6 +1,7 @@
 // loopid-server: the HTTP service (API.md "Programs").
 
 #include <pthread.h>
+#include <sys/stat.h>
 #include <signal.h>
 #include <unistd.h>
 
@@ -98,6 +99,12 @@ int main(int argc, char** argv) {
       std::cerr << "loopid-server: " << e.what() << "\n";
       return 2;
     }
+    struct stat info {};
+    if (::stat(config.api_keys_file.c_str(), &info) == 0 && (info.st_mode & 0077) != 0) {
+      log::warn("the API key file is readable by other users; chmod 600 it",
+                {{"file", config.api_keys_file}});
+    }
+    log::info("API keys loaded", {{"keys", keys.size()}});
   }
 
   std::unique_ptr<JobStore> store;
