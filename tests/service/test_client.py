@@ -89,6 +89,28 @@ class ClientEndToEnd(ServiceTest):
             p = self.cli("list")
             self.assertIn(job_id, p.stdout)
 
+            # Multipart from the CLI: a validation run and spec fields from a file.
+            val = os.path.join(d, "step.csv")
+            with open(val, "w") as f:
+                f.write(small_csv(300, seed=52))
+            spec = os.path.join(d, "spec.json")
+            with open(spec, "w") as f:
+                json.dump({"order": 2}, f)
+            p = self.cli("submit", data, "--validation", val, "--spec", spec, "--method", "ocid", "--wait",
+                         "--idempotency-key", "cli-mp-1")
+            self.assertEqual(p.returncode, 0, p.stderr)
+            self.assertIn("order: 2", p.stdout)
+            again = self.cli("submit", data, "--validation", val, "--spec", spec, "--method", "ocid",
+                             "--idempotency-key", "cli-mp-1")
+            self.assertEqual(again.stdout.split()[1], p.stdout.split()[1])
+
+            p = self.cli("dataset", data)
+            self.assertEqual(p.returncode, 0, p.stderr)
+            self.assertIn('"sha256"', p.stdout)
+            p = self.cli("cancel", job_id)
+            self.assertEqual(p.returncode, 2)  # already finished: 409
+            self.assertIn("409", p.stderr)
+
             bad = os.path.join(d, "bad.csv")
             with open(bad, "w") as f:
                 f.write("t,u1,y1\n0,1,2\n1,x,3\n")
