@@ -12,6 +12,7 @@ bool EraOptions::is_valid(std::string* why) const {
   if (max_order < 1) s << "max_order must be >= 1; ";
   if (block_rows < 0 || block_columns < 0) s << "block sizes must be >= 0; ";
   if (!(rank_tolerance > 0 && rank_tolerance < 1)) s << "rank_tolerance must be in (0, 1); ";
+  if (!(discount == 0.0 || discount >= 1.0)) s << "discount must be 0 (auto) or >= 1; ";
   if (why) *why = s.str();
   return s.str().empty();
 }
@@ -96,11 +97,27 @@ EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& opti
   }
   res.block_rows = alpha;
   res.block_columns = beta;
+  // Growing sequences (open-loop-unstable plants) are discounted: G'_k = ρ^{−k} G_k
+  // is the sequence of (A/ρ, B/ρ, C), so the Hankel singular values are not
+  // swamped by the fastest-growing mode; A = ρ A', [B K] = ρ [B' K'] afterwards.
+  const int last = alpha + beta + 1;
+  double rho = options.discount;
+  if (rho == 0.0) {
+    rho = 1.0;
+    const int half = std::max(1, last / 2);
+    const double n_half = markov[half].norm(), n_last = markov[last].norm();
+    if (n_half > 0 && n_last > n_half) {
+      const double growth = std::pow(n_last / n_half, 1.0 / (last - half));
+      if (growth > 1.0) rho = growth * 1.02;
+    }
+  }
+  res.discount = rho;
   Eigen::MatrixXd H0(q * alpha, w * beta), H1(q * alpha, w * beta);
   for (int i = 0; i < alpha; ++i)
     for (int l = 0; l < beta; ++l) {
-      H0.block(i * q, l * w, q, w) = markov[i + l + 1];
-      H1.block(i * q, l * w, q, w) = markov[i + l + 2];
+      const int k = i + l + 1;
+      H0.block(i * q, l * w, q, w) = markov[k] * std::pow(rho, -k);
+      H1.block(i * q, l * w, q, w) = markov[k + 1] * std::pow(rho, -(k + 1));
     }
   if (!H0.allFinite() || !H1.allFinite()) {
     res.status = Status::kUnstable;
@@ -151,8 +168,8 @@ void era_realize(EraResult* r, int n) {
   const Eigen::MatrixXd Vn = r->V.leftCols(n);
   const Eigen::VectorXd sq = r->hankel_singular_values.head(n).cwiseSqrt();
   const Eigen::VectorXd isq = sq.cwiseInverse();
-  r->A = isq.asDiagonal() * (Un.transpose() * r->H1 * Vn) * isq.asDiagonal();
-  r->Bw = (sq.asDiagonal() * Vn.transpose()).leftCols(r->block_width);
+  r->A = r->discount * (isq.asDiagonal() * (Un.transpose() * r->H1 * Vn) * isq.asDiagonal());
+  r->Bw = r->discount * (sq.asDiagonal() * Vn.transpose()).leftCols(r->block_width);
   r->C = (Un * sq.asDiagonal()).topRows(r->block_height);
 }
 

@@ -10,7 +10,8 @@
 ///   [B K] = first w columns of Σ_n^{1/2} V_nᵀ,
 ///   C = first q rows of U_n Σ_n^{1/2},   D = Y_0.
 /// The realisation is balanced (Hankel-wise). Markov parameters are per
-/// sample: nothing is divided by dt.
+/// sample: nothing is divided by dt. A growing sequence is discounted first
+/// (`EraOptions::discount`), so the singular values reflect every mode.
 ///
 /// Order selection from the Hankel singular values σ_1 ≥ σ_2 ≥ …: candidates
 /// n = 1..n_max scored by the log gap log(σ_n / σ_{n+1}) over a noise floor
@@ -33,6 +34,11 @@ struct EraOptions {
   /// Block rows α and block columns β; 0 = automatic (see `era`).
   int block_rows = 0;
   int block_columns = 0;
+  /// Discount ρ: the Hankel matrix is built from ρ^{−k} G_k (the sequence of
+  /// A/ρ) and the realisation scaled back. 0 = automatic: 1 for a decaying
+  /// sequence, 1.02 × the growth rate of ‖G_k‖ over the second half of the
+  /// blocks used when it grows (open-loop-unstable plants). 1 = none.
+  double discount = 0.0;
   /// Singular values below rank_tolerance·σ_1 are numerically zero.
   double rank_tolerance = 1e-10;
   bool is_valid(std::string* why) const;
@@ -50,6 +56,7 @@ struct EraResult {
   std::string message;
   Eigen::VectorXd hankel_singular_values;  ///< all singular values of H(0)
   int block_rows = 0, block_columns = 0;    ///< α, β used
+  double discount = 1.0;                    ///< ρ used (1 = none)
   int order = 0;
   std::string order_rule;  ///< how the order was chosen
   std::vector<OrderCandidate> candidates;

@@ -66,8 +66,17 @@ TEST_CASE("ERA on exact Markov parameters realises the system", "[core][era]") {
     CHECK(res.block_rows >= 1);
     CHECK(res.block_columns >= 1);
     CHECK(res.block_rows + res.block_columns + 1 <= count);
-    // The singular values are those of the Hankel matrix built here.
-    const Eigen::VectorXd sv = lt::hankel_singular_values(markov, res.block_rows, res.block_columns);
+    // The singular values are those of the Hankel matrix built here from the
+    // discounted sequence ρ^{-k} G_k (ρ = 1 for the stable plants; for the
+    // unstable ones it exceeds their spectral radius).
+    if (p.is_stable()) {
+      CHECK(res.discount == 1.0);
+    } else {
+      CHECK(res.discount > p.poles().cwiseAbs().maxCoeff());
+    }
+    std::vector<Eigen::MatrixXd> discounted = markov;
+    for (size_t k = 0; k < discounted.size(); ++k) discounted[k] *= std::pow(res.discount, -static_cast<double>(k));
+    const Eigen::VectorXd sv = lt::hankel_singular_values(discounted, res.block_rows, res.block_columns);
     REQUIRE(res.hankel_singular_values.size() == sv.size());
     CHECK_THAT(res.hankel_singular_values, lt::IsApprox(sv, 1e-12, lt::CompareType::kNormRelative));
     const auto& hsv = res.hankel_singular_values;
