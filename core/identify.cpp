@@ -109,100 +109,126 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     id.fill_default_names();
     res.timings_ms["detrend"] = ms_since(t);
 
-    // 2. Observer (/controller) ARX.
-    t = Clock::now();
     ArxOptions ao = options.arx;
     ao.feedback_regression = method == Method::kOcid;
     ao.estimate_feedthrough = options.estimate_feedthrough && options.arx.estimate_feedthrough;
-    res.arx = fit_arx(id, ao, cancel);
-    res.timings_ms["arx"] = ms_since(t);
-    if (res.arx.status != Status::kSuccess) {
-      res.status = res.arx.status;
-      res.message = res.arx.message;
-      return res;
-    }
-    check_cancel(cancel);
-
-    // Operating point (equilibrium of the affine ARX) in physical units.
-    {
-      const int mm = id.num_inputs(), qq = id.num_outputs();
-      Eigen::MatrixXd sum_beta = Eigen::MatrixXd::Zero(qq, qq);
-      for (const auto& b : res.arx.beta) sum_beta += b;
-      Eigen::VectorXd yc = Eigen::VectorXd::Zero(qq);
-      Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(qq, qq) - sum_beta);
-      if (lu.isInvertible() && res.arx.offset.size() == qq) yc = lu.solve(res.arx.offset);
-      if (!yc.allFinite()) yc.setZero();
-      res.operating_point = res.detrend;
-      res.operating_point.y_mean = res.detrend.y_mean + yc;
-      if (res.arx.has_feedback && res.arx.feedback_offset.size() == mm) {
-        Eigen::MatrixXd sum_c = Eigen::MatrixXd::Zero(mm, qq);
-        for (const auto& c : res.arx.c) sum_c += c;
-        const Eigen::VectorXd uf0 = sum_c * yc + res.arx.feedback_offset;
-        if (res.operating_point.r_mean.size() == mm) res.operating_point.r_mean = res.detrend.r_mean - uf0;
-        if (res.operating_point.uf_mean.size() == mm) res.operating_point.uf_mean = res.detrend.uf_mean + uf0;
-      }
-    }
-
-    // 3. Markov parameters.
-    t = Clock::now();
-    const int p = res.arx.markov_order;
-    // Markov parameters up to k = p are estimated; beyond p the recursion only
-    // extrapolates the ARX (and grows with an unstable plant), so the Hankel
-    // matrix uses k ≤ p unless the candidate orders need more blocks
-    // (α q > n_max, β (m+q) > n_max), as with a minimal p on noise-free data.
-    const int q_out = identification.num_outputs(), w_in = identification.num_inputs() + q_out;
-    const int n_cap = std::min(options.era.order > 0 ? options.era.order : options.era.max_order, p * q_out);
-    const int blocks_needed = std::max((n_cap + q_out) / q_out, (n_cap + w_in) / w_in);
-    const int count = std::max({2 * p + 1, 2 * blocks_needed + 1, 2 * options.era.max_order + 4});
-    res.markov = recover_markov(res.arx, count);
-    res.timings_ms["markov"] = ms_since(t);
-
-    // 4. ERA on [Y_k Z_k].
-    t = Clock::now();
     const int m = id.num_inputs(), q = id.num_outputs();
-    std::vector<Eigen::MatrixXd> stacked(count + 1);
-    for (int k = 0; k <= count; ++k) {
-      stacked[k].resize(q, m + q);
-      stacked[k] << res.markov.system[k], res.markov.kalman[k];
-    }
-    EraOptions eo = options.era;
-    // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
-    // Hankel gap is structural, not the plant's, unless p was limited by the
-    // regressor's rank (noise-free data, minimal deadbeat observer).
-    // Keep the candidates to at most half of it, so the plant order sits well
-    // inside the ARX-implied one.
-    if (!res.arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (p * q) / 2));
-    // Order from the Hankel singular values of the system Markov parameters
-    // alone (the deterministic part: the Kalman part's HSV carry the noise
-    // model and blur the gap); realisation of that order from [Y Z].
-    std::vector<Eigen::MatrixXd> system_blocks(res.markov.system.begin(), res.markov.system.end());
-    res.era_system = era(system_blocks, eo);
-    if (res.era_system.status != Status::kSuccess) {
-      res.status = res.era_system.status;
-      res.message = res.era_system.message;
-      return res;
-    }
-    EraOptions es = eo;
-    es.order = res.era_system.order;
-    res.era = era(stacked, es);
-    if (res.era.status != Status::kSuccess) {
-      res.status = res.era.status;
-      res.message = res.era.message;
-      return res;
-    }
-    res.era.order_rule = options.era.order > 0
-                             ? std::string("given")
-                             : "Hankel singular values of the system Markov parameters: " + res.era_system.order_rule;
-    res.era.candidates = res.era_system.candidates;
-    res.timings_ms["era"] = ms_since(t);
-    check_cancel(cancel);
+    int p = 0, count = 0;
     StateSpace& model = res.model;
-    model.dt = id.dt;
-    model.A = res.era.A;
-    model.B = res.era.Bw.leftCols(m);
-    model.K = res.era.Bw.rightCols(q);
-    model.C = res.era.C;
-    model.D = res.arx.D;
+    std::string p_refinement;
+    for (int pass = 0;; ++pass) {
+      // 2. Observer (/controller) ARX.
+      t = Clock::now();
+      res.arx = fit_arx(id, ao, cancel);
+      res.timings_ms["arx"] = ms_since(t);
+      if (res.arx.status != Status::kSuccess) {
+        res.status = res.arx.status;
+        res.message = res.arx.message;
+        return res;
+      }
+      check_cancel(cancel);
+
+      // Operating point (equilibrium of the affine ARX) in physical units.
+      {
+        const int mm = id.num_inputs(), qq = id.num_outputs();
+        Eigen::MatrixXd sum_beta = Eigen::MatrixXd::Zero(qq, qq);
+        for (const auto& b : res.arx.beta) sum_beta += b;
+        Eigen::VectorXd yc = Eigen::VectorXd::Zero(qq);
+        Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(qq, qq) - sum_beta);
+        if (lu.isInvertible() && res.arx.offset.size() == qq) yc = lu.solve(res.arx.offset);
+        if (!yc.allFinite()) yc.setZero();
+        res.operating_point = res.detrend;
+        res.operating_point.y_mean = res.detrend.y_mean + yc;
+        if (res.arx.has_feedback && res.arx.feedback_offset.size() == mm) {
+          Eigen::MatrixXd sum_c = Eigen::MatrixXd::Zero(mm, qq);
+          for (const auto& c : res.arx.c) sum_c += c;
+          const Eigen::VectorXd uf0 = sum_c * yc + res.arx.feedback_offset;
+          if (res.operating_point.r_mean.size() == mm) res.operating_point.r_mean = res.detrend.r_mean - uf0;
+          if (res.operating_point.uf_mean.size() == mm) res.operating_point.uf_mean = res.detrend.uf_mean + uf0;
+        }
+      }
+
+      // 3. Markov parameters.
+      t = Clock::now();
+      p = res.arx.markov_order;
+      // Markov parameters up to k = p are estimated; beyond p the recursion only
+      // extrapolates the ARX (and grows with an unstable plant), so the Hankel
+      // matrix uses k ≤ p unless the candidate orders need more blocks
+      // (α q > n_max, β (m+q) > n_max), as with a minimal p on noise-free data.
+      const int q_out = identification.num_outputs(), w_in = identification.num_inputs() + q_out;
+      const int n_cap = std::min(options.era.order > 0 ? options.era.order : options.era.max_order, p * q_out);
+      const int blocks_needed = std::max((n_cap + q_out) / q_out, (n_cap + w_in) / w_in);
+      count = std::max({2 * p + 1, 2 * blocks_needed + 1, 2 * options.era.max_order + 4});
+      res.markov = recover_markov(res.arx, count);
+      res.timings_ms["markov"] = ms_since(t);
+
+      // 4. ERA on [Y_k Z_k].
+      t = Clock::now();
+      std::vector<Eigen::MatrixXd> stacked(count + 1);
+      for (int k = 0; k <= count; ++k) {
+        stacked[k].resize(q, m + q);
+        stacked[k] << res.markov.system[k], res.markov.kalman[k];
+      }
+      EraOptions eo = options.era;
+      // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
+      // Hankel gap is structural, not the plant's, unless p was limited by the
+      // regressor's rank (noise-free data, minimal deadbeat observer).
+      // Keep the candidates to at most half of it, so the plant order sits well
+      // inside the ARX-implied one.
+      if (!res.arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (p * q) / 2));
+      // Order from the Hankel singular values of the system Markov parameters
+      // alone (the deterministic part: the Kalman part's HSV carry the noise
+      // model and blur the gap); realisation of that order from [Y Z].
+      std::vector<Eigen::MatrixXd> system_blocks(res.markov.system.begin(), res.markov.system.end());
+      res.era_system = era(system_blocks, eo);
+      if (res.era_system.status != Status::kSuccess) {
+        res.status = res.era_system.status;
+        res.message = res.era_system.message;
+        return res;
+      }
+      EraOptions es = eo;
+      es.order = res.era_system.order;
+      res.era = era(stacked, es);
+      if (res.era.status != Status::kSuccess) {
+        res.status = res.era.status;
+        res.message = res.era.message;
+        return res;
+      }
+      res.era.order_rule = options.era.order > 0
+                               ? std::string("given")
+                               : "Hankel singular values of the system Markov parameters: " + res.era_system.order_rule;
+      res.era.candidates = res.era_system.candidates;
+      res.timings_ms["era"] = ms_since(t);
+      check_cancel(cancel);
+      model.dt = id.dt;
+      model.A = res.era.A;
+      model.B = res.era.Bw.leftCols(m);
+      model.K = res.era.Bw.rightCols(q);
+      model.C = res.era.C;
+      model.D = res.arx.D;
+      // MATH.md: p must make the Kalman predictor's transient Ā^p negligible.
+      // A prediction-error criterion does not see that truncation when the
+      // predictor is slow (little process noise, lightly damped or unstable
+      // plants), so with an automatic p the predictor A − KC of the model just
+      // found sets a floor p ≥ log(1e-2)/log ρ(A − KC), and the chain runs
+      // again (at most twice).
+      if (options.arx.markov_order > 0 || res.arx.rank_limited || pass >= 2) break;
+      const double rho = (model.A - model.K * model.C).eigenvalues().cwiseAbs().maxCoeff();
+      const double spp = ao.samples_per_parameter;
+      const int p_data = static_cast<int>(std::floor((static_cast<double>(id.samples()) - spp * (m + 1)) /
+                                                     (1.0 + spp * (m + q))));
+      if (!(rho < 1.0) || rho <= 0.0) break;
+      const int p_needed = std::min(p_data, static_cast<int>(std::ceil(std::log(1e-2) / std::log(rho))));
+      if (p_needed <= p) break;
+      std::ostringstream why;
+      why << "; raised from p = " << p << " because the predictor radius rho(A - KC) = " << rho
+          << " needs p >= " << p_needed << " for rho^p <= 1e-2";
+      if (p_needed == p_data) why << " (capped by the data length)";
+      p_refinement += why.str();
+      ao.min_markov_order = p_needed;
+      ao.max_markov_order = std::max(ao.max_markov_order, p_needed);
+    }
+    res.arx.markov_order_rule += p_refinement;
     const int n = model.order();
 
     // 4b. Open-loop data (OKID): refit B and D (and x0) to the simulation error

@@ -37,7 +37,8 @@ Eigen::VectorXd model_fit(const Eigen::MatrixXd& y, const Eigen::MatrixXd& yhat)
 // Regularized upper incomplete gamma Q(a, x) (series / continued fraction).
 static double gamma_q(double a, double x) {
   if (x <= 0) return 1.0;
-  const double lg = std::lgamma(a);
+  int sign = 0;
+  const double lg = lgamma_r(a, &sign);  // reentrant: std::lgamma writes the global signgam
   if (x < a + 1.0) {
     double sum = 1.0 / a, term = sum;
     for (int n = 1; n < 10000; ++n) {
