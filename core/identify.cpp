@@ -259,14 +259,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
           }
       }
       // Free response from x0.
-      Eigen::MatrixXd X = Eigen::MatrixXd::Identity(nx, nx);
-      std::vector<Eigen::MatrixXd> freec(nx, Eigen::MatrixXd(q, N));
-      for (Eigen::Index k = 0; k < N; ++k) {
-        const Eigen::MatrixXd CX = model.C * X;
-        for (int i = 0; i < nx; ++i) freec[i].col(k) = CX.col(i);
-        X = model.A * X;
-      }
-      for (auto& c : freec) cols.push_back(c);
+      for (auto& c : free_responses(model.A, model.C, N)) cols.push_back(std::move(c));
       Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
       for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
       const Eigen::VectorXd target = idop.y.reshaped();

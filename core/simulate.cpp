@@ -127,33 +127,26 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
   return out;
 }
 
-Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::MatrixXd& y) {
-  const Eigen::Index n = model.order(), N = u.cols();
-  const Eigen::MatrixXd base = simulate(model, u);
-  std::vector<Eigen::MatrixXd> free(n, Eigen::MatrixXd(model.num_outputs(), N));
+std::vector<Eigen::MatrixXd> free_responses(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples) {
+  const Eigen::Index n = A.rows();
+  std::vector<Eigen::MatrixXd> free(n, Eigen::MatrixXd(C.rows(), samples));
   Eigen::MatrixXd X = Eigen::MatrixXd::Identity(n, n);  // A^k
-  for (Eigen::Index k = 0; k < N; ++k) {
-    const Eigen::MatrixXd CX = model.C * X;
+  for (Eigen::Index k = 0; k < samples; ++k) {
+    const Eigen::MatrixXd CX = C * X;
     for (Eigen::Index j = 0; j < n; ++j) free[j].col(k) = CX.col(j);
-    X = model.A * X;
+    X = A * X;
   }
-  return fit_x0(y, base, free);
+  return free;
+}
+
+Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::MatrixXd& y) {
+  return fit_x0(y, simulate(model, u), free_responses(model.A, model.C, u.cols()));
 }
 
 Eigen::VectorXd estimate_initial_state_predictor(const StateSpace& model, const Eigen::MatrixXd& u,
                                                  const Eigen::MatrixXd& y) {
   if (!model.has_kalman_gain()) return estimate_initial_state(model, u, y);
-  const Eigen::Index n = model.order(), N = u.cols();
-  const Eigen::MatrixXd base = predict(model, u, y);
-  const Eigen::MatrixXd Ak = model.A - model.K * model.C;
-  std::vector<Eigen::MatrixXd> free(n, Eigen::MatrixXd(model.num_outputs(), N));
-  Eigen::MatrixXd X = Eigen::MatrixXd::Identity(n, n);
-  for (Eigen::Index k = 0; k < N; ++k) {
-    const Eigen::MatrixXd CX = model.C * X;
-    for (Eigen::Index j = 0; j < n; ++j) free[j].col(k) = CX.col(j);
-    X = Ak * X;
-  }
-  return fit_x0(y, base, free);
+  return fit_x0(y, predict(model, u, y), free_responses(model.A - model.K * model.C, model.C, u.cols()));
 }
 
 Eigen::VectorXd estimate_initial_state_closed_loop(const StateSpace& plant, const Controller& controller,

@@ -41,6 +41,9 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
                                        const Eigen::MatrixXd& r, const Eigen::VectorXd& x0 = Eigen::VectorXd(),
                                        const Eigen::VectorXd& xc0 = Eigen::VectorXd());
 
+/// Free responses C A^k e_j, k = 0..samples−1, one q×samples matrix per state j.
+std::vector<Eigen::MatrixXd> free_responses(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples);
+
 /// Least-squares x0 for the free run (minimises ‖y − simulate(u, x0)‖).
 Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u,
                                        const Eigen::MatrixXd& y);
