@@ -7,6 +7,7 @@
 
 #include "api/csv.hpp"
 #include "api/errors.hpp"
+#include "support/input_error.hpp"
 
 using loopid::Dataset;
 using loopid::api::DatasetOptions;
@@ -41,17 +42,7 @@ std::string make_csv(const std::string& header, int rows, int value_cols, double
   return os.str();
 }
 
-template <class F>
-InputError expect_input_error(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    REQUIRE_FALSE(e.details().empty());
-    return e;
-  }
-  FAIL("expected loopid::api::InputError");
-  throw std::logic_error("unreachable");
-}
+using loopid::testing::expect_input_error;
 
 /// Replaces the `index`-th (0-based) data row of a CSV by `row`.
 std::string replace_row(const std::string& csv, int index, const std::string& row) {

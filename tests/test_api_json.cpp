@@ -7,6 +7,7 @@
 #include <string>
 
 #include "api/job.hpp"
+#include "support/input_error.hpp"
 #include "api/model_json.hpp"
 #include "api/result_json.hpp"
 #include "matchers.hpp"
@@ -18,17 +19,7 @@ using nlohmann::json;
 
 namespace {
 
-template <class F>
-InputError expect_input_error(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    REQUIRE_FALSE(e.details().empty());
-    return e;
-  }
-  FAIL("expected loopid::api::InputError");
-  throw std::logic_error("unreachable");
-}
+using loopid::testing::expect_input_error;
 
 json model4() {
   return json::parse(R"({

@@ -111,7 +111,7 @@ TEST_CASE("noise-free closed-loop regressor has rank m(p+1)+n once pq > n", "[co
   CHECK(lt::markov_relative_error(mp.system, Y, 0, 12) < 1e-8);
 }
 
-TEST_CASE("OKID with a fast Kalman predictor recovers Y_k and Z_k = C A^{k-1} K", "[core][arx][markov]") {
+TEST_CASE("OKID with a fast Kalman predictor recovers Y_k and Z_k = C A^(k-1) K", "[core][arx][markov]") {
   // Innovations-form data with Q ≫ R: the Kalman predictor A − K C is fast
   // (|eig| < 0.86 asserted below) and p is chosen from it so that the
   // truncation error C Ā^p x is below 1e-5: the estimates are limited by noise.
