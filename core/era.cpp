@@ -59,58 +59,14 @@ int select_order(const Eigen::VectorXd& sv, int max_order, double rank_tolerance
   return chosen;
 }
 
-EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& options) {
-  EraResult res;
-  std::string why;
-  if (!options.is_valid(&why)) {
-    res.status = Status::kInvalidInput;
-    res.message = why;
-    return res;
-  }
-  const int available = static_cast<int>(markov.size()) - 1;  // blocks 1..available
-  if (available < 3) {
-    res.status = Status::kNotEnoughData;
-    res.message = "ERA needs at least 3 Markov parameters";
-    return res;
-  }
+namespace {
+
+// Hankel matrices of ρ^{−k} G_k, SVD, order and realisation (A, [B K] scaled
+// back by ρ). `res` comes with the block sizes set.
+EraResult era_discounted(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& options, EraResult res,
+                         double rho) {
   const Eigen::Index q = markov[1].rows(), w = markov[1].cols();
-  int alpha = options.block_rows, beta = options.block_columns;
-  if (alpha == 0 && beta == 0) {
-    // Square-ish in blocks, using all trusted blocks (α + β + 1 ≤ available),
-    // each dimension capped at 400 rows/columns.
-    alpha = (available - 1) / 2;
-    beta = available - 1 - alpha;
-    alpha = std::min<int>(alpha, static_cast<int>(std::max<Eigen::Index>(1, 400 / q)));
-    beta = std::min<int>(beta, static_cast<int>(std::max<Eigen::Index>(1, 400 / w)));
-  } else if (alpha == 0) {
-    alpha = available - 1 - beta;
-  } else if (beta == 0) {
-    beta = available - 1 - alpha;
-  }
-  if (alpha < 1 || beta < 1 || alpha + beta + 1 > available) {
-    res.status = Status::kNotEnoughData;
-    std::ostringstream s;
-    s << "Hankel size alpha = " << alpha << ", beta = " << beta << " needs " << alpha + beta + 1
-      << " Markov parameters, only " << available << " available";
-    res.message = s.str();
-    return res;
-  }
-  res.block_rows = alpha;
-  res.block_columns = beta;
-  // Growing sequences (open-loop-unstable plants) are discounted: G'_k = ρ^{−k} G_k
-  // is the sequence of (A/ρ, B/ρ, C), so the Hankel singular values are not
-  // swamped by the fastest-growing mode; A = ρ A', [B K] = ρ [B' K'] afterwards.
-  const int last = alpha + beta + 1;
-  double rho = options.discount;
-  if (rho == 0.0) {
-    rho = 1.0;
-    const int half = std::max(1, last / 2);
-    const double n_half = markov[half].norm(), n_last = markov[last].norm();
-    if (n_half > 0 && n_last > n_half) {
-      const double growth = std::pow(n_last / n_half, 1.0 / (last - half));
-      if (growth > 1.0) rho = growth * 1.02;
-    }
-  }
+  const int alpha = res.block_rows, beta = res.block_columns;
   res.discount = rho;
   Eigen::MatrixXd H0(q * alpha, w * beta), H1(q * alpha, w * beta);
   for (int i = 0; i < alpha; ++i)
@@ -159,6 +115,65 @@ EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& opti
   era_realize(&res, n);
   res.status = Status::kSuccess;
   return res;
+}
+
+}  // namespace
+
+EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& options) {
+  EraResult res;
+  std::string why;
+  if (!options.is_valid(&why)) {
+    res.status = Status::kInvalidInput;
+    res.message = why;
+    return res;
+  }
+  const int available = static_cast<int>(markov.size()) - 1;  // blocks 1..available
+  if (available < 3) {
+    res.status = Status::kNotEnoughData;
+    res.message = "ERA needs at least 3 Markov parameters";
+    return res;
+  }
+  const Eigen::Index q = markov[1].rows(), w = markov[1].cols();
+  int alpha = options.block_rows, beta = options.block_columns;
+  if (alpha == 0 && beta == 0) {
+    // Square-ish in blocks, using all trusted blocks (α + β + 1 ≤ available),
+    // each dimension capped at 400 rows/columns.
+    alpha = (available - 1) / 2;
+    beta = available - 1 - alpha;
+    alpha = std::min<int>(alpha, static_cast<int>(std::max<Eigen::Index>(1, 400 / q)));
+    beta = std::min<int>(beta, static_cast<int>(std::max<Eigen::Index>(1, 400 / w)));
+  } else if (alpha == 0) {
+    alpha = available - 1 - beta;
+  } else if (beta == 0) {
+    beta = available - 1 - alpha;
+  }
+  if (alpha < 1 || beta < 1 || alpha + beta + 1 > available) {
+    res.status = Status::kNotEnoughData;
+    std::ostringstream s;
+    s << "Hankel size alpha = " << alpha << ", beta = " << beta << " needs " << alpha + beta + 1
+      << " Markov parameters, only " << available << " available";
+    res.message = s.str();
+    return res;
+  }
+  res.block_rows = alpha;
+  res.block_columns = beta;
+  // Growing sequences (open-loop-unstable plants) are discounted: G'_k = ρ^{−k} G_k
+  // is the sequence of (A/ρ, B/ρ, C), so the Hankel singular values are not
+  // swamped by the fastest-growing mode; A = ρ A', [B K] = ρ [B' K'] afterwards.
+  // Automatic: realise undiscounted, and when that realisation is clearly
+  // unstable redo it with ρ = 1.02 × its spectral radius.
+  if (options.discount > 0.0) return era_discounted(markov, options, res, options.discount);
+  EraResult plain = era_discounted(markov, options, res, 1.0);
+  if (plain.status != Status::kSuccess || plain.A.size() == 0) return plain;
+  const double radius = Eigen::EigenSolver<Eigen::MatrixXd>(plain.A, false).eigenvalues().cwiseAbs().maxCoeff();
+  // Only when the fastest mode grows by more than 10× across the Hankel span
+  // does it swamp the others; a lightly damped mode estimated just outside the
+  // unit circle is left alone (discounting would down-weight the late Markov
+  // parameters that carry its damping).
+  const int span = res.block_rows + res.block_columns;
+  if (!std::isfinite(radius) || !(std::log(std::max(radius, 1e-300)) * span > std::log(10.0))) return plain;
+  EraResult discounted = era_discounted(markov, options, res, 1.02 * radius);
+  return discounted.status == Status::kSuccess ? discounted : plain;
 }
 
 void era_realize(EraResult* r, int n) {

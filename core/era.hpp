@@ -35,9 +35,10 @@ struct EraOptions {
   int block_rows = 0;
   int block_columns = 0;
   /// Discount ρ: the Hankel matrix is built from ρ^{−k} G_k (the sequence of
-  /// A/ρ) and the realisation scaled back. 0 = automatic: 1 for a decaying
-  /// sequence, 1.02 × the growth rate of ‖G_k‖ over the second half of the
-  /// blocks used when it grows (open-loop-unstable plants). 1 = none.
+  /// A/ρ) and the realisation scaled back. 0 = automatic: realise with ρ = 1;
+  /// when that realisation's spectral radius r grows more than 10× across the
+  /// Hankel span (r^(α+β) > 10: open-loop-unstable plants), realise again with
+  /// ρ = 1.02 r. 1 = none.
   double discount = 0.0;
   /// Singular values below rank_tolerance·σ_1 are numerically zero.
   double rank_tolerance = 1e-10;

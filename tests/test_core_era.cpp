@@ -67,12 +67,13 @@ TEST_CASE("ERA on exact Markov parameters realises the system", "[core][era]") {
     CHECK(res.block_columns >= 1);
     CHECK(res.block_rows + res.block_columns + 1 <= count);
     // The singular values are those of the Hankel matrix built here from the
-    // discounted sequence ρ^{-k} G_k (ρ = 1 for the stable plants; for the
-    // unstable ones it exceeds their spectral radius).
-    if (p.is_stable()) {
-      CHECK(res.discount == 1.0);
+    // discounted sequence ρ^{-k} G_k: ρ = 1 unless the spectral radius r grows
+    // more than 10x across the Hankel span (r^(α+β) > 10), then ρ > r.
+    const double radius = p.poles().cwiseAbs().maxCoeff();
+    if (std::pow(radius, res.block_rows + res.block_columns) > 10.0) {
+      CHECK(res.discount > radius);
     } else {
-      CHECK(res.discount > p.poles().cwiseAbs().maxCoeff());
+      CHECK(res.discount == 1.0);
     }
     std::vector<Eigen::MatrixXd> discounted = markov;
     for (size_t k = 0; k < discounted.size(); ++k) discounted[k] *= std::pow(res.discount, -static_cast<double>(k));
