@@ -157,12 +157,14 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   json hankel = {{"block_rows", chooser.block_rows},
                  {"block_columns", chooser.block_columns},
                  {"markov_sequence", system_era ? "system" : "system+kalman"},
+                 {"discount", number_json(chooser.discount)},
                  {"singular_values_total", sv.size()}};
   if (system_era) {
     const Eigen::VectorXd& ssv = res.era.hankel_singular_values;
     hankel["stacked"] = {{"block_rows", res.era.block_rows},
                          {"block_columns", res.era.block_columns},
                          {"markov_sequence", "system+kalman"},
+                         {"discount", number_json(res.era.discount)},
                          {"hankel_singular_values",
                           vector_json(ssv.head(std::min<Eigen::Index>(ssv.size(), nsv > 0 ? nsv : ssv.size())))}};
   }
