@@ -299,10 +299,6 @@ bool diagnosis_wanted(const JobSpec& spec, const IdentifyResult& result) {
   return false;
 }
 
-json run_diagnosis(const JobSpec&, const Dataset&, const Dataset&, const IdentifyResult&, const CancelToken*) {
-  return nullptr;
-}
-
 json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& progress) {
   const auto start = Clock::now();
   auto report = [&](double f) {
