@@ -96,4 +96,50 @@ Controller arx_controller(const std::vector<Eigen::MatrixXd>& d, const std::vect
   return k;
 }
 
+ControllerRunner::ControllerRunner(const Controller& controller, Eigen::Index samples, const Eigen::VectorXd& xc0)
+    : c_(controller) {
+  LOOPID_THROW_UNLESS(!controller.empty(), "no controller to close the loop with");
+  const int m = controller.num_references, q = controller.num_outputs;
+  if (controller.form == Controller::Form::kStateSpace) {
+    Dr_ = controller.Dc.leftCols(m);
+    Dy_ = controller.Dc.rightCols(q);
+    if (xc0.size() == 0) {
+      xc_ = Eigen::VectorXd::Zero(controller.Ac.rows());
+    } else {
+      LOOPID_THROW_UNLESS(xc0.size() == controller.Ac.rows(), "controller initial state has " +
+                                                                 std::to_string(xc0.size()) + " entries, expected " +
+                                                                 std::to_string(controller.Ac.rows()));
+      xc_ = xc0;
+    }
+    ry_.resize(m + q);
+  } else {
+    Dy_ = Eigen::MatrixXd::Zero(m, q);
+    u_hist_.setZero(m, samples);
+    y_hist_.setZero(q, samples);
+  }
+}
+
+Eigen::VectorXd ControllerRunner::feedforward(const Eigen::VectorXd& r) const {
+  if (c_.form == Controller::Form::kStateSpace) return c_.Cc * xc_ + Dr_ * r;
+  Eigen::VectorXd u = r;
+  const Eigen::Index p = static_cast<Eigen::Index>(c_.arx_d.size());
+  for (Eigen::Index i = 1; i <= p && i <= k_; ++i) {
+    u.noalias() += c_.arx_d[i - 1] * u_hist_.col(k_ - i);
+    u.noalias() += c_.arx_c[i - 1] * y_hist_.col(k_ - i);
+  }
+  return u;
+}
+
+void ControllerRunner::update(const Eigen::VectorXd& r, const Eigen::VectorXd& y, const Eigen::VectorXd& u) {
+  if (c_.form == Controller::Form::kStateSpace) {
+    ry_ << r, y;
+    xc_ = c_.Ac * xc_ + c_.Bc * ry_;
+  } else {
+    LOOPID_THROW_UNLESS(k_ < u_hist_.cols(), "controller stepped past its sample count");
+    u_hist_.col(k_) = u;
+    y_hist_.col(k_) = y;
+  }
+  ++k_;
+}
+
 }  // namespace loopid

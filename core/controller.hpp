@@ -52,4 +52,27 @@ Controller state_space_controller(const Eigen::MatrixXd& A, const Eigen::MatrixX
 /// `d[i−1]` is d_i (m×m), `c[i−1]` is c_i (m×q).
 Controller arx_controller(const std::vector<Eigen::MatrixXd>& d, const std::vector<Eigen::MatrixXd>& c);
 
+/// Runs a controller sample by sample (both forms), so every closed-loop
+/// simulation (linear or with an input nonlinearity) steps it the same way:
+///   u(k) = feedforward(r(k)) + Dy y(k);   then update(r(k), y(k), u(k)).
+/// `feedforward` is everything but the direct y(k) term (state, r(k), and for
+/// the ARX form the u/y history); Dy is the controller's y-feedthrough (zero
+/// for the ARX form, whose y terms start at lag 1).
+class ControllerRunner {
+ public:
+  /// `xc0` (empty = zero) is the initial state of a kStateSpace controller;
+  /// the ARX form starts with a zero history.
+  ControllerRunner(const Controller& controller, Eigen::Index samples, const Eigen::VectorXd& xc0 = Eigen::VectorXd());
+  Eigen::VectorXd feedforward(const Eigen::VectorXd& r) const;
+  const Eigen::MatrixXd& y_feedthrough() const { return Dy_; }
+  void update(const Eigen::VectorXd& r, const Eigen::VectorXd& y, const Eigen::VectorXd& u);
+
+ private:
+  const Controller& c_;
+  Eigen::MatrixXd Dr_, Dy_;
+  Eigen::VectorXd xc_, ry_;
+  Eigen::MatrixXd u_hist_, y_hist_;  ///< ARX form: past samples, column k
+  Eigen::Index k_ = 0;
+};
+
 }  // namespace loopid

@@ -82,46 +82,25 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
   out.u.setZero(m, N);
   Eigen::VectorXd x = initial(x0, plant.order());
   const double limit = 1e12;
-  if (controller.form == Controller::Form::kStateSpace) {
-    Eigen::VectorXd xc = initial(xc0, controller.order());
-    const Eigen::MatrixXd Dr = controller.Dc.leftCols(m), Dy = controller.Dc.rightCols(q);
-    const bool algebraic = (Dy.norm() > 0) && (plant.D.norm() > 0);
-    Eigen::PartialPivLU<Eigen::MatrixXd> loop;
-    if (algebraic) loop.compute(Eigen::MatrixXd::Identity(m, m) - Dy * plant.D);
-    Eigen::VectorXd ry(m + q);
-    for (Eigen::Index k = 0; k < N; ++k) {
-      Eigen::VectorXd uk = controller.Cc * xc + Dr * r.col(k) + Dy * (plant.C * x);
-      if (algebraic) uk = loop.solve(uk);
-      const Eigen::VectorXd yk = plant.C * x + plant.D * uk;
-      out.u.col(k) = uk;
-      out.y.col(k) = yk;
-      ry << r.col(k), yk;
-      x = plant.A * x + plant.B * uk;
-      xc = controller.Ac * xc + controller.Bc * ry;
-      if (!(x.cwiseAbs().maxCoeff() < limit)) {
-        out.diverged = true;
-        out.y.rightCols(N - k - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
-        out.u.rightCols(N - k - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
-        break;
-      }
-    }
-  } else {
-    const int p = static_cast<int>(controller.arx_d.size());
-    for (Eigen::Index k = 0; k < N; ++k) {
-      Eigen::VectorXd uk = r.col(k);
-      for (int i = 1; i <= p && i <= k; ++i) {
-        uk.noalias() += controller.arx_d[i - 1] * out.u.col(k - i);
-        uk.noalias() += controller.arx_c[i - 1] * out.y.col(k - i);
-      }
-      out.u.col(k) = uk;
-      out.y.col(k) = plant.C * x + plant.D * uk;
-      x = plant.A * x + plant.B * uk;
-      if (!(x.cwiseAbs().maxCoeff() < limit)) {
-        out.diverged = true;
-        out.y.rightCols(N - k - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
-        out.u.rightCols(N - k - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
-        break;
-      }
+  ControllerRunner runner(controller, N, xc0);
+  const Eigen::MatrixXd& Dy = runner.y_feedthrough();
+  const bool algebraic = (Dy.norm() > 0) && (plant.D.norm() > 0);
+  Eigen::PartialPivLU<Eigen::MatrixXd> loop;
+  if (algebraic) loop.compute(Eigen::MatrixXd::Identity(m, m) - Dy * plant.D);
+  for (Eigen::Index k = 0; k < N; ++k) {
+    // u = ff + Dy (C x + D u)  =>  (I − Dy D) u = ff + Dy C x.
+    Eigen::VectorXd uk = runner.feedforward(r.col(k)) + Dy * (plant.C * x);
+    if (algebraic) uk = loop.solve(uk);
+    const Eigen::VectorXd yk = plant.C * x + plant.D * uk;
+    out.u.col(k) = uk;
+    out.y.col(k) = yk;
+    runner.update(r.col(k), yk, uk);
+    x = plant.A * x + plant.B * uk;
+    if (!(x.cwiseAbs().maxCoeff() < limit)) {
+      out.diverged = true;
+      out.y.rightCols(N - k - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
+      out.u.rightCols(N - k - 1).setConstant(std::numeric_limits<double>::quiet_NaN());
+      break;
     }
   }
   return out;
