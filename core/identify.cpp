@@ -14,8 +14,19 @@ const char* to_string(Method method) {
     case Method::kAuto: return "auto";
     case Method::kOkid: return "okid";
     case Method::kOcid: return "ocid";
+    case Method::kRecursive: return "recursive";
+    case Method::kFrequency: return "frequency";
   }
   return "unknown";
+}
+
+bool parse_method(const std::string& name, Method* method) {
+  for (Method m : {Method::kAuto, Method::kOkid, Method::kOcid, Method::kRecursive, Method::kFrequency})
+    if (name == to_string(m)) {
+      *method = m;
+      return true;
+    }
+  return false;
 }
 
 bool IdentifyOptions::is_valid(std::string* why) const {

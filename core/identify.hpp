@@ -23,8 +23,13 @@
 
 namespace loopid {
 
-enum class Method { kAuto, kOkid, kOcid };
+/// kRecursive and kFrequency are run by `identify_recursive` (core/recursive.hpp)
+/// and `identify_frequency_data` (core/frequency.hpp); `identify` runs the ARX
+/// chain (auto, okid, ocid).
+enum class Method { kAuto, kOkid, kOcid, kRecursive, kFrequency };
 const char* to_string(Method method);
+/// "auto", "okid", "ocid", "recursive", "frequency" → the method; false when unknown.
+bool parse_method(const std::string& name, Method* method);
 
 struct IdentifyOptions {
   Method method = Method::kAuto;  ///< auto: OCID when r or u_f is present, else OKID

@@ -1,0 +1,241 @@
+// Tests of core/recursive (matchable-observable-recursive.txt): the fixed pair
+// (C, A), the regressors of Proposition 1, the batch and Kalman-filter
+// estimates, and the model (1)–(2). Models are compared through Markov
+// parameters; θ is compared with values derived independently here (SISO:
+// from the plant's transfer function).
+
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <complex>
+#include <limits>
+#include <random>
+#include <vector>
+
+#include "core/recursive.hpp"
+#include "matchers.hpp"
+#include "support/closed_loop.hpp"
+
+namespace lt = loopid::testing;
+using loopid::StateSpace;
+using loopid::Status;
+
+namespace {
+
+/// Ascending coefficients (constant first, monic) of det(zI − A), from its eigenvalues.
+Eigen::VectorXd char_poly_ascending(const Eigen::MatrixXd& A) {
+  const Eigen::VectorXcd ev = A.eigenvalues();
+  Eigen::VectorXcd c = Eigen::VectorXcd::Ones(1);  // highest first
+  for (Eigen::Index i = 0; i < ev.size(); ++i) {
+    Eigen::VectorXcd next = Eigen::VectorXcd::Zero(c.size() + 1);
+    next.head(c.size()) += c;
+    next.tail(c.size()) -= ev(i) * c;
+    c = next;
+  }
+  return c.real().reverse();
+}
+
+/// θ of a SISO plant b(z)/a(z) (order n) in the structure with λ (ascending
+/// coefficients, monic, degree n): D_l = λ_l − a_l, B_l = b_l, l = 0..n−1, with
+/// b_l = Σ_{j=l+1..n} a_j h_{j−l} (b = a·G, h the Markov parameters).
+Eigen::VectorXd siso_theta(const StateSpace& P, const Eigen::VectorXd& lambda) {
+  const int n = P.order();
+  const Eigen::VectorXd a = char_poly_ascending(P.A);
+  const auto h = lt::markov_sequence(P.A, P.B, P.C, P.D, n + 1);
+  Eigen::VectorXd th(2 * n);
+  for (int l = 0; l < n; ++l) {
+    th(l) = lambda(l) - a(l);
+    double b = 0.0;
+    for (int j = l + 1; j <= n; ++j) b += a(j) * h[static_cast<std::size_t>(j - l)](0, 0);
+    th(n + l) = b;
+  }
+  return th;
+}
+
+lt::ExperimentOptions noise_free(Eigen::Index samples) {
+  lt::ExperimentOptions eo;
+  eo.samples = samples;
+  eo.noise_free = true;
+  return eo;
+}
+
+double markov_error(const StateSpace& M, const StateSpace& P, int count) {
+  return lt::markov_relative_error(lt::markov_sequence(M.A, M.B, M.C, M.D, count),
+                                   lt::markov_sequence(P.A, P.B, P.C, P.D, count), 0, count);
+}
+
+}  // namespace
+
+TEST_CASE("The fixed pair has C_i (zI - A_i)^-1 = [1 z .. z^(n_i-1)] / lambda_i(z)", "[recursive]") {
+  const std::vector<int> l = {3, 1};
+  const std::vector<double> poles = {0.5, 0.2, -0.1};
+  Eigen::MatrixXd A, C;
+  loopid::matchable_observable_pair(l, poles, &A, &C);
+  REQUIRE(A.rows() == 4);
+  const std::complex<double> z(0.3, 0.8);
+  const Eigen::MatrixXcd R = C.cast<std::complex<double>>() *
+                             (z * Eigen::MatrixXcd::Identity(4, 4) - A.cast<std::complex<double>>()).inverse();
+  // Block 1: λ_1 = (z − 0.5)(z − 0.2)(z + 0.1); block 2: λ_2 = z − 0.5.
+  const std::complex<double> lam1 = (z - 0.5) * (z - 0.2) * (z + 0.1), lam2 = z - 0.5;
+  CHECK(std::abs(R(0, 0) - 1.0 / lam1) < 1e-14);
+  CHECK(std::abs(R(0, 1) - z / lam1) < 1e-14);
+  CHECK(std::abs(R(0, 2) - z * z / lam1) < 1e-14);
+  CHECK(std::abs(R(1, 3) - 1.0 / lam2) < 1e-14);
+  CHECK(std::abs(R(0, 3)) < 1e-15);
+  CHECK(std::abs(R(1, 0)) < 1e-15);
+}
+
+TEST_CASE("Noise-free closed-loop SISO data give the exact theta and the plant's Markov parameters", "[recursive]") {
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), noise_free(3000), 101);
+  const StateSpace& P = ex.truth.plant;
+  loopid::RecursiveOptions o;
+  o.order = 4;
+  o.alpha_poles = {0.5, 0.5, 0.5, 0.5};
+  const loopid::RecursiveResult r = loopid::recursive_estimate(ex.data, o);
+  REQUIRE(r.status == Status::kSuccess);
+  REQUIRE(r.observability_indices == std::vector<int>{4});
+  const Eigen::VectorXd lambda = loopid::poly_from_roots(o.alpha_poles).reverse();
+  const Eigen::VectorXd expected = siso_theta(P, lambda);
+  INFO("batch " << r.theta_batch[0].transpose() << "\nexpected " << expected.transpose());
+  // 8 structural parameters (+ the offset): exact up to round-off of the
+  // least squares on well-excited data (1e-8 relative to ‖θ‖).
+  CHECK((r.theta_batch[0].head(8) - expected).norm() < 1e-8 * expected.norm());
+  // The Kalman filter from P0 = 1e6 R/mean φ² converges to the same θ: no
+  // noise, so every innovation after convergence is round-off.
+  CHECK((r.theta_final[0].head(8) - expected).norm() < 1e-6 * expected.norm());
+  CHECK(markov_error(r.model, P, 60) < 1e-8);
+  CHECK(lt::spectrum_distance(r.model.poles(), P.poles()) < 1e-6);
+  // Trajectory bookkeeping: one column per processed sample.
+  CHECK(r.theta_trajectory.cols() == ex.data.samples() - r.transient);
+  CHECK(r.theta_trajectory.rows() == 9);
+}
+
+TEST_CASE("MIMO with unequal observability indices: exact Markov parameters on noise-free data", "[recursive]") {
+  struct Case {
+    int n, m, q;
+    std::vector<int> indices;
+    std::uint64_t seed;
+  };
+  for (const Case& c : {Case{3, 2, 2, {2, 1}, 111}, Case{5, 2, 2, {3, 2}, 112}, Case{4, 2, 3, {2, 1, 1}, 113},
+                        Case{4, 1, 2, {2, 2}, 114}}) {
+    INFO("n " << c.n << " m " << c.m << " q " << c.q << " seed " << c.seed);
+    lt::PlantOptions po;
+    po.order = c.n;
+    po.inputs = c.m;
+    po.outputs = c.q;
+    const lt::Experiment ex = lt::make_experiment(po, noise_free(4000), c.seed);
+    loopid::RecursiveOptions o;
+    o.order = c.n;  // generic indices
+    o.alpha_poles.assign(static_cast<std::size_t>(c.indices.front()), 0.3);
+    const loopid::RecursiveResult r = loopid::recursive_estimate(ex.data, o);
+    REQUIRE(r.status == Status::kSuccess);
+    CHECK(r.observability_indices == c.indices);
+    CHECK(r.model.order() == c.n);
+    const double e = markov_error(r.model, ex.truth.plant, 60);
+    INFO("Markov error " << e);
+    CHECK(e < 1e-8);
+    CHECK(lt::spectrum_distance(r.model.poles(), ex.truth.plant.poles()) < 1e-6);
+  }
+}
+
+TEST_CASE("Noisy data: the Kalman filter with Q = 0 converges to the batch estimate; the model is close",
+          "[recursive]") {
+  lt::ExperimentOptions eo;
+  eo.samples = 8000;
+  eo.noise = lt::NoiseForm::kInnovations;
+  eo.process_noise = 0.02;
+  eo.measurement_noise = 0.02;
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), eo, 121);
+  loopid::RecursiveOptions o;
+  o.order = 4;
+  o.memory = std::numeric_limits<double>::infinity();
+  const loopid::RecursiveResult r = loopid::recursive_estimate(ex.data, o);
+  REQUIRE(r.status == Status::kSuccess);
+  CHECK(r.process_noise_diagonal[0].isZero(0.0));
+  // RLS from P0 = 1e6 R / mean φ² is the batch solve with a prior worth
+  // 1e-6 of a sample: equal to 1e-6 relative.
+  const double rel = (r.theta_final[0] - r.theta_batch[0]).norm() / r.theta_batch[0].norm();
+  INFO("final vs batch " << rel);
+  CHECK(rel < 1e-6);
+  // R estimated from the batch residuals; the KF innovations have about that variance.
+  CHECK(r.innovation_variance(0) == Approx(r.measurement_noise(0)).epsilon(0.1));
+
+  // The default Q (memory N/20 = 400 samples): θ wanders around the batch
+  // value; its average over the second half is within 5 % of it.
+  loopid::RecursiveOptions od;
+  od.order = 4;
+  const loopid::RecursiveResult rd = loopid::recursive_estimate(ex.data, od);
+  REQUIRE(rd.status == Status::kSuccess);
+  CHECK(rd.memory == 400.0);
+  const Eigen::Index cols = rd.theta_trajectory.cols();
+  const Eigen::VectorXd mean_half = rd.theta_trajectory.rightCols(cols / 2).rowwise().mean();
+  const double rel_d = (mean_half.head(8) - rd.theta_batch[0].head(8)).norm() / rd.theta_batch[0].head(8).norm();
+  INFO("second-half mean vs batch " << rel_d);
+  CHECK(rel_d < 0.05);
+  // The pipeline default (order from OKID/OCID's Hankel singular values, α
+  // from the identified Kalman predictor): Markov parameters within 3 % of
+  // the peak at 20 dB SNR and 8000 samples (measured 1.0 %; with α far from
+  // the predictor poles the fixed-α structure is biased: 11 % with the
+  // bandwidth rule of recursive_estimate alone on these data).
+  loopid::IdentifyOptions io;
+  const loopid::RecursiveIdentifyResult pr = loopid::identify_recursive(ex.data, nullptr, io, loopid::RecursiveOptions{});
+  REQUIRE(pr.result.status == Status::kSuccess);
+  CHECK(pr.result.method == loopid::Method::kRecursive);
+  CHECK(pr.result.model.order() == 4);
+  CHECK(pr.recursive.alpha_rule.find("Kalman predictor") != std::string::npos);
+  const double e = markov_error(pr.result.model, ex.truth.plant, 60);
+  INFO("Markov error " << e << ", alpha " << pr.recursive.alpha.transpose());
+  CHECK(e < 0.03);
+}
+
+TEST_CASE("A plant gain step mid-record: the trajectory moves to the new theta within 4 memory lengths",
+          "[recursive]") {
+  lt::ExperimentOptions eo;
+  eo.samples = 8000;
+  eo.process_noise = 0.005;
+  eo.measurement_noise = 0.005;
+  std::mt19937_64 rng(131);
+  const StateSpace P = lt::random_plant(lt::siso_stable(4), rng);
+  StateSpace P2 = P;
+  P2.B *= 1.5;
+  eo.change_sample = 4000;
+  eo.changed_plant = P2;
+  const lt::Experiment ex = lt::run_closed_loop(P, eo, 132);
+  loopid::RecursiveOptions o;
+  o.order = 4;
+  o.alpha_poles = {0.5, 0.5, 0.5, 0.5};
+  o.memory = 200;  // Q_i > 0
+  const loopid::RecursiveResult r = loopid::recursive_estimate(ex.data, o);
+  REQUIRE(r.status == Status::kSuccess);
+  CHECK(r.process_noise_diagonal[0].minCoeff() > 0.0);
+  const Eigen::VectorXd lambda = loopid::poly_from_roots(o.alpha_poles).reverse();
+  const Eigen::VectorXd before = siso_theta(P, lambda).tail(4), after = siso_theta(P2, lambda).tail(4);
+  auto b_part = [&](Eigen::Index sample) {
+    return Eigen::VectorXd(r.theta_trajectory.col(sample - r.first_sample).segment(4, 4));
+  };
+  auto rel = [](const Eigen::VectorXd& a, const Eigen::VectorXd& b) { return (a - b).norm() / b.norm(); };
+  // Just before the change the B part is the old one, 4T = 800 samples after
+  // it the new one (within 10 %; the step is 50 %).
+  const double e_before = rel(b_part(3990), before), e_after = rel(b_part(4800), after);
+  const double e_stale = rel(b_part(4800), before);
+  INFO("before " << e_before << ", after " << e_after << ", after vs old " << e_stale);
+  CHECK(e_before < 0.1);
+  CHECK(e_after < 0.1);
+  CHECK(e_stale > 0.25);
+}
+
+TEST_CASE("Recursive options and data errors are statuses with messages", "[recursive]") {
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), noise_free(500), 141);
+  loopid::RecursiveOptions o;
+  CHECK(loopid::recursive_estimate(ex.data, o).status == Status::kInvalidInput);  // no order, no indices
+  o.order = 4;
+  o.alpha_poles = {1.2, 0.0, 0.0, 0.0};
+  const auto bad = loopid::recursive_estimate(ex.data, o);
+  CHECK(bad.status == Status::kInvalidInput);
+  CHECK(bad.message.find("alpha") != std::string::npos);
+  o.alpha_poles.clear();
+  o.order = 100;  // 200 parameters for 500 samples
+  const auto big = loopid::recursive_estimate(ex.data, o);
+  CHECK(big.status == Status::kNotEnoughData);
+}
+
