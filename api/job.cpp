@@ -45,7 +45,8 @@ int auto_or_int(const json& j, const std::string& field, int minimum) {
 
 const std::set<std::string> kSpecFields = {"dataset",    "columns",     "dt",       "method",
                                            "order",      "markov_order", "validation", "prior_model",
-                                           "diagnose",   "simulation",  "timeout_s"};
+                                           "diagnose",   "simulation",  "timeout_s", "recursive",
+                                           "frequency"};
 
 std::string join(const std::set<std::string>& s) {
   std::string out;
@@ -71,12 +72,144 @@ void check_same_channels(const Dataset& a, const Dataset& b, const std::string& 
 }
 
 Method parse_method(const std::string& m, const std::string& field) {
-  if (m == "auto") return Method::kAuto;
-  if (m == "ocid") return Method::kOcid;
-  if (m == "okid") return Method::kOkid;
-  if (m == "frequency" || m == "recursive")
-    fail(field, "method '" + m + "' is not implemented yet (use auto, ocid or okid)", 422);
+  Method method = Method::kAuto;
+  if (loopid::parse_method(m, &method)) return method;
   fail(field, "unknown method '" + m + "' (expected auto, ocid, okid, frequency or recursive)");
+}
+
+void reject_unknown(const json& j, const std::string& field, const std::set<std::string>& known) {
+  if (!j.is_object()) fail(field, "must be an object");
+  for (auto it = j.begin(); it != j.end(); ++it)
+    if (known.count(it.key()) == 0)
+      fail(field + "." + it.key(), "unknown field '" + it.key() + "' (expected " + join(known) + ")");
+}
+
+std::vector<double> number_list(const json& j, const std::string& field) {
+  if (!j.is_array()) fail(field, "must be an array of numbers");
+  std::vector<double> out;
+  for (std::size_t i = 0; i < j.size(); ++i) {
+    if (!j[i].is_number() || !std::isfinite(j[i].get<double>()))
+      fail(field + "[" + std::to_string(i) + "]", "must be a finite number");
+    out.push_back(j[i].get<double>());
+  }
+  return out;
+}
+
+/// The spec's "recursive" object: observability_indices, alpha_poles, memory
+/// (samples, or "inf"), process_noise, measurement_noise (per output), model_from.
+RecursiveOptions parse_recursive(const json& j, const std::string& field, json* normalized) {
+  reject_unknown(j, field,
+                 {"observability_indices", "alpha_poles", "memory", "process_noise", "measurement_noise", "model_from"});
+  RecursiveOptions o;
+  if (j.contains("observability_indices")) {
+    const json& l = j["observability_indices"];
+    if (!l.is_array() || l.empty()) fail(field + ".observability_indices", "must be a non-empty array of integers >= 1");
+    for (std::size_t i = 0; i < l.size(); ++i) {
+      if (!l[i].is_number_integer() || l[i].get<long>() < 1 || l[i].get<long>() > 1000)
+        fail(field + ".observability_indices[" + std::to_string(i) + "]", "must be an integer in 1..1000");
+      o.observability_indices.push_back(l[i].get<int>());
+    }
+  }
+  if (j.contains("alpha_poles")) {
+    o.alpha_poles = number_list(j["alpha_poles"], field + ".alpha_poles");
+    for (std::size_t i = 0; i < o.alpha_poles.size(); ++i)
+      if (!(std::abs(o.alpha_poles[i]) < 1.0))
+        fail(field + ".alpha_poles[" + std::to_string(i) + "]", "must lie in (-1, 1): alpha must be stable");
+  }
+  if (j.contains("memory")) {
+    const json& mem = j["memory"];
+    if (mem.is_string() && mem.get<std::string>() == "inf") o.memory = std::numeric_limits<double>::infinity();
+    else if (mem.is_string() && mem.get<std::string>() == "auto") o.memory = 0.0;
+    else o.memory = positive(mem, field + ".memory");
+  }
+  if (j.contains("process_noise")) {
+    o.process_noise = number_list(j["process_noise"], field + ".process_noise");
+    for (double v : o.process_noise)
+      if (v < 0) fail(field + ".process_noise", "must be >= 0");
+  }
+  if (j.contains("measurement_noise")) {
+    o.measurement_noise = number_list(j["measurement_noise"], field + ".measurement_noise");
+    for (double v : o.measurement_noise)
+      if (!(v > 0)) fail(field + ".measurement_noise", "must be > 0");
+  }
+  if (j.contains("model_from")) {
+    if (!j["model_from"].is_string()) fail(field + ".model_from", "must be \"batch\" or \"recursive\"");
+    const std::string v = j["model_from"].get<std::string>();
+    if (v == "batch") o.model_from_batch = true;
+    else if (v == "recursive") o.model_from_batch = false;
+    else fail(field + ".model_from", "must be \"batch\" or \"recursive\"");
+  }
+  *normalized = j;
+  return o;
+}
+
+/// The spec's "frequency" object: form (auto|lmfd|rmfd), segment_length,
+/// overlap, use_reference, refit.
+void parse_frequency(const json& j, const std::string& field, FrequencyOptions* fo, WelchOptions* wo, json* normalized) {
+  reject_unknown(j, field, {"form", "segment_length", "overlap", "use_reference", "refit"});
+  if (j.contains("form")) {
+    if (!j["form"].is_string()) fail(field + ".form", "must be auto, lmfd or rmfd");
+    const std::string f = j["form"].get<std::string>();
+    if (f == "auto") fo->both = true;
+    else if (f == "lmfd") fo->both = false, fo->form = MatrixFraction::kLeft;
+    else if (f == "rmfd") fo->both = false, fo->form = MatrixFraction::kRight;
+    else fail(field + ".form", "must be auto, lmfd or rmfd");
+  }
+  if (j.contains("segment_length")) {
+    const int L = auto_or_int(j["segment_length"], field + ".segment_length", 8);
+    wo->segment_length = L;
+  }
+  if (j.contains("overlap")) {
+    if (!j["overlap"].is_number()) fail(field + ".overlap", "must be a number in [0, 1)");
+    wo->overlap = j["overlap"].get<double>();
+    if (!(wo->overlap >= 0.0 && wo->overlap < 1.0)) fail(field + ".overlap", "must be in [0, 1)");
+  }
+  if (j.contains("use_reference")) {
+    if (!j["use_reference"].is_boolean()) fail(field + ".use_reference", "must be true or false");
+    wo->use_reference = j["use_reference"].get<bool>();
+  }
+  if (j.contains("refit")) {
+    if (!j["refit"].is_boolean()) fail(field + ".refit", "must be true or false");
+    fo->refit_input_matrices = j["refit"].get<bool>();
+  }
+  *normalized = j;
+}
+
+FrequencyData to_frequency_data(const FrequencyResponseData& d, double dt) {
+  FrequencyData out;
+  out.dt = dt;
+  out.f = d.f;
+  out.w = d.w;
+  out.G = d.G;
+  return out;
+}
+
+/// True when the CSV header names an FRF (a column `f` and G{i}{j}_* columns).
+bool is_frf_csv(const std::string& text) {
+  std::size_t pos = 0;
+  while (pos < text.size()) {
+    std::size_t end = text.find('\n', pos);
+    if (end == std::string::npos) end = text.size();
+    std::string line = text.substr(pos, end - pos);
+    pos = end + 1;
+    const auto b = line.find_first_not_of(" \t\r");
+    if (b == std::string::npos || line[b] == '#') continue;
+    bool has_f = false, has_g = false;
+    std::size_t start = 0;
+    while (start <= line.size()) {
+      std::size_t comma = line.find(',', start);
+      if (comma == std::string::npos) comma = line.size();
+      std::string name = line.substr(start, comma - start);
+      std::string clean;
+      for (char c : name)
+        if (c != '"' && c != ' ' && c != '\t' && c != '\r') clean += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+      if (clean == "f") has_f = true;
+      if (clean.size() > 2 && clean[0] == 'g' && std::isdigit(static_cast<unsigned char>(clean[1]))) has_g = true;
+      start = comma + 1;
+    }
+    return has_f && has_g;
+  }
+  return false;
 }
 
 SimulationMode parse_simulation(const std::string& s, const std::string& field) {
@@ -160,10 +293,51 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
   }
   if (spec.contains("timeout_s") && !spec["timeout_s"].is_null()) job.timeout_s = positive(spec["timeout_s"], "timeout_s");
 
+  if (spec.contains("recursive") && !spec["recursive"].is_null()) {
+    if (job.options.method != Method::kRecursive) fail("recursive", "only with method recursive");
+    job.recursive = parse_recursive(spec["recursive"], "recursive", &normalized["recursive"]);
+  }
+  if (spec.contains("frequency") && !spec["frequency"].is_null()) {
+    if (job.options.method != Method::kFrequency) fail("frequency", "only with method frequency");
+    parse_frequency(spec["frequency"], "frequency", &job.frequency, &job.welch, &normalized["frequency"]);
+  }
+
   // Datasets.
   if (!spec.contains("dataset") || spec["dataset"].is_null()) fail("dataset", "required");
-  job.data = parse_dataset_value(spec["dataset"], "dataset", dopt, resolve);
-  job.data.fill_default_names();
+  if (job.options.method == Method::kFrequency && spec["dataset"].is_object() &&
+      (spec["dataset"].contains("csv") || spec["dataset"].contains("id"))) {
+    // An FRF CSV as the dataset.
+    const json& dv = spec["dataset"];
+    std::string text, source;
+    bool csv_text = true;
+    if (dv.contains("csv") && dv.size() == 1 && dv["csv"].is_string()) {
+      text = dv["csv"].get<std::string>();
+      source = "dataset.csv";
+    } else if (dv.contains("id") && dv.size() == 1 && dv["id"].is_string() && resolve) {
+      const auto [t, type] = resolve(dv["id"].get<std::string>());
+      text = t;
+      source = dv["id"].get<std::string>();
+      csv_text = type.find("json") == std::string::npos;
+    } else {
+      csv_text = false;
+    }
+    if (csv_text && is_frf_csv(text)) {
+      if (!dopt.dt) fail("dt", "required for frequency-response data: the fitted model is discrete at dt", 400);
+      job.frf = to_frequency_data(parse_frf_csv(text, *dopt.dt, source), *dopt.dt);
+    }
+  }
+  if (!job.frf) {
+    job.data = parse_dataset_value(spec["dataset"], "dataset", dopt, resolve);
+    job.data.fill_default_names();
+  } else {
+    job.data.dt = job.frf->dt;
+    job.data.u.resize(job.frf->num_inputs(), 0);
+    job.data.y.resize(job.frf->num_outputs(), 0);
+    job.data.fill_default_names();
+    if (job.diagnose && *job.diagnose)
+      fail("diagnose", "the diagnosis needs time-domain data; the dataset is a frequency response", 422);
+    job.diagnose = false;
+  }
   json vnorm;
   if (spec.contains("validation") && !spec["validation"].is_null()) {
     const json& v = spec["validation"];
@@ -172,15 +346,26 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
     if (v.contains("dataset")) {
       job.validation = parse_dataset_value(v["dataset"], "validation.dataset", dopt, resolve);
       job.validation->fill_default_names();
-      check_same_channels(job.data, *job.validation, "validation.dataset");
+      if (!job.frf) {
+        check_same_channels(job.data, *job.validation, "validation.dataset");
+      } else if (job.validation->num_inputs() != job.frf->num_inputs() ||
+                 job.validation->num_outputs() != job.frf->num_outputs()) {
+        fail("validation.dataset", "has " + std::to_string(job.validation->num_inputs()) + " inputs and " +
+                                       std::to_string(job.validation->num_outputs()) + " outputs, the FRF " +
+                                       std::to_string(job.frf->num_inputs()) + " and " +
+                                       std::to_string(job.frf->num_outputs()));
+      }
       vnorm["dataset"] = dataset_summary(*job.validation);
     } else {
+      if (job.frf) fail("validation.holdout", "a holdout needs time-domain data; the dataset is a frequency response");
       if (!v["holdout"].is_number()) fail("validation.holdout", "must be a number in (0, 1)");
       job.holdout = v["holdout"].get<double>();
       if (!(job.holdout > 0.0 && job.holdout < 1.0)) fail("validation.holdout", "must be in (0, 1)");
     }
   }
-  if (!job.validation) {
+  if (!job.validation && job.frf) {
+    vnorm = nullptr;
+  } else if (!job.validation) {
     const auto N = static_cast<double>(job.data.samples());
     const auto n_val = static_cast<long>(N * job.holdout + 0.5);
     const long n_id = static_cast<long>(N) - n_val;
@@ -311,6 +496,9 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
     identification = spec.data;
     validation = *spec.validation;
     validation_source = "given dataset";
+  } else if (spec.frf) {
+    identification = spec.data;
+    validation_source = "none (frequency-response data)";
   } else {
     split(spec.data, spec.holdout, &identification, &validation);
     validation_source = "holdout: last " + std::to_string(static_cast<int>(std::lround(spec.holdout * 100))) +
@@ -322,8 +510,35 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
   const StateSpace* prior = spec.prior ? &*spec.prior : nullptr;
   const Controller* controller = spec.prior_controller ? &*spec.prior_controller : nullptr;
   IdentifyResult res;
+  json method_field;  // the `recursive` or `frequency` field
+  const char* method_key = nullptr;
   try {
-    res = identify(identification, &validation, spec.options, prior, controller, cancel);
+    if (spec.options.method == Method::kRecursive) {
+      RecursiveIdentifyResult rr =
+          identify_recursive(identification, &validation, spec.options, spec.recursive, prior, controller, cancel);
+      res = std::move(rr.result);
+      if (res.status == Status::kSuccess) method_field = recursive_json(rr.recursive, identification.t0, identification.dt);
+      method_key = "recursive";
+    } else if (spec.options.method == Method::kFrequency) {
+      FrequencyIdentifyResult fr =
+          spec.frf ? identify_frequency_frf(*spec.frf, spec.options, spec.frequency, prior, cancel)
+                   : identify_frequency_data(identification, &validation, spec.options, spec.frequency, spec.welch, prior,
+                                             controller, cancel);
+      if (spec.frf && spec.validation) {
+        // A time-domain validation dataset for a model fitted to an FRF: the
+        // model is linear about the validation data's means.
+        DetrendInfo means;
+        detrend(validation, &means);
+        fr.result.operating_point = means;
+        fr.result.detrend = means;
+        validate_identified(&fr.result, &validation, spec.options.validation, prior, controller, cancel);
+      }
+      res = std::move(fr.result);
+      if (res.status == Status::kSuccess) method_field = frequency_json(fr);
+      method_key = "frequency";
+    } else {
+      res = identify(identification, &validation, spec.options, prior, controller, cancel);
+    }
   } catch (const std::invalid_argument& e) {
     ErrorDetail d;
     d.message = e.what();
@@ -342,12 +557,19 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
   report(0.8);
 
   ResultJsonOptions ro;
-  ro.validation = &validation;
+  ro.validation = res.has_validation ? &validation : nullptr;
   ro.spec = spec.normalized;
   json out = result_json(res, ro);
+  if (method_key != nullptr) out[method_key] = std::move(method_field);
   out["data"] = {{"identification", dataset_summary(identification)},
                  {"validation", dataset_summary(validation)},
                  {"validation_source", validation_source}};
+  if (spec.frf)
+    out["data"]["frf"] = {{"frequencies", spec.frf->f.size()},
+                          {"dt", spec.frf->dt},
+                          {"inputs", spec.frf->num_inputs()},
+                          {"outputs", spec.frf->num_outputs()},
+                          {"weighted", spec.frf->w.size() > 0}};
 
   const bool wanted = diagnosis_wanted(spec, res);
   json diagnosis = nullptr;

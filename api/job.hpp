@@ -15,7 +15,9 @@
 #include "api/errors.hpp"
 #include "core/controller.hpp"
 #include "core/dataset.hpp"
+#include "core/frequency.hpp"
 #include "core/identify.hpp"
+#include "core/recursive.hpp"
 #include "core/status.hpp"
 
 namespace loopid::api {
@@ -31,6 +33,13 @@ struct JobSpec {
   std::optional<Controller> prior_controller;
   std::optional<bool> diagnose;        ///< unset = API.md default
   double timeout_s = 600;
+  /// `method: recursive` settings (the spec's "recursive" object).
+  RecursiveOptions recursive;
+  /// `method: frequency` settings (the spec's "frequency" object).
+  FrequencyOptions frequency;
+  WelchOptions welch;
+  /// FRF data (an FRF CSV as the dataset, `method: frequency`); `data` is then empty.
+  std::optional<FrequencyData> frf;
   nlohmann::json normalized;           ///< the spec as understood (echoed in results)
 };
 

@@ -261,3 +261,139 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
 }
 
 }  // namespace loopid::api
+
+namespace loopid::api {
+
+namespace {
+
+json std_vector_json(const std::vector<double>& v) {
+  json a = json::array();
+  for (double x : v) a.push_back(number_json(x));
+  return a;
+}
+
+json mfd_summary_json(const FrequencyFitSummary& s) {
+  if (s.fit.degree == 0) return nullptr;
+  json j;
+  j["degree"] = s.fit.degree;
+  j["degree_rule"] = s.degree_rule;
+  json cand = json::array();
+  for (const auto& [p, c] : s.degree_candidates) cand.push_back({{"p", p}, {"score", number_json(c)}});
+  j["degree_candidates"] = std::move(cand);
+  j["equation_residual"] = number_json(s.fit.weighted_residual);
+  j["rank"] = s.fit.rank;
+  j["unknowns"] = s.fit.unknowns;
+  j["realized"] = s.ok;
+  j["order"] = s.ok ? json(s.model.order()) : json(nullptr);
+  j["model_relative_error"] = s.ok ? number_json(s.model_error) : json(nullptr);
+  j["canonical_relative_error"] = number_json(s.canonical_error);
+  if (!s.message.empty()) j["message"] = s.message;
+  return j;
+}
+
+json complex_traces(const std::vector<Eigen::MatrixXcd>& G, const std::vector<Eigen::Index>& idx, bool imag) {
+  json rows = json::array();
+  if (G.empty()) return rows;
+  for (Eigen::Index i = 0; i < G.front().rows(); ++i)
+    for (Eigen::Index j = 0; j < G.front().cols(); ++j) {
+      json row = json::array();
+      for (Eigen::Index k : idx) {
+        const std::complex<double> g = G[static_cast<std::size_t>(k)](i, j);
+        row.push_back(number_json(imag ? g.imag() : g.real()));
+      }
+      rows.push_back(std::move(row));
+    }
+  return rows;
+}
+
+}  // namespace
+
+json recursive_json(const RecursiveResult& r, double t0, double dt, int max_points) {
+  json j;
+  const Eigen::Index cols = r.theta_trajectory.cols();
+  const auto idx = decimation(cols, max_points);
+  json t = json::array();
+  for (Eigen::Index k : idx) t.push_back(number_json(t0 + static_cast<double>(r.first_sample + k) * dt));
+  j["t"] = std::move(t);
+  j["decimation"] = idx.size() > 1 ? idx[1] - idx[0] : 1;
+  j["theta"] = traces(r.theta_trajectory, idx, Eigen::VectorXd());
+  json names = json::array();
+  for (const auto& per_output : r.parameter_names)
+    for (const auto& n : per_output) names.push_back(n);
+  j["parameter_names"] = std::move(names);
+  j["innovation_variance"] = vector_json(r.innovation_variance);
+  j["predicted_innovation_variance"] = traces(r.innovation_variance_trajectory, idx, Eigen::VectorXd());
+  j["observability_indices"] = r.observability_indices;
+  j["observability_indices_rule"] = r.indices_rule;
+  j["alpha"] = vector_json(r.alpha);
+  j["alpha_poles"] = std_vector_json(r.alpha_poles);
+  j["alpha_rule"] = r.alpha_rule;
+  j["bandwidth_hz"] = r.bandwidth_hz > 0 ? number_json(r.bandwidth_hz) : json(nullptr);
+  j["transient_samples"] = r.transient;
+  json q = json::array();
+  for (const auto& d : r.process_noise_diagonal) q.push_back(vector_json(d));
+  j["Q_diagonal"] = std::move(q);
+  j["Q_rule"] = r.q_rule;
+  j["memory_samples"] = std::isinf(r.memory) ? json("inf") : (r.memory > 0 ? number_json(r.memory) : json(nullptr));
+  j["R"] = vector_json(r.measurement_noise);
+  j["R_rule"] = r.r_rule;
+  json tb = json::array(), tf = json::array();
+  for (const auto& v : r.theta_batch) tb.push_back(vector_json(v));
+  for (const auto& v : r.theta_final) tf.push_back(vector_json(v));
+  j["theta_batch"] = std::move(tb);
+  j["theta_final"] = std::move(tf);
+  j["batch_residual_variance"] = vector_json(r.batch_residual_variance);
+  j["batch_rank"] = r.batch_rank;
+  j["model_from"] = r.model_from;
+  j["A_fixed"] = matrix_json(r.A_fixed);
+  j["C_fixed"] = matrix_json(r.C_fixed);
+  return j;
+}
+
+json frequency_json(const FrequencyIdentifyResult& r, int max_points) {
+  json j;
+  const FrequencyData& d = r.frf;
+  const auto idx = decimation(d.f.size(), max_points);
+  json f = json::array();
+  for (Eigen::Index k : idx) f.push_back(number_json(d.f(k)));
+  j["f"] = std::move(f);
+  j["decimation"] = idx.size() > 1 ? idx[1] - idx[0] : 1;
+  json channels = json::array();
+  for (int i = 1; i <= d.num_outputs(); ++i)
+    for (int k = 1; k <= d.num_inputs(); ++k) channels.push_back("G" + std::to_string(i) + std::to_string(k));
+  j["channels"] = std::move(channels);
+  j["measured"] = {{"re", complex_traces(d.G, idx, false)}, {"im", complex_traces(d.G, idx, true)}};
+  j["fitted"] = {{"re", complex_traces(r.frequency.fitted, idx, false)},
+                 {"im", complex_traces(r.frequency.fitted, idx, true)}};
+  j["fit_percent"] = vector_json(r.frequency.fit_percent);
+  j["fit_definition"] = "per channel: 100 (1 - ||w (G - G_model)|| / ||w G||) over the data frequencies";
+  j["relative_error"] = number_json(r.frequency.relative_error);
+  if (d.w.size() > 0) {
+    json w = json::array();
+    for (Eigen::Index k : idx) w.push_back(number_json(d.w(k)));
+    j["weights"] = std::move(w);
+  } else {
+    j["weights"] = nullptr;
+  }
+  j["source"] = r.estimated ? "estimated from time data (Welch)" : "frequency-response data";
+  if (r.estimated) {
+    const WelchResult& w = r.welch;
+    j["welch"] = {{"window", w.window},
+                  {"segment_length", w.segment_length},
+                  {"segments", w.segments},
+                  {"overlap", number_json(w.overlap)},
+                  {"resolution_hz", number_json(w.resolution_hz)},
+                  {"estimator", w.estimator},
+                  {"coherence", traces(w.coherence, idx, Eigen::VectorXd())}};
+  } else {
+    j["welch"] = nullptr;
+  }
+  j["form"] = to_string(r.frequency.chosen);
+  j["form_rule"] = r.frequency.chosen_rule;
+  j["lmfd"] = mfd_summary_json(r.frequency.lmfd);
+  j["rmfd"] = mfd_summary_json(r.frequency.rmfd);
+  j["input_matrices_refit"] = r.frequency.input_matrices_refit;
+  return j;
+}
+
+}  // namespace loopid::api

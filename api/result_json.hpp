@@ -7,7 +7,9 @@
 #include <nlohmann/json.hpp>
 
 #include "core/dataset.hpp"
+#include "core/frequency.hpp"
 #include "core/identify.hpp"
+#include "core/recursive.hpp"
 
 namespace loopid::api {
 
@@ -27,6 +29,17 @@ struct ResultJsonOptions {
 
 /// Converts a successful identification into the result JSON.
 nlohmann::json result_json(const IdentifyResult& result, const ResultJsonOptions& options = {});
+
+/// The `recursive` field (API.md): θ trajectory (one row per parameter,
+/// decimated to at most `max_points` samples, times from `t0` and `dt` of the
+/// identification data), innovation variances, observability indices, α and
+/// every default that was applied (Q, R, memory, transient).
+nlohmann::json recursive_json(const RecursiveResult& r, double t0, double dt, int max_points = 2000);
+
+/// The `frequency` field (API.md): data FRF and model FRF per channel
+/// ("G{i}{j}", row-major), fit per channel, the Welch settings when the FRF
+/// was estimated from time data, and the matrix-fraction fits.
+nlohmann::json frequency_json(const FrequencyIdentifyResult& r, int max_points = 2000);
 
 /// Modes as [{eigenvalue: [re, im], frequency_hz, damping_ratio, stable}].
 nlohmann::json modes_json(const std::vector<Mode>& modes);
