@@ -49,7 +49,8 @@ const char* kUsage =
     "  loopid --help | --version\n"
     "\n"
     "identify / diagnose options:\n"
-    "  --method ocid|okid|auto        identification method (auto: OCID when r* or uf* columns exist)\n"
+    "  --method ocid|okid|auto|recursive|frequency\n"
+    "                                 identification method (auto: OCID when r* or uf* columns exist)\n"
     "  --order N|auto                 model order (auto: from the Hankel singular values)\n"
     "  --markov-order P|auto          observer (ARX) order p (auto: information criterion)\n"
     "  --prior PRIOR.json             prior model {\"model\": MODEL, \"controller\": ..} or a bare MODEL\n"
@@ -59,6 +60,12 @@ const char* kUsage =
     "  --simulation auto|open_loop|closed_loop   how validation simulates the model\n"
     "  --time NAME, --inputs A,B, --outputs A,B, --references A,B, --feedback A,B\n"
     "                                 explicit column roles (default: by name prefix t, r*, u*, y*, uf*)\n"
+    "  --observability-indices 2,1    recursive: observability indices (default: generic, from the order)\n"
+    "  --alpha-poles 0.5,0.5          recursive: real roots of alpha (default: from the output bandwidth)\n"
+    "  --memory T|inf                 recursive: effective memory of the Kalman filter in samples (default N/20)\n"
+    "  --model-from batch|recursive   recursive: model from the batch LS (default) or the final filter estimate\n"
+    "  --form auto|lmfd|rmfd          frequency: matrix-fraction form (default: both, the better one kept)\n"
+    "  --segment-length L             frequency on time data: Welch segment length (default: 2^k <= N/8)\n"
     "  --out RESULT.json              write the result JSON (the same as the service's; '-' = stdout)\n"
     "  --quiet                        print nothing but errors\n"
     "\n"
@@ -302,6 +309,36 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
   os << ")\n";
 }
 
+/// The `recursive` and `frequency` fields of the methods that have them.
+void print_method_details(const json& r, std::ostream& os) {
+  if (r.contains("recursive") && r["recursive"].is_object()) {
+    const json& x = r["recursive"];
+    os << "  recursive   observability indices [";
+    for (std::size_t i = 0; i < x["observability_indices"].size(); ++i) os << (i ? ", " : "") << x["observability_indices"][i];
+    os << "] (" << x["observability_indices_rule"].get<std::string>() << ")\n";
+    os << "              alpha poles [";
+    for (std::size_t i = 0; i < x["alpha_poles"].size(); ++i) os << (i ? ", " : "") << fmt(x["alpha_poles"][i], 4);
+    os << "] (" << x["alpha_rule"].get<std::string>() << ")\n";
+    os << "              Q: " << x["Q_rule"].get<std::string>() << "; R: " << x["R_rule"].get<std::string>() << "\n";
+    os << "              innovation variance";
+    for (const auto& v : x["innovation_variance"]) os << " " << fmt(v, 4);
+    os << "; model from " << x["model_from"].get<std::string>() << "; trajectory " << x["t"].size() << " points\n";
+  }
+  if (r.contains("frequency") && r["frequency"].is_object()) {
+    const json& x = r["frequency"];
+    os << "  frequency   " << x["source"].get<std::string>() << ", " << x["f"].size() << " frequencies; "
+       << x["form"].get<std::string>() << " (" << x["form_rule"].get<std::string>() << ")\n";
+    if (x["welch"].is_object())
+      os << "              Welch " << x["welch"]["window"].get<std::string>() << " window, segments of "
+         << x["welch"]["segment_length"] << " samples x " << x["welch"]["segments"] << ", resolution "
+         << fmt(x["welch"]["resolution_hz"], 4) << " Hz, " << x["welch"]["estimator"].get<std::string>() << "\n";
+    os << "  FRF fit    ";
+    for (std::size_t i = 0; i < x["fit_percent"].size(); ++i)
+      os << " " << x["channels"][i].get<std::string>() << " " << fmt(x["fit_percent"][i], 6) << " %";
+    os << "\n";
+  }
+}
+
 void write_text(const std::string& path, const std::string& text) {
   if (path == "-") {
     std::cout << text;
@@ -323,7 +360,8 @@ void write_text(const std::string& path, const std::string& text) {
 int cmd_identify(int argc, char** argv, bool diagnose) {
   const Args args = parse_args(argc, argv, 2,
                                {"method", "order", "markov-order", "prior", "validate", "holdout", "dt", "simulation",
-                                "out", "time", "inputs", "outputs", "references", "feedback"},
+                                "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
+                                "alpha-poles", "memory", "model-from", "form", "segment-length"},
                                {"quiet"});
   if (args.positional.size() != 1)
     throw UsageError{args.positional.empty() ? "missing DATA.csv" : "more than one data file given"};
@@ -347,6 +385,28 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     if (args.has(role)) columns[role] = name_list(args.get(role));
   if (!columns.empty()) spec["columns"] = columns;
   if (diagnose) spec["diagnose"] = true;
+  {
+    json rec = json::object(), freq = json::object();
+    if (args.has("observability-indices")) {
+      json l = json::array();
+      for (const auto& v : name_list(args.get("observability-indices")))
+        l.push_back(auto_or_int_arg("observability-indices", v.get<std::string>()));
+      rec["observability_indices"] = l;
+    }
+    if (args.has("alpha-poles")) {
+      json a = json::array();
+      for (const auto& v : name_list(args.get("alpha-poles"))) a.push_back(number_arg("alpha-poles", v.get<std::string>()));
+      rec["alpha_poles"] = a;
+    }
+    if (args.has("memory"))
+      rec["memory"] = args.get("memory") == "inf" || args.get("memory") == "auto" ? json(args.get("memory"))
+                                                                                 : json(number_arg("memory", args.get("memory")));
+    if (args.has("model-from")) rec["model_from"] = args.get("model-from");
+    if (args.has("form")) freq["form"] = args.get("form");
+    if (args.has("segment-length")) freq["segment_length"] = auto_or_int_arg("segment-length", args.get("segment-length"));
+    if (!rec.empty()) spec["recursive"] = rec;
+    if (!freq.empty()) spec["frequency"] = freq;
+  }
 
   loopid::api::JobSpec job;
   double parse_ms = 0.0;
@@ -371,6 +431,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   result["timings_ms"]["parse"] = parse_ms;  // reading and checking the files (before the job's total)
   if (!quiet) {
     print_summary(result, data_path, std::cout);
+    print_method_details(result, std::cout);
     if (diagnose) std::cout << "  diagnosis   diagnosis not available yet\n";
   }
   if (args.has("out")) {
