@@ -22,3 +22,13 @@ foreach(case IN LISTS LOOPID_CLI_CASES)
             $<TARGET_FILE:loopid> ${CMAKE_CURRENT_BINARY_DIR}/work_${case} ${case})
   set_tests_properties(cli_${case} PROPERTIES LABELS cli TIMEOUT 300)
 endforeach()
+
+# `--method recursive` and `--method frequency` (run_method_cli_test.py).
+set(LOOPID_CLI_METHOD_CASES
+  recursive_good recursive_options recursive_bad frequency_frf frequency_time frequency_bad)
+foreach(case IN LISTS LOOPID_CLI_METHOD_CASES)
+  add_test(NAME cli_${case}
+    COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_method_cli_test.py
+            $<TARGET_FILE:loopid> ${CMAKE_CURRENT_BINARY_DIR}/work_${case} ${case})
+  set_tests_properties(cli_${case} PROPERTIES LABELS cli TIMEOUT 300)
+endforeach()

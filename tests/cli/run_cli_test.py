@@ -120,7 +120,7 @@ def main():
         expect(loopid, 2, stderr_has=("usage",))
     elif case == "bad_flag_value":
         expect(loopid, 2, "identify", "good.csv", "--order", "four", stderr_has=("--order",))
-        expect(loopid, 2, "identify", "good.csv", "--method", "frequency", stderr_has=("not implemented yet",))
+        expect(loopid, 2, "identify", "good.csv", "--method", "spectral", stderr_has=("unknown method",))
         expect(loopid, 2, "identify", "good.csv", "--holdout", "1.5", stderr_has=("--holdout",))
         expect(loopid, 2, "identify", "good.csv", "--dt", "0.02", stderr_has=("good.csv", "disagrees"))
     elif case == "help_version":
