@@ -372,7 +372,12 @@ components:
       required: [dataset]
       properties:
         dataset:
-          description: '{"id": "ds_..."} | {"csv": "t,r1,u1,y1\n..."} | {"dt": 0.01, "signals": {...}}'
+          description: |
+            '{"id": "ds_..."} | {"csv": "t,r1,u1,y1\n..."} | {"dt": 0.01, "signals": {...}}'.
+            With `method: frequency` the CSV may be frequency-response data instead
+            (header `f`, `G{i}{j}_re`/`_im` or `G{i}{j}_mag_db`/`_phase_deg`, optional
+            `w`); `dt` is then required (the model is discrete at dt), no holdout,
+            no diagnosis; an optional time-domain `validation.dataset` is simulated.
           type: object
         columns:
           type: object
@@ -393,6 +398,35 @@ components:
         diagnose: {type: boolean}
         simulation: {type: string, enum: [auto, open_loop, closed_loop]}
         timeout_s: {type: number, description: 'run time limit of one attempt [s], default 600'}
+        recursive:
+          type: object
+          additionalProperties: false
+          description: |
+            Only with `method: recursive` (matchable-observable model, Kalman filter on
+            random-walk parameters). Defaults: generic observability indices of the order
+            (from OKID/OCID Hankel singular values when `order` is auto); alpha roots = real
+            parts of the slowest eigenvalues of the OKID/OCID Kalman predictor A - KC;
+            Q_i = R_i/T^2 (mean phi phi^T)^+ with memory T = clamp(N/20, 50, 1000);
+            R_i = batch least-squares residual variance. All reported in `result.recursive`.
+          properties:
+            observability_indices: {type: array, items: {type: integer, minimum: 1}}
+            alpha_poles: {type: array, items: {type: number}, description: 'real roots of alpha, each in (-1, 1)'}
+            memory: {oneOf: [{type: number}, {type: string, enum: [auto, inf]}], description: 'samples; inf = Q = 0'}
+            process_noise: {type: array, items: {type: number}, description: 'Q_i = value x I, one per output'}
+            measurement_noise: {type: array, items: {type: number}, description: 'R_i, one per output'}
+            model_from: {type: string, enum: [batch, recursive], description: 'default batch'}
+        frequency:
+          type: object
+          additionalProperties: false
+          description: |
+            Only with `method: frequency` (LMFD/RMFD curve fit, Markov parameters, ERA).
+            `markov_order` is the matrix-fraction degree p (auto: information criterion).
+          properties:
+            form: {type: string, enum: [auto, lmfd, rmfd], description: 'auto: both, the better realisation kept'}
+            segment_length: {oneOf: [{type: string, enum: [auto]}, {type: integer}], description: 'Welch segment (time data); auto: largest power of two <= N/8'}
+            overlap: {type: number, description: 'Welch overlap fraction, default 0.5'}
+            use_reference: {type: boolean, description: 'closed-loop data: G = S_yr S_ur^-1 (default true)'}
+            refit: {type: boolean, description: 'refit B, D to the FRF with A, C fixed (default true)'}
     Result:
       type: object
       description: API.md "Result"; more fields may be present.
@@ -406,6 +440,22 @@ components:
         validation: {type: object}
         diagnosis: {type: object, nullable: true}
         timings_ms: {type: object}
+        recursive:
+          type: object
+          description: |
+            method recursive: t, theta (one row per parameter_names entry, at most 2000
+            points), innovation_variance (per output), predicted_innovation_variance,
+            observability_indices, alpha (monic, highest power first), alpha_poles,
+            alpha_rule, Q_diagonal, Q_rule, memory_samples, R, R_rule, theta_batch,
+            theta_final, batch_rank, transient_samples, model_from, A_fixed, C_fixed.
+        frequency:
+          type: object
+          description: |
+            method frequency: f, channels ("G{i}{j}"), measured and fitted ({re, im}: one
+            row per channel), fit_percent (per channel, 100 (1 - ||w (G - G_model)|| /
+            ||w G||)), relative_error, weights, source, welch (window, segment_length,
+            segments, overlap, resolution_hz, estimator, coherence; null for FRF data),
+            form, form_rule, lmfd, rmfd (degree, degree_rule, residuals, canonical check).
     Dataset:
       type: object
       required: [id, sha256, samples, dt, columns]
