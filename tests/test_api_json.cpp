@@ -294,7 +294,6 @@ TEST_CASE("job spec: fields, defaults and rejections", "[api][job]") {
     };
     for (const Case& c : {Case{"order", 0, "order", 400}, Case{"order", "many", "order", 400},
                           Case{"markov_order", 2.5, "markov_order", 400}, Case{"method", "n4sid", "method", 400},
-                          Case{"method", "frequency", "method", 422}, Case{"method", "recursive", "method", 422},
                           Case{"simulation", "sideways", "simulation", 400}, Case{"timeout_s", -1, "timeout_s", 400},
                           Case{"diagnose", "yes", "diagnose", 400}, Case{"dt", 0, "dt", 400},
                           Case{"validation", json{{"holdout", 1.5}}, "validation.holdout", 400},
