@@ -30,3 +30,9 @@ endforeach()
 # Each service test starts its own servers on port 0: they may run in parallel,
 # but the long-job ones use a core each.
 set_tests_properties(service.lifecycle service.load PROPERTIES RUN_SERIAL TRUE)
+# `method: recursive` and `method: frequency` over HTTP.
+add_test(NAME service.methods COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/test_methods.py)
+set_tests_properties(service.methods PROPERTIES
+  ENVIRONMENT "LOOPID_SERVER=$<TARGET_FILE:loopid-server>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 300
+  LABELS service)
