@@ -63,6 +63,11 @@ struct ArxOptions {
   /// Criterion for automatic p: "aic" (default: the truncation bias C Ā^p x
   /// matters more for the Markov parameters than BIC's parsimony admits) or "bic".
   std::string criterion = "aic";
+  /// Threads for the Gram-matrix accumulation: 0 = automatic (the hardware
+  /// threads, when the data span more than one 32768-sample chunk), 1 = the
+  /// calling thread only (what a busy worker pool wants). The result does not
+  /// depend on it: the chunks and the order of their reduction are fixed.
+  int threads = 0;
 
   bool is_valid(std::string* why) const;
 };
@@ -95,7 +100,28 @@ struct ArxResult {
   /// True when a given p was factored with one extra lag to probe for rank
   /// loss (the regression then has N − p − 1 rows).
   bool rank_probe = false;
+  int threads = 0;                ///< threads used for the Gram accumulation
 };
+
+/// Normal equations of the ARX least squares over the rows k = P … N−1, with
+/// the regressor φ(k) = [u(k) (if feedthrough); 1 (if offset); v(k−1); …;
+/// v(k−P)], v = [u; y] (length hd + P(m+q), hd = m·feedthrough + offset):
+///   G = Σ φφᵀ, PY = Σ φ yᵀ(k), PF = Σ φ u_fᵀ(k), YY = Σ y yᵀ, FF = Σ u_f u_fᵀ
+/// (PF and FF empty when `uf` has no rows). Formed without the regressor
+/// matrix: the lag-lag blocks of G are the lagged correlations
+/// R_d = Σ_k v(k) v(k−d)ᵀ (d = 0 … P−1) plus the rows that enter and leave at
+/// the edges, G_{i,i+d} = R_d + Σ_{s=P−i}^{P−1} v(s)v(s−d)ᵀ − Σ_{s=N−i}^{N−1} v(s)v(s−d)ᵀ,
+/// so the cost is O(N (2m+q+1)(m+q) P) and the memory O(P(m+q)) per chunk.
+/// The samples are split into fixed chunks summed in a fixed order, so the
+/// result is the same for every `threads` (0 = automatic, see ArxOptions).
+struct ArxNormalEquations {
+  Eigen::MatrixXd G, PY, PF, YY, FF;
+  Eigen::Index rows = 0;  ///< N − P
+  int threads = 1;        ///< threads used
+};
+ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf,
+                                        int P, bool feedthrough, bool offset, int threads = 0,
+                                        const CancelToken* cancel = nullptr);
 
 /// Fits the OKID (and optionally OCID) ARX model to `data` (means are not
 /// removed here). Checks excitation: an input or output channel that is
