@@ -9,6 +9,7 @@
 
 #include "core/frequency.hpp"
 #include "core/simulate.hpp"
+#include "core/validate.hpp"
 
 namespace loopid {
 
@@ -61,6 +62,22 @@ std::vector<double> first_roots(const std::vector<double>& poles, int n) {
 }
 std::vector<double> last_roots(const std::vector<double>& poles, int n) {
   return std::vector<double>(poles.begin() + n, poles.end());
+}
+
+/// Rows of the full φ_i that are free parameters (the identifiable subset; see
+/// recursive.hpp): drops (q^l/λ_i) y_j for l ≥ n_j when n_j < n_i, and g_ij when n_j ≤ n_i.
+std::vector<Eigen::Index> free_rows(const std::vector<int>& indices, int i, int m, Eigen::Index rows) {
+  const int q = static_cast<int>(indices.size());
+  const int ni = indices[static_cast<std::size_t>(i)];
+  const Eigen::Index base = static_cast<Eigen::Index>(ni) * (q + m);
+  std::vector<Eigen::Index> kept;
+  for (Eigen::Index r = 0; r < rows; ++r) {
+    const Eigen::Index c = r / ni, l = r % ni;
+    bool structural = r < base && c < q && c != i && l >= indices[static_cast<std::size_t>(c)];
+    if (r >= base && r < base + i) structural = indices[static_cast<std::size_t>(r - base)] <= ni;
+    if (!structural) kept.push_back(r);
+  }
+  return kept;
 }
 
 void check_indices(const std::vector<int>& indices, const std::vector<double>& poles) {
@@ -281,16 +298,8 @@ RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& 
   std::vector<std::vector<Eigen::Index>> kept(static_cast<std::size_t>(q));
   std::vector<Eigen::MatrixXd> phi(static_cast<std::size_t>(q));
   for (int i = 0; i < q; ++i) {
-    const int ni = res.observability_indices[static_cast<std::size_t>(i)];
     const Eigen::MatrixXd& F = phi_full[static_cast<std::size_t>(i)];
-    for (Eigen::Index r = 0; r < F.rows(); ++r) {
-      const Eigen::Index c = r / ni, l = r % ni;
-      const Eigen::Index base = static_cast<Eigen::Index>(ni) * (q + m);
-      bool structural = r < base && c < q && c != i && l >= res.observability_indices[static_cast<std::size_t>(c)];
-      if (r >= base && r < base + i)  // g_ij: y_j(k) is the leading term of q^(n_i − n_j) × relation j when n_j ≤ n_i
-        structural = res.observability_indices[static_cast<std::size_t>(r - base)] <= ni;
-      if (!structural) kept[static_cast<std::size_t>(i)].push_back(r);
-    }
+    kept[static_cast<std::size_t>(i)] = free_rows(res.observability_indices, i, m, F.rows());
     const auto& k = kept[static_cast<std::size_t>(i)];
     phi[static_cast<std::size_t>(i)].resize(static_cast<Eigen::Index>(k.size()), N);
     for (std::size_t r = 0; r < k.size(); ++r) phi[static_cast<std::size_t>(i)].row(static_cast<Eigen::Index>(r)) = F.row(k[r]);
@@ -603,6 +612,9 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
       res.message = rr.message;
       return out;
     }
+    t = Clock::now();
+    out.change = detect_parameter_change(identification, ro, rr);
+    res.timings_ms["change_point"] = ms_since(t);
     res.model = rr.model;
     res.detrend = rr.detrend;
     res.operating_point = rr.detrend;
@@ -639,6 +651,134 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
     res.message = "cancelled";
   }
   res.timings_ms["total"] = ms_since(t_start);
+  return out;
+}
+
+}  // namespace loopid
+
+namespace loopid {
+
+ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOptions& options,
+                                        const RecursiveResult& fitted, int candidates, Eigen::Index min_segment,
+                                        double significance) {
+  LOOPID_THROW_UNLESS(fitted.status == Status::kSuccess, "the recursive fit did not succeed");
+  ParameterChange out;
+  const int q = data.num_outputs(), m = data.num_inputs();
+  const Eigen::Index N = data.samples();
+  const Dataset d = options.detrend ? detrend(data) : data;
+  const std::vector<Eigen::MatrixXd> full =
+      matchable_observable_regressors(d.u, d.y, fitted.observability_indices, fitted.alpha_poles, options.detrend);
+  const Eigen::Index start = fitted.transient;
+  std::vector<Eigen::MatrixXd> X(static_cast<std::size_t>(q));
+  int dof = 0;
+  for (int i = 0; i < q; ++i) {
+    const Eigen::MatrixXd& F = full[static_cast<std::size_t>(i)];
+    const std::vector<Eigen::Index> kept = free_rows(fitted.observability_indices, i, m, F.rows());
+    Eigen::MatrixXd Xi(static_cast<Eigen::Index>(kept.size()), N);
+    for (std::size_t r = 0; r < kept.size(); ++r) Xi.row(static_cast<Eigen::Index>(r)) = F.row(kept[r]);
+    dof += static_cast<int>(kept.size());
+    X[static_cast<std::size_t>(i)] = std::move(Xi);
+  }
+  out.dof = dof;
+  const Eigen::Index rows = N - start;
+  Eigen::Index min_seg = min_segment > 0 ? min_segment : std::max<Eigen::Index>(10 * dof, rows / 10);
+  if (2 * min_seg >= rows) return out;
+  // Prefix Gram matrices at the candidate splits.
+  std::vector<Eigen::Index> splits;
+  for (int c = 0; c < candidates; ++c) {
+    const Eigen::Index s = start + min_seg + (rows - 2 * min_seg) * c / std::max(1, candidates - 1);
+    if (splits.empty() || s != splits.back()) splits.push_back(s);
+  }
+  out.candidates = static_cast<int>(splits.size());
+  std::vector<double> stat(splits.size(), 0.0);
+  const double Np = static_cast<double>(rows);
+  for (int i = 0; i < q; ++i) {
+    const Eigen::MatrixXd& Xi = X[static_cast<std::size_t>(i)];
+    const Eigen::Index di = Xi.rows();
+    const Eigen::RowVectorXd yi = d.y.row(i);
+    auto solve = [&](const Eigen::MatrixXd& G, const Eigen::VectorXd& b) {
+      Eigen::VectorXd sc = G.diagonal().cwiseSqrt();
+      for (Eigen::Index j = 0; j < sc.size(); ++j)
+        if (!(sc(j) > 0)) sc(j) = 1.0;
+      const Eigen::MatrixXd Gs = sc.cwiseInverse().asDiagonal() * G * sc.cwiseInverse().asDiagonal();
+      Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(Gs);
+      cod.setThreshold(1e-12);
+      return Eigen::VectorXd(sc.cwiseInverse().asDiagonal() * cod.solve(Eigen::VectorXd(sc.cwiseInverse().asDiagonal() * b)));
+    };
+    auto rss_of = [&](const Eigen::MatrixXd& G, const Eigen::VectorXd& b, double yy) {
+      const Eigen::VectorXd th = solve(G, b);
+      return std::max(yy - b.dot(th), 1e-300 * std::max(yy, 1.0));
+    };
+    Eigen::MatrixXd G_total = Eigen::MatrixXd::Zero(di, di);
+    Eigen::VectorXd b_total = Eigen::VectorXd::Zero(di);
+    double yy_total = 0.0;
+    std::vector<Eigen::MatrixXd> G_pre;
+    std::vector<Eigen::VectorXd> b_pre;
+    std::vector<double> yy_pre;
+    std::size_t next = 0;
+    for (Eigen::Index k = start; k < N; ++k) {
+      while (next < splits.size() && splits[next] == k) {
+        G_pre.push_back(G_total);
+        b_pre.push_back(b_total);
+        yy_pre.push_back(yy_total);
+        ++next;
+      }
+      const auto x = Xi.col(k);
+      G_total.noalias() += x * x.transpose();
+      b_total.noalias() += x * yi(k);
+      yy_total += yi(k) * yi(k);
+    }
+    const double rss1 = rss_of(G_total, b_total, yy_total);
+    // The fixed-α predictor is not the optimal one, so the residuals may be
+    // coloured: the effective number of independent samples is N'/τ with
+    // τ = 1 + 2 Σ ρ_k the integrated autocorrelation time of the single-fit
+    // residual (initial positive sequence, lags up to 100).
+    const Eigen::VectorXd th1 = solve(G_total, b_total);
+    const Eigen::VectorXd e = yi.segment(start, rows).transpose() - Xi.rightCols(rows).transpose() * th1;
+    const double e0 = e.squaredNorm();
+    double tau = 1.0;
+    for (Eigen::Index lag = 1; lag <= std::min<Eigen::Index>(100, rows / 10) && e0 > 0; ++lag) {
+      const double rho = e.head(rows - lag).dot(e.tail(rows - lag)) / e0;
+      if (rho <= 0) break;
+      tau += 2.0 * rho;
+    }
+    out.correlation_time = std::max(out.correlation_time, tau);
+    for (std::size_t c = 0; c < splits.size(); ++c) {
+      const double r2 = rss_of(G_pre[c], b_pre[c], yy_pre[c]) +
+                        rss_of(G_total - G_pre[c], b_total - b_pre[c], yy_total - yy_pre[c]);
+      stat[c] += (Np / tau) * (std::log(rss1) - std::log(std::max(r2, 1e-300)));
+    }
+  }
+  std::size_t best = 0;
+  for (std::size_t c = 1; c < splits.size(); ++c)
+    if (stat[c] > stat[best]) best = c;
+  out.change_sample = splits[best];
+  out.change_time_s = data.t0 + static_cast<double>(out.change_sample) * data.dt;
+  out.statistic = stat[best];
+  out.p_value = std::min(1.0, chi_square_survival(std::max(0.0, out.statistic), dof) * static_cast<double>(splits.size()));
+  out.detected = out.p_value < significance;
+  // Models of the two segments (the options with the same indices and α).
+  RecursiveOptions seg = options;
+  seg.observability_indices = fitted.observability_indices;
+  seg.alpha_poles = fitted.alpha_poles;
+  seg.memory = std::numeric_limits<double>::infinity();
+  seg.transient = static_cast<int>(std::min<Eigen::Index>(fitted.transient, min_seg / 4));
+  const RecursiveResult a = recursive_estimate(data.segment(0, out.change_sample), seg);
+  const RecursiveResult b = recursive_estimate(data.segment(out.change_sample, N - out.change_sample), seg);
+  if (a.status == Status::kSuccess && b.status == Status::kSuccess) {
+    out.before = a.model;
+    out.after = b.model;
+    Eigen::FullPivLU<Eigen::MatrixXd> la(Eigen::MatrixXd::Identity(a.model.order(), a.model.order()) - a.model.A),
+        lb(Eigen::MatrixXd::Identity(b.model.order(), b.model.order()) - b.model.A);
+    if (la.isInvertible() && lb.isInvertible()) {
+      const Eigen::MatrixXd ga = a.model.C * la.solve(a.model.B), gb = b.model.C * lb.solve(b.model.B);
+      out.gain_ratio.resize(q, m);
+      for (int i = 0; i < q; ++i)
+        for (int j = 0; j < m; ++j)
+          out.gain_ratio(i, j) = std::abs(ga(i, j)) > 1e-12 * ga.norm() ? gb(i, j) / ga(i, j)
+                                                                        : std::numeric_limits<double>::quiet_NaN();
+    }
+  }
   return out;
 }
 

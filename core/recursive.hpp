@@ -162,16 +162,50 @@ std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::Matrix
 RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& options,
                                    const CancelToken* cancel = nullptr);
 
+/// A change of the plant during the record, found on the same regressors: the
+/// split sample c minimising the total residual of separate batch fits on
+/// [start, c) and [c, N) (least-squares change point), tested against the
+/// single fit with the likelihood ratio ((N'/τ) log(RSS_1/RSS_2) ~ χ²_d, d the
+/// number of free parameters, τ the integrated autocorrelation time of the
+/// single-fit residual: the fixed-α predictor leaves coloured residuals) and a
+/// Bonferroni factor for the candidates.
+/// For the diagnosis' `time_variation` (a parameter jump is also visible in
+/// the θ trajectory).
+struct ParameterChange {
+  bool detected = false;
+  Eigen::Index change_sample = -1;  ///< first sample of the second segment (data index)
+  double change_time_s = 0.0;       ///< t0 + change_sample · dt
+  double statistic = 0.0;           ///< N' log(RSS_1 / RSS_2), summed over outputs
+  int dof = 0;                      ///< free parameters over all outputs
+  double p_value = 1.0;             ///< χ² survival × number of candidates (capped at 1)
+  int candidates = 0;
+  double correlation_time = 1.0;    ///< largest τ over the outputs
+  StateSpace before, after;         ///< models of the two segments
+  /// DC-gain ratio after/before, q × m (entrywise; NaN where the gain before is ~0).
+  Eigen::MatrixXd gain_ratio;
+};
+
+/// Searches change points on a grid of `candidates` samples, each segment at
+/// least `min_segment` samples (0 = max(10 × parameters, N/10)). Uses the
+/// indices, α and transient of `fitted` (a successful `recursive_estimate` on
+/// the same data and options). `significance`: the detection level of the
+/// Bonferroni-corrected p-value.
+ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOptions& options,
+                                        const RecursiveResult& fitted, int candidates = 200,
+                                        Eigen::Index min_segment = 0, double significance = 1e-3);
+
 /// The job-level pipeline of `method: recursive`: the order (when neither
 /// `recursive.order` nor indices are given) comes from the Hankel singular
 /// values of an OKID/OCID run on the same data (`identification.era.order`
 /// given is used as is); that run's identified controller closes the loop in
 /// closed-loop validation when no controller is given. The result carries the
 /// model, its Markov parameters (system and Kalman, K = D(θ)), modes and the
-/// validation like `identify`, with `method = kRecursive`.
+/// validation like `identify`, with `method = kRecursive`, and the change-point
+/// test of the parameters.
 struct RecursiveIdentifyResult {
   IdentifyResult result;
   RecursiveResult recursive;
+  ParameterChange change;  ///< `detect_parameter_change` on the identification data
 };
 RecursiveIdentifyResult identify_recursive(const Dataset& identification, const Dataset* validation,
                                            const IdentifyOptions& options, const RecursiveOptions& recursive,

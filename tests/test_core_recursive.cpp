@@ -222,6 +222,36 @@ TEST_CASE("A plant gain step mid-record: the trajectory moves to the new theta w
   CHECK(e_before < 0.1);
   CHECK(e_after < 0.1);
   CHECK(e_stale > 0.25);
+
+  // The change point on the same regressors: found within 50 samples (grid
+  // step 28 samples here), with the DC-gain ratio of the two segment models at
+  // the true 1.5 (2 %: 0.5 % noise, 4000 samples per segment).
+  const loopid::ParameterChange pc = loopid::detect_parameter_change(ex.data, o, r);
+  INFO("change at " << pc.change_sample << ", p " << pc.p_value << ", statistic " << pc.statistic);
+  CHECK(pc.detected);
+  CHECK(std::abs(pc.change_sample - 4000) <= 50);
+  REQUIRE(pc.gain_ratio.size() == 1);
+  CHECK(pc.gain_ratio(0, 0) == Approx(1.5).epsilon(0.02));
+}
+
+TEST_CASE("No change point is reported on a time-invariant noisy record", "[recursive]") {
+  lt::ExperimentOptions eo;
+  eo.samples = 8000;
+  eo.process_noise = 0.02;
+  eo.measurement_noise = 0.02;
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), eo, 151);
+  loopid::RecursiveOptions o;
+  o.order = 4;
+  o.alpha_poles = {0.5, 0.5, 0.5, 0.5};
+  const loopid::RecursiveResult r = loopid::recursive_estimate(ex.data, o);
+  REQUIRE(r.status == Status::kSuccess);
+  const loopid::ParameterChange pc = loopid::detect_parameter_change(ex.data, o, r);
+  INFO("best split " << pc.change_sample << ", p " << pc.p_value << ", statistic " << pc.statistic << ", dof " << pc.dof);
+  // Bonferroni-corrected p-value at the 1e-3 level: a false alarm here would
+  // mean the test statistic is badly off its χ² law.
+  CHECK_FALSE(pc.detected);
+  CHECK(pc.p_value > 1e-3);
+  CHECK(pc.dof == 9);
 }
 
 TEST_CASE("Recursive options and data errors are statuses with messages", "[recursive]") {
