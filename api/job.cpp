@@ -517,7 +517,10 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
       RecursiveIdentifyResult rr =
           identify_recursive(identification, &validation, spec.options, spec.recursive, prior, controller, cancel);
       res = std::move(rr.result);
-      if (res.status == Status::kSuccess) method_field = recursive_json(rr.recursive, identification.t0, identification.dt);
+      if (res.status == Status::kSuccess) {
+        method_field = recursive_json(rr.recursive, identification.t0, identification.dt);
+        method_field["parameter_change"] = parameter_change_json(rr.change);
+      }
       method_key = "recursive";
     } else if (spec.options.method == Method::kFrequency) {
       FrequencyIdentifyResult fr =

@@ -447,7 +447,9 @@ components:
             points), innovation_variance (per output), predicted_innovation_variance,
             observability_indices, alpha (monic, highest power first), alpha_poles,
             alpha_rule, Q_diagonal, Q_rule, memory_samples, R, R_rule, theta_batch,
-            theta_final, batch_rank, transient_samples, model_from, A_fixed, C_fixed.
+            theta_final, batch_rank, transient_samples, model_from, A_fixed, C_fixed, and
+            parameter_change (least-squares change point: detected, change_sample,
+            change_time_s, p_value, gain_ratio).
         frequency:
           type: object
           description: |

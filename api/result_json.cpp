@@ -350,6 +350,22 @@ json recursive_json(const RecursiveResult& r, double t0, double dt, int max_poin
   return j;
 }
 
+json parameter_change_json(const ParameterChange& c) {
+  json j;
+  j["detected"] = c.detected;
+  j["change_sample"] = c.change_sample >= 0 ? json(c.change_sample) : json(nullptr);
+  j["change_time_s"] = c.change_sample >= 0 ? number_json(c.change_time_s) : json(nullptr);
+  j["statistic"] = number_json(c.statistic);
+  j["dof"] = c.dof;
+  j["p_value"] = number_json(c.p_value);
+  j["candidates"] = c.candidates;
+  j["residual_correlation_time"] = number_json(c.correlation_time);
+  j["gain_ratio"] = c.gain_ratio.size() > 0 ? matrix_json(c.gain_ratio) : json(nullptr);
+  j["rule"] = "least-squares change point on the same regressors: (N'/tau) log(RSS_1/RSS_2) ~ chi2(dof), tau the "
+              "residual correlation time, Bonferroni over the candidates, detected when p < 1e-3";
+  return j;
+}
+
 json frequency_json(const FrequencyIdentifyResult& r, int max_points) {
   json j;
   const FrequencyData& d = r.frf;

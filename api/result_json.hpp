@@ -36,6 +36,9 @@ nlohmann::json result_json(const IdentifyResult& result, const ResultJsonOptions
 /// every default that was applied (Q, R, memory, transient).
 nlohmann::json recursive_json(const RecursiveResult& r, double t0, double dt, int max_points = 2000);
 
+/// The change-point test of the recursive parameters (`recursive.parameter_change`).
+nlohmann::json parameter_change_json(const ParameterChange& c);
+
 /// The `frequency` field (API.md): data FRF and model FRF per channel
 /// ("G{i}{j}", row-major), fit per channel, the Welch settings when the FRF
 /// was estimated from time data, and the matrix-fraction fits.

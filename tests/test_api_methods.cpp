@@ -95,6 +95,8 @@ TEST_CASE("A recursive job returns the model and the decimated theta trajectory"
   CHECK(x["memory_samples"] == 300.0);
   CHECK(x["observability_indices"] == json::array({4}));
   CHECK(x["alpha"].size() == 5);
+  // A time-invariant plant: no parameter change.
+  CHECK(x["parameter_change"]["detected"] == false);
   // Time axis in seconds at dt = 0.01, increasing.
   CHECK(x["t"][1].get<double>() > x["t"][0].get<double>());
   // 1 % noise at the plant: the held-out free-run fit is high.
