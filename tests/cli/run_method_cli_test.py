@@ -70,7 +70,8 @@ def main():
 
     if case == "recursive_good":
         expect(loopid, 0, "identify", "good.csv", "--method", "recursive", "--out", "rec.json",
-               stdout_has=("recursive", "observability indices [2]", "alpha poles", "innovation variance"))
+               stdout_has=("recursive", "observability indices [2]", "alpha poles", "innovation variance",
+                          "parameter change: none"))
         r = load("rec.json")
         check(r["method"] == "recursive", "method %r" % r["method"])
         x = r["recursive"]
