@@ -246,6 +246,35 @@ Table read_csv_table(std::string_view text, const std::string& source) {
     }
     const Eigen::Index row = table.rows;
     table.row_lines.push_back(line_no);
+    // Fast path for a row without quotes: one scan, cells parsed in place.
+    // Anything unusual (wrong cell count, a bad number) rolls the row back
+    // and takes the general path below, which reports the error.
+    if (std::memchr(line.data(), '"', line.size()) == nullptr) {
+      const std::size_t mark = table.values.size();
+      const char* p = line.data();
+      const char* const end = p + line.size();
+      int count = 0;
+      bool ok = true;
+      while (true) {
+        const void* hit = std::memchr(p, ',', static_cast<std::size_t>(end - p));
+        const char* const stop = hit ? static_cast<const char*>(hit) : end;
+        double v = 0.0;
+        if (count >= ncols || parse_number(std::string_view(p, static_cast<std::size_t>(stop - p)), &v) !=
+                                  NumberStatus::kOk) {
+          ok = false;
+          break;
+        }
+        table.values.push_back(v);
+        ++count;
+        if (stop == end) break;
+        p = stop + 1;
+      }
+      if (ok && count == ncols) {
+        ++table.rows;
+        return true;
+      }
+      table.values.resize(mark);
+    }
     const int count = for_each_cell(
         line,
         [&](int index, std::string_view cell, bool) {
