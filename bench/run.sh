@@ -1,0 +1,103 @@
+#!/usr/bin/env bash
+# Benchmark: loopid against Octave's control package on the same files, in the
+# same run (README "Benchmark"). Not part of the test suite.
+#
+#   bash bench/run.sh            # N = 1e4, 1e5, 1e6; DaISy; service
+#   SIZES="10000 100000" bash bench/run.sh
+#
+# Environment: BUILD_DIR (default build-perf), OUT (default $BUILD_DIR/bench-out),
+# SIZES, REPEATS (loopid runs per size, best kept; default 3), REAL (the DaISy
+# folder, default ../shared/data/real), PORT (service,
+# default 18093), SKIP_OCTAVE=1, SKIP_SERVICE=1.
+# Installs octave and octave-control with apt-get when octave-cli is missing
+# (root or sudo), builds loopid, loopid-server and the bench programs in
+# BUILD_DIR (Release, -DLOOPID_BUILD_BENCH=ON).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+BUILD_DIR="${BUILD_DIR:-$ROOT/build-perf}"
+OUT="${OUT:-$BUILD_DIR/bench-out}"
+SIZES="${SIZES:-10000 100000 1000000}"
+REPEATS="${REPEATS:-3}"
+PORT="${PORT:-18093}"
+REAL="${REAL:-$ROOT/../shared/data/real}"
+export SIZES
+
+sudo_if_needed() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }
+
+if [ -z "${SKIP_OCTAVE:-}" ] && ! command -v octave-cli >/dev/null 2>&1; then
+  echo "== installing octave and octave-control (apt-get)"
+  sudo_if_needed apt-get update -qq
+  sudo_if_needed env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq octave octave-control >/dev/null
+fi
+if [ ! -x /usr/bin/time ]; then
+  sudo_if_needed env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq time >/dev/null
+fi
+
+echo "== building in $BUILD_DIR"
+cmake -S "$ROOT" -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release -DLOOPID_BUILD_BENCH=ON >/dev/null
+targets=(loopid bench_core bench_gen_closed_loop)
+[ -z "${SKIP_SERVICE:-}" ] && targets+=(loopid-server)
+cmake --build "$BUILD_DIR" -j2 --target "${targets[@]}" >/dev/null
+
+mkdir -p "$OUT"
+LOOPID="$BUILD_DIR/loopid"
+CORE="$BUILD_DIR/bench/bench_core"
+GEN="$BUILD_DIR/bench/bench_gen_closed_loop"
+
+for n in $SIZES; do
+  echo "== N = $n"
+  [ -f "$OUT/cl_$n.csv" ] || "$GEN" "$n" "$OUT/cl_$n.csv" "$OUT/truth_$n.txt"
+  # loopid, whole process: best wall time of REPEATS runs (the /usr/bin/time -v of that run kept).
+  best=""
+  for i in $(seq "$REPEATS"); do
+    /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 \
+      --out "$OUT/loopid_$n.json" --quiet 2>"$OUT/time_try.txt"
+    w=$(python3 -c "import re,sys;t=re.search(r'wall clock.*: (\S+)',open(sys.argv[1]).read()).group(1).split(':');print(sum(float(p)*60**i for i,p in enumerate(reversed(t))))" "$OUT/time_try.txt")
+    if [ -z "$best" ] || python3 -c "import sys;sys.exit(0 if float(sys.argv[1])<float(sys.argv[2]) else 1)" "$w" "$best"; then
+      best="$w"; cp "$OUT/time_try.txt" "$OUT/loopid_time_$n.txt"
+    fi
+  done
+  echo "   loopid identify: best ${best} s"
+  # The same with transparent huge pages for large allocations (fewer page faults).
+  GLIBC_TUNABLES=glibc.malloc.hugetlb=1 /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid \
+    --markov-order 20 --out /dev/null --quiet 2>"$OUT/loopid_thp_time_$n.txt"
+  "$CORE" synth "$OUT/cl_$n.csv" 20 "$REPEATS" >"$OUT/core_$n.txt"
+  echo "   core: $(cut -d' ' -f1-5 "$OUT/core_$n.txt")"
+  if [ -z "${SKIP_OCTAVE:-}" ]; then
+    for tool in n4sid arx; do
+      octave-cli -q "$ROOT/bench/octave_peer.m" "$OUT/cl_$n.csv" "$tool" "$OUT/${tool}_$n.txt" \
+        >"$OUT/${tool}_$n.log" 2>&1 || true
+      echo "   octave $tool: $(cut -d' ' -f1-2 "$OUT/${tool}_$n.txt" 2>/dev/null || echo failed)"
+    done
+  fi
+done
+
+echo "== DaISy"
+"$CORE" daisy "$REAL" >"$OUT/daisy_loopid.txt"
+if [ -z "${SKIP_OCTAVE:-}" ]; then
+  octave-cli -q "$ROOT/bench/octave_daisy.m" "$REAL" 2>/dev/null | grep -v '^error: ignoring' >"$OUT/daisy_octave.txt" || true
+fi
+
+if [ -z "${SKIP_SERVICE:-}" ]; then
+  echo "== service"
+  first=$(echo $SIZES | cut -d' ' -f1)
+  [ -f "$OUT/cl_2000.csv" ] || "$GEN" 2000 "$OUT/cl_2000.csv" "$OUT/truth_2000.txt"
+  store="$OUT/service-store"
+  rm -rf "$store"; mkdir -p "$store"
+  "$BUILD_DIR/loopid-server" --listen "127.0.0.1:$PORT" --store "sqlite:$store/loopid.db" --workers 2 \
+    >"$OUT/server.log" 2>&1 &
+  server_pid=$!
+  trap 'kill $server_pid 2>/dev/null || true' EXIT
+  for _ in $(seq 100); do
+    grep -q "listening on" "$OUT/server.log" && break
+    sleep 0.1
+  done
+  core_ms=$(python3 -c "import sys;print([t.split('=')[1] for t in open(sys.argv[1]).read().split() if t.startswith('identify_ms=')][0])" "$OUT/core_$first.txt")
+  python3 "$ROOT/bench/service_bench.py" "http://127.0.0.1:$PORT" "$OUT/cl_$first.csv" "$OUT/cl_2000.csv" "$core_ms" 10 8 \
+    >"$OUT/service.txt"
+  kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
+  trap - EXIT
+fi
+
+echo "== machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), load $(cut -d' ' -f1-3 /proc/loadavg)"
+OCTAVE_VERSION="$(octave-cli --version 2>/dev/null | head -1 | awk '{print $4}')" python3 "$ROOT/bench/report.py" "$OUT"
