@@ -1,16 +1,148 @@
 /// \file diagnosis_json.cpp
-/// The `diagnosis` object of the result (API.md "Diagnosis").
+/// The `diagnosis` object of the result (API.md "Diagnosis"): which baseline,
+/// on which data, and the findings of core::diagnose as JSON.
+///
+/// Baseline and data: the prior model (when given) is an analytical model in
+/// the data's own units, so it is simulated on the raw signals — an offset or
+/// operating point it does not model is a finding. Without a prior the
+/// identified model is the baseline; it is a deviation model about the
+/// operating point of the identification data, which is removed from both
+/// datasets first. The controller that closes the loop (closed-loop
+/// simulation) is the given one, else the identified OCID controller.
+/// A given validation file is taken as recorded after the identification data
+/// (sample index continues), which matters for a plant change.
 
+#include <algorithm>
 #include <nlohmann/json.hpp>
 
 #include "api/job.hpp"
+#include "api/model_json.hpp"
+#include "core/diagnose.hpp"
 
 namespace loopid::api {
 
 using json = nlohmann::json;
 
-json run_diagnosis(const JobSpec&, const Dataset&, const Dataset&, const IdentifyResult&, const CancelToken*) {
-  return nullptr;
+namespace {
+
+bool is_scalar_parameter(const std::string& key) {
+  return key == "frequency_hz" || key == "damping_ratio" || key == "samples" || key == "seconds" ||
+         key == "change_time_s" || key == "change_sample";
+}
+
+json parameters_json(const Finding& f) {
+  json p = json::object();
+  for (const auto& [key, values] : f.parameters) {
+    if (is_scalar_parameter(key) && values.size() == 1) {
+      p[key] = number_json(values[0]);
+    } else {
+      json a = json::array();
+      for (double v : values) a.push_back(number_json(v));
+      p[key] = a;
+    }
+  }
+  if (!f.velocity_from.empty()) p["velocity_from"] = f.velocity_from;
+  return p;
+}
+
+json extended_model_json(const ExtendedModel& e, double dt) {
+  StateSpace lin = e.linear_model();
+  lin.dt = dt;
+  json j = model_json(lin);
+  j["order"] = lin.order();
+  if (e.delay > 0) j["input_delay_samples"] = e.delay;
+  if (e.input_offset.size()) j["input_offset"] = vector_json(e.input_offset);
+  if (e.output_offset.size()) j["output_offset"] = vector_json(e.output_offset);
+  if (e.saturation.size()) j["input_saturation"] = vector_json(e.saturation);
+  if (e.friction.size()) {
+    j["friction"] = {{"level", vector_json(e.friction)},
+                     {"velocity_output", e.velocity_output},
+                     {"velocity", e.velocity_is_output ? "output" : "output difference"}};
+  }
+  if (e.change_sample >= 0)
+    j["change"] = {{"sample", e.change_sample}, {"ratio", vector_json(e.change_ratio)},
+                   {"meaning", "from this sample on the input gain is multiplied by ratio"}};
+  if (e.disturbance_omega > 0) {
+    json amp = json::array();
+    for (Eigen::Index i = 0; i < e.disturbance_amplitude.rows(); ++i)
+      amp.push_back(number_json(e.disturbance_amplitude.row(i).norm()));
+    j["output_disturbance"] = {{"frequency_hz", number_json(e.disturbance_omega / (2 * M_PI * dt))},
+                               {"amplitude", amp}};
+  }
+  if (!e.is_linear() || e.input_offset.size() || e.output_offset.size() || e.change_sample >= 0 ||
+      e.disturbance_omega > 0)
+    j["note"] = "A, B, C, D are the linear part; the fields beside them complete the model (core/diagnose.hpp)";
+  return j;
+}
+
+json diagnosis_json(const DiagnosisResult& d, double dt) {
+  json j;
+  j["baseline"] = d.baseline;
+  j["simulation"] = to_string(d.simulation);
+  j["simulation_reason"] = d.simulation_reason;
+  j["fit_percent_before"] = vector_json(d.fit_percent_before);
+  j["input_fit_percent_before"] = vector_json(d.input_fit_percent_before);
+  json findings = json::array();
+  for (const Finding& f : d.findings) {
+    json fj;
+    fj["cause"] = to_string(f.cause);
+    fj["score"] = number_json(f.score);
+    fj["evidence"] = f.evidence;
+    fj["parameters"] = parameters_json(f);
+    fj["fit_percent_after"] = vector_json(f.fit_percent_after);
+    fj["gain_percent"] = vector_json(f.gain_percent);
+    fj["input_fit_percent_after"] = vector_json(f.input_fit_percent_after);
+    findings.push_back(fj);
+  }
+  j["findings"] = findings;
+  j["extended_model"] = extended_model_json(d.extended_model, dt);
+  j["fit_percent_after"] = vector_json(d.fit_percent_after);
+  j["input_fit_percent_after"] = vector_json(d.input_fit_percent_after);
+  j["residual"] = d.residual_summary;
+  return j;
+}
+
+}  // namespace
+
+json run_diagnosis(const JobSpec& spec, const Dataset& identification, const Dataset& validation,
+                   const IdentifyResult& result, const CancelToken* cancel) {
+  const bool prior = spec.prior.has_value();
+  const StateSpace& baseline = prior ? *spec.prior : result.model;
+  const Controller* controller = nullptr;
+  if (spec.prior_controller) controller = &*spec.prior_controller;
+  else if (!result.identified_controller.empty()) controller = &result.identified_controller;
+  DiagnosisOptions options;
+  options.simulation = spec.options.validation.simulation;
+  options.validation_continues = !spec.validation.has_value();
+  // Long records: every candidate is simulated dozens of times, so the fits
+  // use the first kMaxSamples samples of each part (sample indices stay absolute).
+  constexpr Eigen::Index kMaxSamples = 20000;
+  const Eigen::Index n_id = std::min(identification.samples(), kMaxSamples);
+  const Eigen::Index n_val = std::min(validation.samples(), kMaxSamples);
+  const Dataset id_part = identification.segment(0, n_id), val_part = validation.segment(0, n_val);
+  DiagnosisResult d;
+  if (prior) {
+    d = diagnose(baseline, "prior", id_part, val_part, identification.samples(), controller, &result.model, options,
+                 cancel);
+  } else {
+    const Dataset id = remove_means(id_part, result.operating_point);
+    const Dataset val = remove_means(val_part, result.operating_point);
+    d = diagnose(baseline, "identified", id, val, identification.samples(), controller, &result.model, options,
+                 cancel);
+  }
+  if (d.status != Status::kSuccess) {
+    ErrorDetail detail;
+    detail.field = "simulation";
+    detail.message = d.message;
+    throw InputError("diagnosis not possible", {detail}, 422);
+  }
+  json j = diagnosis_json(d, identification.dt);
+  j["samples"] = {{"identification", n_id}, {"validation", n_val},
+                  {"note", n_id < identification.samples() || n_val < validation.samples()
+                               ? "fitted and measured on the first " + std::to_string(kMaxSamples) +
+                                     " samples of each part"
+                               : "all samples"}};
+  return j;
 }
 
 }  // namespace loopid::api

@@ -582,7 +582,6 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
   }
   out["diagnosis"] = diagnosis;
   out["diagnosis_requested"] = wanted;
-  if (wanted && diagnosis.is_null()) out["diagnosis_note"] = "diagnosis not available yet";
 
   const double identify_ms = res.timings_ms.count("total") ? res.timings_ms.at("total") : 0.0;
   out["timings_ms"]["identify"] = number_json(identify_ms);

@@ -75,8 +75,10 @@ Dataset parse_dataset_value(const nlohmann::json& value, const std::string& fiel
 /// residual tests (whiteness or independence p-value below 0.05).
 bool diagnosis_wanted(const JobSpec& spec, const IdentifyResult& result);
 
-/// The diagnosis of API.md ("Diagnosis") for a finished identification.
-/// Returns null while the diagnosis is not available.
+/// The diagnosis of API.md ("Diagnosis") for a finished identification
+/// (api/diagnosis_json.cpp: the prior on the raw data, else the identified
+/// model on the data about its operating point). Throws InputError (422) when
+/// the requested simulation is not possible, loopid::Cancelled on cancel.
 nlohmann::json run_diagnosis(const JobSpec& spec, const Dataset& identification, const Dataset& validation,
                              const IdentifyResult& result, const CancelToken* cancel = nullptr);
 

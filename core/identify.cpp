@@ -77,6 +77,12 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     res.message = why;
     return res;
   }
+  if (options.method == Method::kRecursive || options.method == Method::kFrequency) {
+    res.status = Status::kInvalidInput;
+    res.message = std::string("identify() runs the OKID/OCID chain; method ") + to_string(options.method) +
+                  " has its own entry point (core/recursive.hpp, core/frequency.hpp)";
+    return res;
+  }
   try {
     identification.check_consistent();
     const bool closed_loop_signals = identification.has_reference() || identification.has_feedback();

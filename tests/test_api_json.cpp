@@ -479,9 +479,16 @@ TEST_CASE("run_job: the result JSON has every field of API.md", "[api][job][resu
   REQUIRE(v["prior"].is_object());
   CHECK(v["prior"]["fit_percent"][0].get<double>() > 80.0);
 
-  CHECK(r.contains("diagnosis"));
-  CHECK(r["diagnosis"].is_null());
   CHECK(r["diagnosis_requested"] == true);  // default: a prior was given
+  // The prior is the true plant with its controller: nothing to find.
+  REQUIRE(r["diagnosis"].is_object());
+  const json& d = r["diagnosis"];
+  CHECK(d["baseline"] == "prior");
+  REQUIRE(d["findings"].size() == 1);
+  CHECK(d["findings"][0]["cause"] == "none");
+  CHECK(d["findings"][0]["evidence"].get<std::string>().find("no extension gains") != std::string::npos);
+  CHECK(d["fit_percent_before"].size() == 1);
+  CHECK(d["extended_model"]["A"].is_array());
   CHECK(r["timings_ms"]["total"].get<double>() > 0.0);
   CHECK(r["timings_ms"]["total"].get<double>() >= r["timings_ms"]["identify"].get<double>());
   CHECK(r["markov_order"]["p"].get<int>() >= 1);

@@ -1,7 +1,7 @@
 // loopid: identification of plants under feedback from local files (no server).
 //
 //   loopid identify DATA.csv [options]    identify, print a summary, write the result JSON
-//   loopid diagnose DATA.csv [options]    the same; the diagnosis is not available yet
+//   loopid diagnose DATA.csv [options]    the same with the diagnosis; prints the findings table
 //   loopid simulate MODEL.json INPUT.csv  free-run simulation of a model on the input columns
 //
 // Exit codes: 0 success, 1 internal error, 2 bad input (the message names the
@@ -68,10 +68,15 @@ const char* kUsage =
     "  --segment-length L             frequency on time data: Welch segment length (default: 2^k <= N/8)\n"
     "  --out RESULT.json              write the result JSON (the same as the service's; '-' = stdout)\n"
     "  --quiet                        print nothing but errors\n"
+    "  --no-diagnose                  identify: skip the diagnosis that runs by default when a prior is\n"
+    "                                 given or the identified model fails its residual tests\n"
     "\n"
-    "'loopid diagnose' runs the identification with the diagnosis requested; the\n"
-    "diagnosis itself is not available yet, so it prints that note, writes the\n"
-    "result with \"diagnosis\": null and exits 0.\n"
+    "'loopid diagnose' runs the identification and the diagnosis: the baseline (the\n"
+    "prior if given, else the identified model) is simulated as in validation, the\n"
+    "residual analysed, each candidate cause fitted on the identification part and\n"
+    "its fit gain measured on the validation part; prints the findings, best first.\n"
+    "'loopid identify' prints them too when the diagnosis ran by default (a prior\n"
+    "was given, or the identified model failed its residual tests).\n"
     "\n"
     "exit codes: 0 success, 2 bad input (file:line:column: message), 3 identification failed\n";
 
@@ -310,6 +315,47 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
 }
 
 /// The `recursive` and `frequency` fields of the methods that have them.
+std::string fit_list(const json& a) {
+  std::ostringstream o;
+  o << std::fixed << std::setprecision(1);
+  if (!a.is_array()) return "-";
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (i) o << " ";
+    if (a[i].is_number()) o << a[i].get<double>();
+    else o << "-";
+  }
+  return a.empty() ? std::string("-") : o.str();
+}
+
+/// The findings table of the diagnosis (when it ran).
+void print_diagnosis(const json& r, std::ostream& os) {
+  if (!r.contains("diagnosis") || !r["diagnosis"].is_object()) return;
+  const json& d = r["diagnosis"];
+  os << "  diagnosis   baseline " << d.value("baseline", "?") << ", " << d.value("simulation", "?")
+     << " simulation, fit before " << fit_list(d["fit_percent_before"]) << " %";
+  if (d.contains("input_fit_percent_before") && !d["input_fit_percent_before"].empty())
+    os << " (input fit " << fit_list(d["input_fit_percent_before"]) << " %)";
+  os << "\n";
+  os << "    " << std::left << std::setw(22) << "cause" << std::setw(8) << "score" << std::setw(16) << "fit after %"
+     << std::setw(12) << "gain" << "parameters\n";
+  for (const json& f : d["findings"]) {
+    std::ostringstream params;
+    for (auto it = f["parameters"].begin(); it != f["parameters"].end(); ++it) {
+      params << it.key() << "=";
+      if (it.value().is_array()) params << fit_list(it.value());
+      else if (it.value().is_number()) params << it.value().get<double>();
+      else if (it.value().is_string()) params << it.value().get<std::string>();
+      params << " ";
+    }
+    std::ostringstream score;
+    score << std::fixed << std::setprecision(2) << (f["score"].is_number() ? f["score"].get<double>() : 0.0);
+    os << "    " << std::left << std::setw(22) << f.value("cause", "?") << std::setw(8) << score.str() << std::setw(16)
+       << fit_list(f["fit_percent_after"]) << std::setw(12) << fit_list(f["gain_percent"]) << params.str() << "\n";
+    os << "      " << f.value("evidence", "") << "\n";
+  }
+  os << std::right;
+}
+
 void print_method_details(const json& r, std::ostream& os) {
   if (r.contains("recursive") && r["recursive"].is_object()) {
     const json& x = r["recursive"];
@@ -369,7 +415,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
                                {"method", "order", "markov-order", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
                                 "alpha-poles", "memory", "model-from", "form", "segment-length"},
-                               {"quiet"});
+                               {"quiet", "no-diagnose"});
   if (args.positional.size() != 1)
     throw UsageError{args.positional.empty() ? "missing DATA.csv" : "more than one data file given"};
   const std::string data_path = args.positional[0];
@@ -392,6 +438,10 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     if (args.has(role)) columns[role] = name_list(args.get(role));
   if (!columns.empty()) spec["columns"] = columns;
   if (diagnose) spec["diagnose"] = true;
+  if (args.switches.count("no-diagnose")) {
+    if (diagnose) throw UsageError{"--no-diagnose contradicts 'loopid diagnose'"};
+    spec["diagnose"] = false;
+  }
   {
     json rec = json::object(), freq = json::object();
     if (args.has("observability-indices")) {
@@ -439,7 +489,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   if (!quiet) {
     print_summary(result, data_path, std::cout);
     print_method_details(result, std::cout);
-    if (diagnose) std::cout << "  diagnosis   diagnosis not available yet\n";
+    print_diagnosis(result, std::cout);
   }
   if (args.has("out")) {
     write_text(args.get("out"), result.dump(2) + "\n");

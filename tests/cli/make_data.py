@@ -6,7 +6,8 @@ damped second-order mode, poles 0.95 ± 0.2i (|z| = 0.971, 3.3 Hz),
     x+ = A x + B u,  y = C x + e,
 under proportional feedback u = r - 0.3 y with a random binary reference r
 and small output noise (std 1e-3). Seeded, so the files are reproducible.
-Also writes the bad files used by the exit-code tests.
+offset.csv: the same with a sensor bias of 0.5 added to y (a hidden output
+offset for the diagnosis). Also writes the bad files used by the exit-code tests.
 """
 import math
 import os
@@ -14,7 +15,7 @@ import random
 import sys
 
 
-def closed_loop(n, seed, noise=1e-3):
+def closed_loop(n, seed, noise=1e-3, sensor_bias=0.0):
     rng = random.Random(seed)
     a11, a12, a21, a22 = 0.95, 0.2, -0.2, 0.95
     b1, b2 = 0.0, 0.1
@@ -24,7 +25,7 @@ def closed_loop(n, seed, noise=1e-3):
     for k in range(n):
         if k % 7 == 0:
             r = rng.choice((-1.0, 1.0))
-        y = x1 + rng.gauss(0.0, noise)
+        y = x1 + rng.gauss(0.0, noise) + sensor_bias
         u = r - 0.3 * y
         rows.append((k * 0.01, r, u, y))
         x1, x2 = a11 * x1 + a12 * x2 + b1 * u, a21 * x1 + a22 * x2 + b2 * u
@@ -65,6 +66,9 @@ def main(out_dir):
         f.write("t,u1,y1\n")
         for k in range(200):
             f.write("%g,1.5,%g\n" % (k * 0.01, math.sin(k * 0.1)))
+    # offset.csv: the same rig with a sensor bias of 0.5 on y1 (the controller
+    # sees it too), for `loopid diagnose --prior plant.json`.
+    write(os.path.join(out_dir, "offset.csv"), ["t", "r1", "u1", "y1"], closed_loop(3000, 3, sensor_bias=0.5))
     # Model for `loopid simulate`: the open-loop plant above.
     with open(os.path.join(out_dir, "plant.json"), "w") as f:
         f.write('{"dt": 0.01, "A": [[0.95, 0.2], [-0.2, 0.95]], "B": [[0.0], [0.1]],'

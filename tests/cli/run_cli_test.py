@@ -97,10 +97,27 @@ def main():
         r = json.loads(out)
         check("model" in r, "--out - did not print the result JSON")
     elif case == "diagnose":
-        expect(loopid, 0, "diagnose", "good.csv", "--out", "d.json", stdout_has=("diagnosis not available yet",))
+        # No prior: the identified model is the baseline; the findings table is printed.
+        expect(loopid, 0, "diagnose", "good.csv", "--out", "d.json", stdout_has=("diagnosis   baseline identified",))
         with open("d.json") as f:
-            d = json.load(f)
-        check(d["diagnosis"] is None and d["diagnosis_requested"] is True, "diagnose result")
+            d = json.load(f)["diagnosis"]
+        check(isinstance(d, dict) and d["baseline"] == "identified", "diagnosis object")
+        causes = {"none", "missing_mode", "input_delay", "output_offset", "input_offset", "gain_error",
+                  "input_saturation", "friction", "time_variation", "periodic_disturbance"}
+        check(len(d["findings"]) >= 1 and all(f["cause"] in causes for f in d["findings"]), "findings %r" % d["findings"])
+    elif case == "diagnose_offset":
+        # A sensor bias of 0.5 hidden in the data; the prior is the plant without it.
+        out, _ = expect(loopid, 0, "diagnose", "offset.csv", "--prior", "plant.json", "--out", "o.json",
+                        stdout_has=("output_offset",))
+        with open("o.json") as f:
+            d = json.load(f)["diagnosis"]
+        top = d["findings"][0]
+        check(top["cause"] == "output_offset", "top finding %r" % top)
+        # Offset within 20 % (the diagnosis issue's tolerance).
+        check(abs(top["parameters"]["offset"][0] - 0.5) <= 0.1, "offset %r" % top["parameters"])
+        check(top["gain_percent"][0] >= 1.0 and d["fit_percent_after"][0] > d["fit_percent_before"][0],
+              "gain %r" % top)
+        check(d["extended_model"]["output_offset"][0] == top["parameters"]["offset"][0], "extended model")
     elif case == "ragged":
         expect(loopid, 2, "identify", "ragged.csv", stderr_has=("ragged.csv:18:4: ragged row",))
     elif case == "nonnumeric":

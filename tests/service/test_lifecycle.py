@@ -16,7 +16,7 @@ from service_common import Server, ServiceTest, gen_data, main, server_binary, s
 # ~25 s alone on one core) and passes a cancellation checkpoint every
 # 2048 samples of the regression.
 LONG_SAMPLES = 200000
-LONG_QUERY = "method=ocid&markov_order=600"
+LONG_QUERY = "method=ocid&markov_order=1800&diagnose=false"
 _long_csv = None
 
 

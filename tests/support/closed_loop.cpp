@@ -252,7 +252,6 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
   std::normal_distribution<double> normal(0.0, 1.0);
   std::uniform_real_distribution<double> unit(0.0, 1.0);
 
-  const Eigen::MatrixXd Lw = std::sqrt(t.Q(0, 0)) * Eigen::MatrixXd::Identity(n, n);
   const Eigen::MatrixXd Lv = std::sqrt(t.R(0, 0)) * Eigen::MatrixXd::Identity(q, q);
   const Eigen::MatrixXd Le = symmetric_sqrt_factor(t.Re);
   const bool innovations = o.noise == NoiseForm::kInnovations;
@@ -266,8 +265,16 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
   t.e = Eigen::MatrixXd::Zero(q, N);
   t.u_applied.resize(m, N);
 
-  Eigen::VectorXd x = o.x0.size() > 0 ? o.x0 : Eigen::VectorXd::Zero(n);
-  if (x.size() != n) throw std::invalid_argument("run_closed_loop: x0 must have n entries");
+  const StateSpace& running = o.true_plant.order() > 0 ? o.true_plant : plant;
+  const Eigen::Index nt = running.order();
+  if (nt != n && innovations)
+    throw std::invalid_argument("run_closed_loop: a true plant of another order needs the standard noise form");
+  if (o.change_sample >= 0 && o.changed_plant.order() != nt)
+    throw std::invalid_argument("run_closed_loop: the changed plant must have the running plant's order");
+  const Eigen::MatrixXd Lwt = std::sqrt(t.Q(0, 0)) * Eigen::MatrixXd::Identity(nt, nt);
+  Eigen::VectorXd x = o.x0.size() > 0 ? o.x0 : Eigen::VectorXd::Zero(nt);
+  if (x.size() != nt) throw std::invalid_argument("run_closed_loop: x0 must have one entry per plant state");
+  t.x.resize(nt, N);
   Eigen::VectorXd xh = Eigen::VectorXd::Zero(n);
   Eigen::VectorXd prbs = Eigen::VectorXd::Constant(m, o.amplitude);
   auto draw = [&](Eigen::Index rows) {
@@ -288,18 +295,18 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
         if (unit(rng_r) < 1.0 / o.prbs_hold) prbs[i] = -prbs[i];
       r = prbs;
     }
-    const StateSpace& p = (o.change_sample >= 0 && k >= o.change_sample) ? o.changed_plant : plant;
+    const StateSpace& p = (o.change_sample >= 0 && k >= o.change_sample) ? o.changed_plant : running;
     const Eigen::VectorXd u = r - F * xh;
     const Eigen::VectorXd up = o.input_transform ? o.input_transform(k, u, x) : u;
     Eigen::VectorXd y = p.C * x + p.D * up;
-    Eigen::VectorXd w = Eigen::VectorXd::Zero(n), e = Eigen::VectorXd::Zero(q);
+    Eigen::VectorXd w = Eigen::VectorXd::Zero(nt), e = Eigen::VectorXd::Zero(q);
     if (!o.noise_free) {
       if (innovations) {
         e = Le * draw(q);
         w = K * e;
         y += e;
       } else {
-        w = Lw * draw(n);
+        w = Lwt * draw(nt);
         y += Lv * draw(q);
       }
     }

@@ -107,6 +107,11 @@ struct ExperimentOptions {
   StateSpace changed_plant;
   /// Record the input that reached the plant instead of the commanded one.
   bool record_applied_input = false;
+  /// The plant that actually runs, when it differs from the nominal one the
+  /// controller is designed on (e.g. with a mode the nominal model lacks); any
+  /// order. Empty (order 0) = the nominal plant. Needs the standard noise form
+  /// (process noise of its own dimension); `changed_plant` must have its order.
+  StateSpace true_plant;
 };
 
 /// Everything known about the experiment.
