@@ -438,7 +438,9 @@ components:
         modes: {type: array, items: {type: object}}
         markov_parameters: {type: object}
         validation: {type: object}
-        diagnosis: {type: object, nullable: true}
+        diagnosis:
+          nullable: true
+          allOf: [{$ref: '#/components/schemas/Diagnosis'}]
         timings_ms: {type: object}
         recursive:
           type: object
@@ -458,6 +460,41 @@ components:
             ||w G||)), relative_error, weights, source, welch (window, segment_length,
             segments, overlap, resolution_hz, estimator, coherence; null for FRF data),
             form, form_rule, lmfd, rmfd (degree, degree_rule, residuals, canonical check).
+    Diagnosis:
+      type: object
+      description: |
+        API.md "Diagnosis". The baseline (prior, else identified) simulated as in
+        validation; each finding a cause fitted as an extension on the
+        identification data, its gain measured on the validation data; best first.
+      properties:
+        baseline: {type: string, enum: [prior, identified]}
+        simulation: {type: string, enum: [open_loop, closed_loop]}
+        simulation_reason: {type: string}
+        fit_percent_before: {type: array, items: {type: number}}
+        input_fit_percent_before: {type: array, items: {type: number}}
+        findings:
+          type: array
+          items:
+            type: object
+            properties:
+              cause:
+                type: string
+                enum: [none, missing_mode, input_delay, output_offset, input_offset, gain_error,
+                       input_saturation, friction, time_variation, periodic_disturbance]
+              score: {type: number, description: fraction of the baseline's validation error removed}
+              evidence: {type: string}
+              parameters: {type: object}
+              fit_percent_after: {type: array, items: {type: number}}
+              gain_percent: {type: array, items: {type: number}}
+              input_fit_percent_after: {type: array, items: {type: number}}
+        extended_model:
+          type: object
+          description: MODEL (linear part) plus input_delay_samples, input_offset, output_offset,
+            input_saturation, friction, change, output_disturbance where the finding adds them.
+        fit_percent_after: {type: array, items: {type: number}}
+        input_fit_percent_after: {type: array, items: {type: number}}
+        residual: {type: string}
+        samples: {type: object}
     Dataset:
       type: object
       required: [id, sha256, samples, dt, columns]
