@@ -756,47 +756,36 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   };
 
   // ---- offsets and gain (linear in θ in open loop: LM converges in a step) ----
-  {
+  // One vector-valued part of the baseline, set by `field`, fitted from θ0.
+  auto fit_part = [&](Cause cause, Eigen::VectorXd ExtendedModel::*field, const Eigen::VectorXd& theta0,
+                      const Eigen::VectorXd& typical) {
     Family f;
-    f.cause = Cause::kOutputOffset;
-    f.theta0 = residual_finite ? Eigen::VectorXd(ey.rowwise().mean()) : Eigen::VectorXd::Zero(q);
-    f.typical = ystd;
-    f.make = [&](const Eigen::VectorXd& th) {
+    f.cause = cause;
+    f.theta0 = theta0;
+    f.typical = typical;
+    f.make = [&base, field](const Eigen::VectorXd& th) {
       ExtendedModel e = base;
-      e.output_offset = th;
+      e.*field = th;
       return e;
     };
-    const Fitted r = fit_family(f, cx, iters, &base_basis);
+    return fit_family(f, cx, iters, &base_basis);
+  };
+  {
+    const Fitted r = fit_part(Cause::kOutputOffset, &ExtendedModel::output_offset,
+                              residual_finite ? Eigen::VectorXd(ey.rowwise().mean()) : Eigen::VectorXd::Zero(q), ystd);
     candidates.push_back({Cause::kOutputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
                           "fitted output offset [" + vec_list(r.theta) + "]"});
   }
   check();
   {
-    Family f;
-    f.cause = Cause::kInputOffset;
-    f.theta0 = Eigen::VectorXd::Zero(m);
-    f.typical = ustd;
-    f.make = [&](const Eigen::VectorXd& th) {
-      ExtendedModel e = base;
-      e.input_offset = th;
-      return e;
-    };
-    const Fitted r = fit_family(f, cx, iters, &base_basis);
+    const Fitted r = fit_part(Cause::kInputOffset, &ExtendedModel::input_offset, Eigen::VectorXd::Zero(m), ustd);
     candidates.push_back({Cause::kInputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
                           "fitted input offset [" + vec_list(r.theta) + "]"});
   }
   check();
   {
-    Family f;
-    f.cause = Cause::kGainError;
-    f.theta0 = Eigen::VectorXd::Ones(m);
-    f.typical = Eigen::VectorXd::Ones(m);
-    f.make = [&](const Eigen::VectorXd& th) {
-      ExtendedModel e = base;
-      e.input_gain = th;
-      return e;
-    };
-    const Fitted r = fit_family(f, cx, iters, &base_basis);
+    const Fitted r = fit_part(Cause::kGainError, &ExtendedModel::input_gain, Eigen::VectorXd::Ones(m),
+                              Eigen::VectorXd::Ones(m));
     std::ostringstream ev;
     ev << "fitted gain ratio (measured/model) [" << vec_list(r.theta) << "] per input";
     if (residual_finite) {

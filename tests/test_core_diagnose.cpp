@@ -73,6 +73,7 @@ TEST_CASE("diagnosis exploration table", "[.][explore]") {
         if (std::getenv("LOOPID_EXPLORE_SEED") && std::to_string(seed) != std::getenv("LOOPID_EXPLORE_SEED")) continue;
         const Run r = run_case(cause, kind, seed);
         std::cout << summary(r) << std::flush;
+        REQUIRE(r.dx.status == Status::kSuccess);
       }
 }
 
@@ -142,12 +143,16 @@ void check_case(const Run& r) {
   }
 }
 
-void run_cause(Cause cause) {
+// Runs and checks every plant kind with seeds 11-13; returns the cases run.
+int run_cause(Cause cause) {
+  int cases = 0;
   for (HiddenPlant kind : {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo})
     for (std::uint64_t seed : {11u, 12u, 13u}) {
       const Run r = run_case(cause, kind, seed);
       check_case(r);
+      ++cases;
     }
+  return cases;
 }
 
 }  // namespace
@@ -155,16 +160,16 @@ void run_cause(Cause cause) {
 // Each case: random plant (stable SISO, unstable SISO, stable 2x2), noise,
 // one effect with a random parameter, the nominal model and its controller as
 // the prior; seeds 11-13 for every cause and plant kind.
-TEST_CASE("diagnosis finds a hidden unmodelled mode", "[diagnose]") { run_cause(Cause::kMissingMode); }
-TEST_CASE("diagnosis finds a hidden input delay", "[diagnose]") { run_cause(Cause::kInputDelay); }
-TEST_CASE("diagnosis finds a hidden output offset", "[diagnose]") { run_cause(Cause::kOutputOffset); }
-TEST_CASE("diagnosis finds a hidden input offset", "[diagnose]") { run_cause(Cause::kInputOffset); }
-TEST_CASE("diagnosis finds a hidden gain error", "[diagnose]") { run_cause(Cause::kGainError); }
-TEST_CASE("diagnosis finds a hidden input saturation", "[diagnose]") { run_cause(Cause::kInputSaturation); }
-TEST_CASE("diagnosis finds hidden Coulomb friction", "[diagnose]") { run_cause(Cause::kFriction); }
-TEST_CASE("diagnosis finds a hidden plant change", "[diagnose]") { run_cause(Cause::kTimeVariation); }
-TEST_CASE("diagnosis finds a hidden periodic disturbance", "[diagnose]") { run_cause(Cause::kPeriodicDisturbance); }
-TEST_CASE("diagnosis answers none when the prior is the truth", "[diagnose]") { run_cause(Cause::kNone); }
+TEST_CASE("diagnosis finds a hidden unmodelled mode", "[diagnose]") { CHECK(run_cause(Cause::kMissingMode) == 9); }
+TEST_CASE("diagnosis finds a hidden input delay", "[diagnose]") { CHECK(run_cause(Cause::kInputDelay) == 9); }
+TEST_CASE("diagnosis finds a hidden output offset", "[diagnose]") { CHECK(run_cause(Cause::kOutputOffset) == 9); }
+TEST_CASE("diagnosis finds a hidden input offset", "[diagnose]") { CHECK(run_cause(Cause::kInputOffset) == 9); }
+TEST_CASE("diagnosis finds a hidden gain error", "[diagnose]") { CHECK(run_cause(Cause::kGainError) == 9); }
+TEST_CASE("diagnosis finds a hidden input saturation", "[diagnose]") { CHECK(run_cause(Cause::kInputSaturation) == 9); }
+TEST_CASE("diagnosis finds hidden Coulomb friction", "[diagnose]") { CHECK(run_cause(Cause::kFriction) == 9); }
+TEST_CASE("diagnosis finds a hidden plant change", "[diagnose]") { CHECK(run_cause(Cause::kTimeVariation) == 9); }
+TEST_CASE("diagnosis finds a hidden periodic disturbance", "[diagnose]") { CHECK(run_cause(Cause::kPeriodicDisturbance) == 9); }
+TEST_CASE("diagnosis answers none when the prior is the truth", "[diagnose]") { CHECK(run_cause(Cause::kNone) == 9); }
 
 // Known gap: the mode found (frequency within 5 %), but its closed-loop fit
 // stops short of the truth's (seed 11: 37.7 % vs 45.4 %).
