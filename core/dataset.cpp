@@ -49,12 +49,18 @@ Dataset Dataset::segment(Eigen::Index start, Eigen::Index length) const {
   LOOPID_THROW_UNLESS(start >= 0 && length >= 0 && start + length <= samples(),
                       "segment [" + std::to_string(start) + ", " + std::to_string(start + length) +
                           ") outside 0.." + std::to_string(samples()));
-  Dataset out = *this;
+  // Only the selected samples are copied (not the whole record first).
+  Dataset out;
+  out.dt = dt;
   out.t0 = t0 + static_cast<double>(start) * dt;
+  out.input_names = input_names;
+  out.output_names = output_names;
+  out.reference_names = reference_names;
+  out.feedback_names = feedback_names;
   out.u = u.middleCols(start, length);
   out.y = y.middleCols(start, length);
-  if (has_reference()) out.r = r.middleCols(start, length);
-  if (has_feedback()) out.uf = uf.middleCols(start, length);
+  out.r = has_reference() ? Eigen::MatrixXd(r.middleCols(start, length)) : Eigen::MatrixXd(r.rows(), length);
+  out.uf = has_feedback() ? Eigen::MatrixXd(uf.middleCols(start, length)) : Eigen::MatrixXd(uf.rows(), length);
   return out;
 }
 
@@ -64,14 +70,22 @@ static Eigen::VectorXd row_means(const Eigen::MatrixXd& x) {
 }
 
 Dataset remove_means(const Dataset& data, const DetrendInfo& m) {
-  Dataset out = data;
-  auto sub = [](Eigen::MatrixXd* x, const Eigen::VectorXd& mean) {
-    if (x->rows() > 0 && mean.size() == x->rows()) x->colwise() -= mean;
+  // Copy and subtract in one pass per signal.
+  Dataset out;
+  out.dt = data.dt;
+  out.t0 = data.t0;
+  out.input_names = data.input_names;
+  out.output_names = data.output_names;
+  out.reference_names = data.reference_names;
+  out.feedback_names = data.feedback_names;
+  auto sub = [](const Eigen::MatrixXd& x, const Eigen::VectorXd& mean, Eigen::MatrixXd* dst) {
+    if (x.rows() > 0 && mean.size() == x.rows()) *dst = x.colwise() - mean;
+    else *dst = x;
   };
-  sub(&out.u, m.u_mean);
-  sub(&out.y, m.y_mean);
-  sub(&out.r, m.r_mean);
-  sub(&out.uf, m.uf_mean);
+  sub(data.u, m.u_mean, &out.u);
+  sub(data.y, m.y_mean, &out.y);
+  sub(data.r, m.r_mean, &out.r);
+  sub(data.uf, m.uf_mean, &out.uf);
   return out;
 }
 

@@ -9,7 +9,11 @@
 ///    the controller's y-feedthrough is solved exactly);
 ///  - step responses.
 /// Initial states are estimated by linear least squares: every response is
-/// affine in x0, so the regressor is built from n free responses.
+/// affine in x0, so the regressor is built from n free responses. When those
+/// decay (stable free-run, predictor or closed-loop dynamics) only the samples
+/// before they fall below 1e-13 of their peak enter the fit (the rest change
+/// it by less than rounding), so the cost and memory of the fit do not grow
+/// with the record length; unstable or marginal dynamics use every sample.
 
 #include <Eigen/Dense>
 
@@ -43,6 +47,11 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
 
 /// Free responses C A^k e_j, k = 0..samples−1, one q×samples matrix per state j.
 std::vector<Eigen::MatrixXd> free_responses(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples);
+
+/// Number of leading samples (≤ samples) the x0 least squares uses for free
+/// responses C A^k: the first K after which every column of C A^k has stayed
+/// below 1e-13 of its peak for max(n, 1) samples when ρ(A) < 1, else `samples`.
+Eigen::Index initial_state_samples(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples);
 
 /// Least-squares x0 for the free run (minimises ‖y − simulate(u, x0)‖).
 Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u,

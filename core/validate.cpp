@@ -1,5 +1,6 @@
 #include "core/validate.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <sstream>
@@ -19,10 +20,22 @@ const char* to_string(SimulationMode mode) {
 
 Eigen::VectorXd model_fit(const Eigen::MatrixXd& y, const Eigen::MatrixXd& yhat) {
   LOOPID_THROW_UNLESS(y.rows() == yhat.rows() && y.cols() == yhat.cols(), "y and yhat sizes differ");
-  Eigen::VectorXd fit(y.rows());
-  for (Eigen::Index i = 0; i < y.rows(); ++i) {
-    const double den = (y.row(i).array() - y.row(i).mean()).matrix().norm();
-    const double num = (y.row(i) - yhat.row(i)).norm();
+  const Eigen::Index q = y.rows(), N = y.cols();
+  // Column-major passes over both signals (one for the means, one for the
+  // two sums of squares) instead of strided row operations.
+  Eigen::VectorXd mean = Eigen::VectorXd::Zero(q), den2 = Eigen::VectorXd::Zero(q), num2 = Eigen::VectorXd::Zero(q);
+  for (Eigen::Index k = 0; k < N; ++k) mean += y.col(k);
+  if (N > 0) mean /= static_cast<double>(N);
+  for (Eigen::Index k = 0; k < N; ++k)
+    for (Eigen::Index i = 0; i < q; ++i) {
+      const double d = y(i, k) - mean(i), e = y(i, k) - yhat(i, k);
+      den2(i) += d * d;
+      num2(i) += e * e;
+    }
+  Eigen::VectorXd fit(q);
+  for (Eigen::Index i = 0; i < q; ++i) {
+    const double den = std::sqrt(den2(i));
+    const double num = std::sqrt(num2(i));
     if (!std::isfinite(num)) {
       fit(i) = std::numeric_limits<double>::quiet_NaN();
     } else if (den > 0) {
@@ -70,42 +83,97 @@ double chi_square_survival(double x, double dof) {
   return gamma_q(0.5 * dof, 0.5 * x);
 }
 
-ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e_in, const Eigen::MatrixXd& u_in, int max_lag) {
+namespace {
+
+using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+double dot(const double* a, const double* b, Eigen::Index n) {
+  return Eigen::Map<const Eigen::VectorXd>(a, n).dot(Eigen::Map<const Eigen::VectorXd>(b, n));
+}
+
+/// Correlation analysis of e = y − yhat (yhat null: e = y) against u.
+/// The samples are taken in blocks: each block, with the max_lag samples
+/// before it, is copied mean-removed into a small buffer with one contiguous
+/// row per channel, and every lagged product of the block is a vectorised dot
+/// product on that buffer. O(N·q·(q+m)·lags) work, O(block·(q+m)) memory: no
+/// N-sized copy of the residual or the input.
+ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::MatrixXd* yhat,
+                                       const Eigen::MatrixXd& u, int max_lag) {
   ResidualAnalysis ra;
-  const Eigen::Index q = e_in.rows(), m = u_in.rows(), N = e_in.cols();
+  const Eigen::Index q = y.rows(), m = u.rows(), N = y.cols();
+  LOOPID_THROW_UNLESS(yhat == nullptr || (yhat->rows() == q && yhat->cols() == N), "y and yhat sizes differ");
+  LOOPID_THROW_UNLESS(m == 0 || u.cols() == N, "residual and input lengths differ");
   max_lag = static_cast<int>(std::max<Eigen::Index>(1, std::min<Eigen::Index>(max_lag, N / 4)));
   ra.max_lag = max_lag;
   ra.confidence_95 = 1.96 / std::sqrt(static_cast<double>(N));
-  Eigen::MatrixXd e = e_in.colwise() - e_in.rowwise().mean();
-  Eigen::MatrixXd u = u_in.colwise() - u_in.rowwise().mean();
-  ra.autocorrelation.setZero(q, max_lag + 1);
+  const Eigen::Index Lm = max_lag;
+
+  Eigen::VectorXd e_mean = Eigen::VectorXd::Zero(q), u_mean = Eigen::VectorXd::Zero(m);
+  for (Eigen::Index k = 0; k < N; ++k) {
+    e_mean += y.col(k);
+    if (yhat) e_mean -= yhat->col(k);
+    if (m > 0) u_mean += u.col(k);
+  }
+  if (N > 0) {
+    e_mean /= static_cast<double>(N);
+    u_mean /= static_cast<double>(N);
+  }
+
+  // Sums over k: auto(i, L) = Σ e_i(k) e_i(k−L); pos[i·m+j](L) = Σ e_i(k) u_j(k−L);
+  // neg[i·m+j](L) = Σ u_j(k) e_i(k−L) (the cross-correlation at lag −L).
+  Eigen::MatrixXd auto_sum = Eigen::MatrixXd::Zero(q, Lm + 1);
+  Eigen::MatrixXd pos = Eigen::MatrixXd::Zero(q * m, Lm + 1), neg = Eigen::MatrixXd::Zero(q * m, Lm + 1);
+  Eigen::VectorXd uu = Eigen::VectorXd::Zero(m);
+  const Eigen::Index block = 4096;
+  RowMajor buf(q + m, block + Lm);  // column c holds sample k0 − Lm + c
+  for (Eigen::Index k0 = 0; k0 < N; k0 += block) {
+    const Eigen::Index k1 = std::min(N, k0 + block);
+    const Eigen::Index off = k0 - Lm;
+    for (Eigen::Index s = std::max<Eigen::Index>(0, off); s < k1; ++s) {
+      const Eigen::Index c = s - off;
+      for (Eigen::Index i = 0; i < q; ++i) buf(i, c) = y(i, s) - (yhat ? (*yhat)(i, s) : 0.0) - e_mean(i);
+      for (Eigen::Index j = 0; j < m; ++j) buf(q + j, c) = u(j, s) - u_mean(j);
+    }
+    auto at = [&](Eigen::Index row, Eigen::Index sample) { return buf.data() + row * buf.cols() + (sample - off); };
+    for (Eigen::Index j = 0; j < m; ++j) uu(j) += dot(at(q + j, k0), at(q + j, k0), k1 - k0);
+    for (Eigen::Index L = 0; L <= Lm; ++L) {
+      const Eigen::Index start = std::max(k0, L);
+      const Eigen::Index len = k1 - start;
+      if (len <= 0) continue;
+      for (Eigen::Index i = 0; i < q; ++i) {
+        auto_sum(i, L) += dot(at(i, start), at(i, start - L), len);
+        for (Eigen::Index j = 0; j < m; ++j) {
+          pos(i * m + j, L) += dot(at(i, start), at(q + j, start - L), len);
+          if (L > 0) neg(i * m + j, L) += dot(at(q + j, start), at(i, start - L), len);
+        }
+      }
+    }
+  }
+
+  ra.autocorrelation.setZero(q, Lm + 1);
   ra.whiteness_p_value.setZero(q);
   ra.independence_p_value.setZero(q);
-  ra.cross_correlation.assign(q, std::vector<Eigen::VectorXd>(m, Eigen::VectorXd::Zero(2 * max_lag + 1)));
+  ra.cross_correlation.assign(q, std::vector<Eigen::VectorXd>(m, Eigen::VectorXd::Zero(2 * Lm + 1)));
   const double Nd = static_cast<double>(N);
   for (Eigen::Index i = 0; i < q; ++i) {
-    const double c0 = e.row(i).squaredNorm();
+    const double c0 = auto_sum(i, 0);
     double Q = 0.0;
-    for (int L = 0; L <= max_lag; ++L) {
-      const double c = c0 > 0 ? e.row(i).head(N - L).dot(e.row(i).tail(N - L)) / c0 : 0.0;
+    for (Eigen::Index L = 0; L <= Lm; ++L) {
+      const double c = c0 > 0 ? auto_sum(i, L) / c0 : 0.0;
       ra.autocorrelation(i, L) = c;
-      if (L > 0) Q += c * c / (Nd - L);
+      if (L > 0) Q += c * c / (Nd - static_cast<double>(L));
     }
     Q *= Nd * (Nd + 2.0);  // Ljung–Box
-    ra.whiteness_p_value(i) = chi_square_survival(Q, max_lag);
+    ra.whiteness_p_value(i) = chi_square_survival(Q, static_cast<double>(Lm));
     double S = 0.0;
     int dof = 0;
     for (Eigen::Index j = 0; j < m; ++j) {
-      const double cu = u.row(j).squaredNorm();
-      const double den = std::sqrt(c0 * cu);
-      for (int L = -max_lag; L <= max_lag; ++L) {
+      const double den = std::sqrt(c0 * uu(j));
+      for (Eigen::Index L = -Lm; L <= Lm; ++L) {
         // R_eu(L) = Σ e(k) u(k − L): positive lags = residual after input.
         double c = 0.0;
-        if (den > 0) {
-          if (L >= 0) c = e.row(i).tail(N - L).dot(u.row(j).head(N - L)) / den;
-          else c = e.row(i).head(N + L).dot(u.row(j).tail(N + L)) / den;
-        }
-        ra.cross_correlation[i][j](L + max_lag) = c;
+        if (den > 0) c = (L >= 0 ? pos(i * m + j, L) : neg(i * m + j, -L)) / den;
+        ra.cross_correlation[i][j](L + Lm) = c;
         if (L >= 0) {
           S += c * c;
           ++dof;
@@ -115,6 +183,12 @@ ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e_in, const Eigen::Mat
     ra.independence_p_value(i) = dof > 0 ? chi_square_survival(Nd * S, dof) : 1.0;
   }
   return ra;
+}
+
+}  // namespace
+
+ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::MatrixXd& u, int max_lag) {
+  return residual_correlations(e, nullptr, u, max_lag);
 }
 
 ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
@@ -128,8 +202,9 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
                           std::to_string(model.num_inputs()) + " and " + std::to_string(model.num_outputs()));
   const bool stable = model.is_stable(1e-6);
   const bool have_controller = controller != nullptr && !controller->empty();
-  const Eigen::MatrixXd r = data.reference();
-  const bool have_r = r.rows() == model.num_inputs();
+  // r is the measured reference, or u − u_f (formed only when the loop is closed).
+  const Eigen::Index r_rows = data.has_reference() || data.has_feedback() ? data.u.rows() : 0;
+  const bool have_r = r_rows == model.num_inputs();
   SimulationMode mode = options.simulation;
   if (mode == SimulationMode::kAuto) {
     if (stable) {
@@ -158,6 +233,9 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
   v.simulation = mode;
   if (mode == SimulationMode::kClosedLoop) {
     v.controller_origin = controller->origin;
+    Eigen::MatrixXd derived_r;
+    if (!data.has_reference()) derived_r = data.reference();
+    const Eigen::MatrixXd& r = data.has_reference() ? data.r : derived_r;
     const Eigen::VectorXd z0 = estimate_initial_state_closed_loop(model, *controller, r, data.y, data.u,
                                                                   options.closed_loop_input_weight);
     const Eigen::Index n = model.order();
@@ -174,16 +252,16 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
     if (!v.simulated_y.allFinite()) v.message = "free-run simulation diverged";
   }
   v.fit_percent = model_fit(data.y, v.simulated_y);
-  Eigen::MatrixXd e;
+  // Residuals e = y − ŷ of the one-step predictor (or of the simulation),
+  // analysed without forming e.
+  const Eigen::MatrixXd* yhat = &v.simulated_y;
   if (model.has_kalman_gain()) {
     const Eigen::VectorXd xp = estimate_initial_state_predictor(model, data.u, data.y);
     v.predicted_y = predict(model, data.u, data.y, xp);
     v.prediction_fit_percent = model_fit(data.y, v.predicted_y);
-    e = data.y - v.predicted_y;
-  } else {
-    e = data.y - v.simulated_y;
+    yhat = &v.predicted_y;
   }
-  if (e.allFinite()) v.residuals = analyze_residuals(e, data.u, options.max_lag);
+  if ((data.y - *yhat).allFinite()) v.residuals = residual_correlations(data.y, yhat, data.u, options.max_lag);
   v.status = Status::kSuccess;
   return v;
 }

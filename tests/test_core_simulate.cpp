@@ -78,11 +78,14 @@ TEST_CASE("free run of a MIMO model equals the convolution with its Markov param
   REQUIRE(sr.size() == 2);
   for (int j = 0; j < 2; ++j) {
     Eigen::MatrixXd e = Eigen::MatrixXd::Zero(2, 50);
-    Eigen::MatrixXd acc = Eigen::MatrixXd::Zero(2, 1);
-    for (int k = 0; k < 50; ++k) {
-      acc += Y[k].col(j);
-      e.col(k) = acc;
-    }
+    // Running sum of column j of Y_k (element by element: GCC 12 -O3 flags a
+    // false stringop-overread on the vectorised column copy).
+    double acc[2] = {0.0, 0.0};
+    for (int k = 0; k < 50; ++k)
+      for (int i = 0; i < 2; ++i) {
+        acc[i] += Y[k](i, j);
+        e(i, k) = acc[i];
+      }
     INFO("input " << j);
     CHECK_THAT(sr[j], lt::IsApprox(e, 1e-10, lt::CompareType::kNormRelative));
   }
@@ -217,4 +220,120 @@ TEST_CASE("a diverging closed loop is flagged", "[core][simulate]") {
   const Eigen::MatrixXd r = lt::gaussian(1, 2000, rng);
   const auto s = loopid::simulate_closed_loop(p, pass, r);
   CHECK(s.diverged);
+}
+
+namespace {
+
+// The x0 least squares over every sample, as a reference: the regressor from
+// free_responses (N samples), columns scaled to unit norm, rank-revealing QR.
+Eigen::VectorXd full_least_squares_x0(const std::vector<Eigen::MatrixXd>& free, const Eigen::MatrixXd& target,
+                                      const Eigen::MatrixXd& base) {
+  const Eigen::Index n = static_cast<Eigen::Index>(free.size());
+  Eigen::MatrixXd Phi(target.size(), n);
+  for (Eigen::Index j = 0; j < n; ++j) Phi.col(j) = free[static_cast<std::size_t>(j)].reshaped();
+  const Eigen::VectorXd s = Phi.colwise().norm().transpose();
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * s.cwiseInverse().asDiagonal());
+  qr.setThreshold(1e-10);
+  return s.cwiseInverse().asDiagonal() * qr.solve(Eigen::VectorXd((target - base).reshaped()));
+}
+
+}  // namespace
+
+TEST_CASE("x0 least squares over the decayed prefix equals the full least squares on noisy data", "[core][simulate]") {
+  // Noisy outputs: the least-squares x0 is not the true state, so this checks
+  // the estimate itself. The free responses C A^k (and C (A − KC)^k) of the
+  // stable plant fall below 1e-13 of their peak long before N = 20000, so the
+  // fit uses a short prefix; the omitted rows are below 1e-13 relative, and
+  // both solutions agree to 1e-9 relative (QR round-off times the
+  // conditioning of the lightly damped observability regressor).
+  std::mt19937_64 rng(71);
+  for (bool mimo : {false, true}) {
+    StateSpace p = lt::random_plant(mimo ? lt::mimo_2x2(4) : lt::siso_stable(4), rng);
+    const int q = p.num_outputs(), m = p.num_inputs();
+    REQUIRE(loopid::kalman_gain(p.A, p.C, Eigen::MatrixXd::Identity(4, 4), Eigen::MatrixXd::Identity(q, q),
+                                Eigen::MatrixXd::Zero(4, q), &p.K));
+    const Eigen::Index N = 20000;
+    const Eigen::VectorXd x0 = lt::gaussian(4, 1, rng, 2.0);
+    const Eigen::MatrixXd u = lt::gaussian(m, N, rng);
+    const Eigen::MatrixXd y = loopid::simulate(p, u, x0) + lt::gaussian(q, N, rng, 0.3);
+    INFO((mimo ? "2x2" : "SISO"));
+    const Eigen::Index K = loopid::initial_state_samples(p.A, p.C, N);
+    CHECK(K < N / 4);
+    CHECK(K >= 4);
+    const Eigen::VectorXd ref = full_least_squares_x0(loopid::free_responses(p.A, p.C, N), y, loopid::simulate(p, u));
+    const Eigen::VectorXd x = loopid::estimate_initial_state(p, u, y);
+    CHECK_THAT(x, lt::IsApprox(ref, 1e-9, lt::CompareType::kNormRelative));
+    // The noise moves the estimate away from the true x0 (this is not the exact case).
+    CHECK((x - x0).norm() > 1e-6 * x0.norm());
+
+    const Eigen::MatrixXd Acl = p.A - p.K * p.C;
+    CHECK(loopid::initial_state_samples(Acl, p.C, N) < N / 4);
+    const Eigen::VectorXd ref_p =
+        full_least_squares_x0(loopid::free_responses(Acl, p.C, N), y, loopid::predict(p, u, y));
+    CHECK_THAT(loopid::estimate_initial_state_predictor(p, u, y),
+               lt::IsApprox(ref_p, 1e-9, lt::CompareType::kNormRelative));
+  }
+}
+
+TEST_CASE("x0 least squares of an unstable or marginal model uses every sample", "[core][simulate]") {
+  // Free responses that do not decay carry information to the end of the
+  // record: the prefix is the whole record, and on noise-free data the
+  // estimate is exact (1e-8 relative; 150 samples keep 1.05^k moderate).
+  std::mt19937_64 rng(73);
+  const StateSpace p = lt::random_plant(lt::siso_unstable(3), rng);
+  REQUIRE(lt::spectral_radius(p.A) > 1.0);
+  const Eigen::Index N = 150;
+  CHECK(loopid::initial_state_samples(p.A, p.C, N) == N);
+  const Eigen::VectorXd x0 = lt::gaussian(3, 1, rng);
+  const Eigen::MatrixXd u = lt::gaussian(1, N, rng);
+  const Eigen::MatrixXd y = loopid::simulate(p, u, x0);
+  CHECK_THAT(loopid::estimate_initial_state(p, u, y), lt::IsApprox(x0, 1e-8, lt::CompareType::kNormRelative));
+  // An integrator (eigenvalue 1): marginal, every sample too.
+  const StateSpace integ = first_order(1.0, 1.0, 1.0, 0.0);
+  CHECK(loopid::initial_state_samples(integ.A, integ.C, 500) == 500);
+}
+
+TEST_CASE("closed-loop x0 over the decayed prefix equals the full least squares on noisy data", "[core][simulate]") {
+  // The loop of the plant with its observer-based controller is stable, so
+  // the free responses of [x0; xc0] decay; the fit over the simulated prefix
+  // must equal the least squares over all N samples (full-length free
+  // responses of the loop, same scaling) to 1e-9 relative.
+  std::mt19937_64 rng(79);
+  const StateSpace p0 = lt::random_plant(lt::mimo_2x2(4, lt::PlantKind::kUnstablePair), rng);
+  lt::ExperimentOptions o;
+  o.samples = 12000;
+  const lt::Experiment ex = lt::run_closed_loop(p0, o, 80);
+  const auto& P = ex.truth.plant;
+  const loopid::Controller ctrl = loopid::observer_state_feedback(P, P.F, ex.truth.L);
+  const Eigen::Index N = ex.data.samples(), n = 4, nc = ctrl.order();
+  const int q = 2, m = 2;
+  for (double weight : {0.0, 1.0}) {
+    INFO("input weight " << weight);
+    const Eigen::VectorXd z =
+        loopid::estimate_initial_state_closed_loop(P, ctrl, ex.data.r, ex.data.y, ex.data.u, weight);
+    // Reference: the same scaled least squares with every sample.
+    const bool use_u = weight > 0;
+    Eigen::VectorXd sy(q), su(m);
+    for (int i = 0; i < q; ++i)
+      sy(i) = 1.0 / std::sqrt((ex.data.y.row(i).array() - ex.data.y.row(i).mean()).square().mean());
+    for (int i = 0; i < m; ++i)
+      su(i) = use_u ? weight / std::sqrt((ex.data.u.row(i).array() - ex.data.u.row(i).mean()).square().mean()) : 1.0;
+    auto stack = [&](const Eigen::MatrixXd& ys, const Eigen::MatrixXd& us) {
+      Eigen::MatrixXd s(use_u ? q + m : q, N);
+      s.topRows(q) = sy.asDiagonal() * ys;
+      if (use_u) s.bottomRows(m) = su.asDiagonal() * us;
+      return s;
+    };
+    std::vector<Eigen::MatrixXd> free;
+    const Eigen::MatrixXd zero_r = Eigen::MatrixXd::Zero(m, N);
+    for (Eigen::Index j = 0; j < n + nc; ++j) {
+      const Eigen::VectorXd e = Eigen::VectorXd::Unit(n + nc, j);
+      const auto s = loopid::simulate_closed_loop(P, ctrl, zero_r, e.head(n), e.tail(nc));
+      free.push_back(stack(s.y, s.u));
+    }
+    const auto b = loopid::simulate_closed_loop(P, ctrl, ex.data.r);
+    const Eigen::VectorXd ref = full_least_squares_x0(free, stack(ex.data.y, ex.data.u), stack(b.y, b.u));
+    REQUIRE(z.size() == n + nc);
+    CHECK_THAT(z, lt::IsApprox(ref, 1e-9, lt::CompareType::kNormRelative));
+  }
 }

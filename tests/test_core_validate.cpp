@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <random>
+#include <utility>
 
 #include "core/controller.hpp"
 #include "core/validate.hpp"
@@ -140,4 +141,83 @@ TEST_CASE("validate: the true model on noise-free data fits 100 %", "[core][vali
     vo.simulation = loopid::SimulationMode::kClosedLoop;
     CHECK(loopid::validate(ex.truth.plant, ex.data, nullptr, vo).status == Status::kInvalidInput);
   }
+}
+
+namespace {
+
+// Residual correlations by their definitions (whole-record dot products of the
+// mean-removed rows), the reference for the blocked computation.
+loopid::ResidualAnalysis direct_residual_analysis(const Eigen::MatrixXd& e_in, const Eigen::MatrixXd& u_in, int L) {
+  loopid::ResidualAnalysis ra;
+  const Eigen::Index q = e_in.rows(), m = u_in.rows(), N = e_in.cols();
+  const Eigen::MatrixXd e = e_in.colwise() - e_in.rowwise().mean();
+  const Eigen::MatrixXd u = u_in.colwise() - u_in.rowwise().mean();
+  ra.max_lag = L;
+  ra.autocorrelation.resize(q, L + 1);
+  ra.cross_correlation.assign(q, std::vector<Eigen::VectorXd>(m, Eigen::VectorXd(2 * L + 1)));
+  for (Eigen::Index i = 0; i < q; ++i) {
+    const double c0 = e.row(i).squaredNorm();
+    for (int l = 0; l <= L; ++l) ra.autocorrelation(i, l) = e.row(i).head(N - l).dot(e.row(i).tail(N - l)) / c0;
+    for (Eigen::Index j = 0; j < m; ++j) {
+      const double den = std::sqrt(c0 * u.row(j).squaredNorm());
+      for (int l = -L; l <= L; ++l)
+        ra.cross_correlation[i][j](l + L) = (l >= 0 ? e.row(i).tail(N - l).dot(u.row(j).head(N - l))
+                                                    : e.row(i).head(N + l).dot(u.row(j).tail(N + l))) /
+                                            den;
+    }
+  }
+  return ra;
+}
+
+}  // namespace
+
+TEST_CASE("blocked residual correlations equal the whole-record definitions", "[core][validate]") {
+  // Correlated 2-output residuals against 2 inputs with a nonzero mean, over
+  // several 4096-sample blocks, with the default 25 lags and with more lags
+  // than a block. Both sum the same products in a different order: 1e-12
+  // absolute on correlations bounded by 1.
+  std::mt19937_64 rng(11);
+  for (const auto& [N, L] : {std::pair<int, int>{10007, 25}, std::pair<int, int>{40000, 5000}}) {
+    INFO("N = " << N << ", lags " << L);
+    const Eigen::MatrixXd u = lt::gaussian(2, N, rng).array() + 0.7;
+    Eigen::MatrixXd e = lt::gaussian(2, N, rng);
+    for (int k = 3; k < N; ++k) {
+      e(0, k) += 0.6 * e(0, k - 1) + 0.4 * u(1, k - 3);
+      e(1, k) += 0.3 * u(0, k - 1) - 0.2 * e(0, k - 2);
+    }
+    e.array() += 2.0;
+    const auto ra = loopid::analyze_residuals(e, u, L);
+    const auto ref = direct_residual_analysis(e, u, L);
+    REQUIRE(ra.max_lag == L);
+    CHECK_THAT(ra.autocorrelation, lt::IsApprox(ref.autocorrelation, 1e-12, lt::CompareType::kAbsolute));
+    for (int i = 0; i < 2; ++i)
+      for (int j = 0; j < 2; ++j) {
+        INFO("residual " << i << ", input " << j);
+        CHECK_THAT(ra.cross_correlation[i][j], lt::IsApprox(ref.cross_correlation[i][j], 1e-12, lt::CompareType::kAbsolute));
+      }
+    // The planted dependences show: lag 1 of e1, lag +3 of e1 on u2, lag +1 of e2 on u1.
+    CHECK(ra.autocorrelation(0, 1) > 0.3);
+    CHECK(ra.cross_correlation[0][1](L + 3) > 0.1);
+    CHECK(ra.cross_correlation[1][0](L + 1) > 0.1);
+  }
+}
+
+TEST_CASE("validate analyses the residuals of the predictor it reports", "[core][validate]") {
+  // validate() forms no residual matrix; its residual analysis must be that
+  // of y − predicted_y (1e-12 absolute), on noisy data with a stable model.
+  lt::ExperimentOptions o;
+  o.samples = 9000;
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 13);
+  loopid::StateSpace model = ex.truth.plant;
+  const int q = model.num_outputs();
+  REQUIRE(loopid::kalman_gain(model.A, model.C, 0.05 * 0.05 * Eigen::MatrixXd::Identity(4, 4),
+                              0.05 * 0.05 * Eigen::MatrixXd::Identity(q, q), Eigen::MatrixXd::Zero(4, q), &model.K));
+  const auto v = loopid::validate(model, ex.data, nullptr, loopid::ValidationOptions());
+  REQUIRE(v.status == Status::kSuccess);
+  REQUIRE(v.predicted_y.cols() == ex.data.samples());
+  const auto ref = loopid::analyze_residuals(ex.data.y - v.predicted_y, ex.data.u, 25);
+  CHECK_THAT(v.residuals.autocorrelation, lt::IsApprox(ref.autocorrelation, 1e-12, lt::CompareType::kAbsolute));
+  CHECK_THAT(v.residuals.whiteness_p_value, lt::IsApprox(ref.whiteness_p_value, 1e-12, lt::CompareType::kAbsolute));
+  CHECK_THAT(v.residuals.independence_p_value,
+             lt::IsApprox(ref.independence_p_value, 1e-12, lt::CompareType::kAbsolute));
 }
