@@ -5,9 +5,11 @@
 #include <charconv>
 #include <cmath>
 #include <cstring>
+#include <exception>
 #include <limits>
 #include <map>
 #include <sstream>
+#include <thread>
 
 namespace loopid::api {
 
@@ -113,12 +115,13 @@ std::string unescape_quotes(std::string_view s) {
 
 /// Iterates physical lines ('\n' separated, trailing '\r' removed), calling
 /// fn(line_number, line) for lines that are not blank and not `#` comments.
-/// fn returns false to stop.
+/// fn returns false to stop. Lines are numbered from `first_line`; a UTF-8 BOM
+/// is skipped when `at_file_start`. Returns the number of the last line seen.
 template <class Fn>
-void for_each_line(std::string_view text, Fn&& fn) {
+long for_each_line(std::string_view text, Fn&& fn, long first_line = 1, bool at_file_start = true) {
   std::size_t pos = 0;
-  long line_no = 0;
-  if (text.size() >= 3 && static_cast<unsigned char>(text[0]) == 0xEF &&
+  long line_no = first_line - 1;
+  if (at_file_start && text.size() >= 3 && static_cast<unsigned char>(text[0]) == 0xEF &&
       static_cast<unsigned char>(text[1]) == 0xBB && static_cast<unsigned char>(text[2]) == 0xBF)
     pos = 3;
   while (pos < text.size()) {
@@ -131,24 +134,58 @@ void for_each_line(std::string_view text, Fn&& fn) {
     std::size_t first = 0;
     while (first < line.size() && is_blank(line[first])) ++first;
     if (first == line.size() || line[first] == '#') continue;
-    if (!fn(line_no, line)) return;
+    if (!fn(line_no, line)) return line_no;
   }
+  return line_no;
 }
+
+/// Physical line of each data row, stored as runs of consecutive lines
+/// (one entry for a file without comment or blank lines between rows).
+class RowLines {
+ public:
+  void add(Eigen::Index row, long line) {
+    if (runs_.empty() || runs_.back().second + (row - runs_.back().first) != line) runs_.emplace_back(row, line);
+  }
+  long line(Eigen::Index row) const {
+    auto it = std::upper_bound(runs_.begin(), runs_.end(), row,
+                               [](Eigen::Index r, const std::pair<Eigen::Index, long>& run) { return r < run.first; });
+    if (it == runs_.begin()) return -1;
+    --it;
+    return it->second + static_cast<long>(row - it->first);
+  }
+  /// Appends `other` (rows and lines counted from its own start) after
+  /// `rows` rows, its lines shifted by `line_offset`.
+  void append(const RowLines& other, Eigen::Index rows, long line_offset) {
+    for (const auto& [r, l] : other.runs_) add(r + rows, l + line_offset);
+  }
+
+ private:
+  std::vector<std::pair<Eigen::Index, long>> runs_;  ///< (first row, its line)
+};
 
 /// A parsed numeric table with where each value came from.
 struct Table {
   std::vector<std::string> names;
   Eigen::Index rows = 0;
-  std::vector<double> values;  ///< row-major rows × names.size()
+  /// Row-major rows × names.size(): the first `rows_first` rows in `values`,
+  /// the others in `values_second` (the second half of a CSV parsed on two threads).
+  std::vector<double> values;
+  std::vector<double> values_second;
+  Eigen::Index rows_first = 0;
   bool csv = true;
   std::string source;          ///< ErrorDetail::source
   long header_line = 1;
-  std::vector<long> row_lines;  ///< CSV: physical line of each row
+  RowLines row_lines;           ///< CSV: physical line of each row
   std::string json_field;       ///< JSON: path of the dataset object
   bool json_has_time_field = false;
 
   int cols() const { return static_cast<int>(names.size()); }
-  double at(Eigen::Index r, int c) const { return values[static_cast<std::size_t>(r) * names.size() + c]; }
+  /// The values of row r (names.size() of them).
+  const double* row(Eigen::Index r) const {
+    if (r < rows_first) return values.data() + static_cast<std::size_t>(r) * names.size();
+    return values_second.data() + static_cast<std::size_t>(r - rows_first) * names.size();
+  }
+  double at(Eigen::Index r, int c) const { return row(r)[c]; }
 
   ErrorDetail header(int col, std::string message) const {
     ErrorDetail d;
@@ -168,7 +205,7 @@ struct Table {
     d.source = source;
     d.message = std::move(message);
     if (csv) {
-      d.line = row_lines[static_cast<std::size_t>(row)];
+      d.line = row_lines.line(row);
       d.column = col + 1;
       d.field = names[col];
     } else {
@@ -209,121 +246,202 @@ const char* number_problem(NumberStatus s) {
   return "";
 }
 
-/// Reads the header and all numeric rows of a CSV text.
-Table read_csv_table(std::string_view text, const std::string& source) {
+/// Data rows of one line-aligned piece of a CSV body.
+struct RowChunk {
+  std::vector<double> values;  ///< row-major rows × ncols
+  Eigen::Index rows = 0;
+  RowLines lines;              ///< rows counted from the chunk's start
+  long last_line = 0;          ///< number of the chunk's last physical line
+};
+
+/// Parses the data rows of `body` (whole lines; its first line is number
+/// `first_line`) against the header in `table`. Throws InputError at the
+/// first bad row, naming its line and column.
+void parse_rows(std::string_view body, long first_line, const Table& table, RowChunk* out) {
+  const int ncols = table.cols();
+  const std::string& source = table.source;
+  // One row per newline (exact without comment or blank lines).
+  const auto newlines = static_cast<std::size_t>(std::count(body.begin(), body.end(), '\n')) + 1;
+  out->values.reserve(newlines * static_cast<std::size_t>(ncols));
+  std::vector<double>& values = out->values;
+  out->last_line = for_each_line(
+      body,
+      [&](long line_no, std::string_view line) {
+        out->lines.add(out->rows, line_no);
+        // Fast path for a row without quotes: one scan, cells parsed in place.
+        // Anything unusual (wrong cell count, a bad number) rolls the row back
+        // and takes the general path below, which reports the error.
+        if (std::memchr(line.data(), '"', line.size()) == nullptr) {
+          const std::size_t mark = values.size();
+          const char* p = line.data();
+          const char* const end = p + line.size();
+          int count = 0;
+          bool ok = true;
+          while (true) {
+            const void* hit = std::memchr(p, ',', static_cast<std::size_t>(end - p));
+            const char* const stop = hit ? static_cast<const char*>(hit) : end;
+            double v = 0.0;
+            if (count >= ncols || parse_number(std::string_view(p, static_cast<std::size_t>(stop - p)), &v) !=
+                                      NumberStatus::kOk) {
+              ok = false;
+              break;
+            }
+            values.push_back(v);
+            ++count;
+            if (stop == end) break;
+            p = stop + 1;
+          }
+          if (ok && count == ncols) {
+            ++out->rows;
+            return true;
+          }
+          values.resize(mark);
+        }
+        const int count = for_each_cell(
+            line,
+            [&](int index, std::string_view cell, bool) {
+              if (index >= ncols) {
+                int total = index;
+                for_each_cell(line, [&](int i, std::string_view, bool) { total = i + 1; }, [](int, const char*) {});
+                ErrorDetail d = plain("", "ragged row: " + std::to_string(total) + " fields, the header has " +
+                                              std::to_string(ncols),
+                                      source);
+                d.line = line_no;
+                d.column = ncols + 1;
+                fail(d);
+              }
+              double v = 0.0;
+              const NumberStatus st = parse_number(cell, &v);
+              if (st != NumberStatus::kOk) {
+                ErrorDetail d = plain(table.names[index],
+                                      std::string(number_problem(st)) + " '" + std::string(cell) + "' in column " +
+                                          table.names[index],
+                                      source);
+                d.line = line_no;
+                d.column = index + 1;
+                fail(d);
+              }
+              values.push_back(v);
+            },
+            [&](int index, const char* message) {
+              ErrorDetail d = plain(index < ncols ? table.names[index] : "", message, source);
+              d.line = line_no;
+              d.column = index + 1;
+              fail(d);
+            });
+        if (count < ncols) {
+          ErrorDetail d = plain("", "ragged row: " + std::to_string(count) + " fields, the header has " +
+                                        std::to_string(ncols),
+                                source);
+          d.line = line_no;
+          d.column = count + 1;
+          fail(d);
+        }
+        ++out->rows;
+        return true;
+      },
+      first_line, false);
+}
+
+/// Bodies from this size on are parsed on two threads.
+constexpr std::size_t kParallelBodyBytes = std::size_t{1} << 20;
+
+/// Reads the header and all numeric rows of a CSV text. A large body is cut
+/// at the line end nearest its middle and the two halves are parsed on two
+/// threads; the second half numbers its lines from 1 and is shifted by the
+/// first half's line count afterwards. The first error in the file is the one
+/// reported: an error in the first half wins, and an error in the second half
+/// is found again by parsing that half with its true line numbers.
+Table read_csv_table(std::string_view text, const std::string& source, int threads = 0) {
   Table table;
   table.source = source;
   bool have_header = false;
-  int ncols = 0;
-  // Rough reservation: one row per newline.
-  const auto newlines = static_cast<std::size_t>(std::count(text.begin(), text.end(), '\n')) + 1;
+  std::size_t body_start = text.size();
   for_each_line(text, [&](long line_no, std::string_view line) {
-    if (!have_header) {
-      table.header_line = line_no;
-      for_each_cell(
-          line,
-          [&](int, std::string_view cell, bool quoted) {
-            table.names.push_back(quoted ? unescape_quotes(cell) : std::string(trim(cell)));
-          },
-          [&](int index, const char* message) {
-            ErrorDetail d = plain("", std::string("header: ") + message, source);
-            d.line = line_no;
-            d.column = index + 1;
-            fail(d);
-          });
-      ncols = table.cols();
-      for (int c = 0; c < ncols; ++c) {
-        if (table.names[c].empty()) fail(table.header(c, "empty column name in the header"));
-        for (int prev = 0; prev < c; ++prev)
-          if (table.names[prev] == table.names[c])
-            fail(table.header(c, "duplicated column name '" + table.names[c] + "' (also column " +
-                                     std::to_string(prev + 1) + ")"));
-      }
-      table.values.reserve(newlines * static_cast<std::size_t>(ncols));
-      table.row_lines.reserve(newlines);
-      have_header = true;
-      return true;
-    }
-    const Eigen::Index row = table.rows;
-    table.row_lines.push_back(line_no);
-    // Fast path for a row without quotes: one scan, cells parsed in place.
-    // Anything unusual (wrong cell count, a bad number) rolls the row back
-    // and takes the general path below, which reports the error.
-    if (std::memchr(line.data(), '"', line.size()) == nullptr) {
-      const std::size_t mark = table.values.size();
-      const char* p = line.data();
-      const char* const end = p + line.size();
-      int count = 0;
-      bool ok = true;
-      while (true) {
-        const void* hit = std::memchr(p, ',', static_cast<std::size_t>(end - p));
-        const char* const stop = hit ? static_cast<const char*>(hit) : end;
-        double v = 0.0;
-        if (count >= ncols || parse_number(std::string_view(p, static_cast<std::size_t>(stop - p)), &v) !=
-                                  NumberStatus::kOk) {
-          ok = false;
-          break;
-        }
-        table.values.push_back(v);
-        ++count;
-        if (stop == end) break;
-        p = stop + 1;
-      }
-      if (ok && count == ncols) {
-        ++table.rows;
-        return true;
-      }
-      table.values.resize(mark);
-    }
-    const int count = for_each_cell(
+    table.header_line = line_no;
+    for_each_cell(
         line,
-        [&](int index, std::string_view cell, bool) {
-          if (index >= ncols) {
-            int total = index;
-            for_each_cell(line, [&](int i, std::string_view, bool) { total = i + 1; }, [](int, const char*) {});
-            ErrorDetail d = plain("", "ragged row: " + std::to_string(total) + " fields, the header has " +
-                                          std::to_string(ncols),
-                                  source);
-            d.line = line_no;
-            d.column = ncols + 1;
-            fail(d);
-          }
-          double v = 0.0;
-          const NumberStatus st = parse_number(cell, &v);
-          if (st != NumberStatus::kOk)
-            fail(table.cell(row, index,
-                            std::string(number_problem(st)) + " '" + std::string(cell) + "' in column " +
-                                table.names[index]));
-          table.values.push_back(v);
+        [&](int, std::string_view cell, bool quoted) {
+          table.names.push_back(quoted ? unescape_quotes(cell) : std::string(trim(cell)));
         },
         [&](int index, const char* message) {
-          ErrorDetail d = plain(index < ncols ? table.names[index] : "", message, source);
+          ErrorDetail d = plain("", std::string("header: ") + message, source);
           d.line = line_no;
           d.column = index + 1;
           fail(d);
         });
-    if (count < ncols) {
-      ErrorDetail d = plain("", "ragged row: " + std::to_string(count) + " fields, the header has " +
-                                    std::to_string(ncols),
-                            source);
-      d.line = line_no;
-      d.column = count + 1;
-      fail(d);
+    const int ncols = table.cols();
+    for (int c = 0; c < ncols; ++c) {
+      if (table.names[c].empty()) fail(table.header(c, "empty column name in the header"));
+      for (int prev = 0; prev < c; ++prev)
+        if (table.names[prev] == table.names[c])
+          fail(table.header(c, "duplicated column name '" + table.names[c] + "' (also column " +
+                                   std::to_string(prev + 1) + ")"));
     }
-    ++table.rows;
-    return true;
+    // The body starts after the header's line end (`line` views `text`).
+    const std::size_t line_end = static_cast<std::size_t>(line.data() - text.data()) + line.size();
+    const void* nl = std::memchr(text.data() + line_end, '\n', text.size() - line_end);
+    body_start = nl ? static_cast<std::size_t>(static_cast<const char*>(nl) - text.data()) + 1 : text.size();
+    have_header = true;
+    return false;
   });
   if (!have_header) {
     bool blank = true;
     for (char c : text)
       if (!std::isspace(static_cast<unsigned char>(c))) blank = false;
-    long lines = static_cast<long>(newlines) - 1;
+    long lines = static_cast<long>(std::count(text.begin(), text.end(), '\n'));
     if (!text.empty() && text.back() != '\n') ++lines;
     ErrorDetail d = plain("", blank ? "empty file: no header row" : "no header row (only comments and blank lines)",
                           source);
     d.line = std::max(1L, lines);
     fail(d);
   }
+  const std::string_view body = text.substr(body_start);
+  const long first_line = table.header_line + 1;
+  const unsigned hardware = std::max(1u, std::thread::hardware_concurrency());
+  const bool two = body.size() >= kParallelBodyBytes && (threads == 0 ? hardware >= 2 : threads >= 2);
+  std::size_t cut = body.size();
+  if (two) {
+    const void* nl = std::memchr(body.data() + body.size() / 2, '\n', body.size() - body.size() / 2);
+    cut = nl ? static_cast<std::size_t>(static_cast<const char*>(nl) - body.data()) + 1 : body.size();
+  }
+  if (!two || cut >= body.size()) {
+    RowChunk all;
+    parse_rows(body, first_line, table, &all);
+    table.values = std::move(all.values);
+    table.rows = table.rows_first = all.rows;
+    table.row_lines = std::move(all.lines);
+    return table;
+  }
+  RowChunk first, second;
+  std::exception_ptr second_error;
+  std::thread worker([&] {
+    try {
+      parse_rows(body.substr(cut), 1, table, &second);
+    } catch (...) {
+      second_error = std::current_exception();
+    }
+  });
+  try {
+    parse_rows(body.substr(0, cut), first_line, table, &first);
+  } catch (...) {
+    worker.join();
+    throw;
+  }
+  worker.join();
+  if (second_error) {
+    // Parse the second half again, numbered from the line after the first
+    // half's last: the same error, at its line in the file.
+    RowChunk again;
+    parse_rows(body.substr(cut), first.last_line + 1, table, &again);
+    std::rethrow_exception(second_error);  // not reached: the same rows fail again
+  }
+  table.values = std::move(first.values);
+  table.values_second = std::move(second.values);
+  table.rows_first = first.rows;
+  table.rows = first.rows + second.rows;
+  table.row_lines = std::move(first.lines);
+  table.row_lines.append(second.lines, first.rows, first.last_line);
   return table;
 }
 
@@ -513,13 +631,16 @@ Dataset build_dataset(const Table& table, const DatasetOptions& options, std::op
   data.dt = dt;
   data.t0 = t0;
   auto fill = [&](const std::vector<int>& cols, Eigen::MatrixXd* out, std::vector<std::string>* names) {
-    out->resize(static_cast<Eigen::Index>(cols.size()), N);
+    const Eigen::Index rows = static_cast<Eigen::Index>(cols.size());
+    out->resize(rows, N);
     names->clear();
-    for (std::size_t i = 0; i < cols.size(); ++i) {
-      const int c = cols[i];
-      names->push_back(table.names[c]);
-      const Eigen::Index row = static_cast<Eigen::Index>(i);
-      for (Eigen::Index k = 0; k < N; ++k) (*out)(row, k) = table.at(k, c);
+    for (int c : cols) names->push_back(table.names[c]);
+    if (rows == 0) return;
+    // Sample by sample: one table row read, one contiguous column written.
+    double* dst = out->data();
+    for (Eigen::Index k = 0; k < N; ++k) {
+      const double* src = table.row(k);
+      for (Eigen::Index i = 0; i < rows; ++i) *dst++ = src[cols[static_cast<std::size_t>(i)]];
     }
   };
   fill(roles.inputs, &data.u, &data.input_names);
@@ -622,7 +743,7 @@ nlohmann::json to_json(const ColumnMap& map) {
 }
 
 Dataset parse_csv_dataset(std::string_view text, const DatasetOptions& options) {
-  const Table table = read_csv_table(text, options.source);
+  const Table table = read_csv_table(text, options.source, options.threads);
   return build_dataset(table, options, std::nullopt, std::nullopt);
 }
 
@@ -662,7 +783,7 @@ Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& option
       fail(plain(path, "has " + std::to_string(a.size()) + " samples, " + table.names[0] + " has " + std::to_string(N),
                  options.source));
   }
-  table.rows = static_cast<Eigen::Index>(N);
+  table.rows = table.rows_first = static_cast<Eigen::Index>(N);
   table.values.resize(N * static_cast<std::size_t>(C));
   for (int c = 0; c < C; ++c) {
     const nlohmann::json& a = (*signals)[table.names[c]];

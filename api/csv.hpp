@@ -49,6 +49,10 @@ struct DatasetOptions {
   long min_samples = 10;
   /// Relative tolerance of time-step uniformity (API.md: 1e-6).
   double time_tolerance = 1e-6;
+  /// Threads for a large CSV body (from 1 MiB): 0 = automatic (two halves on
+  /// two threads when the machine has two or more), 1 = the calling thread.
+  /// The table and the errors do not depend on it.
+  int threads = 0;
 };
 
 /// Parses a CSV dataset. Throws InputError.

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "api/csv.hpp"
 #include "api/errors.hpp"
@@ -413,5 +414,103 @@ TEST_CASE("frequency-response CSV", "[api][csv]") {
   SECTION("missing part") {
     const InputError e = expect_input_error([] { loopid::api::parse_frf_csv("f,G11_re\n1,2\n2,3\n", 0.1); });
     CHECK(e.details()[0].message.find("G11") != std::string::npos);
+  }
+}
+
+namespace {
+
+/// A CSV body above the two-thread size (≈ 3 MB) with comment and blank
+/// lines between rows; `lines[k]` is the physical line of data row k.
+struct Annotated {
+  std::string text;
+  std::vector<long> lines;
+};
+
+Annotated annotated_csv(int rows, int bad_row = -1, const std::string& bad = "", int bad_row2 = -1,
+                        const std::string& bad2 = "") {
+  std::ostringstream os;
+  os.precision(17);
+  Annotated a;
+  long line = 0;
+  os << "# recorded on the rig\n";
+  ++line;
+  os << "t,r1,u1,y1\n";
+  ++line;
+  for (int k = 0; k < rows; ++k) {
+    if (k % 997 == 5) {
+      os << "# segment " << k << "\n\n";
+      line += 2;
+    }
+    if (k == bad_row) os << bad;
+    else if (k == bad_row2) os << bad2;
+    else os << k * 0.001 << ',' << value(k, 0) << ',' << value(k, 1) << ',' << value(k, 2);
+    os << "\n";
+    a.lines.push_back(++line);
+  }
+  a.text = os.str();
+  return a;
+}
+
+DatasetOptions with_threads(int threads) {
+  DatasetOptions o;
+  o.threads = threads;
+  return o;
+}
+
+}  // namespace
+
+TEST_CASE("csv: a large body parsed in two halves gives the same table and errors as one pass", "[api][csv]") {
+  const int N = 60000;
+  const Annotated good = annotated_csv(N);
+  REQUIRE(good.text.size() > (std::size_t{1} << 21));  // well above the two-thread size (1 MiB)
+  const Dataset one = parse_csv_dataset(good.text, with_threads(1));
+  const Dataset two = parse_csv_dataset(good.text, with_threads(2));
+  REQUIRE(two.samples() == N);
+  // The same cells parsed by the same routine: bitwise equal (tolerance 0).
+  CHECK((one.u.array() == two.u.array()).all());
+  CHECK((one.y.array() == two.y.array()).all());
+  CHECK((one.r.array() == two.r.array()).all());
+  CHECK(two.y(0, N - 1) == Approx(value(N - 1, 2)).epsilon(1e-15));
+  CHECK(two.dt == Approx(0.001).epsilon(1e-9));
+
+  SECTION("a bad cell in the second half names its line in the file") {
+    const int k = N - 1234;  // well past the middle
+    const Annotated bad = annotated_csv(N, k, "0.5,1,x2,3");
+    for (int threads : {1, 2}) {
+      INFO("threads " << threads);
+      const InputError e = expect_input_error([&] { parse_csv_dataset(bad.text, with_threads(threads)); });
+      REQUIRE(e.details().size() == 1);
+      CHECK(e.details()[0].line == bad.lines[static_cast<std::size_t>(k)]);
+      CHECK(e.details()[0].column == 3);
+      CHECK(e.details()[0].field == "u1");
+    }
+  }
+  SECTION("a ragged row in the second half") {
+    const int k = (3 * N) / 4;
+    const Annotated bad = annotated_csv(N, k, "0.5,1");
+    const InputError e = expect_input_error([&] { parse_csv_dataset(bad.text, with_threads(2)); });
+    CHECK(e.details()[0].line == bad.lines[static_cast<std::size_t>(k)]);
+    CHECK(e.details()[0].column == 3);
+    CHECK(e.details()[0].message.find("ragged") != std::string::npos);
+  }
+  SECTION("errors in both halves: the first in the file is reported") {
+    const int k1 = N / 5, k2 = N - 10;
+    const Annotated bad = annotated_csv(N, k1, "0.5,,2,3", k2, "0.5,1,2,nan");
+    const InputError e = expect_input_error([&] { parse_csv_dataset(bad.text, with_threads(2)); });
+    CHECK(e.details()[0].line == bad.lines[static_cast<std::size_t>(k1)]);
+    CHECK(e.details()[0].column == 2);
+    CHECK(e.details()[0].message.find("empty") != std::string::npos);
+  }
+  SECTION("a time error found after parsing, in the second half, names its line") {
+    // Row k repeats the time of row k − 1: "time does not increase" at row k.
+    const int k = N - 77;
+    std::ostringstream row;
+    row.precision(17);
+    row << (k - 1) * 0.001 << ",0.1,0.2,0.3";
+    const Annotated bad = annotated_csv(N, k, row.str());
+    const InputError e = expect_input_error([&] { parse_csv_dataset(bad.text, with_threads(2)); });
+    CHECK(e.details()[0].line == bad.lines[static_cast<std::size_t>(k)]);
+    CHECK(e.details()[0].column == 1);
+    CHECK(e.details()[0].message.find("does not increase") != std::string::npos);
   }
 }
