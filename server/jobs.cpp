@@ -8,6 +8,8 @@
 
 namespace loopid::server {
 
+int arx_threads_for_pool(int busy_workers) { return busy_workers > 1 ? 1 : 0; }
+
 api::DatasetResolver make_dataset_resolver(JobStore& store, const std::string& owner, bool all_owners) {
   return [&store, owner, all_owners](const std::string& id) -> std::pair<std::string, std::string> {
     auto dataset = store.get_dataset(id);
@@ -177,7 +179,11 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
     const auto spec_text = store_.get_spec(job.id);
     if (!spec_text) throw std::runtime_error("job spec missing from the store");
     const auto spec_json = nlohmann::json::parse(*spec_text);
-    const api::JobSpec spec = api::parse_job_spec(spec_json, make_dataset_resolver(store_, job.owner, job.owner.empty()));
+    api::JobSpec spec = api::parse_job_spec(spec_json, make_dataset_resolver(store_, job.owner, job.owner.empty()));
+    // With other workers running jobs too, the cores are already in use: the
+    // job's ARX Gram accumulation stays on this worker's thread (the result
+    // does not depend on the thread count).
+    spec.options.arx.threads = arx_threads_for_pool(busy_.load());
     double last_progress = 0;
     auto last_write = std::chrono::steady_clock::now();
     const api::Progress progress = [&](double value) {

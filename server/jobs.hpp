@@ -35,6 +35,11 @@ struct JobServiceOptions {
   std::string node_id;          ///< lease owner name of this process
 };
 
+/// ArxOptions::threads for a job that starts while `busy_workers` workers
+/// (this one included) run jobs: 1 (the worker's own thread) when others are
+/// busy too, else 0 (automatic: all hardware threads).
+int arx_threads_for_pool(int busy_workers);
+
 /// Builds the dataset resolver for `{"dataset": {"id": ...}}` of one owner.
 api::DatasetResolver make_dataset_resolver(JobStore& store, const std::string& owner, bool all_owners);
 
