@@ -639,6 +639,32 @@ double mean_or(const Eigen::VectorXd& v, double fallback) {
   return n ? s / n : fallback;
 }
 
+
+// Integrated autocorrelation time of each row of a residual (q×N), averaged
+// with the rows' energies as weights: 1 + 2 Σ ρ(l) over the initial positive
+// run of the autocorrelation (lags up to N/10). N/τ is the number of
+// effectively independent samples of the residual.
+double correlation_time(const Eigen::MatrixXd& e) {
+  const Eigen::Index N = e.cols();
+  if (N < 8) return 1.0;
+  const Eigen::Index L = std::max<Eigen::Index>(1, N / 10);
+  double weighted = 0, weight = 0;
+  for (Eigen::Index i = 0; i < e.rows(); ++i) {
+    const Eigen::RowVectorXd r = e.row(i).array() - e.row(i).mean();
+    const double c0 = r.squaredNorm();
+    if (!(c0 > 0) || !std::isfinite(c0)) continue;
+    double tau = 1.0;
+    for (Eigen::Index l = 1; l < L; ++l) {
+      const double rho = r.head(N - l).dot(r.tail(N - l)) / c0;
+      if (!(rho > 0)) break;
+      tau += 2 * rho;
+    }
+    weighted += tau * c0;
+    weight += c0;
+  }
+  return weight > 0 ? weighted / weight : 1.0;
+}
+
 struct Candidate {
   Cause cause;
   ExtendedModel model;
@@ -1126,10 +1152,47 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   }
   check();
 
+  // Parameters an extension adds (the integer and grid-searched ones count as one).
+  auto parameter_count = [&](Cause cause) {
+    switch (cause) {
+      case Cause::kNone: return 0;
+      case Cause::kInputDelay: return 1;
+      case Cause::kOutputOffset: return q;
+      case Cause::kInputOffset: return m;
+      case Cause::kGainError: return m;
+      case Cause::kInputSaturation: return m;
+      case Cause::kFriction: return m + 1;
+      case Cause::kPeriodicDisturbance: return 1 + 2 * q;
+      case Cause::kTimeVariation: return m + 1;
+      case Cause::kMissingMode: return 2 + 2 * m;
+    }
+    return 0;
+  };
+
   // ---- evaluate every candidate on the validation data ----
   const double before_cost = before_val.cost;
+  const Eigen::Index rows = q + (closed ? m : 0);
   for (const Candidate& c : candidates) {
     Finding f;
+    {
+      // Significance on the identification data: the cost reduction against
+      // what fitting k parameters to the noise explains, with the residual's
+      // correlation time τ (N/τ effectively independent samples): under "no
+      // effect", (J_before − J_after)·N/(τ·J_after) is about χ²_k.
+      const Evaluation e_id = evaluate(c.model, identification, ctrl, 0, false);
+      const int k = parameter_count(c.cause);
+      if (std::isfinite(e_id.fit.cost) && e_id.fit.cost > 0 && std::isfinite(before_id.fit.cost) && k > 0) {
+        const double tau = correlation_time(e_id.residual.reshaped(rows, N));
+        const double chi2 = (before_id.fit.cost - e_id.fit.cost) * static_cast<double>(N) / (tau * e_id.fit.cost);
+        f.p_value = chi2 > 0 ? chi_square_survival(chi2, k) : 1.0;
+        f.significance = "χ² = " + fmt(chi2, 3) + " for " + std::to_string(k) + " parameter" + (k == 1 ? "" : "s") +
+                         " on " + fmt(static_cast<double>(N) / tau, 3) + " effective samples (correlation time " +
+                         fmt(tau, 3) + "), p = " + fmt(f.p_value, 2);
+      } else if (!std::isfinite(before_id.fit.cost) && std::isfinite(e_id.fit.cost)) {
+        f.p_value = 0.0;  // the baseline diverges, the extension does not
+        f.significance = "the baseline's simulation diverges on the identification data, the extension's does not";
+      }
+    }
     f.cause = c.cause;
     f.model = c.model;
     f.parameters = c.parameters;
@@ -1164,21 +1227,8 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   // ---- parsimony: among findings whose gains tie (within 0.5 point or 3 %),
   // the one with fewer parameters comes first (a change at the first sample
   // is a gain error, a mode that only rescales is a gain error, ...) ----
-  auto complexity = [&](const Finding& f) {
-    switch (f.cause) {
-      case Cause::kNone: return 0;
-      case Cause::kInputDelay: return 1;
-      case Cause::kOutputOffset: return q;
-      case Cause::kInputOffset: return m;
-      case Cause::kGainError: return m;
-      case Cause::kInputSaturation: return m;
-      case Cause::kFriction: return m + 1;
-      case Cause::kPeriodicDisturbance: return 1 + 2 * q;
-      case Cause::kTimeVariation: return m + 1;
-      case Cause::kMissingMode: return 2 + 2 * m;
-    }
-    return 0;
-  };
+  auto complexity = [&](const Finding& f) { return parameter_count(f.cause); };
+
   for (size_t i = 0; i + 1 < res.findings.size(); ++i) {
     // Within the tie band of finding i, move the simplest to position i.
     const double band = std::max(0.5, 0.03 * std::abs(res.findings[i].rank_gain));
@@ -1257,7 +1307,10 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   // ---- keep what gains; `none` when nothing does ----
   std::vector<Finding> kept;
   for (Finding& f : res.findings)
-    if (f.rank_gain >= options.min_gain_percent) kept.push_back(std::move(f));
+    if (f.rank_gain >= options.min_gain_percent && f.p_value <= options.max_p_value) {
+      if (!f.significance.empty()) f.evidence += "; significance on the identification data: " + f.significance;
+      kept.push_back(std::move(f));
+    }
   if (kept.empty()) {
     Finding none;
     none.cause = Cause::kNone;
@@ -1267,11 +1320,21 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
     none.gain_percent = Eigen::VectorXd::Zero(q);
     double best = 0;
     std::string best_name;
+    const Finding* best_f = nullptr;
     for (const Finding& f : res.findings)
       if (f.rank_gain > best || best_name.empty()) {
         best = f.rank_gain;
         best_name = to_string(f.cause);
+        best_f = &f;
       }
+    std::string best_note;
+    if (!best_name.empty()) {
+      best_note = " (best: " + best_name + ", " + fmt(best, 2) + " points";
+      // A gain above the threshold that is not significant: say so.
+      if (best_f != nullptr && best >= options.min_gain_percent && !best_f->significance.empty())
+        best_note += ", not significant on the identification data: " + best_f->significance;
+      best_note += ")";
+    }
     bool white = residual_finite;
     for (Eigen::Index i = 0; residual_finite && i < ra.whiteness_p_value.size(); ++i)
       white = white && ra.whiteness_p_value(i) >= 0.01 && ra.independence_p_value(i) >= 0.01;
@@ -1279,7 +1342,8 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
     none.evidence = (white ? std::string("residual white and independent of the input: ")
                            : std::string("no cause of the vocabulary explains the residual (coloured noise?): ")) +
                     res.residual_summary + "; no extension gains " + fmt(options.min_gain_percent) +
-                    " fit-percent point" + (best_name.empty() ? "" : " (best: " + best_name + ", " + fmt(best, 2) + ")");
+                    " fit-percent point on the validation data with p <= " + fmt(options.max_p_value, 2) +
+                    " on the identification data" + best_note;
     kept.push_back(std::move(none));
   }
   res.findings = std::move(kept);

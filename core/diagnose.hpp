@@ -124,6 +124,12 @@ struct DiagnosisOptions {
   int max_delay = 25;            ///< largest input delay tried [samples]
   int change_grid = 24;          ///< change-time candidates on the identification record
   double min_gain_percent = 1.0; ///< a finding below this gain does not count (API.md)
+  /// A finding counts only when its cost reduction on the identification data
+  /// is significant: p-value of χ² = ΔJ·N/(τ·J) with the extension's
+  /// parameter count as degrees of freedom (τ: the residual's correlation
+  /// time). Guards against gains fitted to coloured noise, e.g. in
+  /// closed-loop simulations where the noise dominates the residual.
+  double max_p_value = 1e-3;
   int max_lag = 25;              ///< residual correlation lags in the evidence
   int max_iterations = 30;       ///< Levenberg–Marquardt iterations per candidate
   /// The validation data continue the identification record (a holdout):
@@ -145,6 +151,10 @@ struct Finding {
   Eigen::VectorXd gain_percent;
   double rank_gain = 0.0;        ///< mean of gain_percent: the ranking key
   double identification_cost = 0.0;  ///< scaled SSE on the identification data
+  /// Significance of the cost reduction on the identification data (see
+  /// DiagnosisOptions::max_p_value) and its description for the evidence.
+  double p_value = 1.0;
+  std::string significance;
   ExtendedModel model;
 };
 

@@ -4,10 +4,14 @@
 // on the held-out part.
 
 #include <catch2/catch.hpp>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <iostream>
+#include <sstream>
+#include <string>
+#include <vector>
 
 #include "core/diagnose.hpp"
 #include "core/identify.hpp"
@@ -61,6 +65,18 @@ std::string summary(const Run& r) {
   return o.str();
 }
 
+// LOOPID_EXPLORE_SEED=a,b,... runs those seeds (any), else 1, 2, 11, 12, 13.
+std::vector<std::uint64_t> explore_seeds() {
+  const char* env = std::getenv("LOOPID_EXPLORE_SEED");
+  if (env == nullptr) return {1u, 2u, 11u, 12u, 13u};
+  std::vector<std::uint64_t> seeds;
+  std::istringstream in(env);
+  std::string item;
+  while (std::getline(in, item, ','))
+    if (!item.empty()) seeds.push_back(std::stoull(item));
+  return seeds;
+}
+
 }  // namespace
 
 TEST_CASE("diagnosis exploration table", "[.][explore]") {
@@ -69,8 +85,7 @@ TEST_CASE("diagnosis exploration table", "[.][explore]") {
                       Cause::kPeriodicDisturbance})
     if (!std::getenv("LOOPID_EXPLORE_CAUSE") || std::string(std::getenv("LOOPID_EXPLORE_CAUSE")) == to_string(cause))
     for (HiddenPlant kind : {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo})
-      for (std::uint64_t seed : {1u, 2u, 11u, 12u, 13u}) {
-        if (std::getenv("LOOPID_EXPLORE_SEED") && std::to_string(seed) != std::getenv("LOOPID_EXPLORE_SEED")) continue;
+      for (std::uint64_t seed : explore_seeds()) {
         const Run r = run_case(cause, kind, seed);
         std::cout << summary(r) << std::flush;
         REQUIRE(r.dx.status == Status::kSuccess);
@@ -170,6 +185,62 @@ TEST_CASE("diagnosis finds hidden Coulomb friction", "[diagnose]") { CHECK(run_c
 TEST_CASE("diagnosis finds a hidden plant change", "[diagnose]") { CHECK(run_cause(Cause::kTimeVariation) == 9); }
 TEST_CASE("diagnosis finds a hidden periodic disturbance", "[diagnose]") { CHECK(run_cause(Cause::kPeriodicDisturbance) == 9); }
 TEST_CASE("diagnosis answers none when the prior is the truth", "[diagnose]") { CHECK(run_cause(Cause::kNone) == 9); }
+
+// False alarms: the clean experiment (no effect; the prior is the truth) over
+// many seeds per plant kind. A false alarm is a top finding other than `none`.
+// The rate per kind and overall is printed; none is allowed. Seeds 100-129 per
+// kind (90 cases, about 40 s in Release); LOOPID_FALSE_ALARM_SEEDS=N runs N
+// seeds per kind instead (the hidden "[false-alarm-long]" case runs 50).
+namespace {
+
+struct AlarmCount {
+  int cases = 0, alarms = 0;
+  std::string details;  // summaries of the false alarms
+};
+
+AlarmCount count_false_alarms(HiddenPlant kind, int seeds) {
+  AlarmCount c;
+  for (int s = 0; s < seeds; ++s) {
+    const Run r = run_case(Cause::kNone, kind, 100u + static_cast<std::uint64_t>(s));
+    ++c.cases;
+    const bool alarm = r.dx.status != Status::kSuccess || r.dx.findings.empty() ||
+                       r.dx.findings.front().cause != Cause::kNone;
+    if (alarm) {
+      ++c.alarms;
+      c.details += summary(r);
+    }
+  }
+  return c;
+}
+
+void check_false_alarms(int seeds_per_kind) {
+  if (const char* env = std::getenv("LOOPID_FALSE_ALARM_SEEDS")) seeds_per_kind = std::max(1, std::atoi(env));
+  int cases = 0, alarms = 0;
+  std::ostringstream report;
+  report << "false-alarm rate on clean data (" << seeds_per_kind << " seeds per plant kind, seeds 100.."
+         << 100 + seeds_per_kind - 1 << "):";
+  for (HiddenPlant kind : {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo}) {
+    const AlarmCount c = count_false_alarms(kind, seeds_per_kind);
+    cases += c.cases;
+    alarms += c.alarms;
+    report << "\n  " << to_string(kind) << ": " << c.alarms << "/" << c.cases << " ("
+           << 100.0 * c.alarms / c.cases << " %)";
+    if (!c.details.empty()) report << "\n  false alarms:\n" << c.details;
+  }
+  report << "\n  overall: " << alarms << "/" << cases << " (" << 100.0 * alarms / cases << " %)";
+  std::cout << report.str() << std::endl;
+  INFO(report.str());
+  CHECK(cases == 3 * seeds_per_kind);
+  // Zero tolerance: every clean seed must answer `none`.
+  CHECK(alarms == 0);
+}
+
+}  // namespace
+
+TEST_CASE("diagnosis raises no false alarm on clean data over 90 seeds", "[diagnose]") { check_false_alarms(30); }
+TEST_CASE("diagnosis raises no false alarm on clean data over 150 seeds", "[.][false-alarm-long]") {
+  check_false_alarms(50);
+}
 
 // Known gap: the mode found (frequency within 5 %), but its closed-loop fit
 // stops short of the truth's (seed 11: 37.7 % vs 45.4 %).
