@@ -1,7 +1,8 @@
 // The identification core alone, without process start-up or JSON output.
 //
 //   bench_core synth DATA.csv P [REPEATS] [THREADS]
-//     Parses DATA.csv (timed), holds out the last 30 % for validation (as
+//     Parses DATA.csv (timed; read included; then once more on one thread,
+//     parse_1thread_ms, parse only), holds out the last 30 % for validation (as
 //     `loopid identify` does by default), runs OCID with markov order P
 //     REPEATS times (default 3) and prints one line of key=value pairs: the
 //     parse time, the best identify time, the best time of the ARX step alone
@@ -55,6 +56,15 @@ int synth(const std::string& path, int p, int repeats, int threads) {
   dopt.source = path;
   const loopid::Dataset all = loopid::api::parse_csv_dataset(text, dopt);
   const auto t1 = Clock::now();
+  double parse_1thread = 0.0;
+  {
+    loopid::api::DatasetOptions one = dopt;
+    one.threads = 1;
+    const auto a = Clock::now();
+    const loopid::Dataset again = loopid::api::parse_csv_dataset(text, one);
+    parse_1thread = ms(a, Clock::now());
+    if (again.samples() != all.samples()) return 3;
+  }
   const Eigen::Index N = all.samples();
   const Eigen::Index n_val = static_cast<Eigen::Index>(0.3 * static_cast<double>(N));
   const loopid::Dataset id = all.segment(0, N - n_val);
@@ -86,8 +96,8 @@ int synth(const std::string& path, int p, int repeats, int threads) {
       if (ar.status != loopid::Status::kSuccess) return 3;
     }
   }
-  std::printf("samples=%ld parse_ms=%.2f identify_ms=%.2f arx_ms=%.2f order=%d", static_cast<long>(N), ms(t0, t1),
-              best_identify, best_arx, res.model.order());
+  std::printf("samples=%ld parse_ms=%.2f parse_1thread_ms=%.2f identify_ms=%.2f arx_ms=%.2f order=%d",
+              static_cast<long>(N), ms(t0, t1), parse_1thread, best_identify, best_arx, res.model.order());
   for (const auto& [k, v] : res.timings_ms) std::printf(" t_%s=%.2f", k.c_str(), v);
   if (res.has_validation)
     for (Eigen::Index i = 0; i < res.validation.fit_percent.size(); ++i)

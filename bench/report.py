@@ -92,6 +92,12 @@ def main():
         wall, cpu, rss = time_v(os.path.join(out, "loopid_time_%s.txt" % n))
         thp_path = os.path.join(out, "loopid_thp_time_%s.txt" % n)
         thp = time_v(thp_path) if os.path.exists(thp_path) else None
+        diag_path = os.path.join(out, "loopid_diag_time_%s.txt" % n)
+        diag = time_v(diag_path) if os.path.exists(diag_path) else None
+        diag_json = os.path.join(out, "loopid_diag_%s.json" % n)
+        diag_ran = None
+        if os.path.exists(diag_json):
+            diag_ran = json.loads(read(diag_json)).get("diagnosis") is not None
         csv_mb = os.path.getsize(os.path.join(out, "cl_%s.csv" % n)) / 1e6
         core = parse_kv(read(os.path.join(out, "core_%s.txt" % n)))
         core_ms[n] = float(core["identify_ms"])
@@ -102,21 +108,23 @@ def main():
             if os.path.exists(path) and read(path).strip():
                 kv = parse_kv(read(path))
                 peers[tool] = (float(kv["read_s"]), float(kv["estimate_s"]), eig_error(truth, parse_eigs(kv.get("eig", ""))))
-        rows.append((n, wall, cpu, rss, csv_mb, core, lo_err, peers, thp))
+        rows.append((n, wall, cpu, rss, csv_mb, core, lo_err, peers, thp, diag, diag_ran))
 
     print()
     print("Closed-loop 2x2, 6-state plant, OCID p = 20 (loopid) | n4sid n = 6, s = 20 | arx na = nb = 20 (Octave %s)" %
           os.environ.get("OCTAVE_VERSION", ""))
     print("times in seconds; Octave times are read + estimate measured inside Octave (start-up excluded);")
-    print("loopid whole = the `loopid identify` process (start, read CSV, identify, validate, write JSON), best of repeats;")
+    print("loopid whole = the `loopid identify --no-diagnose` process (start, read CSV, identify, validate, write JSON),")
+    print("best of repeats; default CLI = one run without --no-diagnose (the diagnosis runs when the residual tests fail;")
+    print("'diag' marks that it ran);")
     print("(cpu) = its user + system CPU time; THP = the same with GLIBC_TUNABLES=glibc.malloc.hugetlb=1 (huge pages")
     print("for large allocations); parse/identify/arx/validation = bench_core (in-process, best of repeats)")
     print()
-    hdr = ("N", "loopid whole", "(cpu)", "whole, THP", "(cpu)", "parse", "identify", "arx", "validation", "oct n4sid", "oct arx",
+    hdr = ("N", "loopid whole", "(cpu)", "whole, THP", "(cpu)", "default CLI", "parse", "identify", "arx", "validation", "oct n4sid", "oct arx",
            "n4sid/whole", "arx/whole", "eig err loopid", "eig err n4sid", "eig err arx", "peak MB", "csv MB")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
-    for n, wall, cpu, rss, csv_mb, core, lo_err, peers, thp in rows:
+    for n, wall, cpu, rss, csv_mb, core, lo_err, peers, thp, diag, diag_ran in rows:
         n4 = peers.get("n4sid")
         ax = peers.get("arx")
         n4t = n4[0] + n4[1] if n4 else float("nan")
@@ -127,6 +135,7 @@ def main():
             "%.3f" % cpu,
             "%.3f" % thp[0] if thp else "-",
             "%.3f" % thp[1] if thp else "-",
+            ("%.3f%s" % (diag[0], " diag" if diag_ran else "")) if diag else "-",
             "%.3f" % (float(core["parse_ms"]) / 1e3),
             "%.3f" % (float(core["identify_ms"]) / 1e3),
             "%.3f" % (float(core["arx_ms"]) / 1e3),

@@ -48,9 +48,12 @@ for n in $SIZES; do
   echo "== N = $n"
   [ -f "$OUT/cl_$n.csv" ] || "$GEN" "$n" "$OUT/cl_$n.csv" "$OUT/truth_$n.txt"
   # loopid, whole process: best wall time of REPEATS runs (the /usr/bin/time -v of that run kept).
+  # Read CSV + identify (with validation on the holdout) + write JSON; the
+  # diagnosis, which runs by default when the residual tests fail, is timed
+  # separately below (the peers have nothing like it).
   best=""
   for i in $(seq "$REPEATS"); do
-    /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 \
+    /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose \
       --out "$OUT/loopid_$n.json" --quiet 2>"$OUT/time_try.txt"
     w=$(python3 -c "import re,sys;t=re.search(r'wall clock.*: (\S+)',open(sys.argv[1]).read()).group(1).split(':');print(sum(float(p)*60**i for i,p in enumerate(reversed(t))))" "$OUT/time_try.txt")
     if [ -z "$best" ] || python3 -c "import sys;sys.exit(0 if float(sys.argv[1])<float(sys.argv[2]) else 1)" "$w" "$best"; then
@@ -60,7 +63,10 @@ for n in $SIZES; do
   echo "   loopid identify: best ${best} s"
   # The same with transparent huge pages for large allocations (fewer page faults).
   GLIBC_TUNABLES=glibc.malloc.hugetlb=1 /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid \
-    --markov-order 20 --out /dev/null --quiet 2>"$OUT/loopid_thp_time_$n.txt"
+    --markov-order 20 --no-diagnose --out /dev/null --quiet 2>"$OUT/loopid_thp_time_$n.txt"
+  # The default command line: the diagnosis runs when the residual tests fail.
+  /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 \
+    --out "$OUT/loopid_diag_$n.json" --quiet 2>"$OUT/loopid_diag_time_$n.txt"
   "$CORE" synth "$OUT/cl_$n.csv" 20 "$REPEATS" >"$OUT/core_$n.txt"
   echo "   core: $(cut -d' ' -f1-5 "$OUT/core_$n.txt")"
   if [ -z "${SKIP_OCTAVE:-}" ]; then
