@@ -46,7 +46,7 @@ int auto_or_int(const json& j, const std::string& field, int minimum) {
 const std::set<std::string> kSpecFields = {"dataset",    "columns",     "dt",       "method",
                                            "order",      "markov_order", "validation", "prior_model",
                                            "diagnose",   "simulation",  "timeout_s", "recursive",
-                                           "frequency"};
+                                           "frequency",  "refine"};
 
 std::string join(const std::set<std::string>& s) {
   std::string out;
@@ -283,6 +283,10 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
   }
   if (spec.contains("order")) job.options.era.order = auto_or_int(spec["order"], "order", 1);
   if (spec.contains("markov_order")) job.options.arx.markov_order = auto_or_int(spec["markov_order"], "markov_order", 1);
+  if (spec.contains("refine") && !spec["refine"].is_null()) {
+    if (!spec["refine"].is_string() || !parse_refinement(spec["refine"].get<std::string>(), &job.options.refine))
+      fail("refine", "must be \"auto\", \"on\" or \"off\"");
+  }
   if (spec.contains("simulation")) {
     if (!spec["simulation"].is_string()) fail("simulation", "must be a string");
     job.options.validation.simulation = parse_simulation(spec["simulation"].get<std::string>(), "simulation");
@@ -400,6 +404,7 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
   normalized["prior_model"] = prior_norm;
   normalized["diagnose"] = job.diagnose ? json(*job.diagnose) : json("default");
   normalized["simulation"] = to_string(job.options.validation.simulation);
+  normalized["refine"] = to_string(job.options.refine);
   normalized["timeout_s"] = job.timeout_s;
   job.normalized = std::move(normalized);
   return job;
@@ -437,7 +442,7 @@ json spec_from_query(const std::string& csv, const std::map<std::string, std::st
   for (const auto& [raw_key, value] : query) {
     std::string key = raw_key;
     if (key.rfind("columns.", 0) == 0) key = key.substr(8);
-    if (key == "method" || key == "simulation") {
+    if (key == "method" || key == "simulation" || key == "refine") {
       spec[key] = value;
     } else if (key == "order" || key == "markov_order") {
       if (value == "auto") spec[key] = "auto";
@@ -462,7 +467,7 @@ json spec_from_query(const std::string& csv, const std::map<std::string, std::st
       ErrorDetail d;
       d.field = raw_key;
       d.message = "unknown query parameter '" + raw_key +
-                  "' (expected method, order, markov_order, dt, holdout, simulation, diagnose, timeout_s, time, "
+                  "' (expected method, order, markov_order, refine, dt, holdout, simulation, diagnose, timeout_s, time, "
                   "inputs, outputs, references, feedback)";
       unknown.push_back(d);
     }

@@ -231,6 +231,17 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   op["uf0"] = vector_json(res.operating_point.uf_mean);
   j["operating_point"] = std::move(op);
 
+  if (res.refinement.status == Status::kNotRun) {
+    j["refinement"] = nullptr;
+  } else {
+    j["refinement"] = {{"status", to_string(res.refinement.status)},
+                       {"applied", res.refinement.applied},
+                       {"cost_before", number_json(res.refinement.cost_before)},
+                       {"cost_after", number_json(res.refinement.cost_after)},
+                       {"iterations", res.refinement.iterations},
+                       {"samples", res.refinement.samples},
+                       {"message", res.refinement.message}};
+  }
   j["controller_route"] = res.controller_route.empty() ? json(nullptr) : json(res.controller_route);
   j["controller_fit_residual"] = res.controller_route.empty() ? json(nullptr) : number_json(res.controller_fit_residual);
   j["identified_controller"] =

@@ -5,6 +5,7 @@
 #include <limits>
 #include <sstream>
 
+#include "core/pem.hpp"
 #include "core/simulate.hpp"
 
 namespace loopid {
@@ -29,6 +30,24 @@ bool parse_method(const std::string& name, Method* method) {
   return false;
 }
 
+const char* to_string(Refinement r) {
+  switch (r) {
+    case Refinement::kAuto: return "auto";
+    case Refinement::kOn: return "on";
+    case Refinement::kOff: return "off";
+  }
+  return "unknown";
+}
+
+bool parse_refinement(const std::string& name, Refinement* r) {
+  for (Refinement x : {Refinement::kAuto, Refinement::kOn, Refinement::kOff})
+    if (name == to_string(x)) {
+      *r = x;
+      return true;
+    }
+  return false;
+}
+
 bool IdentifyOptions::is_valid(std::string* why) const {
   std::string a, e;
   const bool ok_a = arx.is_valid(&a), ok_e = era.is_valid(&e);
@@ -36,6 +55,8 @@ bool IdentifyOptions::is_valid(std::string* why) const {
   s << a << e;
   if (controller_horizon < 0) s << "controller_horizon must be >= 0; ";
   if (validation.max_lag < 1) s << "validation.max_lag must be >= 1; ";
+  std::string pw;
+  if (!pem.is_valid(&pw)) s << "pem: " << pw;
   if (why) *why = s.str();
   return ok_a && ok_e && s.str().empty();
 }
@@ -302,6 +323,15 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
           res.input_matrices_refit = true;
         }
       }
+    }
+
+    // 4b. Prediction-error refinement of (A, B, C, D, K) from the ERA model.
+    if (options.refine == Refinement::kOn || (options.refine == Refinement::kAuto && method == Method::kOcid)) {
+      t = Clock::now();
+      PemOptions po = options.pem;
+      po.estimate_feedthrough = po.estimate_feedthrough && ao.estimate_feedthrough;
+      res.refinement = refine_prediction_error(remove_means(identification, res.operating_point), &model, po, cancel);
+      res.timings_ms["refine"] = ms_since(t);
     }
 
     // 5. Controller gain from the controller Markov parameters.

@@ -18,6 +18,7 @@
 #include "core/dataset.hpp"
 #include "core/era.hpp"
 #include "core/markov.hpp"
+#include "core/pem.hpp"
 #include "core/state_space.hpp"
 #include "core/validate.hpp"
 
@@ -31,6 +32,12 @@ const char* to_string(Method method);
 /// "auto", "okid", "ocid", "recursive", "frequency" → the method; false when unknown.
 bool parse_method(const std::string& name, Method* method);
 
+/// Whether identify() refines the ERA model by prediction-error minimisation.
+enum class Refinement { kAuto, kOn, kOff };
+const char* to_string(Refinement r);
+/// "auto", "on", "off"; false for anything else.
+bool parse_refinement(const std::string& name, Refinement* r);
+
 struct IdentifyOptions {
   Method method = Method::kAuto;  ///< auto: OCID when r or u_f is present, else OKID
   ArxOptions arx;                 ///< observer order p and least-squares settings
@@ -42,6 +49,14 @@ struct IdentifyOptions {
   bool refit_input_matrices = true;
   /// Horizon L of controller Markov parameters used for F (0 = min(p, 2n+10)).
   int controller_horizon = 0;
+  /// Refine (A, B, C, D, K) by minimising the one-step prediction error
+  /// (core/pem.hpp), starting from the ERA model; kept only when it lowers the
+  /// cost. F is derived afterwards from the refined (A, B). Auto: on for
+  /// OCID (closed-loop data, where the prediction error is the consistent
+  /// criterion), off for OKID (open-loop data, where B and D are refitted to
+  /// the simulation error instead).
+  Refinement refine = Refinement::kAuto;
+  PemOptions pem;
   ValidationOptions validation;
   bool is_valid(std::string* why) const;
 };
@@ -66,6 +81,7 @@ struct IdentifyResult {
   /// (`hankel_singular_values` of the result) choose the order.
   EraResult era_system;
   bool input_matrices_refit = false;  ///< B, D refitted to the simulation error (OKID)
+  PemResult refinement;            ///< prediction-error refinement (status kNotRun when off)
   std::string controller_route;    ///< how F was obtained
   double controller_fit_residual = 0.0;  ///< relative LS residual of W_k = −F A^{k−1} B
   Controller identified_controller;  ///< OCID feedback regression as a controller

@@ -147,20 +147,23 @@ def main():
     notes.append(("closed_loop_siso.csv", "t,r1,u1,y1", 4000, dt, 4, A, B, C, F, L,
                   "a stable 4th-order plant with two lightly damped resonances", 0.02, 0.05))
 
-    # 2. Magnetic-suspension-like plant: linearised levitation s^2 x = a^2 x + b i with a
-    #    current (coil) lag, continuous poles +20, -20, -100 rad/s, ZOH at dt = 2 ms, so one
-    #    real discrete pole at e^{0.04} = 1.041 (open-loop unstable).
-    dt2 = 0.002
-    Ac = np.array([[0.0, 1.0, 0.0], [400.0, 0.0, 1.0], [0.0, 0.0, -100.0]])
-    Bc = np.array([[0.0], [0.0], [100.0]])
-    A2, B2 = c2d_zoh(Ac, Bc, dt2)
-    C2 = np.array([[200.0, 0.0, 0.0]])
+    # 2. Open-loop-unstable 4th-order plant (a levitation- or pendulum-like
+    #    divergence e^{11.65 t}: discrete pole 1.06 at dt = 5 ms), with a stable
+    #    real pole and a lightly damped pair, in the same basis as example 1.
+    #    Every mode carries a comparable share of the Hankel singular values,
+    #    so the order is identifiable at this noise level.
+    dt2 = 0.005
+    J2 = block_diag(np.array([[1.06]]), np.array([[0.9]]), modal_block(0.96, 0.5))
+    A2 = T @ J2 @ np.linalg.inv(T)
+    B2 = B.copy()
+    C2 = C.copy()
     F2, L2 = design(A2, B2, C2)
-    r2, u2, y2 = run(A2, B2, C2, F2, L2, 4000, rng, amplitude=1.0, process_std=0.0005, measurement_std=0.02)
+    r2, u2, y2 = run(A2, B2, C2, F2, L2, 4000, rng, amplitude=1.0, process_std=0.02, measurement_std=0.05)
     write_csv(os.path.join(outdir, "closed_loop_unstable.csv"), dt2, r2, u2, y2)
-    notes.append(("closed_loop_unstable.csv", "t,r1,u1,y1", 4000, dt2, 3, A2, B2, C2, F2, L2,
-                  "a magnetic-suspension-like plant (linearised levitation with a coil lag; continuous poles "
-                  "+20, -20 and -100 rad/s) discretised by zero-order hold", 0.0005, 0.02))
+    notes.append(("closed_loop_unstable.csv", "t,r1,u1,y1", 4000, dt2, 4, A2, B2, C2, F2, L2,
+                  "an open-loop-unstable 4th-order plant (one real pole at z = 1.06, i.e. a divergence "
+                  "e^{11.65 t} as in a levitation or pendulum rig, a stable real pole and a lightly damped pair)",
+                  0.02, 0.05))
 
     # 3. MIMO 2x2, 4th order, two coupled lightly damped modes, dt = 0.01 s.
     J3 = block_diag(modal_block(0.96, 0.3), modal_block(0.9, 0.7))

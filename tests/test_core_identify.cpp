@@ -5,6 +5,8 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <cstdlib>
+#include <iostream>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -72,15 +74,36 @@ int markov_order_for(double radius) {
   return std::min(60, std::max(20, static_cast<int>(std::ceil(std::log(1e-4) / std::log(radius)))));
 }
 
-/// The noisy tests are about the fast-predictor regime of MATH.md: draw the
-/// experiment again (seed + 1000 j) until max |eig(A − K C)| < 0.86, so that
-/// p ≤ 60 makes the truncation negligible. Unstable plants with a slow
-/// predictor are covered by the exact-data test and test_core_arx_markov.
+/// Smallest modal residue of the input path, ‖C v_i w_iᵀ B‖, relative to the
+/// largest (v_i, w_iᵀ right and left eigenvectors of A). A mode with a small
+/// ratio is nearly uncontrollable from u: its pole reaches the data through
+/// the noise path only, and its estimate converges slowly (see the test
+/// "a nearly uncontrollable unstable mode ..." below).
+double weakest_input_residue_ratio(const loopid::StateSpace& P) {
+  using Cx = Eigen::MatrixXcd;
+  const Eigen::EigenSolver<Eigen::MatrixXd> es(P.A);
+  const Cx V = es.eigenvectors(), W = V.inverse();
+  const Cx C = P.C.cast<std::complex<double>>(), B = P.B.cast<std::complex<double>>();
+  double lo = std::numeric_limits<double>::infinity(), hi = 0.0;
+  for (Eigen::Index i = 0; i < V.cols(); ++i) {
+    const double r = (C * V.col(i) * W.row(i) * B).norm();
+    lo = std::min(lo, r);
+    hi = std::max(hi, r);
+  }
+  return hi > 0 ? lo / hi : 0.0;
+}
+
+/// The noisy tests are about the fast-predictor regime of MATH.md with every
+/// mode excited by the input: draw the experiment again (seed + 1000 j) until
+/// max |eig(A − K C)| < 0.86, so that p ≤ 60 makes the truncation negligible,
+/// and every mode's input residue is at least 2 % of the largest. Unstable
+/// plants with a slow predictor are covered by the exact-data test and
+/// test_core_arx_markov; a nearly uncontrollable mode by its own test.
 lt::Experiment fast_predictor_experiment(const lt::PlantOptions& po, const lt::ExperimentOptions& o,
                                          std::uint64_t seed) {
   for (int j = 0; j < 20; ++j) {
     lt::Experiment ex = lt::make_experiment(po, o, seed + 1000u * static_cast<std::uint64_t>(j));
-    if (ex.truth.predictor_radius < 0.86) return ex;
+    if (ex.truth.predictor_radius < 0.86 && weakest_input_residue_ratio(ex.truth.plant) >= 0.02) return ex;
   }
   throw std::runtime_error("no fast-predictor draw");
 }
@@ -134,8 +157,11 @@ void check_noisy_accuracy(const std::vector<Case>& cases) {
   // predictor radius so that the truncation is below 1e-4 (and the order
   // given, to test accuracy apart from the order choice). The parameter errors fall as c/√N (test_core_arx_markov measures
   // c); with N = 8000: Y and W within 6/√N ≈ 0.067, Z within 10/√N ≈ 0.11.
-  // The poles move by the Markov error divided by the modal separation; across
-  // 4 plants × 3 seeds the largest error seen was 0.03, so 0.06 is the bound.
+  // The poles move by the Markov error divided by the modal separation and
+  // the mode's weight. ERA alone left a fast, weakly excited pole 0.4 off
+  // (SISO unstable seed 603: |z| = 0.48 with 18 % of the largest modal
+  // weight) and a 2x2 one 0.09 off; the prediction-error refinement
+  // (core/pem.hpp) brings every pole within 0.01 here, so 0.06 is the bound.
   for (const auto& c : cases) {
     for (std::uint64_t seed : {601u, 602u, 603u}) {
       const lt::Experiment ex = fast_predictor_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);
@@ -150,8 +176,9 @@ void check_noisy_accuracy(const std::vector<Case>& cases) {
       REQUIRE(ex.truth.predictor_radius < 0.86);  // 0.86^60 ≈ 1e-4
       const Errors e = model_errors(res.model, P, 12);
       WARN(c.name << " seed " << seed << ": max|dlambda| " << e.eig << ", |dY| " << e.system << ", |dZ| " << e.kalman
-                  << ", |dW| " << e.controller);
+                  << ", |dW| " << e.controller << "; " << res.refinement.message);
       const double s = 1.0 / std::sqrt(8000.0);
+      CHECK(res.refinement.applied);
       CHECK(e.eig < 0.06);
       CHECK(e.system < 6 * s);
       CHECK(e.kalman < 10 * s);
@@ -166,11 +193,43 @@ TEST_CASE("identify on noisy closed-loop data: poles, system, Kalman and control
   check_noisy_accuracy({plant_cases()[0], plant_cases()[2]});
 }
 
-// Known gap, not part of the default run (`loopid_tests "[known-gap]"`): on
-// noisy data from open-loop-unstable plants the unstable pole is still off
-// (seed 603 SISO: 1.26 against 1.063; seed 602 2x2: 0.09) and with it K and F.
-TEST_CASE("identify on noisy closed-loop data from open-loop-unstable plants", "[.][known-gap][core][identify]") {
+// Open-loop-unstable plants: the unstable pole is dominant (infinite modal
+// weight), so it is held to 0.06 like the dominant stable ones.
+TEST_CASE("identify on noisy closed-loop data from open-loop-unstable plants", "[core][identify]") {
   check_noisy_accuracy({plant_cases()[1], plant_cases()[3]});
+}
+
+TEST_CASE("a nearly uncontrollable unstable mode converges as the record grows", "[core][identify]") {
+  // The first draw of the SISO unstable seed 603, which the accuracy test
+  // rejects: its unstable pole's input residue is 0.3 % of the largest, so
+  // the pole reaches the data through the noise path only and is 0.2 off at
+  // N = 8000. The estimate is consistent: with the refinement on the whole
+  // record the error falls at least 3× from N = 8000 to 128000 (1/√N
+  // predicts 4×) and ends below 0.03.
+  const Case c = plant_cases()[1];
+  std::uint64_t s = 0;
+  for (int j = 0; j < 20 && s == 0; ++j) {
+    const std::uint64_t cand = 603u + 10 * c.seed + 1000u * static_cast<std::uint64_t>(j);
+    const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(1000), cand);
+    if (ex.truth.predictor_radius < 0.86 && weakest_input_residue_ratio(ex.truth.plant) < 0.02) s = cand;
+  }
+  REQUIRE(s != 0);
+  double first = 0.0, last = 0.0;
+  for (Eigen::Index N : {8000, 128000}) {
+    const lt::Experiment ex = lt::make_experiment(c.plant, noisy_options(N), s);
+    loopid::IdentifyOptions opt;
+    opt.arx.markov_order = markov_order_for(ex.truth.predictor_radius);
+    opt.era.order = ex.truth.plant.order();
+    opt.pem.max_samples = N;  // the whole record (the default caps the refinement's cost)
+    const auto res = loopid::identify(ex.data, nullptr, opt);
+    REQUIRE(res.status == Status::kSuccess);
+    const double err = lt::spectrum_distance(res.model.poles(), ex.truth.plant.poles());
+    WARN("draw " << s << ", N = " << N << ": max|dlambda| " << err << ", weakest input residue "
+                 << weakest_input_residue_ratio(ex.truth.plant));
+    (N == 8000 ? first : last) = err;
+  }
+  CHECK(last < 0.03);
+  CHECK(last < first / 3.0);
 }
 
 TEST_CASE("identify chooses the true order automatically on noisy closed-loop data", "[core][identify][order]") {
@@ -232,9 +291,7 @@ TEST_CASE("identified model's one-step residuals on fresh data are white", "[cor
   check_white_residuals({plant_cases()[0]});
 }
 
-// Known gap (see above): the unstable SISO plant's closed-loop validation
-// diverges for seed 603.
-TEST_CASE("one-step residuals are white for an open-loop-unstable plant", "[.][known-gap][core][identify][validate]") {
+TEST_CASE("one-step residuals are white for an open-loop-unstable plant", "[core][identify][validate]") {
   check_white_residuals({plant_cases()[1]});
 }
 
@@ -276,6 +333,9 @@ TEST_CASE("identify reports bad inputs with statuses", "[core][identify]") {
     REQUIRE(res.status == Status::kSuccess);
     CHECK(res.method == loopid::Method::kOkid);
     CHECK_FALSE(res.model.has_controller_gain());
+    INFO(res.refinement.message << " poles " << lt::format_spectrum(res.model.poles()));
     CHECK(lt::spectrum_distance(res.model.poles(), ex.truth.plant.poles()) < 1e-8);
   }
 }
+
+

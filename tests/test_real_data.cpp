@@ -96,6 +96,7 @@ void check_real_cases(const std::vector<RealCase>& cases) {
     msg << " % (n4sid reference";
     for (double r : c.reference_fit) msg << " " << r;
     msg << " %)";
+    msg << "; refinement: " << res.refinement.message;
     WARN(msg.str());
     for (Eigen::Index i = 0; i < fit.size(); ++i) {
       INFO("output " << i + 1);

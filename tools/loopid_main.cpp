@@ -53,6 +53,7 @@ const char* kUsage =
     "                                 identification method (auto: OCID when r* or uf* columns exist)\n"
     "  --order N|auto                 model order (auto: from the Hankel singular values)\n"
     "  --markov-order P|auto          observer (ARX) order p (auto: information criterion)\n"
+    "  --refine auto|on|off           prediction-error refinement of the ERA model (auto: on for OCID)\n"
     "  --prior PRIOR.json             prior model {\"model\": MODEL, \"controller\": ..} or a bare MODEL\n"
     "  --validate STEP.csv            validation dataset (default: hold out the last 30 %)\n"
     "  --holdout F                    fraction held out for validation, 0 < F < 1 (default 0.3)\n"
@@ -259,6 +260,8 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
      << " block columns\n";
   const json& os_ = r["order_selection"];
   os << "  order       n = " << os_["order"] << " (" << os_["rule"].get<std::string>() << ")\n";
+  if (r.contains("refinement") && r["refinement"].is_object())
+    os << "  refinement  " << r["refinement"].value("message", "") << "\n";
   os << "  HSV        ";
   const json& hsv = r["hankel_singular_values"];
   for (std::size_t i = 0; i < hsv.size() && i < 12; ++i) os << " " << fmt(hsv[i], 4);
@@ -412,7 +415,7 @@ void write_text(const std::string& path, const std::string& text) {
 
 int cmd_identify(int argc, char** argv, bool diagnose) {
   const Args args = parse_args(argc, argv, 2,
-                               {"method", "order", "markov-order", "prior", "validate", "holdout", "dt", "simulation",
+                               {"method", "order", "markov-order", "refine", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
                                 "alpha-poles", "memory", "model-from", "form", "segment-length"},
                                {"quiet", "no-diagnose"});
@@ -428,6 +431,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   if (args.has("method")) spec["method"] = args.get("method");
   if (args.has("order")) spec["order"] = auto_or_int_arg("order", args.get("order"));
   if (args.has("markov-order")) spec["markov_order"] = auto_or_int_arg("markov-order", args.get("markov-order"));
+  if (args.has("refine")) spec["refine"] = args.get("refine");
   if (args.has("dt")) spec["dt"] = number_arg("dt", args.get("dt"));
   if (args.has("simulation")) spec["simulation"] = args.get("simulation");
   if (args.has("holdout")) spec["validation"] = {{"holdout", number_arg("holdout", args.get("holdout"))}};

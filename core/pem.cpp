@@ -1,0 +1,248 @@
+#include "core/pem.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+namespace loopid {
+
+bool PemOptions::is_valid(std::string* why) const {
+  std::ostringstream s;
+  if (max_iterations < 0) s << "max_iterations must be >= 0; ";
+  if (max_samples < 1) s << "max_samples must be >= 1; ";
+  if (!(relative_tolerance >= 0)) s << "relative_tolerance must be >= 0; ";
+  if (why) *why = s.str();
+  return s.str().empty();
+}
+
+namespace {
+
+/// Parameter vector θ = [vec A; vec B; vec C; vec K; vec D] (column-major).
+struct Layout {
+  Eigen::Index n, m, q, a, b, c, k, d, x0, total;
+  Layout(Eigen::Index n_, Eigen::Index m_, Eigen::Index q_, bool with_d) : n(n_), m(m_), q(q_) {
+    a = 0;
+    b = a + n * n;
+    c = b + n * m;
+    k = c + q * n;
+    d = k + n * q;
+    x0 = d + (with_d ? q * m : 0);
+    total = x0 + n;
+  }
+  bool with_d() const { return x0 > d; }
+};
+
+Eigen::VectorXd pack(const StateSpace& s, const Eigen::VectorXd& x0, const Layout& l) {
+  Eigen::VectorXd t(l.total);
+  t.segment(l.a, l.n * l.n) = s.A.reshaped();
+  t.segment(l.b, l.n * l.m) = s.B.reshaped();
+  t.segment(l.c, l.q * l.n) = s.C.reshaped();
+  t.segment(l.k, l.n * l.q) = s.K.reshaped();
+  if (l.with_d()) t.segment(l.d, l.q * l.m) = s.D.reshaped();
+  t.segment(l.x0, l.n) = x0;
+  return t;
+}
+
+void unpack(const Eigen::VectorXd& t, const Layout& l, StateSpace* s, Eigen::VectorXd* x0) {
+  s->A = t.segment(l.a, l.n * l.n).reshaped(l.n, l.n);
+  s->B = t.segment(l.b, l.n * l.m).reshaped(l.n, l.m);
+  s->C = t.segment(l.c, l.q * l.n).reshaped(l.q, l.n);
+  s->K = t.segment(l.k, l.n * l.q).reshaped(l.n, l.q);
+  if (l.with_d()) s->D = t.segment(l.d, l.q * l.m).reshaped(l.q, l.m);
+  *x0 = t.segment(l.x0, l.n);
+}
+
+double predictor_radius(const StateSpace& s) {
+  const Eigen::MatrixXd Abar = s.A - s.K * s.C;
+  if (!Abar.allFinite()) return std::numeric_limits<double>::infinity();
+  return Eigen::EigenSolver<Eigen::MatrixXd>(Abar, false).eigenvalues().cwiseAbs().maxCoeff();
+}
+
+/// One pass: cost, and (when H, g are given) the Gauss–Newton matrix JᵀJ and
+/// gradient Jᵀ(W e) from the sensitivity recursion.
+double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
+                      Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g) {
+  const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
+  Eigen::VectorXd x = x0, e(q), xn(n);
+  Eigen::MatrixXd S, dE, Sn, J;
+  Eigen::VectorXd we;
+  const bool jac = layout != nullptr;
+  if (jac) {
+    S.setZero(n, layout->total);
+    S.middleCols(layout->x0, n).setIdentity();
+    dE.resize(q, layout->total);
+    J.resize(std::max<Eigen::Index>(0, N - transient) * q, layout->total);
+    we.resize(J.rows());
+  }
+  double cost = 0.0;
+  for (Eigen::Index k = 0; k < N; ++k) {
+    const auto u = data.u.col(k);
+    e.noalias() = data.y.col(k) - s.C * x;
+    e.noalias() -= s.D * u;
+    const bool counted = k >= transient;
+    if (counted) cost += e.cwiseProduct(w).squaredNorm();
+    if (jac) {
+      const Layout& l = *layout;
+      dE.noalias() = -s.C * S;
+      for (Eigen::Index j = 0; j < n; ++j)
+        for (Eigen::Index i = 0; i < q; ++i) dE(i, l.c + j * q + i) -= x(j);
+      if (l.with_d())
+        for (Eigen::Index j = 0; j < m; ++j)
+          for (Eigen::Index i = 0; i < q; ++i) dE(i, l.d + j * q + i) -= u(j);
+      if (counted) {
+        J.middleRows((k - transient) * q, q).noalias() = w.asDiagonal() * dE;
+        we.segment((k - transient) * q, q) = e.cwiseProduct(w);
+      }
+      Sn.noalias() = s.A * S;
+      Sn.noalias() += s.K * dE;
+      for (Eigen::Index j = 0; j < n; ++j)
+        for (Eigen::Index i = 0; i < n; ++i) Sn(i, l.a + j * n + i) += x(j);
+      for (Eigen::Index j = 0; j < m; ++j)
+        for (Eigen::Index i = 0; i < n; ++i) Sn(i, l.b + j * n + i) += u(j);
+      for (Eigen::Index j = 0; j < q; ++j)
+        for (Eigen::Index i = 0; i < n; ++i) Sn(i, l.k + j * n + i) += e(j);
+      S.swap(Sn);
+    }
+    xn.noalias() = s.A * x;
+    xn.noalias() += s.B * u;
+    xn.noalias() += s.K * e;
+    x.swap(xn);
+    if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
+  }
+  if (jac) {
+    H->setZero(layout->total, layout->total);
+    H->selfadjointView<Eigen::Lower>().rankUpdate(J.transpose());
+    *H = H->selfadjointView<Eigen::Lower>();
+    g->noalias() = J.transpose() * we;
+  }
+  const Eigen::Index counted = std::max<Eigen::Index>(1, N - transient);
+  return cost / static_cast<double>(counted * q);
+}
+
+Dataset head(const Dataset& data, Eigen::Index count) {
+  Dataset d;
+  d.dt = data.dt;
+  d.u = data.u.leftCols(count);
+  d.y = data.y.leftCols(count);
+  return d;
+}
+
+}  // namespace
+
+double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const Dataset& data,
+                       const Eigen::VectorXd& weights) {
+  if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
+  return predictor_pass(model, x0, data, weights, 0, nullptr, nullptr, nullptr);
+}
+
+PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const PemOptions& options,
+                                  const CancelToken* cancel) {
+  PemResult res;
+  std::string why;
+  if (!options.is_valid(&why)) {
+    res.status = Status::kInvalidInput;
+    res.message = why;
+    return res;
+  }
+  model->check_consistent();
+  LOOPID_THROW_UNLESS(model->has_kalman_gain(), "the prediction-error refinement needs a Kalman gain K");
+  LOOPID_THROW_UNLESS(data.num_inputs() == model->num_inputs() && data.num_outputs() == model->num_outputs(),
+                      "data and model sizes differ");
+  const Eigen::Index N = std::min(data.samples(), options.max_samples);
+  const Dataset d = head(data, N);
+  res.samples = N;
+  StateSpace cur = *model;
+  std::string start = "from the ERA model";
+  if (!(predictor_radius(cur) < 1.0)) {
+    // A stable plant can start from the output-error predictor (K = 0).
+    if (!cur.is_stable(1e-6)) {
+      res.status = Status::kUnstable;
+      res.message = "not refined: the initial predictor A - K C and A are both unstable";
+      return res;
+    }
+    cur.K.setZero();
+    start = "from the ERA model with K = 0 (its A - K C was unstable)";
+  }
+  const Layout layout(model->order(), model->num_inputs(), model->num_outputs(), options.estimate_feedthrough);
+  if (N < 4 * layout.total) {
+    res.status = Status::kNotEnoughData;
+    res.message = "too few samples for the prediction-error refinement";
+    return res;
+  }
+  Eigen::VectorXd x0 = Eigen::VectorXd::Zero(cur.order());
+  // Output weights: the inverse RMS of the initial one-step error per output
+  // (leaving out the first quarter, where x̂(0) = 0 is still felt).
+  Eigen::VectorXd w = Eigen::VectorXd::Ones(cur.num_outputs());
+  {
+    Eigen::VectorXd x = x0, ss = Eigen::VectorXd::Zero(cur.num_outputs()), e;
+    for (Eigen::Index k = 0; k < N; ++k) {
+      e = d.y.col(k) - cur.C * x - cur.D * d.u.col(k);
+      if (4 * k >= N) ss += e.cwiseAbs2();
+      x = cur.A * x + cur.B * d.u.col(k) + cur.K * e;
+    }
+    const double tail = static_cast<double>(N - (N + 3) / 4);
+    for (Eigen::Index i = 0; i < w.size(); ++i) {
+      const double rms = std::sqrt(ss(i) / tail);
+      if (rms > 0 && std::isfinite(rms)) w(i) = 1.0 / rms;
+    }
+  }
+  Eigen::VectorXd theta = pack(cur, x0, layout);
+  Eigen::MatrixXd H;
+  Eigen::VectorXd g;
+  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g);
+  res.cost_before = cost;
+  if (!std::isfinite(cost)) {
+    res.status = Status::kUnstable;
+    res.message = "the initial one-step prediction error is not finite";
+    return res;
+  }
+  double lambda = 1e-3;
+  StateSpace trial = cur;
+  Eigen::VectorXd trial_x0 = x0;
+  for (int it = 0; it < options.max_iterations; ++it) {
+    check_cancel(cancel);
+    const Eigen::VectorXd diag = H.diagonal().cwiseMax(1e-12 * std::max(H.diagonal().maxCoeff(), 1e-300));
+    bool accepted = false;
+    double new_cost = cost;
+    for (int attempt = 0; attempt < 8 && !accepted; ++attempt) {
+      Eigen::MatrixXd M = H;
+      M.diagonal() += lambda * diag;
+      const Eigen::VectorXd step = M.ldlt().solve(-g);
+      if (!step.allFinite()) {
+        lambda *= 10;
+        continue;
+      }
+      unpack(theta + step, layout, &trial, &trial_x0);
+      new_cost = prediction_cost(trial, trial_x0, d, w);
+      if (new_cost < cost) {
+        accepted = true;
+        theta += step;
+        lambda = std::max(lambda / 3.0, 1e-9);
+      } else {
+        lambda *= 4.0;
+      }
+    }
+    res.iterations = it + 1;
+    if (!accepted) break;
+    const double drop = (cost - new_cost) / cost;
+    unpack(theta, layout, &cur, &x0);
+    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g);
+    if (drop < options.relative_tolerance) break;
+  }
+  res.cost_after = cost;
+  res.status = Status::kSuccess;
+  if (cost < res.cost_before) {
+    cur.F = model->F;
+    *model = cur;
+    res.applied = true;
+  }
+  std::ostringstream s;
+  s << "one-step prediction cost " << res.cost_before << " -> " << res.cost_after << " (weighted, " << N
+    << " samples, x0 estimated, " << res.iterations << " Levenberg-Marquardt iterations " << start << ")";
+  if (!res.applied) s << "; kept the initial model";
+  res.message = s.str();
+  return res;
+}
+
+}  // namespace loopid
