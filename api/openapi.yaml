@@ -37,7 +37,7 @@ paths:
         Three forms of body:
         * `application/json`: a job spec.
         * `text/csv`: the dataset itself; the spec's scalar fields as query
-          parameters (`method`, `order`, `markov_order`, `dt`, `holdout`,
+          parameters (`method`, `order`, `markov_order`, `refine`, `dt`, `holdout`,
           `simulation`, `diagnose`, `timeout_s`, and column roles `time`,
           `inputs`, `outputs`, `references`, `feedback` as comma lists), so a
           rig can `curl --data-binary @run.csv -H 'Content-Type: text/csv'`.
@@ -61,6 +61,7 @@ paths:
         - {name: method, in: query, schema: {type: string, enum: [auto, ocid, okid, frequency, recursive]}}
         - {name: order, in: query, schema: {type: string}, description: '"auto" or an integer'}
         - {name: markov_order, in: query, schema: {type: string}, description: '"auto" or an integer'}
+        - {name: refine, in: query, schema: {type: string, enum: [auto, "on", "off"]}}
         - {name: dt, in: query, schema: {type: number}}
         - {name: holdout, in: query, schema: {type: number}}
         - {name: simulation, in: query, schema: {type: string, enum: [auto, open_loop, closed_loop]}}
@@ -391,6 +392,7 @@ components:
         method: {type: string, enum: [auto, ocid, okid, frequency, recursive]}
         order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
         markov_order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
+        refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model (auto: on for OCID)'}
         validation:
           type: object
           description: '{"dataset": {...}} | {"holdout": 0.3}'

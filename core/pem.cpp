@@ -187,6 +187,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
       if (rms > 0 && std::isfinite(rms)) w(i) = 1.0 / rms;
     }
   }
+  const StateSpace start_model = cur;
   Eigen::VectorXd theta = pack(cur, x0, layout);
   Eigen::MatrixXd H;
   Eigen::VectorXd g;
@@ -232,7 +233,18 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   }
   res.cost_after = cost;
   res.status = Status::kSuccess;
-  if (cost < res.cost_before) {
+  bool better = cost < res.cost_before;
+  std::ostringstream full;
+  if (better && data.samples() > N) {
+    // Fitted on the first N samples only: keep the result only if it predicts
+    // the whole record better too (x̂(0) = 0 for both; its transient is
+    // negligible over a record this long).
+    const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
+    const double c0 = prediction_cost(start_model, zero, data, w), c1 = prediction_cost(cur, zero, data, w);
+    full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
+    better = c1 < c0;
+  }
+  if (better) {
     cur.F = model->F;
     *model = cur;
     res.applied = true;
@@ -240,6 +252,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   std::ostringstream s;
   s << "one-step prediction cost " << res.cost_before << " -> " << res.cost_after << " (weighted, " << N
     << " samples, x0 estimated, " << res.iterations << " Levenberg-Marquardt iterations " << start << ")";
+  s << full.str();
   if (!res.applied) s << "; kept the initial model";
   res.message = s.str();
   return res;

@@ -31,8 +31,9 @@ namespace loopid {
 
 struct PemOptions {
   int max_iterations = 12;           ///< Levenberg–Marquardt iterations
-  /// Samples used (the first ones of the record): the cost of one iteration
-  /// is O(samples · n · parameters).
+  /// Samples the iterations use (the first ones of the record): the cost of
+  /// one iteration is O(samples · n · parameters). On a longer record the
+  /// result is kept only if it also lowers the cost over the whole record.
   Eigen::Index max_samples = 10000;
   bool estimate_feedthrough = true;  ///< refine D too (false: D kept)
   double relative_tolerance = 1e-5;  ///< stop when the cost falls by less
