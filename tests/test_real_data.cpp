@@ -68,7 +68,7 @@ loopid::Dataset make_dataset(const Eigen::MatrixXd& cols, const RealCase& c) {
 }  // namespace
 
 namespace {
-void check_real_cases(const std::vector<RealCase>& cases) {
+void check_real_cases(const std::vector<RealCase>& cases, loopid::Refinement refine = loopid::Refinement::kAuto) {
 
   for (const auto& c : cases) {
     const Eigen::MatrixXd cols = read_columns(real_path(c.file));
@@ -81,6 +81,7 @@ void check_real_cases(const std::vector<RealCase>& cases) {
     // The observer order p equals the reference run's block rows: the same
     // past horizon, and N ≫ p(m+q) on every set (1024 samples vs 60 for the CD arm).
     opt.arx.markov_order = c.block_rows;
+    opt.refine = refine;
     const auto res = loopid::identify(id, &val, opt);
     INFO(c.name << ": " << res.message);
     REQUIRE(res.status == loopid::Status::kSuccess);
@@ -124,9 +125,13 @@ TEST_CASE("OKID on DaISy data reaches the fits reported for subspace identificat
   check_real_cases({kRealCases[0], kRealCases[1], kRealCases[2]});
 }
 
-// Known gap, not in the default run (`loopid_tests "[known-gap]"`): on the
-// glass furnace, outputs 1-3 beat the subspace reference but outputs 4-6
-// (44.9, 41.5, 21.0 %) are still more than 20 points below it.
-TEST_CASE("OKID on the glass furnace reaches the subspace fits", "[.][known-gap][real][identify]") {
-  check_real_cases({kRealCases[3]});
+// The glass furnace with the default OKID (B, D refitted to the simulation
+// error, no prediction-error refinement): outputs 1-3 beat the subspace
+// reference (48.5, 48.0, 51.7 %) but outputs 4-6 (44.9, 41.5, 21.0 %) are more
+// than 20 points below it. With the refinement on (`--refine on`) every output
+// is within the margin (36.9, 36.0, 37.9, 61.0, 59.6, 28.2 %): the one-step
+// criterion trades outputs 1-3 for 4-6.
+TEST_CASE("OKID with the prediction-error refinement on the glass furnace reaches the subspace fits",
+          "[real][identify]") {
+  check_real_cases({kRealCases[3]}, loopid::Refinement::kOn);
 }
