@@ -14,35 +14,14 @@
 
 #include "core/diagnose.hpp"
 #include "core/identify.hpp"
+#include "support/real_data.hpp"
 
 using namespace loopid;
 
 namespace {
 
-// Whitespace-separated numbers, one sample per line, no header.
-Eigen::MatrixXd read_columns(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw std::runtime_error("cannot open " + path);
-  std::vector<std::vector<double>> rows;
-  std::string line;
-  while (std::getline(in, line)) {
-    std::istringstream ls(line);
-    std::vector<double> row;
-    double v;
-    while (ls >> v) row.push_back(v);
-    if (row.empty()) continue;
-    if (!rows.empty() && row.size() != rows.front().size())
-      throw std::runtime_error(path + ": ragged row " + std::to_string(rows.size() + 1));
-    rows.push_back(row);
-  }
-  if (rows.empty()) throw std::runtime_error(path + ": no data");
-  Eigen::MatrixXd m(rows.size(), rows.front().size());
-  for (size_t i = 0; i < rows.size(); ++i)
-    for (size_t j = 0; j < rows[i].size(); ++j) m(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(j)) = rows[i][j];
-  return m;
-}
-
-std::string real_path(const std::string& rel) { return std::string(LOOPID_SHARED_DIR) + "/data/real/" + rel; }
+using loopid::testing::read_columns;
+using loopid::testing::real_path;
 
 // SISO dataset from columns (0-based; r < 0: no reference), rows [begin, begin + len).
 Dataset siso(const Eigen::MatrixXd& cols, int r, int u, int y, Eigen::Index begin, Eigen::Index len, double dt) {
