@@ -231,7 +231,7 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   op["uf0"] = vector_json(res.operating_point.uf_mean);
   j["operating_point"] = std::move(op);
 
-  if (res.refinement.status == Status::kNotRun) {
+  if (res.refinement.status == Status::kNotRun && res.refinement.message.empty()) {
     j["refinement"] = nullptr;
   } else {
     j["refinement"] = {{"status", to_string(res.refinement.status)},

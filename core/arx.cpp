@@ -50,11 +50,14 @@ double channel_spread(const Eigen::RowVectorXd& x) {
 
 // Cholesky factor of the leading block of `G` (unit-diagonal scaling assumed),
 // stopping at the first pivot below `tol`; returns the size of the valid prefix.
-Eigen::Index cholesky_prefix(const Eigen::MatrixXd& G, double tol, Eigen::MatrixXd* Lout) {
+// Checks `cancel` every 32 columns (a large p makes this the longest step).
+Eigen::Index cholesky_prefix(const Eigen::MatrixXd& G, double tol, Eigen::MatrixXd* Lout,
+                             const CancelToken* cancel = nullptr) {
   const Eigen::Index n = G.rows();
   Eigen::MatrixXd& L = *Lout;
   L.setZero(n, n);
   for (Eigen::Index j = 0; j < n; ++j) {
+    if ((j & 31) == 0) check_cancel(cancel);
     const double d = G(j, j) - L.row(j).head(j).squaredNorm();
     if (!(d > tol * std::max(1.0, G(j, j)))) return j;
     const double ljj = std::sqrt(d);
@@ -345,7 +348,7 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
   // (numerically) a combination of the previous ones. Because the regressor is
   // nested in p, every prefix up to that column is a valid factor.
   Eigen::MatrixXd Lf;
-  const Eigen::Index valid = cholesky_prefix(Gs, options.min_rcond, &Lf);
+  const Eigen::Index valid = cholesky_prefix(Gs, options.min_rcond, &Lf, cancel);
   const Eigen::Index len_min = hd + static_cast<Eigen::Index>(std::max(1, p_lo)) * w;
   if (valid < std::min<Eigen::Index>(len_min, hd + w)) {
     res.status = Status::kRankDeficient;
@@ -422,7 +425,7 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
   if (res.has_feedback && !use_qr) {
     const Eigen::Index lf = len - md;
     Eigen::MatrixXd Lff;
-    if (cholesky_prefix(Gs.block(md, md, lf, lf), options.min_rcond, &Lff) == lf) {
+    if (cholesky_prefix(Gs.block(md, md, lf, lf), options.min_rcond, &Lff, cancel) == lf) {
       const Eigen::MatrixXd PFs = sinv.segment(md, lf).asDiagonal() * PF.middleRows(md, lf);
       const Eigen::MatrixXd z = Lff.triangularView<Eigen::Lower>().solve(PFs);
       theta_f = sinv.segment(md, lf).asDiagonal() * Lff.triangularView<Eigen::Lower>().transpose().solve(z);

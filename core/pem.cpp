@@ -11,6 +11,7 @@ bool PemOptions::is_valid(std::string* why) const {
   std::ostringstream s;
   if (max_iterations < 0) s << "max_iterations must be >= 0; ";
   if (max_samples < 1) s << "max_samples must be >= 1; ";
+  if (max_parameters < 1) s << "max_parameters must be >= 1; ";
   if (!(relative_tolerance >= 0)) s << "relative_tolerance must be >= 0; ";
   if (why) *why = s.str();
   return s.str().empty();
@@ -62,7 +63,8 @@ double predictor_radius(const StateSpace& s) {
 /// One pass: cost, and (when H, g are given) the Gauss–Newton matrix JᵀJ and
 /// gradient Jᵀ(W e) from the sensitivity recursion.
 double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
-                      Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g) {
+                      Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g,
+                      const CancelToken* cancel = nullptr) {
   const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
   Eigen::VectorXd x = x0, e(q), xn(n);
   Eigen::MatrixXd S, dE, Sn, J;
@@ -77,6 +79,7 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
   }
   double cost = 0.0;
   for (Eigen::Index k = 0; k < N; ++k) {
+    if ((k & 255) == 0) check_cancel(cancel);
     const auto u = data.u.col(k);
     e.noalias() = data.y.col(k) - s.C * x;
     e.noalias() -= s.D * u;
@@ -165,6 +168,14 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     start = "from the ERA model with K = 0 (its A - K C was unstable)";
   }
   const Layout layout(model->order(), model->num_inputs(), model->num_outputs(), options.estimate_feedthrough);
+  if (layout.total > options.max_parameters) {
+    res.status = Status::kNotRun;
+    std::ostringstream s;
+    s << "not refined: " << layout.total << " parameters exceed max_parameters = " << options.max_parameters
+      << " (an iteration costs O(samples x order x parameters))";
+    res.message = s.str();
+    return res;
+  }
   if (N < 4 * layout.total) {
     res.status = Status::kNotEnoughData;
     res.message = "too few samples for the prediction-error refinement";
@@ -191,7 +202,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   Eigen::VectorXd theta = pack(cur, x0, layout);
   Eigen::MatrixXd H;
   Eigen::VectorXd g;
-  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g);
+  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel);
   res.cost_before = cost;
   if (!std::isfinite(cost)) {
     res.status = Status::kUnstable;
@@ -228,7 +239,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     if (!accepted) break;
     const double drop = (cost - new_cost) / cost;
     unpack(theta, layout, &cur, &x0);
-    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g);
+    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel);
     if (drop < options.relative_tolerance) break;
   }
   res.cost_after = cost;

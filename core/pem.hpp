@@ -35,6 +35,10 @@ struct PemOptions {
   /// one iteration is O(samples · n · parameters). On a longer record the
   /// result is kept only if it also lowers the cost over the whole record.
   Eigen::Index max_samples = 10000;
+  /// Larger models are not refined (status kNotRun): the parameter count
+  /// n² + n(m + 2q) + qm + n grows as n², one iteration as n⁴ (about 300
+  /// parameters: n = 15 SISO, n = 12 for 2×2).
+  Eigen::Index max_parameters = 300;
   bool estimate_feedthrough = true;  ///< refine D too (false: D kept)
   double relative_tolerance = 1e-5;  ///< stop when the cost falls by less
   bool is_valid(std::string* why) const;

@@ -243,12 +243,25 @@ TEST_CASE("diagnosis raises no false alarm on clean data over 150 seeds", "[.][f
 }
 
 // Known gap: the mode found (frequency within 5 %), but its closed-loop fit
-// stops short of the truth's (seed 11: 37.7 % vs 45.4 %).
+// stops short of the truth's (seed 11: 37.7 % vs 45.4 %). Not an optimiser
+// failure: the extension's cost on the identification data is below the
+// truth's (979 vs 1148), and above it on the validation data (520 vs 400),
+// i.e. this record does not pin the mode's input matrix down in this loop.
+// The costs are printed.
 TEST_CASE("diagnosis of a mode missing from an unstable plant fits as well as the truth", "[.][known-gap]") {
   for (std::uint64_t seed : {11u, 12u, 13u}) {
     const Run r = run_case(Cause::kMissingMode, HiddenPlant::kSisoUnstable, seed);
     INFO(summary(r));
     REQUIRE_FALSE(r.dx.findings.empty());
+    {
+      const Controller* ctrl = r.dx.simulation == SimulationMode::kClosedLoop ? &r.hc.controller : nullptr;
+      const double c_truth = evaluate_extended(r.hc.truth, r.ident, ctrl, 0).cost;
+      const double c_found = evaluate_extended(r.dx.extended_model, r.ident, ctrl, 0).cost;
+      const double v_truth = evaluate_extended(r.hc.truth, r.valid, ctrl, r.ident.samples()).cost;
+      const double v_found = evaluate_extended(r.dx.extended_model, r.valid, ctrl, r.ident.samples()).cost;
+      std::cout << "seed " << seed << ": identification cost truth " << c_truth << " found " << c_found
+                << "; validation cost truth " << v_truth << " found " << v_found << "\n";
+    }
     for (Eigen::Index i = 0; i < r.dx.findings.front().fit_percent_after.size(); ++i)
       CHECK(r.dx.findings.front().fit_percent_after(i) >= r.truth_fit.fit_percent(i) - 3.0);
   }

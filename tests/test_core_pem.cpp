@@ -115,6 +115,22 @@ TEST_CASE("prediction-error refinement keeps the start when it cannot improve it
     CHECK(S.A == P.A);
     CHECK(S.K.isZero());
   }
+  SECTION("more parameters than max_parameters: not run, with the reason") {
+    loopid::StateSpace S = P;
+    loopid::PemOptions po;
+    po.max_parameters = 10;
+    const loopid::PemResult r = loopid::refine_prediction_error(ex.data, &S, po);
+    CHECK(r.status == Status::kNotRun);
+    CHECK_FALSE(r.applied);
+    CHECK(r.message.find("max_parameters") != std::string::npos);
+    CHECK(S.A == P.A);
+  }
+  SECTION("cancelled: the token's exception") {
+    loopid::StateSpace S = P;
+    loopid::CancelToken token;
+    token.cancel();
+    CHECK_THROWS_AS(loopid::refine_prediction_error(ex.data, &S, loopid::PemOptions(), &token), loopid::Cancelled);
+  }
   SECTION("zero iterations: cost reported, model kept") {
     loopid::StateSpace S = P;
     loopid::PemOptions po;
