@@ -3,6 +3,7 @@
 #include <charconv>
 #include <chrono>
 #include <cmath>
+#include <optional>
 #include <set>
 
 #include "api/model_json.hpp"
@@ -185,12 +186,12 @@ FrequencyData to_frequency_data(const FrequencyResponseData& d, double dt) {
 }
 
 /// True when the CSV header names an FRF (a column `f` and G{i}{j}_* columns).
-bool is_frf_csv(const std::string& text) {
+bool is_frf_csv(std::string_view text) {
   std::size_t pos = 0;
   while (pos < text.size()) {
     std::size_t end = text.find('\n', pos);
     if (end == std::string::npos) end = text.size();
-    std::string line = text.substr(pos, end - pos);
+    std::string line(text.substr(pos, end - pos));
     pos = end + 1;
     const auto b = line.find_first_not_of(" \t\r");
     if (b == std::string::npos || line[b] == '#') continue;
@@ -223,6 +224,12 @@ using Clock = std::chrono::steady_clock;
 
 }  // namespace
 
+ResolvedText::ResolvedText(std::pair<std::string, std::string> text_and_type)
+    : content_type(std::move(text_and_type.second)), owned_(std::move(text_and_type.first)) {}
+
+ResolvedText::ResolvedText(std::string_view view, std::string type, std::shared_ptr<const void> owner)
+    : content_type(std::move(type)), view_(view), owner_(std::move(owner)) {}
+
 Dataset parse_dataset_value(const json& value, const std::string& field, const DatasetOptions& base,
                             const DatasetResolver& resolve) {
   if (!value.is_object())
@@ -233,9 +240,9 @@ Dataset parse_dataset_value(const json& value, const std::string& field, const D
     if (!value["id"].is_string()) fail(field + ".id", "must be a string");
     const std::string id = value["id"].get<std::string>();
     if (!resolve) fail(field + ".id", "dataset references are not available here", 400);
-    const auto [text, type] = resolve(id);
+    const ResolvedText resolved = resolve(id);
     options.source = id;
-    return parse_dataset_text(text, type, options);
+    return parse_dataset_text(resolved.text(), resolved.content_type, options);
   }
   if (value.contains("csv")) {
     if (value.size() != 1) fail(field, "{\"csv\": ..} takes no other fields");
@@ -312,16 +319,18 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
       (spec["dataset"].contains("csv") || spec["dataset"].contains("id"))) {
     // An FRF CSV as the dataset.
     const json& dv = spec["dataset"];
-    std::string text, source;
+    std::optional<ResolvedText> resolved;
+    std::string_view text;
+    std::string source;
     bool csv_text = true;
     if (dv.contains("csv") && dv.size() == 1 && dv["csv"].is_string()) {
-      text = dv["csv"].get<std::string>();
+      text = dv["csv"].get_ref<const std::string&>();
       source = "dataset.csv";
     } else if (dv.contains("id") && dv.size() == 1 && dv["id"].is_string() && resolve) {
-      const auto [t, type] = resolve(dv["id"].get<std::string>());
-      text = t;
+      resolved = resolve(dv["id"].get<std::string>());
+      text = resolved->text();
       source = dv["id"].get<std::string>();
-      csv_text = type.find("json") == std::string::npos;
+      csv_text = resolved->content_type.find("json") == std::string::npos;
     } else {
       csv_text = false;
     }

@@ -7,9 +7,12 @@
 
 #include <functional>
 #include <map>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <string_view>
+#include <utility>
 
 #include "api/csv.hpp"
 #include "api/errors.hpp"
@@ -43,10 +46,24 @@ struct JobSpec {
   nlohmann::json normalized;           ///< the spec as understood (echoed in results)
 };
 
+/// A dataset's raw text and content type ("text/csv" or "application/json"),
+/// either owned or a view of memory kept alive by `owner` (a mapped file).
+struct ResolvedText {
+  ResolvedText(std::pair<std::string, std::string> text_and_type);  // NOLINT: implicit, owning
+  ResolvedText(std::string_view view, std::string type, std::shared_ptr<const void> owner);
+  std::string_view text() const { return owner_ ? view_ : std::string_view(owned_); }
+  std::string content_type;
+
+ private:
+  std::string owned_;
+  std::string_view view_;
+  std::shared_ptr<const void> owner_;
+};
+
 /// Source of dataset references {"id": "ds_..."}: returns the stored raw text
-/// and its content type ("text/csv" or "application/json"), or throws
-/// InputError (404-like detail) when unknown. May be empty (then ids are rejected).
-using DatasetResolver = std::function<std::pair<std::string, std::string>(const std::string& id)>;
+/// and its content type, or throws InputError (404-like detail) when unknown.
+/// May be empty (then ids are rejected).
+using DatasetResolver = std::function<ResolvedText(const std::string& id)>;
 
 /// Parses and validates a JSON job spec; unknown fields are rejected naming
 /// them. Throws InputError.

@@ -330,7 +330,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
       t = Clock::now();
       PemOptions po = options.pem;
       po.estimate_feedthrough = po.estimate_feedthrough && ao.estimate_feedthrough;
-      res.refinement = refine_prediction_error(remove_means(identification, res.operating_point), &model, po, cancel);
+      res.refinement = refine_prediction_error(identification, &model, po, cancel, &res.operating_point);
       res.timings_ms["refine"] = ms_since(t);
     }
 

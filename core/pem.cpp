@@ -60,22 +60,55 @@ double predictor_radius(const StateSpace& s) {
   return Eigen::EigenSolver<Eigen::MatrixXd>(Abar, false).eigenvalues().cwiseAbs().maxCoeff();
 }
 
+/// dst = Σ_j a[j] · src_j over `len` contiguous doubles, with src_j the rows
+/// of `rows` (j < count, row stride `stride`) and then of `rows2` (j <
+/// count2): four columns at a time accumulated in (vector) registers, one
+/// store per column.
+inline void combine_rows(double* dst, Eigen::Index len, const double* a, const double* rows, Eigen::Index count,
+                         const double* a2, const double* rows2, Eigen::Index count2, Eigen::Index stride) {
+  using Vec4 = Eigen::Matrix<double, 4, 1>;
+  Eigen::Index p = 0;
+  for (; p + 4 <= len; p += 4) {
+    Vec4 sum = Vec4::Zero();
+    for (Eigen::Index j = 0; j < count; ++j) sum.noalias() += a[j] * Eigen::Map<const Vec4>(rows + j * stride + p);
+    for (Eigen::Index j = 0; j < count2; ++j) sum.noalias() += a2[j] * Eigen::Map<const Vec4>(rows2 + j * stride + p);
+    Eigen::Map<Vec4>(dst + p) = sum;
+  }
+  for (; p < len; ++p) {
+    double s0 = 0;
+    for (Eigen::Index j = 0; j < count; ++j) s0 += a[j] * rows[j * stride + p];
+    for (Eigen::Index j = 0; j < count2; ++j) s0 += a2[j] * rows2[j * stride + p];
+    dst[p] = s0;
+  }
+}
+
 /// One pass: cost, and (when H, g are given) the Gauss–Newton matrix JᵀJ and
-/// gradient Jᵀ(W e) from the sensitivity recursion.
+/// gradient Jᵀ(W e) from the sensitivity recursion. The sensitivities are
+/// row-major (one contiguous row per state or output over all parameters) and
+/// updated row by row (combine_rows): the products are n × n times n × P with P ≫ n,
+/// where a blocked matrix product costs more in packing than in arithmetic.
+/// Jᵀ is stored column by column (one column per weighted output sample).
 double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                       Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g,
                       const CancelToken* cancel = nullptr) {
+  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
   Eigen::VectorXd x = x0, e(q), xn(n);
-  Eigen::MatrixXd S, dE, Sn, J;
+  RowMajor S, dE, Sn, mC, rA, rK;  // mC = −C, rA = A, rK = K row-major (coefficient rows)
+  Eigen::MatrixXd Jt;
   Eigen::VectorXd we;
   const bool jac = layout != nullptr;
+  const Eigen::Index P = jac ? layout->total : 0;
   if (jac) {
-    S.setZero(n, layout->total);
+    S.setZero(n, P);
     S.middleCols(layout->x0, n).setIdentity();
-    dE.resize(q, layout->total);
-    J.resize(std::max<Eigen::Index>(0, N - transient) * q, layout->total);
-    we.resize(J.rows());
+    Sn.resize(n, P);
+    dE.resize(q, P);
+    Jt.resize(P, std::max<Eigen::Index>(0, N - transient) * q);
+    mC = -s.C;
+    rA = s.A;
+    rK = s.K;
+    we.resize(Jt.cols());
   }
   double cost = 0.0;
   for (Eigen::Index k = 0; k < N; ++k) {
@@ -87,18 +120,22 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
     if (counted) cost += e.cwiseProduct(w).squaredNorm();
     if (jac) {
       const Layout& l = *layout;
-      dE.noalias() = -s.C * S;
+      // ∂e = −C ∂x̂ − ∂C x̂ − ∂D u.
+      for (Eigen::Index i = 0; i < q; ++i)
+        combine_rows(dE.row(i).data(), P, mC.row(i).data(), S.data(), n, nullptr, nullptr, 0, P);
       for (Eigen::Index j = 0; j < n; ++j)
         for (Eigen::Index i = 0; i < q; ++i) dE(i, l.c + j * q + i) -= x(j);
       if (l.with_d())
         for (Eigen::Index j = 0; j < m; ++j)
           for (Eigen::Index i = 0; i < q; ++i) dE(i, l.d + j * q + i) -= u(j);
       if (counted) {
-        J.middleRows((k - transient) * q, q).noalias() = w.asDiagonal() * dE;
-        we.segment((k - transient) * q, q) = e.cwiseProduct(w);
+        const Eigen::Index r = (k - transient) * q;
+        for (Eigen::Index i = 0; i < q; ++i) Jt.col(r + i) = w(i) * dE.row(i).transpose();
+        we.segment(r, q) = e.cwiseProduct(w);
       }
-      Sn.noalias() = s.A * S;
-      Sn.noalias() += s.K * dE;
+      // ∂x̂⁺ = A ∂x̂ + K ∂e + ∂A x̂ + ∂B u + ∂K e.
+      for (Eigen::Index i = 0; i < n; ++i)
+        combine_rows(Sn.row(i).data(), P, rA.row(i).data(), S.data(), n, rK.row(i).data(), dE.data(), q, P);
       for (Eigen::Index j = 0; j < n; ++j)
         for (Eigen::Index i = 0; i < n; ++i) Sn(i, l.a + j * n + i) += x(j);
       for (Eigen::Index j = 0; j < m; ++j)
@@ -114,33 +151,84 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
   if (jac) {
-    H->setZero(layout->total, layout->total);
-    H->selfadjointView<Eigen::Lower>().rankUpdate(J.transpose());
+    H->setZero(P, P);
+    H->selfadjointView<Eigen::Lower>().rankUpdate(Jt);
     *H = H->selfadjointView<Eigen::Lower>();
-    g->noalias() = J.transpose() * we;
+    g->noalias() = Jt * we;
   }
   const Eigen::Index counted = std::max<Eigen::Index>(1, N - transient);
   return cost / static_cast<double>(counted * q);
 }
 
-Dataset head(const Dataset& data, Eigen::Index count) {
+/// The first `count` samples as deviation signals (the operating point removed).
+Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op) {
   Dataset d;
   d.dt = data.dt;
   d.u = data.u.leftCols(count);
   d.y = data.y.leftCols(count);
+  if (op != nullptr) {
+    if (op->u_mean.size() == d.u.rows()) d.u.colwise() -= op->u_mean;
+    if (op->y_mean.size() == d.y.rows()) d.y.colwise() -= op->y_mean;
+  }
   return d;
+}
+
+/// The cost of predictor_pass without the Jacobian, in plain loops over
+/// row-major copies (a long record costs ~n(n + m + 2q) multiply-adds per
+/// sample, without per-sample matrix-expression overhead); the operating
+/// point `op` is removed on the fly.
+double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
+                 const DetrendInfo* op, const CancelToken* cancel) {
+  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
+  const RowMajor A = s.A, B = s.B, C = s.C, D = s.D, K = s.K;
+  const Eigen::VectorXd um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
+  const Eigen::VectorXd ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
+  Eigen::VectorXd x = x0, xn(n), e(q), du(m);
+  double cost = 0.0;
+  for (Eigen::Index k = 0; k < N; ++k) {
+    if ((k & 4095) == 0) {
+      check_cancel(cancel);
+      if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
+    }
+    const double* uk = data.u.col(k).data();
+    const double* yk = data.y.col(k).data();
+    for (Eigen::Index j = 0; j < m; ++j) du(j) = uk[j] - um(j);
+    for (Eigen::Index i = 0; i < q; ++i) {
+      const double* ci = C.row(i).data();
+      const double* di = D.row(i).data();
+      double v = yk[i] - ym(i);
+      for (Eigen::Index j = 0; j < n; ++j) v -= ci[j] * x(j);
+      for (Eigen::Index j = 0; j < m; ++j) v -= di[j] * du(j);
+      e(i) = v;
+      cost += (w(i) * v) * (w(i) * v);
+    }
+    for (Eigen::Index i = 0; i < n; ++i) {
+      const double* ai = A.row(i).data();
+      const double* bi = B.row(i).data();
+      const double* ki = K.row(i).data();
+      double v = 0.0;
+      for (Eigen::Index j = 0; j < n; ++j) v += ai[j] * x(j);
+      for (Eigen::Index j = 0; j < m; ++j) v += bi[j] * du(j);
+      for (Eigen::Index j = 0; j < q; ++j) v += ki[j] * e(j);
+      xn(i) = v;
+    }
+    x.swap(xn);
+  }
+  if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
+  return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
 }
 
 }  // namespace
 
 double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const Dataset& data,
-                       const Eigen::VectorXd& weights) {
+                       const Eigen::VectorXd& weights, const DetrendInfo* operating_point) {
   if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
-  return predictor_pass(model, x0, data, weights, 0, nullptr, nullptr, nullptr);
+  return cost_pass(model, x0, data, weights, operating_point, nullptr);
 }
 
 PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const PemOptions& options,
-                                  const CancelToken* cancel) {
+                                  const CancelToken* cancel, const DetrendInfo* operating_point) {
   PemResult res;
   std::string why;
   if (!options.is_valid(&why)) {
@@ -153,7 +241,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   LOOPID_THROW_UNLESS(data.num_inputs() == model->num_inputs() && data.num_outputs() == model->num_outputs(),
                       "data and model sizes differ");
   const Eigen::Index N = std::min(data.samples(), options.max_samples);
-  const Dataset d = head(data, N);
+  const Dataset d = head(data, N, operating_point);
   res.samples = N;
   StateSpace cur = *model;
   std::string start = "from the ERA model";
@@ -251,7 +339,8 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     // the whole record better too (x̂(0) = 0 for both; its transient is
     // negligible over a record this long).
     const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
-    const double c0 = prediction_cost(start_model, zero, data, w), c1 = prediction_cost(cur, zero, data, w);
+    const double c0 = prediction_cost(start_model, zero, data, w, operating_point);
+    const double c1 = prediction_cost(cur, zero, data, w, operating_point);
     full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
     better = c1 < c0;
   }

@@ -57,12 +57,15 @@ struct PemResult {
 /// Mean weighted squared one-step prediction error of `model` on `data`
 /// (deviation signals) from the predictor state x̂(0) = x0; +inf when the
 /// predictor A − K C is not stable.
+/// With `operating_point`, `data` are physical signals and its means are
+/// removed on the fly.
 double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const Dataset& data,
-                       const Eigen::VectorXd& weights);
+                       const Eigen::VectorXd& weights, const DetrendInfo* operating_point = nullptr);
 
 /// Refines A, B, C, K (and D) of `model` in place. `data` are deviation
-/// signals (operating point removed). Needs model.K.
+/// signals, or physical signals with their `operating_point` (its u and y
+/// means are removed on the fly, without a copy of the record). Needs model.K.
 PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const PemOptions& options,
-                                  const CancelToken* cancel = nullptr);
+                                  const CancelToken* cancel = nullptr, const DetrendInfo* operating_point = nullptr);
 
 }  // namespace loopid

@@ -25,6 +25,7 @@
 #include "api/errors.hpp"
 #include "api/job.hpp"
 #include "api/model_json.hpp"
+#include "api/platform.hpp"
 #include "core/simulate.hpp"
 #include "core/status.hpp"
 
@@ -85,28 +86,7 @@ struct UsageError {
   std::string message;
 };
 
-std::string read_file(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
-    ErrorDetail d;
-    d.source = path;
-    d.message = std::string("cannot open file: ") + std::strerror(errno);
-    throw InputError("cannot read input", {d});
-  }
-  in.seekg(0, std::ios::end);
-  const std::streamoff size = in.tellg();
-  in.seekg(0, std::ios::beg);
-  std::string text;
-  if (size > 0) {
-    text.resize(static_cast<std::size_t>(size));
-    in.read(text.data(), size);
-  } else {  // not seekable (a pipe): read to the end
-    std::ostringstream ss;
-    ss << in.rdbuf();
-    text = ss.str();
-  }
-  return text;
-}
+std::string read_file(const std::string& path) { return std::string(loopid::api::FileText::open(path)->view()); }
 
 bool ends_with(const std::string& s, const std::string& suffix) {
   return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
@@ -475,7 +455,8 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     if (!prior_path.empty()) spec["prior_model"] = loopid::api::parse_json_text(read_file(prior_path), prior_path);
     const loopid::api::DatasetResolver resolve = [](const std::string& path) {
       const std::string type = ends_with(path, ".json") ? "application/json" : "text/csv";
-      return std::make_pair(read_file(path), type);
+      const auto file = loopid::api::FileText::open(path);
+      return loopid::api::ResolvedText(file->view(), type, file);
     };
     const auto parse_start = std::chrono::steady_clock::now();
     job = loopid::api::parse_job_spec(spec, resolve);
@@ -533,7 +514,7 @@ int cmd_simulate(int argc, char** argv) {
   options.require_outputs = false;
   options.require_excitation = false;
   options.min_samples = 1;
-  const loopid::Dataset data = loopid::api::parse_csv_dataset(read_file(input_path), options);
+  const loopid::Dataset data = loopid::api::parse_csv_dataset(loopid::api::FileText::open(input_path)->view(), options);
   if (data.num_inputs() != model.num_inputs()) {
     ErrorDetail d;
     d.source = input_path;
@@ -573,6 +554,7 @@ int cmd_simulate(int argc, char** argv) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  loopid::api::use_huge_pages(argv);
   std::ios::sync_with_stdio(false);
   if (argc < 2) {
     std::cerr << kUsage;
