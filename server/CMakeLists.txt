@@ -8,6 +8,8 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 find_package(spdlog REQUIRED)
 find_package(SQLite3 REQUIRED)
+# SHA-256 (libcrypto uses the CPU's SHA instructions).
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 
 # api/openapi.yaml is compiled into the binary (GET /v1/openapi.yaml).
 set(LOOPID_OPENAPI_SOURCE ${CMAKE_SOURCE_DIR}/api/openapi.yaml)
@@ -34,7 +36,7 @@ add_library(loopid_server STATIC
   util.cpp
   ${LOOPID_OPENAPI_CPP})
 target_include_directories(loopid_server PUBLIC ${CMAKE_SOURCE_DIR})
-target_link_libraries(loopid_server PUBLIC loopid_api PkgConfig::HTTPLIB spdlog::spdlog SQLite::SQLite3 Threads::Threads)
+target_link_libraries(loopid_server PUBLIC loopid_api PkgConfig::HTTPLIB spdlog::spdlog SQLite::SQLite3 OpenSSL::Crypto Threads::Threads)
 target_compile_options(loopid_server PRIVATE ${LOOPID_WARNINGS})
 
 add_executable(loopid-server main.cpp)

@@ -51,6 +51,11 @@ const Option kOptions[] = {
        if (v.empty()) throw std::invalid_argument(f + ": empty store URL");
        c->store = v;
      }},
+    {"--store-sync", "LOOPID_STORE_SYNC", [](const std::string& f, const std::string& v, ServerConfig* c) {
+       if (v != "normal" && v != "full") throw std::invalid_argument(f + ": expected normal or full, got '" + v + "'");
+       c->store_sync = v;
+     }},
+    {"--store-sync-interval", "LOOPID_STORE_SYNC_INTERVAL", [](const std::string& f, const std::string& v, ServerConfig* c) { c->store_sync_interval_ms = to_int(f, v, 10, 60000); }},
     {"--workers", "LOOPID_WORKERS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->workers = to_int(f, v, 1, 1024); }},
     {"--max-upload-mb", "LOOPID_MAX_UPLOAD_MB", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_upload_mb = to_int(f, v, 1, 1 << 20); }},
     {"--api-keys", "LOOPID_API_KEYS", [](const std::string&, const std::string& v, ServerConfig* c) { c->api_keys_file = v; }},
@@ -81,6 +86,10 @@ std::string usage() {
   return "usage: loopid-server [options]\n"
          "  --listen HOST:PORT      address to listen on (LOOPID_LISTEN, default 127.0.0.1:8080; port 0 = any free)\n"
          "  --store URL             job store (LOOPID_STORE, default sqlite:./loopid-data/loopid.db)\n"
+         "  --store-sync MODE       normal: commits reach the disk within the sync interval, in the background;\n"
+         "                          full: a job's acceptance and end are on disk before they are answered\n"
+         "                          (LOOPID_STORE_SYNC, default normal)\n"
+         "  --store-sync-interval MS  background sync period of the store (default 200)\n"
          "  --workers N             identification worker threads (LOOPID_WORKERS, default: hardware threads)\n"
          "  --max-upload-mb N       largest request body (LOOPID_MAX_UPLOAD_MB, default 256)\n"
          "  --api-keys FILE         require Bearer keys from FILE, one 'name:key' per line (LOOPID_API_KEYS)\n"

@@ -12,6 +12,11 @@ struct ServerConfig {
   std::string host = "127.0.0.1";     ///< --listen HOST:PORT / LOOPID_LISTEN
   int port = 8080;                    ///< 0 = any free port (the real one is printed)
   std::string store = "sqlite:./loopid-data/loopid.db";  ///< --store / LOOPID_STORE
+  /// --store-sync / LOOPID_STORE_SYNC: "normal" (SQLite commits reach the disk
+  /// within store_sync_interval_ms, in the background) or "full" (a job's
+  /// acceptance and end are on disk before they are answered).
+  std::string store_sync = "normal";
+  int store_sync_interval_ms = 200;   ///< --store-sync-interval: background WAL sync period [ms]
   int workers = 0;                    ///< --workers / LOOPID_WORKERS (0 = hardware threads)
   long max_upload_mb = 256;           ///< --max-upload-mb / LOOPID_MAX_UPLOAD_MB
   std::string api_keys_file;          ///< --api-keys / LOOPID_API_KEYS ("" = no auth)

@@ -43,6 +43,7 @@ struct RequestContext {
   std::string owner;
   std::string job_id;
   std::chrono::steady_clock::time_point start;
+  nlohmann::json phases_ms;  ///< where the request's time went, for the log line
 };
 
 thread_local RequestContext t_context;
@@ -182,8 +183,8 @@ json optional_time(const std::optional<std::int64_t>& ms) {
   return rfc3339(*ms);
 }
 
-/// Job status JSON of API.md ("Job status").
-json job_status(const JobRecord& job, const std::optional<std::string>& result_text) {
+/// Job status JSON of API.md ("Job status"), without the result.
+json job_status(const JobRecord& job) {
   json status = {{"id", job.id},
                  {"status", to_string(job.state)},
                  {"created_at", rfc3339(job.created_at)},
@@ -201,7 +202,6 @@ json job_status(const JobRecord& job, const std::optional<std::string>& result_t
       status["error"] = make_problem(500, "internal", "Internal error", "stored error unreadable");
     }
   }
-  if (result_text) status["result"] = json::parse(*result_text);
   if (job.cancel_requested && !is_terminal(job.state)) status["cancel_requested"] = true;
   if (job.timeout_s > 0) status["timeout_s"] = job.timeout_s;
   return status;
@@ -293,10 +293,30 @@ struct HttpApi::Impl {
     fail(404, "not-found", "Job not found", "no job with id '" + id + "'");
   }
 
-  json status_of(const JobRecord& job) {
+  /// The job status as JSON text, with the stored result of a succeeded
+  /// job spliced in as it is (not parsed and printed again: it is large and
+  /// the store holds exactly the text the worker printed).
+  std::string status_text(JobRecord job) {
+    if (job.state == JobState::kRunning) {
+      if (auto live = jobs.live_progress(job.id)) job.progress = std::max(job.progress, *live);
+    }
+    json status = job_status(job);
     std::optional<std::string> result;
     if (job.state == JobState::kSucceeded) result = store.get_result(job.id);
-    return job_status(job, result);
+    if (!result) return json_text(status);
+    status.erase("result");
+    std::string text = json_text(status);
+    text.pop_back();  // the closing brace
+    text.reserve(text.size() + result->size() + 12);
+    text += ",\"result\":";
+    text += *result;
+    text += '}';
+    return text;
+  }
+
+  void send_status(httplib::Response& res, int code, const JobRecord& job) {
+    res.status = code;
+    res.set_content(status_text(job), "application/json");
   }
 
   void retry_after(httplib::Response& res) { res.set_header("Retry-After", std::to_string(config.retry_after_s)); }
@@ -445,6 +465,7 @@ struct HttpApi::Impl {
     json fields = {{"request_id", t_context.request_id}, {"route", t_context.route},    {"method", req.method},
                    {"path", req.path},                   {"status", res.status},        {"duration_ms", seconds * 1000.0},
                    {"job_id", t_context.job_id},         {"owner", t_context.owner},    {"remote", req.remote_addr}};
+    if (!t_context.phases_ms.is_null()) fields["phases_ms"] = std::move(t_context.phases_ms);
     if (t_context.route == "unparsed") {
       log::debug("request", fields);
     } else if (res.status == 503 || res.status == 429) {
@@ -552,10 +573,19 @@ struct HttpApi::Impl {
       retry_after(res);
       fail(503, "draining", "Shutting down", "the server is shutting down and takes no new jobs; retry shortly");
     }
+    LapTimer timer;
+    json& phases = t_context.phases_ms;
     const auto params = query_map(req);
-    const json spec = spec_from_request(req, params);
+    json spec = spec_from_request(req, params);
+    phases["spec"] = timer.lap();
+    // The long strings (CSV bodies) are stored and hashed as raw bytes, the
+    // rest as canonical JSON text.
+    std::vector<SpecPayload> payloads = extract_payloads(spec);
     const std::string canonical = json_text(spec);
-    const std::string body_hash = sha256_hex(canonical);
+    phases["canonical"] = timer.lap();
+    // The request hash serves idempotent replays only.
+    const std::string body_hash = req.has_header("Idempotency-Key") ? spec_digest(canonical, payloads) : std::string();
+    phases["hash"] = timer.lap();
     const std::string key = req.get_header_value("Idempotency-Key");
     if (req.has_header("Idempotency-Key")) {
       const bool printable = std::all_of(key.begin(), key.end(), [](char c) { return c > 0x20 && c < 0x7f; });
@@ -565,20 +595,27 @@ struct HttpApi::Impl {
       }
       if (replay_idempotent(key, body_hash, res)) return;
     }
-    const api::JobSpec parsed = api::parse_job_spec(spec, make_dataset_resolver(store, t_context.owner, sees_everything()));
-    check_limits(parsed);
+    restore_payloads(spec, payloads);
+    auto parsed = std::make_shared<api::JobSpec>(
+        api::parse_job_spec(spec, make_dataset_resolver(store, t_context.owner, sees_everything())));
+    check_limits(*parsed);
+    payloads = extract_payloads(spec);
+    phases["parse"] = timer.lap();
 
     NewJob job;
     job.id = "job_" + random_hex(16);
     job.owner = t_context.owner;
     job.spec = canonical;
+    job.payloads = std::move(payloads);
     job.request_id = t_context.request_id;
     job.idempotency_key = key;
     job.body_sha256 = body_hash;
-    job.timeout_s = parsed.timeout_s;
+    job.timeout_s = parsed->timeout_s;
     job.created_at = now_ms();
     t_context.job_id = job.id;
-    switch (jobs.submit(job)) {
+    const AdmitResult admitted = jobs.submit(job, std::move(parsed));
+    phases["store"] = timer.lap();
+    switch (admitted) {
       case AdmitResult::kCreated: break;
       case AdmitResult::kQueueFull:
         retry_after(res);
@@ -597,7 +634,12 @@ struct HttpApi::Impl {
     log::info("job queued", {{"request_id", t_context.request_id}, {"job_id", job.id}, {"owner", job.owner}});
     auto stored = store.get_job(job.id);
     res.set_header("Location", "/v1/jobs/" + job.id);
-    send_json(res, 202, stored ? status_of(*stored) : json{{"id", job.id}, {"status", "queued"}, {"links", job_links(job.id)}});
+    if (stored) {
+      send_status(res, 202, *stored);
+    } else {
+      send_json(res, 202, json{{"id", job.id}, {"status", "queued"}, {"links", job_links(job.id)}});
+    }
+    phases["respond"] = timer.lap();
   }
 
   /// Server resource limits on a parsed job (memory and time grow with the
@@ -653,13 +695,14 @@ struct HttpApi::Impl {
     }
     res.set_header("Location", "/v1/jobs/" + existing->id);
     res.set_header("Idempotent-Replayed", "true");
-    send_json(res, 200, status_of(*existing));
+    send_status(res, 200, *existing);
     return true;
   }
 
   void get_job(const httplib::Request& req, httplib::Response& res) {
     const auto params = query_map(req);
     reject_unknown_params(params, {"wait"});
+    LapTimer timer;
     JobRecord job = load_job(req.matches[1]);
     if (auto it = params.find("wait"); it != params.end()) {
       const auto seconds = parse_double(it->second);
@@ -685,8 +728,10 @@ struct HttpApi::Impl {
         }
         --active_waits;
       }
+      t_context.phases_ms["wait"] = timer.lap();
     }
-    send_json(res, 200, status_of(job));
+    send_status(res, 200, job);
+    t_context.phases_ms["respond"] = timer.lap();
   }
 
   void get_result(const httplib::Request& req, httplib::Response& res) {
@@ -720,7 +765,7 @@ struct HttpApi::Impl {
     }
     log::info("job cancel requested", {{"request_id", t_context.request_id}, {"job_id", job.id}, {"was", to_string(job.state)}});
     auto now = store.get_job(job.id);
-    send_json(res, 202, status_of(now ? *now : job));
+    send_status(res, 202, now ? *now : job);
   }
 
   void list_jobs(const httplib::Request& req, httplib::Response& res) {
@@ -757,7 +802,7 @@ struct HttpApi::Impl {
     }
     const ListPage page = store.list_jobs(query);
     json list = json::array();
-    for (const auto& job : page.jobs) list.push_back(job_status(job, std::nullopt));
+    for (const auto& job : page.jobs) list.push_back(job_status(job));
     json body = {{"jobs", list}, {"next_page_token", nullptr}};
     if (page.next_before_seq) body["next_page_token"] = base64url_encode("v1:" + std::to_string(*page.next_before_seq));
     send_json(res, 200, body);
@@ -869,6 +914,10 @@ struct HttpApi::Impl {
       ::setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);
       listen_socket = sock;
     });
+    // Responses go out as two writes (headers, body): without TCP_NODELAY
+    // the second waits for the client's delayed ACK of the first (Nagle).
+    // Set on the listening socket; accepted sockets inherit it.
+    server.set_tcp_nodelay(true);
     server.set_read_timeout(config.read_timeout_s, 0);
     server.set_write_timeout(config.write_timeout_s, 0);
     server.set_keep_alive_max_count(static_cast<std::size_t>(config.keep_alive_max));

@@ -4,11 +4,87 @@
 
 #include "server/log.hpp"
 #include "server/problem.hpp"
+#include "server/sha256.hpp"
 #include "server/util.hpp"
 
 namespace loopid::server {
 
 int arx_threads_for_pool(int busy_workers) { return busy_workers > 1 ? 1 : 0; }
+
+namespace {
+
+/// RFC 6901 escaping of one reference token.
+std::string pointer_token(const std::string& key) {
+  std::string out;
+  for (char c : key) {
+    if (c == '~') {
+      out += "~0";
+    } else if (c == '/') {
+      out += "~1";
+    } else {
+      out += c;
+    }
+  }
+  return out;
+}
+
+void extract_into(nlohmann::json& value, const std::string& pointer, std::size_t min_bytes,
+                  std::vector<SpecPayload>* out) {
+  if (value.is_string()) {
+    auto& text = value.get_ref<std::string&>();
+    if (text.size() > min_bytes) {
+      out->push_back({pointer, std::move(text)});
+      value = nullptr;
+    }
+  } else if (value.is_object()) {
+    for (auto it = value.begin(); it != value.end(); ++it) {
+      extract_into(it.value(), pointer + "/" + pointer_token(it.key()), min_bytes, out);
+    }
+  } else if (value.is_array()) {
+    for (std::size_t i = 0; i < value.size(); ++i) {
+      if (value[i].is_structured() || value[i].is_string()) {
+        extract_into(value[i], pointer + "/" + std::to_string(i), min_bytes, out);
+      }
+    }
+  }
+}
+
+std::size_t sample_bytes(const Dataset& data) {
+  return static_cast<std::size_t>(data.u.size() + data.y.size() + data.r.size() + data.uf.size()) * sizeof(double);
+}
+
+std::size_t sample_bytes(const api::JobSpec& spec) {
+  return sample_bytes(spec.data) + (spec.validation ? sample_bytes(*spec.validation) : 0);
+}
+
+}  // namespace
+
+std::vector<SpecPayload> extract_payloads(nlohmann::json& spec, std::size_t min_bytes) {
+  std::vector<SpecPayload> payloads;
+  extract_into(spec, "", min_bytes, &payloads);
+  return payloads;
+}
+
+void restore_payloads(nlohmann::json& spec, std::vector<SpecPayload>& payloads) {
+  for (auto& payload : payloads) {
+    nlohmann::json& slot = spec[nlohmann::json::json_pointer(payload.pointer)];
+    if (!slot.is_null()) throw std::runtime_error("stored job spec has no place for its payload at " + payload.pointer);
+    slot = std::move(payload.text);
+  }
+  payloads.clear();
+}
+
+std::string spec_digest(const std::string& json_text, const std::vector<SpecPayload>& payloads) {
+  Sha256 hasher;
+  hasher.update(json_text);
+  for (const auto& payload : payloads) {
+    // Pointer and length first, so no two splits hash alike.
+    hasher.update("\n" + payload.pointer + "\n" + std::to_string(payload.text.size()) + "\n");
+    hasher.update(payload.text);
+  }
+  const auto digest = hasher.finish();
+  return to_hex(digest.data(), digest.size());
+}
 
 api::DatasetResolver make_dataset_resolver(JobStore& store, const std::string& owner, bool all_owners) {
   return [&store, owner, all_owners](const std::string& id) -> std::pair<std::string, std::string> {
@@ -56,8 +132,26 @@ void JobService::start() {
   keeper_ = std::thread([this] { keeper_loop(); });
 }
 
-AdmitResult JobService::submit(const NewJob& job) {
-  const AdmitResult result = store_.create_job(job, options_.queue_size, options_.max_jobs_per_owner);
+AdmitResult JobService::submit(const NewJob& job, std::shared_ptr<api::JobSpec> parsed) {
+  // Kept before the job is stored: a worker may claim it at once.
+  bool kept = false;
+  if (parsed) {
+    const std::size_t bytes = sample_bytes(*parsed);
+    std::lock_guard<std::mutex> lock(prepared_mutex_);
+    if (prepared_total_ + bytes <= options_.prepared_bytes) {
+      prepared_[job.id] = {std::move(parsed), bytes};
+      prepared_total_ += bytes;
+      kept = true;
+    }
+  }
+  AdmitResult result = AdmitResult::kQueueFull;
+  try {
+    result = store_.create_job(job, options_.queue_size, options_.max_jobs_per_owner);
+  } catch (...) {
+    if (kept) take_prepared(job.id);
+    throw;
+  }
+  if (result != AdmitResult::kCreated && kept) take_prepared(job.id);
   if (result == AdmitResult::kCreated) {
     {
       std::lock_guard<std::mutex> lock(work_mutex_);
@@ -66,6 +160,23 @@ AdmitResult JobService::submit(const NewJob& job) {
     work_cv_.notify_one();
   }
   return result;
+}
+
+std::shared_ptr<api::JobSpec> JobService::take_prepared(const std::string& job_id) {
+  std::lock_guard<std::mutex> lock(prepared_mutex_);
+  const auto it = prepared_.find(job_id);
+  if (it == prepared_.end()) return nullptr;
+  auto spec = std::move(it->second.first);
+  prepared_total_ -= it->second.second;
+  prepared_.erase(it);
+  return spec;
+}
+
+std::optional<double> JobService::live_progress(const std::string& job_id) {
+  std::lock_guard<std::mutex> lock(running_mutex_);
+  const auto it = running_.find(job_id);
+  if (it == running_.end()) return std::nullopt;
+  return it->second->progress.load();
 }
 
 void JobService::notify_job_ended() {
@@ -90,6 +201,7 @@ std::optional<JobState> JobService::cancel(const std::string& job_id, const std:
     std::lock_guard<std::mutex> lock(running_mutex_);
     if (auto it = running_.find(job_id); it != running_.end()) stop_running(*it->second, StopReason::kUserCancel);
   } else if (state == JobState::kCancelled) {
+    take_prepared(job_id);
     notify_job_ended();
   }
   return state;
@@ -129,6 +241,7 @@ void JobService::worker_loop(int index) {
       // misses a job claimed at the moment it began.
       std::lock_guard<std::mutex> lock(running_mutex_);
       if (stopping_) break;
+      LapTimer claim_timer;
       try {
         job = store_.claim_next(lease, now_ms());
       } catch (const std::exception& e) {
@@ -139,6 +252,7 @@ void JobService::worker_loop(int index) {
         running->job_id = job->id;
         running->lease_token = lease.token;
         running->request_id = job->request_id;
+        running->claim_ms = claim_timer.lap();
         running->deadline =
             std::chrono::steady_clock::now() +
             std::chrono::milliseconds(static_cast<std::int64_t>(std::max(0.0, job->timeout_s) * 1000.0));
@@ -170,40 +284,44 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
   }
 
   std::string outcome;
+  LapTimer timer;
+  nlohmann::json phases = {{"claim", running->claim_ms}};
   auto fail = [&](JobState state, const nlohmann::json& problem) {
     if (!store_.fail_job(job.id, lease_token, state, problem.dump(), now_ms())) {
       log::warn("job lease lost before its end was stored", ids);
     }
   };
   try {
-    const auto spec_text = store_.get_spec(job.id);
-    if (!spec_text) throw std::runtime_error("job spec missing from the store");
-    const auto spec_json = nlohmann::json::parse(*spec_text);
-    api::JobSpec spec = api::parse_job_spec(spec_json, make_dataset_resolver(store_, job.owner, job.owner.empty()));
+    std::shared_ptr<api::JobSpec> prepared = take_prepared(job.id);
+    if (!prepared) {
+      // Not handed over (re-queued, restarted, or over the memory bound): the stored spec.
+      const auto spec_text = store_.get_spec(job.id);
+      if (!spec_text) throw std::runtime_error("job spec missing from the store");
+      auto spec_json = nlohmann::json::parse(*spec_text);
+      auto payloads = store_.get_spec_payloads(job.id);
+      restore_payloads(spec_json, payloads);
+      prepared = std::make_shared<api::JobSpec>(
+          api::parse_job_spec(spec_json, make_dataset_resolver(store_, job.owner, job.owner.empty())));
+      phases["reparsed"] = true;
+    }
+    api::JobSpec& spec = *prepared;
+    phases["load"] = timer.lap();
     // With other workers running jobs too, the cores are already in use: the
     // job's ARX Gram accumulation stays on this worker's thread (the result
     // does not depend on the thread count).
     spec.options.arx.threads = arx_threads_for_pool(busy_.load());
-    double last_progress = 0;
-    auto last_write = std::chrono::steady_clock::now();
+    // Progress stays in memory; the keeper stores it (off the job's thread).
     const api::Progress progress = [&](double value) {
       value = std::clamp(value, 0.0, 1.0);
-      const auto now = std::chrono::steady_clock::now();
-      if (value - last_progress < 0.01 && now - last_write < std::chrono::milliseconds(500)) return;
-      if (value <= last_progress) return;
-      last_progress = value;
-      last_write = now;
-      try {
-        store_.set_progress(job.id, lease_token, value);
-      } catch (const std::exception& e) {
-        auto fields = ids;
-        fields["error"] = e.what();
-        log::warn("storing job progress failed", fields);
-      }
+      if (value > running->progress.load()) running->progress.store(value);
     };
     const nlohmann::json result = api::run_job(spec, &running->token, progress);
-    if (store_.finish_job(job.id, lease_token, result.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace),
-                          now_ms())) {
+    phases["run"] = timer.lap();
+    const std::string result_text = result.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+    phases["serialize"] = timer.lap();
+    const bool finished = store_.finish_job(job.id, lease_token, result_text, now_ms());
+    phases["store"] = timer.lap();
+    if (finished) {
       outcome = "succeeded";
     } else {
       outcome = "lease_lost";
@@ -253,6 +371,7 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
     auto fields = ids;
     fields["outcome"] = outcome;
     fields["duration_ms"] = seconds * 1000.0;
+    fields["phases_ms"] = phases;
     log::info("job ended", fields);
   }
   {
@@ -284,6 +403,7 @@ void JobService::keeper_loop() {
         stop_running(*running, StopReason::kTimeout);
       }
     }
+    store_progress(snapshot);
     try {
       if (now >= next_heartbeat) {
         next_heartbeat = now + heartbeat_every;
@@ -306,6 +426,20 @@ void JobService::keeper_loop() {
       }
     } catch (const std::exception& e) {
       log::error("lease keeper: store error", {{"error", e.what()}});
+    }
+  }
+}
+
+void JobService::store_progress(const std::vector<std::shared_ptr<Running>>& snapshot) {
+  for (const auto& running : snapshot) {
+    const double value = running->progress.load();
+    if (value < running->stored_progress + 0.01 && !(value >= 1.0 && running->stored_progress < 1.0)) continue;
+    try {
+      store_.set_progress(running->job_id, running->lease_token, value);
+      running->stored_progress = value;
+    } catch (const std::exception& e) {
+      log::warn("storing job progress failed",
+                {{"job_id", running->job_id}, {"request_id", running->request_id}, {"error", e.what()}});
     }
   }
 }

@@ -33,7 +33,20 @@ struct JobServiceOptions {
   int lease_s = 30;
   int drain_timeout_s = 20;
   std::string node_id;          ///< lease owner name of this process
+  /// Parsed specs handed from the submission to the worker in memory (the
+  /// worker parses the stored spec again only beyond this, after a restart
+  /// or a re-queue) [bytes of signal samples].
+  std::size_t prepared_bytes = std::size_t{256} << 20;
 };
+
+/// Moves every string of `spec` longer than `min_bytes` (uploaded CSV
+/// bodies) out of it, leaving null in its place; document order.
+std::vector<SpecPayload> extract_payloads(nlohmann::json& spec, std::size_t min_bytes = 4096);
+/// Moves the payloads back to where extract_payloads took them from.
+void restore_payloads(nlohmann::json& spec, std::vector<SpecPayload>& payloads);
+/// SHA-256 (hex) of a spec split into its JSON text and payloads: the
+/// request hash of idempotent submissions.
+std::string spec_digest(const std::string& json_text, const std::vector<SpecPayload>& payloads);
 
 /// ArxOptions::threads for a job that starts while `busy_workers` workers
 /// (this one included) run jobs: 1 (the worker's own thread) when others are
@@ -64,7 +77,10 @@ class JobService {
   bool stop();
   bool draining() const { return stopping_.load(); }
 
-  AdmitResult submit(const NewJob& job);
+  /// Stores the job (admission limits apply). `parsed`, the spec the
+  /// submission parsed, is handed to the worker that claims the job, which
+  /// then need not read and parse the stored spec again.
+  AdmitResult submit(const NewJob& job, std::shared_ptr<api::JobSpec> parsed = nullptr);
   /// Cancels: queued → cancelled now; running → its CancelToken fires.
   std::optional<JobState> cancel(const std::string& job_id, const std::string& request_id);
   /// Blocks until the job is in a terminal state, `timeout` passed or the
@@ -73,6 +89,9 @@ class JobService {
 
   int workers() const { return options_.workers; }
   int busy_workers() const { return busy_.load(); }
+  /// Progress of a job running on this node, as the job last reported it
+  /// (the store has it within a keeper period); nullopt when not running here.
+  std::optional<double> live_progress(const std::string& job_id);
   const JobServiceOptions& options() const { return options_; }
 
  private:
@@ -84,6 +103,9 @@ class JobService {
     CancelToken token;
     std::atomic<int> reason{0};
     std::chrono::steady_clock::time_point deadline;
+    double claim_ms = 0;  ///< claiming it from the store took this long
+    std::atomic<double> progress{0.0};  ///< as reported by the job
+    double stored_progress = 0.0;        ///< as last written by the keeper
   };
 
   void worker_loop(int index);
@@ -92,6 +114,8 @@ class JobService {
   void stop_running(Running& running, StopReason reason);
   void notify_job_ended();
   void rescue(bool all_running);
+  std::shared_ptr<api::JobSpec> take_prepared(const std::string& job_id);
+  void store_progress(const std::vector<std::shared_ptr<Running>>& snapshot);
 
   JobStore& store_;
   Metrics& metrics_;
@@ -113,6 +137,10 @@ class JobService {
   std::mutex running_mutex_;
   std::condition_variable running_cv_;
   std::map<std::string, std::shared_ptr<Running>> running_;
+
+  std::mutex prepared_mutex_;
+  std::map<std::string, std::pair<std::shared_ptr<api::JobSpec>, std::size_t>> prepared_;
+  std::size_t prepared_total_ = 0;
 
   std::vector<std::thread> threads_;
   std::thread keeper_;

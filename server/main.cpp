@@ -109,7 +109,10 @@ int main(int argc, char** argv) {
 
   std::unique_ptr<JobStore> store;
   try {
-    store = open_store(config.store);
+    StoreOptions store_options;
+    store_options.full_sync = config.store_sync == "full";
+    store_options.sync_interval_ms = config.store_sync_interval_ms;
+    store = open_store(config.store, store_options);
   } catch (const std::exception& e) {
     std::cerr << "loopid-server: cannot open store: " << e.what() << "\n";
     return 1;

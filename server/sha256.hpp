@@ -9,13 +9,21 @@
 #include <string>
 #include <string_view>
 
+struct evp_md_ctx_st;  // OpenSSL's EVP_MD_CTX
+
 namespace loopid::server {
 
+/// Incremental SHA-256 on OpenSSL's libcrypto (which uses the CPU's SHA
+/// instructions where there are any: a 1 MB upload hashes in well under a
+/// millisecond).
 class Sha256 {
  public:
   using Digest = std::array<std::uint8_t, 32>;
 
   Sha256();
+  ~Sha256();
+  Sha256(const Sha256&) = delete;
+  Sha256& operator=(const Sha256&) = delete;
   /// Feeds more bytes; may be called any number of times before `finish`.
   void update(const void* data, std::size_t size);
   void update(std::string_view text) { update(text.data(), text.size()); }
@@ -24,12 +32,8 @@ class Sha256 {
 
  private:
   void reset();
-  void compress(const std::uint8_t* block);
 
-  std::array<std::uint32_t, 8> state_{};
-  std::array<std::uint8_t, 64> buffer_{};
-  std::size_t buffered_ = 0;
-  std::uint64_t total_bytes_ = 0;
+  evp_md_ctx_st* context_ = nullptr;
 };
 
 Sha256::Digest sha256(std::string_view data);

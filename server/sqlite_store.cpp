@@ -6,9 +6,12 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <chrono>
 #include <cstring>
 #include <filesystem>
 #include <stdexcept>
+
+#include "server/util.hpp"
 
 namespace loopid::server {
 
@@ -217,11 +220,25 @@ CREATE TABLE datasets (
   UNIQUE (owner, sha256)
 );
 )sql",
+    // 2: the long strings of a job spec (uploaded CSV bodies) as raw bytes;
+    // the row the WAL syncer writes to restart the WAL after a checkpoint.
+    R"sql(
+CREATE TABLE job_payloads (
+  job_id TEXT NOT NULL REFERENCES jobs(id),
+  pointer TEXT NOT NULL,
+  body BLOB NOT NULL,
+  PRIMARY KEY (job_id, pointer)
+);
+CREATE TABLE wal_syncs (
+  id INTEGER PRIMARY KEY CHECK (id = 1),
+  synced_at INTEGER NOT NULL
+);
+)sql",
 };
 
 }  // namespace
 
-SqliteStore::SqliteStore(const std::string& path) : path_(path) {
+SqliteStore::SqliteStore(const std::string& path, const StoreOptions& options) : path_(path), options_(options) {
   namespace fs = std::filesystem;
   const fs::path file(path);
   std::error_code ec;
@@ -247,20 +264,81 @@ SqliteStore::SqliteStore(const std::string& path) : path_(path) {
   }
   sqlite3_busy_timeout(db_, 5000);
   try {
+    // 64 KiB pages (only a new, empty file takes them): an uploaded CSV is
+    // stored in a few large pages instead of hundreds of 4 KiB ones, each
+    // of them a separate write into the WAL.
+    exec("PRAGMA page_size=65536");
     exec("PRAGMA journal_mode=WAL");
     exec("PRAGMA synchronous=FULL");
+    durable_sync_ = true;
     exec("PRAGMA foreign_keys=ON");
     migrate();
+    // Checkpoints run on the syncer's connection, never inside a commit.
+    sqlite3_wal_autocheckpoint(db_, 0);
+    if (sqlite3_open_v2(path.c_str(), &checkpoint_db_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_NOMUTEX, nullptr) !=
+        SQLITE_OK) {
+      throw std::runtime_error(std::string("checkpoint connection: ") +
+                               (checkpoint_db_ != nullptr ? sqlite3_errmsg(checkpoint_db_) : "cannot open"));
+    }
+    // NORMAL on the checkpointing connection: the WAL is synced before each
+    // checkpoint, the database file after it.
+    sqlite3_exec(checkpoint_db_, "PRAGMA synchronous=NORMAL", nullptr, nullptr, nullptr);
   } catch (const std::exception& e) {
+    sqlite3_close(checkpoint_db_);
+    checkpoint_db_ = nullptr;
     sqlite3_close(db_);
     db_ = nullptr;
     throw std::runtime_error("cannot use SQLite store " + path + ": " + e.what());
   }
+  syncer_ = std::thread([this] { syncer_loop(); });
 }
 
 SqliteStore::~SqliteStore() {
+  {
+    std::lock_guard<std::mutex> lock(syncer_mutex_);
+    syncer_stop_ = true;
+  }
+  syncer_cv_.notify_all();
+  if (syncer_.joinable()) syncer_.join();
+  if (checkpoint_db_ != nullptr) sqlite3_close(checkpoint_db_);
+  // The last connection to close checkpoints the WAL and syncs the file.
   if (db_ != nullptr) sqlite3_close(db_);
   if (lock_fd_ >= 0) ::close(lock_fd_);
+}
+
+void SqliteStore::syncer_loop() {
+  std::uint64_t synced = 0;
+  std::unique_lock<std::mutex> lock(syncer_mutex_);
+  while (!syncer_stop_) {
+    syncer_cv_.wait_for(lock, std::chrono::milliseconds(options_.sync_interval_ms), [&] { return syncer_stop_; });
+    lock.unlock();
+    std::uint64_t commits = 0;
+    {
+      // Counted under the store's lock before each write, so every write
+      // counted here has committed.
+      std::lock_guard<std::mutex> store_lock(mutex_);
+      commits = commits_.load();
+    }
+    if (commits == synced) {
+      lock.lock();
+      continue;
+    }
+    // PASSIVE: copies what no reader still needs, never waits for or blocks
+    // the request connection. Retried next period when it could not finish.
+    int wal_frames = 0;
+    int copied = 0;
+    const int rc =
+        sqlite3_wal_checkpoint_v2(checkpoint_db_, nullptr, SQLITE_CHECKPOINT_PASSIVE, &wal_frames, &copied);
+    if (rc == SQLITE_OK && wal_frames > 0 && copied >= wal_frames) {
+      // The first write after a complete checkpoint rewinds the WAL and
+      // syncs its header: done here, so no request pays that fsync.
+      const std::string mark = "INSERT INTO wal_syncs (id, synced_at) VALUES (1, " + std::to_string(now_ms()) +
+                               ") ON CONFLICT(id) DO UPDATE SET synced_at = excluded.synced_at";
+      sqlite3_exec(checkpoint_db_, mark.c_str(), nullptr, nullptr, nullptr);
+    }
+    lock.lock();
+    if (rc == SQLITE_OK && copied >= wal_frames) synced = commits;
+  }
 }
 
 void SqliteStore::exec(const char* sql) {
@@ -301,8 +379,17 @@ bool SqliteStore::ping() {
   }
 }
 
+void SqliteStore::set_durable(bool durable) {
+  commits_.fetch_add(1);
+  durable = durable && options_.full_sync;
+  if (durable == durable_sync_) return;
+  exec(durable ? "PRAGMA synchronous=FULL" : "PRAGMA synchronous=NORMAL");
+  durable_sync_ = durable;
+}
+
 AdmitResult SqliteStore::create_job(const NewJob& job, int max_queued, int max_owner_active) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(true);
   Transaction tx(db_);
   if (!job.idempotency_key.empty()) {
     Statement s(db_, "SELECT 1 FROM jobs WHERE owner = ?1 AND idempotency_key = ?2");
@@ -333,6 +420,11 @@ AdmitResult SqliteStore::create_job(const NewJob& job, int max_queued, int max_o
     s.bind(1, job.id).bind_large(2, job.spec);
     s.step();
   }
+  for (const auto& payload : job.payloads) {
+    Statement s(db_, "INSERT INTO job_payloads (job_id, pointer, body) VALUES (?1, ?2, ?3)");
+    s.bind(1, job.id).bind(2, payload.pointer).bind_blob(3, payload.text);
+    s.step();
+  }
   tx.commit();
   return AdmitResult::kCreated;
 }
@@ -351,6 +443,15 @@ std::optional<std::string> SqliteStore::get_spec(const std::string& id) {
   s.bind(1, id);
   if (!s.step()) return std::nullopt;
   return s.text(0);
+}
+
+std::vector<SpecPayload> SqliteStore::get_spec_payloads(const std::string& id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  Statement s(db_, "SELECT pointer, body FROM job_payloads WHERE job_id = ?1 ORDER BY pointer");
+  s.bind(1, id);
+  std::vector<SpecPayload> payloads;
+  while (s.step()) payloads.push_back({s.text(0), s.blob(1)});
+  return payloads;
 }
 
 std::optional<JobRecord> SqliteStore::find_by_idempotency_key(const std::string& owner, const std::string& key) {
@@ -397,6 +498,7 @@ std::map<JobState, std::int64_t> SqliteStore::count_by_state() {
 
 std::optional<JobRecord> SqliteStore::claim_next(const Lease& lease, std::int64_t now) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(false);
   Transaction tx(db_);
   std::string id;
   {
@@ -424,6 +526,7 @@ std::optional<JobRecord> SqliteStore::claim_next(const Lease& lease, std::int64_
 bool SqliteStore::heartbeat(const std::string& job_id, const std::string& lease_token, std::int64_t new_expiry,
                             bool* cancel_requested) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(false);
   Statement s(db_,
               "UPDATE jobs SET lease_expires_at = ?3 WHERE id = ?1 AND state = 'running' AND lease_token = ?2 "
               "RETURNING cancel_requested");
@@ -437,6 +540,7 @@ bool SqliteStore::heartbeat(const std::string& job_id, const std::string& lease_
 
 void SqliteStore::set_progress(const std::string& job_id, const std::string& lease_token, double progress) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(false);
   Statement s(db_, "UPDATE jobs SET progress = ?3 WHERE id = ?1 AND state = 'running' AND lease_token = ?2");
   s.bind(1, job_id).bind(2, lease_token).bind(3, progress);
   s.step();
@@ -445,6 +549,7 @@ void SqliteStore::set_progress(const std::string& job_id, const std::string& lea
 bool SqliteStore::finish_job(const std::string& job_id, const std::string& lease_token, const std::string& result,
                              std::int64_t now) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(true);
   Transaction tx(db_);
   {
     Statement s(db_,
@@ -467,6 +572,7 @@ bool SqliteStore::finish_job(const std::string& job_id, const std::string& lease
 bool SqliteStore::fail_job(const std::string& job_id, const std::string& lease_token, JobState final_state,
                            const std::string& problem, std::int64_t now) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(true);
   Statement s(db_,
               "UPDATE jobs SET state = ?3, finished_at = ?4, error = ?5, lease_owner = NULL, lease_token = NULL, "
               "lease_expires_at = NULL WHERE id = ?1 AND state = 'running' AND lease_token = ?2");
@@ -477,6 +583,7 @@ bool SqliteStore::fail_job(const std::string& job_id, const std::string& lease_t
 
 bool SqliteStore::release_job(const std::string& job_id, const std::string& lease_token) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(false);
   Statement s(db_,
               "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, started_at = NULL, lease_owner = NULL, "
               "lease_token = NULL, lease_expires_at = NULL WHERE id = ?1 AND state = 'running' AND lease_token = ?2");
@@ -488,6 +595,7 @@ bool SqliteStore::release_job(const std::string& job_id, const std::string& leas
 std::optional<JobState> SqliteStore::request_cancel(const std::string& job_id, const std::string& problem,
                                                     std::int64_t now) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(true);
   Transaction tx(db_);
   JobState state;
   {
@@ -520,6 +628,8 @@ std::optional<std::string> SqliteStore::get_result(const std::string& job_id) {
 
 std::vector<std::string> SqliteStore::requeue_abandoned(std::int64_t now, bool all_running) {
   std::lock_guard<std::mutex> lock(mutex_);
+  // Durable: it may end queued jobs `cancelled`.
+  set_durable(true);
   Transaction tx(db_);
   std::vector<std::string> ids;
   Statement s(db_,
@@ -541,6 +651,7 @@ std::vector<std::string> SqliteStore::requeue_abandoned(std::int64_t now, bool a
 
 DatasetRecord SqliteStore::put_dataset(const DatasetRecord& dataset, bool* created) {
   std::lock_guard<std::mutex> lock(mutex_);
+  set_durable(true);
   Transaction tx(db_);
   {
     Statement s(db_, "SELECT id, owner, sha256, content_type, meta, created_at FROM datasets WHERE owner = ?1 AND sha256 = ?2");
@@ -586,7 +697,7 @@ std::optional<DatasetRecord> SqliteStore::get_dataset(const std::string& id) {
   return d;
 }
 
-std::unique_ptr<JobStore> open_store(const std::string& url) {
+std::unique_ptr<JobStore> open_store(const std::string& url, const StoreOptions& options) {
   std::string path;
   if (url.rfind("sqlite://", 0) == 0) {
     path = url.substr(9);
@@ -599,7 +710,7 @@ std::unique_ptr<JobStore> open_store(const std::string& url) {
     throw std::runtime_error("unsupported store URL '" + url + "' (expected sqlite:PATH)");
   }
   if (path.empty()) throw std::runtime_error("store URL '" + url + "' has no file path (expected sqlite:PATH)");
-  return std::make_unique<SqliteStore>(path);
+  return std::make_unique<SqliteStore>(path, options);
 }
 
 }  // namespace loopid::server

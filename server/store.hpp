@@ -43,8 +43,18 @@ struct JobRecord {
   std::optional<std::int64_t> lease_expires_at;
 };
 
+/// A long string of a job spec (an uploaded CSV body), kept apart from the
+/// spec's JSON text as raw bytes, so it is never JSON-escaped on submission
+/// nor parsed as JSON when the job runs. `pointer` (RFC 6901) says where it
+/// goes in the spec; the JSON text holds null there.
+struct SpecPayload {
+  std::string pointer;
+  std::string text;
+};
+
 struct NewJob {
   std::string id, owner, spec, request_id, idempotency_key, body_sha256;
+  std::vector<SpecPayload> payloads;  ///< the spec's long strings (see SpecPayload)
   double timeout_s = 600;
   std::int64_t created_at = 0;
 };
@@ -74,6 +84,14 @@ struct DatasetRecord {
   std::int64_t created_at = 0;
 };
 
+/// How a store commits (see SqliteStore for what each choice guarantees).
+struct StoreOptions {
+  /// Acceptance and end of a job are on disk before they are answered
+  /// (an fsync per commit); false: durable within sync_interval_ms.
+  bool full_sync = false;
+  int sync_interval_ms = 200;  ///< background sync period [ms]
+};
+
 /// Outcome of submitting under admission limits.
 enum class AdmitResult { kCreated, kQueueFull, kOwnerLimit, kDuplicateKey };
 
@@ -92,8 +110,10 @@ class JobStore {
   /// jobs, or the owner already used the idempotency key; atomically.
   virtual AdmitResult create_job(const NewJob& job, int max_queued, int max_owner_active) = 0;
   virtual std::optional<JobRecord> get_job(const std::string& id) = 0;
-  /// The submitted spec JSON (kept apart from the job row: it holds the data).
+  /// The submitted spec JSON (kept apart from the job row: it holds the data),
+  /// and the long strings taken out of it (empty for specs without any).
   virtual std::optional<std::string> get_spec(const std::string& id) = 0;
+  virtual std::vector<SpecPayload> get_spec_payloads(const std::string& id) = 0;
   virtual std::optional<JobRecord> find_by_idempotency_key(const std::string& owner, const std::string& key) = 0;
   virtual ListPage list_jobs(const ListQuery& query) = 0;
   virtual std::map<JobState, std::int64_t> count_by_state() = 0;

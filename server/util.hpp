@@ -2,6 +2,7 @@
 /// \file util.hpp
 /// Small helpers shared by the server files: clock, ids, encodings.
 
+#include <chrono>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -22,5 +23,21 @@ std::string html_escape(std::string_view text);
 /// Parses a whole string as a finite double / non-negative integer.
 std::optional<double> parse_double(const std::string& text);
 std::optional<long long> parse_int(const std::string& text);
+
+/// Lap timer for the phase timings of log lines: lap() returns the
+/// milliseconds since the previous lap (or construction).
+class LapTimer {
+ public:
+  LapTimer() : last_(std::chrono::steady_clock::now()) {}
+  double lap() {
+    const auto now = std::chrono::steady_clock::now();
+    const double ms = std::chrono::duration<double, std::milli>(now - last_).count();
+    last_ = now;
+    return ms;
+  }
+
+ private:
+  std::chrono::steady_clock::time_point last_;
+};
 
 }  // namespace loopid::server

@@ -1,7 +1,8 @@
 // SqliteStore semantics on a real SQLite file: leases guard every state
 // change of a running job, a result is stored once, abandoned jobs are
 // re-queued with attempt + 1, admission limits, idempotency keys,
-// pagination, datasets, persistence across reopen, the exclusive lock.
+// pagination, datasets, persistence across reopen, the exclusive lock; a
+// spec's long strings stored apart (payloads) and put back where they were.
 
 #include <unistd.h>
 
@@ -11,6 +12,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "server/jobs.hpp"
 #include "server/sqlite_store.hpp"
 
 using namespace loopid::server;
@@ -159,10 +161,44 @@ int main() {
     d.id = "ds_other";
     CHECK(store.put_dataset(d, &created).id == "ds_1" && !created);
     CHECK(store.get_dataset("ds_1")->body == std::string("t,u1,y1\n0,1,2\n\0binary-safe", 26));
+
+    // A spec's long strings are stored apart, byte for byte.
+    NewJob big = job("j9");
+    big.spec = "{\"dataset\":{\"csv\":null}}";
+    big.payloads = {{"/dataset/csv", std::string("t,u1,y1\n0,1,\"2\"\n\0\\", 19) + std::string(5000, 'x')}};
+    CHECK(store.create_job(big, 100, 100) == AdmitResult::kCreated);
+    const auto payloads = store.get_spec_payloads("j9");
+    CHECK(payloads.size() == 1 && payloads[0].pointer == "/dataset/csv" && payloads[0].text == big.payloads[0].text);
+    CHECK(store.get_spec_payloads("j1").empty());
   }
   {
-    // Reopen: everything is still there; migrations do not run twice.
-    SqliteStore store(path);
+    // Extraction and restoration of payloads; the digest tells splits apart.
+    const std::string csv = "t,u1,y1\n" + std::string(5000, '1');
+    nlohmann::json spec = {{"dataset", {{"csv", csv}}},
+                           {"validation", {{"dataset", {{"csv", csv + "2"}}}}},
+                           {"a/b~c", {std::string(5000, 'z'), "short"}},
+                           {"method", "ocid"}};
+    const nlohmann::json original = spec;
+    auto payloads = extract_payloads(spec);
+    CHECK(payloads.size() == 3);
+    CHECK(spec["dataset"]["csv"].is_null() && spec["a/b~c"][0].is_null() && spec["a/b~c"][1] == "short");
+    const std::string text = spec.dump();
+    const std::string digest = spec_digest(text, payloads);
+    CHECK(digest.size() == 64 && digest == spec_digest(text, payloads));
+    auto moved = payloads;
+    moved[0].text += "x";
+    CHECK(spec_digest(text, moved) != digest);
+    nlohmann::json reread = nlohmann::json::parse(text);
+    restore_payloads(reread, payloads);
+    CHECK(reread == original && payloads.empty());
+  }
+  {
+    // Reopen (with fsync on every client-visible commit): everything is
+    // still there; migrations do not run twice.
+    StoreOptions full;
+    full.full_sync = true;
+    SqliteStore store(path, full);
+    CHECK(store.get_spec_payloads("j9").size() == 1);
     CHECK(store.get_job("j1")->state == JobState::kSucceeded);
     CHECK(store.get_result("j1").value_or("") == "{\"ok\": 1}");
     CHECK(store.get_job("j5")->attempt == 3);

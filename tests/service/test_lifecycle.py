@@ -208,6 +208,25 @@ class Lifecycle(unittest.TestCase):
         self.assertEqual((code, again["id"]), (200, ids[0]))
         self.assertEqual(s2.stop(), 0)
 
+    def test_full_sync_store_keeps_uploads_across_restart(self):
+        # With --store-sync full every acceptance and end is fsynced; a job
+        # still queued at shutdown runs after the restart from the stored
+        # spec and its stored upload (not the parsed copy handed over in memory).
+        s = self.server("--workers", "1", "--store-sync", "full")
+        code, _, running = s.submit_csv(long_csv(), LONG_QUERY)
+        self.assertEqual(code, 202)
+        code, _, queued = s.submit_csv(small_csv(3000, seed=8), "method=ocid&markov_order=10")
+        self.assertEqual(code, 202)
+        wait_for_state(s, running["id"], ("running",))
+        s.kill9()
+        s2 = self.server("--workers", "1", "--store-sync", "full")
+        s2.json("DELETE", "/v1/jobs/" + running["id"])  # the re-queued long job would run first
+        done = s2.wait_job(queued["id"], 60)
+        self.assertEqual((done["status"], done["attempt"]), ("succeeded", 1), done)
+        reparsed = [l for l in s2.log_lines() if l.get("job_id") == queued["id"] and l["msg"] == "job ended"]
+        self.assertTrue(reparsed and reparsed[0]["phases_ms"].get("reparsed"), reparsed)
+        self.assertEqual(s2.stop(), 0)
+
     def test_kill9_mid_job_is_rescued_with_attempt_2(self):
         s = self.server("--workers", "1")
         # A job long enough to be killed mid-run, short enough to finish again.
@@ -297,6 +316,8 @@ class Lifecycle(unittest.TestCase):
         self.assertIn("--listen", err)
         err = self.run_server_expect_failure(["--workers", "zero"])
         self.assertIn("--workers", err)
+        err = self.run_server_expect_failure(["--store-sync", "sometimes"])
+        self.assertIn("--store-sync", err)
         err = self.run_server_expect_failure(["--bogus-flag"])
         self.assertIn("--bogus-flag", err)
         err = self.run_server_expect_failure(["--listen", "127.0.0.1:0", "--api-keys", "/no/such/keys"])
