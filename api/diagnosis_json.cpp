@@ -50,7 +50,13 @@ json extended_model_json(const ExtendedModel& e, double dt) {
   lin.dt = dt;
   json j = model_json(lin);
   j["order"] = lin.order();
-  if (e.delay > 0) j["input_delay_samples"] = e.delay;
+  if (e.per_input_delay()) {
+    json d = json::array();  // one per input
+    for (Eigen::Index i = 0; i < e.input_delays.size(); ++i) d.push_back(e.input_delay(i));
+    j["input_delay_samples"] = d;
+  } else if (e.delay > 0) {
+    j["input_delay_samples"] = e.delay;
+  }
   if (e.input_offset.size()) j["input_offset"] = vector_json(e.input_offset);
   if (e.output_offset.size()) j["output_offset"] = vector_json(e.output_offset);
   if (e.saturation.size()) j["input_saturation"] = vector_json(e.saturation);

@@ -39,30 +39,47 @@ StateSpace ExtendedModel::linear_model() const {
   }
   out.K.resize(0, 0);
   out.F.resize(0, 0);
-  if (delay <= 0) {
+  Eigen::Index nd = 0;
+  for (Eigen::Index j = 0; j < m; ++j) nd += std::max(0, input_delay(j));
+  if (nd == 0) {
     out.B = B;
     out.D = D;
     return out;
   }
-  // Shift register per input: s1+ = u, s_{i+1}+ = s_i; the plant sees s_delay.
-  const Eigen::Index nd = static_cast<Eigen::Index>(delay) * m, N = n + nd;
+  // A shift register per delayed input j: s_1+ = u_j, s_{i+1}+ = s_i; the
+  // plant sees s_{d_j} (an undelayed input enters B and D directly).
+  const Eigen::Index N = n + nd;
   out.A = Eigen::MatrixXd::Zero(N, N);
   out.B = Eigen::MatrixXd::Zero(N, m);
   out.C = Eigen::MatrixXd::Zero(q, N);
-  out.A.topLeftCorner(n, n) = plant.A;
-  const Eigen::Index last = n + (delay - 1) * m;
-  out.A.block(0, last, n, m) = B;
-  out.C.leftCols(n) = plant.C;
-  out.C.block(0, last, q, m) = D;
   out.D = Eigen::MatrixXd::Zero(q, m);
-  out.B.block(n, 0, m, m).setIdentity();
-  for (int i = 1; i < delay; ++i) out.A.block(n + i * m, n + (i - 1) * m, m, m).setIdentity();
+  out.A.topLeftCorner(n, n) = plant.A;
+  out.C.leftCols(n) = plant.C;
+  Eigen::Index next = n;
+  for (Eigen::Index j = 0; j < m; ++j) {
+    const int dj = std::max(0, input_delay(j));
+    if (dj == 0) {
+      out.B.block(0, j, n, 1) = B.col(j);
+      out.D.col(j) = D.col(j);
+      continue;
+    }
+    out.B(next, j) = 1.0;
+    for (int i = 1; i < dj; ++i) out.A(next + i, next + i - 1) = 1.0;
+    const Eigen::Index last = next + dj - 1;
+    out.A.block(0, last, n, 1) = B.col(j);
+    out.C.col(last) = D.col(j);
+    next += dj;
+  }
   return out;
 }
 
 namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
+// Order of the AR whitening filter of the significance test: enough for the
+// closed-loop noise response of a plant and an observer-based controller of
+// a few states each.
+constexpr int kWhiteningOrder = 20;
 
 double sign(double v) { return v > 0 ? 1.0 : (v < 0 ? -1.0 : 0.0); }
 
@@ -73,7 +90,6 @@ Eigen::Index controller_states(const Controller* c) {
 // Disturbance coefficients that are part of the initial state z0.
 bool has_disturbance(const ExtendedModel& m) { return m.disturbance_omega > 0 && !m.disturbance_known; }
 
-// The input stage u_cmd → u_a at absolute sample kk (delay handled by the caller).
 // The input stage u_d → u_a at absolute sample kk, in place (the delay is
 // handled by the caller).
 struct InputStage {
@@ -132,7 +148,12 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
   const Eigen::MatrixXd Dy = closed ? runner->y_feedthrough() : Eigen::MatrixXd();
   const bool has_D = P.D.size() > 0 && P.D.cwiseAbs().maxCoeff() > 0;
   const bool has_Dy = closed && Dy.size() > 0 && Dy.cwiseAbs().maxCoeff() > 0;
-  const bool algebraic = closed && model.delay == 0 && has_Dy && has_D;
+  Eigen::VectorXi dj(m);
+  for (Eigen::Index j = 0; j < m; ++j) dj(j) = std::max(0, model.input_delay(j));
+  const bool any_delay = m > 0 && dj.maxCoeff() > 0;
+  // Every input delayed: y(k) does not depend on the current command.
+  const bool all_delayed = m > 0 && dj.minCoeff() > 0;
+  const bool algebraic = closed && !all_delayed && has_Dy && has_D;
   const double limit = 1e12;
   Eigen::VectorXd cx(q), extra(q), ua(m), ucmd(m), yk(q), ff(m), next(m), xn(n);
   for (Eigen::Index k = 0; k < N; ++k) {
@@ -152,9 +173,13 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
     }
     // u_d: the delayed command (zero before the record: the rig at rest).
     auto delayed_into = [&](const Eigen::VectorXd& now, Eigen::VectorXd& dst) {
-      if (model.delay <= 0) dst = now;
-      else if (k >= model.delay) dst = out.u.col(k - model.delay);
-      else dst.setZero();
+      if (!any_delay) {
+        dst = now;
+        return;
+      }
+      dst.resize(m);
+      for (Eigen::Index j = 0; j < m; ++j)
+        dst(j) = dj(j) == 0 ? now(j) : (k >= dj(j) ? out.u(j, k - dj(j)) : 0.0);
     };
     if (!closed) {
       ucmd = data.u.col(k);
@@ -165,7 +190,7 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
     } else {
       ff = runner->feedforward(r.col(k));
       if (!algebraic) {
-        if (model.delay > 0) {
+        if (all_delayed) {
           // y does not depend on the current command.
           delayed_into(ff, ua);
           stage.apply(ua, v, kk);
@@ -178,21 +203,21 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
           yk = cx + extra;
           ucmd = ff;
           if (has_Dy) ucmd.noalias() += Dy * yk;
-          ua = ucmd;
+          delayed_into(ucmd, ua);
           stage.apply(ua, v, kk);
           if (has_D) yk.noalias() += P.D * ua;
         }
       } else {
         ucmd = ff + Dy * (cx + extra);
         for (int it = 0; it < 50; ++it) {
-          ua = ucmd;
+          delayed_into(ucmd, ua);
           stage.apply(ua, v, kk);
           next = ff + Dy * (cx + P.D * ua + extra);
           const double change = (next - ucmd).norm();
           ucmd = next;
           if (!(change > 1e-13 * (1.0 + ucmd.norm()))) break;
         }
-        ua = ucmd;
+        delayed_into(ucmd, ua);
         stage.apply(ua, v, kk);
         yk = cx + P.D * ua + extra;
       }
@@ -251,6 +276,7 @@ ExtendedModel homogeneous(const ExtendedModel& m) {
   ExtendedModel h;
   h.plant = m.plant;
   h.delay = m.delay;
+  h.input_delays = m.input_delays;
   h.input_gain = m.input_gain;
   h.change_sample = m.change_sample;
   h.change_ratio = m.change_ratio;
@@ -665,6 +691,51 @@ double correlation_time(const Eigen::MatrixXd& e) {
   return weight > 0 ? weighted / weight : 1.0;
 }
 
+// Whitening filters of the rows of a residual (rows × N): per row the AR(p)
+// prediction-error filter a(q) = 1 + a_1 q⁻¹ + … + a_p q⁻ᵖ by Yule–Walker
+// (Levinson–Durbin on the biased autocorrelation, so a(q) is minimum phase),
+// scaled by the inverse innovation standard deviation. Row i of the result is
+// the filtered row of `e` from sample p on.
+struct Whitening {
+  std::vector<Eigen::VectorXd> a;  ///< per row: 1, a_1 … a_p, times 1/σ
+  int order = 0;
+  Eigen::MatrixXd apply(const Eigen::MatrixXd& e) const {
+    const Eigen::Index N = e.cols();
+    Eigen::MatrixXd w = Eigen::MatrixXd::Zero(e.rows(), std::max<Eigen::Index>(0, N - order));
+    for (Eigen::Index i = 0; i < e.rows(); ++i)
+      for (int l = 0; l <= order; ++l)
+        w.row(i) += a[static_cast<size_t>(i)](l) * e.row(i).segment(order - l, N - order);
+    return w;
+  }
+};
+
+Whitening whitening(const Eigen::MatrixXd& e, int order) {
+  Whitening wf;
+  const Eigen::Index N = e.cols();
+  wf.order = static_cast<int>(std::clamp<Eigen::Index>(order, 0, N / 4));
+  const int p = wf.order;
+  for (Eigen::Index i = 0; i < e.rows(); ++i) {
+    const Eigen::RowVectorXd x = e.row(i).array() - e.row(i).mean();
+    Eigen::VectorXd r(p + 1);
+    for (int l = 0; l <= p; ++l) r(l) = x.head(N - l).dot(x.tail(N - l)) / static_cast<double>(N);
+    Eigen::VectorXd a = Eigen::VectorXd::Zero(p + 1);
+    a(0) = 1.0;
+    double err = r(0);
+    for (int k = 1; k <= p && err > 1e-14 * r(0); ++k) {
+      double acc = r(k);
+      for (int l = 1; l < k; ++l) acc += a(l) * r(k - l);
+      const double kappa = -acc / err;
+      const Eigen::VectorXd prev = a;
+      for (int l = 1; l < k; ++l) a(l) = prev(l) + kappa * prev(k - l);
+      a(k) = kappa;
+      err *= (1 - kappa * kappa);
+    }
+    const double sigma = std::sqrt(std::max(err, 0.0));
+    wf.a.push_back(sigma > 0 && std::isfinite(sigma) ? Eigen::VectorXd(a / sigma) : Eigen::VectorXd::Zero(p + 1));
+  }
+  return wf;
+}
+
 struct Candidate {
   Cause cause;
   ExtendedModel model;
@@ -827,46 +898,122 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   }
   check();
 
-  // ---- input delay: integer grid ----
+  // ---- input delay: one delay per input on the integer grid 0..max_delay.
+  // The simulation error is multimodal in the delays (a lightly damped plant
+  // fits nearly as well one period of its mode further on), so the grid is
+  // searched exhaustively when it has at most 1000 points (two inputs);
+  // beyond that, by coordinate descent (each input's delay on the grid with
+  // the others fixed, until none changes) from each of the three best delays
+  // common to every input ----
   {
-    double best = kInf;
-    int best_d = 0;
-    for (int d = 1; d <= options.max_delay && d < N / 4; ++d) {
+    auto delay_cost = [&](const Eigen::VectorXi& d) {
       ExtendedModel e = base;
-      e.delay = d;
-      const double c = evaluate(e, identification, ctrl, 0, false, &base_basis).fit.cost;
+      e.delay = d.minCoeff();
+      if (m > 1) e.input_delays = d;
+      return evaluate(e, identification, ctrl, 0, false, &base_basis).fit.cost;
+    };
+    const int max_d = static_cast<int>(std::min<Eigen::Index>(options.max_delay, N / 4 - 1));
+    double best = kInf;
+    Eigen::VectorXi best_d = Eigen::VectorXi::Zero(m);
+    auto consider = [&](const Eigen::VectorXi& d) {
+      if (d.maxCoeff() == 0) return;
+      const double c = delay_cost(d);
       if (c < best) {
         best = c;
         best_d = d;
       }
       check();
+    };
+    // The best delay common to every input (for the evidence, and the starts).
+    std::vector<std::pair<double, int>> common;
+    for (int d = 1; d <= max_d; ++d) {
+      common.push_back({delay_cost(Eigen::VectorXi::Constant(m, d)), d});
+      check();
     }
-    if (best_d > 0) {
+    std::sort(common.begin(), common.end());
+    const double common_cost = common.empty() ? kInf : common.front().first;
+    if (!common.empty()) {
+      best = common.front().first;
+      best_d.setConstant(common.front().second);
+    }
+    double points = 1;
+    for (int j = 0; j < m; ++j) points *= max_d + 1;
+    if (m > 1 && points <= 1000) {
+      Eigen::VectorXi d = Eigen::VectorXi::Zero(m);
+      for (;;) {
+        int j = 0;
+        while (j < m && d(j) == max_d) d(j++) = 0;
+        if (j == m) break;
+        ++d(j);
+        if (d.minCoeff() != d.maxCoeff()) consider(d);  // the common ones are done
+      }
+    } else if (m > 1) {
+      for (size_t s = 0; s < common.size() && s < 3; ++s) {
+        Eigen::VectorXi at = Eigen::VectorXi::Constant(m, common[s].second);
+        double at_cost = common[s].first;
+        for (int sweep = 0; sweep < 4; ++sweep) {
+          bool changed = false;
+          for (int j = 0; j < m; ++j)
+            for (int d = 0; d <= max_d; ++d) {
+              Eigen::VectorXi trial = at;
+              trial(j) = d;
+              if (d == at(j) || trial.maxCoeff() == 0) continue;
+              const double c = delay_cost(trial);
+              check();
+              if (c < at_cost) {
+                at = trial;
+                at_cost = c;
+                changed = true;
+              }
+            }
+          if (!changed) break;
+        }
+        if (at_cost < best) {
+          best = at_cost;
+          best_d = at;
+        }
+      }
+    }
+    if (best_d.maxCoeff() > 0) {
       ExtendedModel e = base;
-      e.delay = best_d;
+      e.delay = best_d.minCoeff();
+      if (m > 1) e.input_delays = best_d;
       std::ostringstream ev;
       if (residual_finite) {
-        double peak = 0;
-        int lag = 0;
-        Eigen::Index pi = 0, pj = 0;
-        for (int i = 0; i < q; ++i)
-          for (int j = 0; j < m; ++j)
+        // Per input, the lag of the largest residual cross-correlation.
+        for (int j = 0; j < m; ++j) {
+          double peak = 0;
+          int lag = 0;
+          Eigen::Index pi = 0;
+          for (int i = 0; i < q; ++i)
             for (int L = 0; L <= ra.max_lag; ++L) {
-              const double c = std::abs(ra.cross_correlation[static_cast<size_t>(i)][static_cast<size_t>(j)](L + ra.max_lag));
+              const double c =
+                  std::abs(ra.cross_correlation[static_cast<size_t>(i)][static_cast<size_t>(j)](L + ra.max_lag));
               if (c > peak) {
                 peak = c;
                 lag = L;
                 pi = i;
-                pj = j;
               }
             }
-        ev << "residual of " << out_name(pi) << " cross-correlated with " << in_name(pj) << ": peak at lag " << lag
-           << " (" << fmt(peak, 2) << ", band " << fmt(ra.confidence_95, 2) << "); ";
+          ev << "residual of " << out_name(pi) << " cross-correlated with " << in_name(j) << ": peak at lag " << lag
+             << " (" << fmt(peak, 2) << ", band " << fmt(ra.confidence_95, 2) << "); ";
+        }
       }
-      ev << "simulation error smallest with a delay of " << best_d << " samples ("
-         << fmt(100 * (1 - best / before_id.fit.cost), 3) << " % below the baseline's)";
-      candidates.push_back({Cause::kInputDelay, e, best,
-                            {{"samples", {static_cast<double>(best_d)}}, {"seconds", {best_d * dt}}}, "", ev.str()});
+      std::vector<double> samples(static_cast<size_t>(m)), seconds(static_cast<size_t>(m));
+      for (int j = 0; j < m; ++j) {
+        samples[static_cast<size_t>(j)] = best_d(j);
+        seconds[static_cast<size_t>(j)] = best_d(j) * dt;
+      }
+      if (m == 1 || !e.per_input_delay()) {
+        ev << "simulation error smallest with a delay of " << best_d(0) << " samples";
+      } else {
+        ev << "simulation error smallest with one delay per input [";
+        for (int j = 0; j < m; ++j) ev << (j ? ", " : "") << in_name(j) << ": " << best_d(j);
+        ev << "] samples (" << fmt(100 * (1 - best / common_cost), 3)
+           << " % below the best delay common to every input)";
+      }
+      ev << " (" << fmt(100 * (1 - best / before_id.fit.cost), 3) << " % below the baseline's)";
+      candidates.push_back({Cause::kInputDelay, e, best, {{"samples", samples}, {"seconds", seconds}}, "", ev.str()});
     }
   }
   check();
@@ -956,10 +1103,10 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
 
   // ---- time variation: a gain change at a sample (grid, then refine) ----
   if (N >= 40) {
-    auto family_at = [&](Eigen::Index c) {
+    auto family_at = [&](Eigen::Index c, const Eigen::VectorXd& theta0) {
       Family f;
       f.cause = Cause::kTimeVariation;
-      f.theta0 = Eigen::VectorXd::Ones(m);
+      f.theta0 = theta0;
       f.typical = Eigen::VectorXd::Ones(m);
       f.make = [&, c](const Eigen::VectorXd& th) {
         ExtendedModel e = base;
@@ -969,33 +1116,45 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
       };
       return f;
     };
+    const Eigen::VectorXd ones = Eigen::VectorXd::Ones(m);
     const int G = std::max(4, options.change_grid);
-    Fitted best;
-    Eigen::Index best_c = -1;
     const double lo = 0.05 * static_cast<double>(N), hi = 0.95 * static_cast<double>(N);
     const double spacing = (hi - lo) / (G - 1);
+    // Coarse grid, three Levenberg–Marquardt steps from ratio 1 at each point
+    // (in closed loop the cost is not quadratic in the ratio, so one step can
+    // misjudge a point); the three best points are fitted to convergence.
+    std::vector<std::pair<double, Eigen::Index>> coarse;
     for (int g = 0; g < G; ++g) {
       const Eigen::Index c = static_cast<Eigen::Index>(std::lround(lo + g * spacing));
-      Fitted r = fit_family(family_at(c), cx, 1, &base_basis);
+      coarse.push_back({fit_family(family_at(c, ones), cx, 3, &base_basis).cost, c});
+      check();
+    }
+    std::sort(coarse.begin(), coarse.end());
+    Fitted best;
+    Eigen::Index best_c = -1;
+    for (size_t i = 0; i < coarse.size() && i < 3; ++i) {
+      Fitted r = fit_family(family_at(coarse[i].second, ones), cx, iters, &base_basis);
       if (r.cost < best.cost) {
         best = std::move(r);
-        best_c = c;
+        best_c = coarse[i].second;
       }
       check();
     }
-    // Refine the change time on a finer grid around the best coarse one.
+    // Refine the change time on a finer grid around the best coarse one,
+    // starting each point from the best ratio.
     const Eigen::Index c0 = best_c;
+    const Eigen::VectorXd theta_c0 = best.theta;
     for (int g = -4; g <= 4; ++g) {
       if (g == 0) continue;
       const Eigen::Index c = c0 + static_cast<Eigen::Index>(std::lround(g * spacing / 4.0));
       if (c <= 1 || c >= N - 1) continue;
-      Fitted r = fit_family(family_at(c), cx, 1, &base_basis);
+      Fitted r = fit_family(family_at(c, theta_c0), cx, 2, &base_basis);
       if (r.cost < best.cost) {
         best = std::move(r);
         best_c = c;
       }
     }
-    best = fit_family(family_at(best_c), cx, iters, &base_basis);
+    if (best_c != c0) best = fit_family(family_at(best_c, best.theta), cx, iters, &base_basis);
     std::ostringstream ev;
     ev << "plant gain after t = " << fmt(identification.t0 + best_c * dt, 5) << " s (sample " << best_c << ") is ["
        << vec_list(best.theta) << "]x the gain before";
@@ -1156,7 +1315,7 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   auto parameter_count = [&](Cause cause) {
     switch (cause) {
       case Cause::kNone: return 0;
-      case Cause::kInputDelay: return 1;
+      case Cause::kInputDelay: return m;  // one delay per input (grid-searched)
       case Cause::kOutputOffset: return q;
       case Cause::kInputOffset: return m;
       case Cause::kGainError: return m;
@@ -1176,18 +1335,34 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
     Finding f;
     {
       // Significance on the identification data: the cost reduction against
-      // what fitting k parameters to the noise explains, with the residual's
-      // correlation time τ (N/τ effectively independent samples): under "no
-      // effect", (J_before − J_after)·N/(τ·J_after) is about χ²_k.
+      // what fitting k parameters to the noise explains. The residual is
+      // coloured (in a closed-loop simulation it is the loop's response to the
+      // noise, often dominated by low frequencies), so both residuals are first
+      // passed through the whitening filter of the extended model's residual
+      // (AR prediction-error filter per channel, unit innovation variance):
+      // the reduction is then weighted by how much noise there is at the
+      // frequencies where the extension acts, as in a likelihood-ratio test on
+      // the innovations. Under "no effect", (J_before − J_after)·N'/(τ·J_after)
+      // of the whitened residuals (N' samples, τ their remaining correlation
+      // time, ≈ 1) is at most about χ²_k: the extension was fitted to the
+      // unweighted cost, so its whitened reduction is no larger than the
+      // optimum of the whitened cost, and channels that are correlated with
+      // each other count once (the ratio of sums, not the sum of ratios).
       const Evaluation e_id = evaluate(c.model, identification, ctrl, 0, false);
       const int k = parameter_count(c.cause);
       if (std::isfinite(e_id.fit.cost) && e_id.fit.cost > 0 && std::isfinite(before_id.fit.cost) && k > 0) {
-        const double tau = correlation_time(e_id.residual.reshaped(rows, N));
-        const double chi2 = (before_id.fit.cost - e_id.fit.cost) * static_cast<double>(N) / (tau * e_id.fit.cost);
+        const Eigen::MatrixXd after = e_id.residual.reshaped(rows, N);
+        const Whitening wf = whitening(after, kWhiteningOrder);
+        const Eigen::MatrixXd wa = wf.apply(after), wb = wf.apply(before_id.residual.reshaped(rows, N));
+        const double ja = wa.squaredNorm(), jb = wb.squaredNorm();
+        const double tau = correlation_time(wa);
+        const double n_eff = static_cast<double>(wa.cols());
+        const double chi2 = ja > 0 && std::isfinite(jb) ? (jb - ja) * n_eff / (tau * ja) : 0.0;
         f.p_value = chi2 > 0 ? chi_square_survival(chi2, k) : 1.0;
         f.significance = "χ² = " + fmt(chi2, 3) + " for " + std::to_string(k) + " parameter" + (k == 1 ? "" : "s") +
-                         " on " + fmt(static_cast<double>(N) / tau, 3) + " effective samples (correlation time " +
-                         fmt(tau, 3) + "), p = " + fmt(f.p_value, 2);
+                         " on the residuals whitened by an AR(" + std::to_string(wf.order) + ") filter (" +
+                         fmt(n_eff / tau, 3) + " effective samples, correlation time " + fmt(tau, 3) +
+                         "), p = " + fmt(f.p_value, 2);
       } else if (!std::isfinite(before_id.fit.cost) && std::isfinite(e_id.fit.cost)) {
         f.p_value = 0.0;  // the baseline diverges, the extension does not
         f.significance = "the baseline's simulation diverges on the identification data, the extension's does not";
@@ -1287,6 +1462,15 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
           note = std::string("input and output offsets fit equally with the initial state free; started at rest, the ") +
                  (winner == Cause::kOutputOffset ? "output" : "input") + " offset explains the start transient (first " + std::to_string(T) + " samples, error " +
                  fmt(hi / lo, 3) + "x smaller than the other)";
+        } else if (std::isfinite(lo) && hi > lo && lo - lo_free < 0.25 * (hi - lo_free)) {
+          // Consistent with a start at rest but not decisive: the start
+          // transient is the only part of the record that tells them apart
+          // (their gains agree by the equivalence), so it orders them.
+          winner = co < ci ? Cause::kOutputOffset : Cause::kInputOffset;
+          note = std::string("input and output offsets are nearly equivalent on these data: started at rest, the ") +
+                 (winner == Cause::kOutputOffset ? "output" : "input") + " offset fits the start transient better (first " +
+                 std::to_string(T) + " samples, error " + fmt(hi / lo, 3) +
+                 "x smaller, but within what the noise of that window explains): both are listed";
         } else {
           note = "input and output offsets are equivalent on these data (steady state; the start transient does not "
                  "tell them apart: at-rest errors over the first " + std::to_string(T) + " samples " + fmt(co, 3) +

@@ -50,7 +50,7 @@ const char* to_string(Cause cause);
 
 /// The baseline plant with the parts a cause adds. Empty vectors mean "absent".
 /// Per sample k (absolute index k + sample_offset for the time-dependent parts):
-///   u_d   = u_cmd(k − delay)                                (delay ≥ 0; zero before the start)
+///   u_d,j = u_cmd,j(k − d_j)                                (d_j ≥ 0; zero before the start)
 ///   u_s   = clip(u_d + input_offset, −saturation, saturation)
 ///   u_a   = input_gain ∘ (u_s − friction ∘ sign(v(k)))     (∘ elementwise)
 ///           ∘ change_ratio                                  (only for k ≥ change_sample)
@@ -63,7 +63,11 @@ const char* to_string(Cause cause);
 /// dataset; `disturbance_amplitude` reports the ones of the identification data.
 struct ExtendedModel {
   StateSpace plant;
+  /// Input delay d_j [samples] of every input, unless `input_delays` is set.
   int delay = 0;
+  /// One delay per input (size m), replacing `delay` when set: actuators with
+  /// different dead times. `delay` is then kept at their minimum.
+  Eigen::VectorXi input_delays;
   Eigen::VectorXd input_offset, output_offset, saturation, friction, input_gain, change_ratio;
   int velocity_output = -1;
   bool velocity_is_output = false;
@@ -80,6 +84,12 @@ struct ExtendedModel {
   bool disturbance_known = false;
 
   bool is_linear() const { return saturation.size() == 0 && friction.size() == 0; }
+  /// d_j: the delay of input j.
+  int input_delay(Eigen::Index j) const {
+    return j < input_delays.size() ? input_delays(j) : delay;
+  }
+  /// The delays differ between the inputs.
+  bool per_input_delay() const { return input_delays.size() > 1 && input_delays.maxCoeff() != input_delays.minCoeff(); }
   /// The linear time-invariant part as one state-space model: the plant with
   /// the delay as shift-register states and the input gain folded into B and D
   /// (offsets, saturation, friction, the change and the disturbance are

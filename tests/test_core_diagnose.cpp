@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <iostream>
+#include <map>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -29,6 +30,10 @@ struct Run {
   Dataset ident, valid;
   DiagnosisResult dx;
   ExtendedFit truth_fit;
+  /// The gain of the truth model on the validation data, computed as the
+  /// diagnosis computes a finding's (per output the output fit gain, in closed
+  /// loop the larger of it and the input fit gain; mean over outputs).
+  double truth_gain = 0;
   double ms = 0;
 };
 
@@ -45,13 +50,24 @@ Run run_case(Cause cause, HiddenPlant kind, std::uint64_t seed) {
   r.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   const Controller* ctrl = r.dx.simulation == SimulationMode::kClosedLoop ? &r.hc.controller : nullptr;
   r.truth_fit = evaluate_extended(r.hc.truth, r.valid, ctrl, r.ident.samples());
+  const Eigen::Index q = r.truth_fit.fit_percent.size(), m = r.truth_fit.input_fit_percent.size();
+  for (Eigen::Index i = 0; i < q; ++i) {
+    double g = r.truth_fit.fit_percent(i) - r.dx.fit_percent_before(i);
+    if (m > 0 && r.dx.input_fit_percent_before.size() == m) {
+      const double gu = m == q ? r.truth_fit.input_fit_percent(i) - r.dx.input_fit_percent_before(i)
+                               : (r.truth_fit.input_fit_percent - r.dx.input_fit_percent_before).maxCoeff();
+      g = std::max(g, gu);
+    }
+    r.truth_gain += g / static_cast<double>(q);
+  }
   return r;
 }
 
 std::string summary(const Run& r) {
   std::ostringstream o;
   o << r.hc.description << "\n  simulation " << to_string(r.dx.simulation) << ", fit before "
-    << r.dx.fit_percent_before.transpose() << ", truth fit " << r.truth_fit.fit_percent.transpose() << ", "
+    << r.dx.fit_percent_before.transpose() << ", truth fit " << r.truth_fit.fit_percent.transpose() << " (gain "
+    << r.truth_gain << "), "
     << r.ms << " ms\n";
   for (const Finding& f : r.dx.findings) {
     o << "  " << to_string(f.cause) << " gain " << f.rank_gain << " after " << f.fit_percent_after.transpose()
@@ -65,25 +81,51 @@ std::string summary(const Run& r) {
   return o.str();
 }
 
-// LOOPID_EXPLORE_SEED=a,b,... runs those seeds (any), else 1, 2, 11, 12, 13.
+// A seed list "a,b,c-d,..." (c-d: every seed from c to d).
+std::vector<std::uint64_t> parse_seeds(const std::string& text) {
+  std::vector<std::uint64_t> seeds;
+  std::istringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    if (item.empty()) continue;
+    const size_t dash = item.find('-');
+    if (dash == std::string::npos) {
+      seeds.push_back(std::stoull(item));
+    } else {
+      for (std::uint64_t s = std::stoull(item.substr(0, dash)); s <= std::stoull(item.substr(dash + 1)); ++s)
+        seeds.push_back(s);
+    }
+  }
+  return seeds;
+}
+
+// LOOPID_EXPLORE_SEED=a,b,c-d runs those seeds, else 1, 2, 11, 12, 13.
 std::vector<std::uint64_t> explore_seeds() {
   const char* env = std::getenv("LOOPID_EXPLORE_SEED");
-  if (env == nullptr) return {1u, 2u, 11u, 12u, 13u};
-  std::vector<std::uint64_t> seeds;
+  return env == nullptr ? std::vector<std::uint64_t>{1u, 2u, 11u, 12u, 13u} : parse_seeds(env);
+}
+
+const std::vector<Cause> kAllCauses = {Cause::kNone,         Cause::kMissingMode,    Cause::kInputDelay,
+                                       Cause::kOutputOffset, Cause::kInputOffset,    Cause::kGainError,
+                                       Cause::kInputSaturation, Cause::kFriction,    Cause::kTimeVariation,
+                                       Cause::kPeriodicDisturbance};
+
+// LOOPID_EXPLORE_CAUSE=name,name,... restricts the exploration tables to those causes.
+bool cause_selected(Cause cause) {
+  const char* env = std::getenv("LOOPID_EXPLORE_CAUSE");
+  if (env == nullptr) return true;
   std::istringstream in(env);
   std::string item;
   while (std::getline(in, item, ','))
-    if (!item.empty()) seeds.push_back(std::stoull(item));
-  return seeds;
+    if (item == to_string(cause)) return true;
+  return false;
 }
 
 }  // namespace
 
 TEST_CASE("diagnosis exploration table", "[.][explore]") {
-  for (Cause cause : {Cause::kNone, Cause::kMissingMode, Cause::kInputDelay, Cause::kOutputOffset, Cause::kInputOffset,
-                      Cause::kGainError, Cause::kInputSaturation, Cause::kFriction, Cause::kTimeVariation,
-                      Cause::kPeriodicDisturbance})
-    if (!std::getenv("LOOPID_EXPLORE_CAUSE") || std::string(std::getenv("LOOPID_EXPLORE_CAUSE")) == to_string(cause))
+  for (Cause cause : kAllCauses)
+    if (cause_selected(cause))
     for (HiddenPlant kind : {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo})
       for (std::uint64_t seed : explore_seeds()) {
         const Run r = run_case(cause, kind, seed);
@@ -108,54 +150,83 @@ double worst_relative(const Finding& f, const HiddenCase& hc, const std::string&
   return worst;
 }
 
-// The checks of the hidden-effect tests (tolerances of the diagnosis issue).
+// The criteria of the hidden-effect tests (tolerances of the diagnosis issue),
+// each judged on one run.
+struct Verdict {
+  bool cause = false;  ///< the top finding names the hidden cause
+  bool parameter = false;  ///< its parameters within the tolerance of the cause
+  bool gain = false;   ///< gain on held-out data >= the 1-point threshold of API.md
+  bool fit = false;    ///< extended fit >= truth fit - 3 points on every output
+  std::string top;     ///< the top finding's cause
+};
+
+Verdict judge(const Run& r) {
+  Verdict v;
+  if (r.dx.status != Status::kSuccess || r.dx.findings.empty()) return v;
+  const Finding& top = r.dx.findings.front();
+  v.top = to_string(top.cause);
+  v.cause = top.cause == r.hc.cause;
+  if (!v.cause) return v;
+  if (r.hc.cause == Cause::kNone) {
+    v.parameter = v.gain = v.fit = true;
+    return v;
+  }
+  // A gain on held-out data, at least the 1-point threshold of API.md.
+  v.gain = top.rank_gain >= 1.0;
+  // The extended model fits the validation data about as well as a model of
+  // the truth simulated the same way (3 points: noise and the fitted parameters).
+  v.fit = top.fit_percent_after.size() == r.truth_fit.fit_percent.size();
+  for (Eigen::Index i = 0; v.fit && i < top.fit_percent_after.size(); ++i)
+    v.fit = top.fit_percent_after(i) >= r.truth_fit.fit_percent(i) - 3.0;
+  switch (r.hc.cause) {
+    case Cause::kMissingMode:  // frequency ±5 %
+      v.parameter = worst_relative(top, r.hc, "frequency_hz") <= 0.05;
+      break;
+    case Cause::kInputDelay: {  // ±1 sample, every input
+      const std::vector<double>& truth = r.hc.parameters.at("samples");
+      v.parameter = true;
+      for (size_t j = 0; j < truth.size(); ++j) v.parameter = v.parameter && std::abs(param(top, "samples", j) - truth[j]) <= 1.0;
+      break;
+    }
+    case Cause::kOutputOffset:
+    case Cause::kInputOffset:  // ±20 %
+      v.parameter = worst_relative(top, r.hc, "offset") <= 0.20;
+      break;
+    case Cause::kGainError:  // ±10 %
+      v.parameter = worst_relative(top, r.hc, "ratio") <= 0.10;
+      break;
+    case Cause::kInputSaturation:  // ±15 %
+      v.parameter = worst_relative(top, r.hc, "limit") <= 0.15;
+      break;
+    case Cause::kFriction:  // ±25 %
+      v.parameter = worst_relative(top, r.hc, "level") <= 0.25;
+      break;
+    case Cause::kTimeVariation:  // ±5 % of the record, ratio ±10 %
+      v.parameter = std::abs(param(top, "change_sample") - r.hc.parameters.at("change_sample")[0]) <=
+                        0.05 * static_cast<double>(r.hc.experiment.data.samples()) &&
+                    worst_relative(top, r.hc, "ratio") <= 0.10;
+      break;
+    case Cause::kPeriodicDisturbance:  // ±2 %
+      v.parameter = worst_relative(top, r.hc, "frequency_hz") <= 0.02;
+      break;
+    case Cause::kNone: break;
+  }
+  return v;
+}
+
+// The checks of the hidden-effect tests. The fit criterion is not yet
+// required for a mode added to an open-loop-unstable plant (closed-loop fit
+// of the mode's input matrix; see the known-gap case).
 void check_case(const Run& r) {
   INFO(summary(r));
   REQUIRE(r.dx.status == Status::kSuccess);
   REQUIRE_FALSE(r.dx.findings.empty());
-  const Finding& top = r.dx.findings.front();
-  CHECK(std::string(to_string(top.cause)) == std::string(to_string(r.hc.cause)));
-  if (top.cause != r.hc.cause) return;
-  if (r.hc.cause == Cause::kNone) return;
-  // A gain on held-out data, at least the 1-point threshold of API.md.
-  CHECK(top.rank_gain >= 1.0);
-  // The extended model fits the validation data about as well as a model of
-  // the truth simulated the same way (3 points: noise and the fitted
-  // parameters). Not yet for a mode added to an open-loop-unstable plant
-  // (closed-loop fit of the mode's input matrix; see the known-gap case).
-  if (!(r.hc.cause == Cause::kMissingMode && r.hc.kind == HiddenPlant::kSisoUnstable))
-    for (Eigen::Index i = 0; i < top.fit_percent_after.size(); ++i)
-      CHECK(top.fit_percent_after(i) >= r.truth_fit.fit_percent(i) - 3.0);
-  switch (r.hc.cause) {
-    case Cause::kMissingMode:  // frequency ±5 %
-      CHECK(worst_relative(top, r.hc, "frequency_hz") <= 0.05);
-      break;
-    case Cause::kInputDelay:  // ±1 sample
-      CHECK(std::abs(param(top, "samples") - r.hc.parameters.at("samples")[0]) <= 1.0);
-      break;
-    case Cause::kOutputOffset:
-    case Cause::kInputOffset:  // ±20 %
-      CHECK(worst_relative(top, r.hc, "offset") <= 0.20);
-      break;
-    case Cause::kGainError:  // ±10 %
-      CHECK(worst_relative(top, r.hc, "ratio") <= 0.10);
-      break;
-    case Cause::kInputSaturation:  // ±15 %
-      CHECK(worst_relative(top, r.hc, "limit") <= 0.15);
-      break;
-    case Cause::kFriction:  // ±25 %
-      CHECK(worst_relative(top, r.hc, "level") <= 0.25);
-      break;
-    case Cause::kTimeVariation:  // ±5 % of the record, ratio ±10 %
-      CHECK(std::abs(param(top, "change_sample") - r.hc.parameters.at("change_sample")[0]) <=
-            0.05 * static_cast<double>(r.hc.experiment.data.samples()));
-      CHECK(worst_relative(top, r.hc, "ratio") <= 0.10);
-      break;
-    case Cause::kPeriodicDisturbance:  // ±2 %
-      CHECK(worst_relative(top, r.hc, "frequency_hz") <= 0.02);
-      break;
-    case Cause::kNone: break;
-  }
+  const Verdict v = judge(r);
+  CHECK(v.top == std::string(to_string(r.hc.cause)));
+  if (!v.cause || r.hc.cause == Cause::kNone) return;
+  CHECK(v.gain);
+  if (!(r.hc.cause == Cause::kMissingMode && r.hc.kind == HiddenPlant::kSisoUnstable)) CHECK(v.fit);
+  CHECK(v.parameter);
 }
 
 // Runs and checks every plant kind with seeds 11-13; returns the cases run.
@@ -264,5 +335,110 @@ TEST_CASE("diagnosis of a mode missing from an unstable plant fits as well as th
     }
     for (Eigen::Index i = 0; i < r.dx.findings.front().fit_percent_after.size(); ++i)
       CHECK(r.dx.findings.front().fit_percent_after(i) >= r.truth_fit.fit_percent(i) - 3.0);
+  }
+}
+
+// Many seeds per cause and plant kind: seeds 21-40 (LOOPID_MANY_SEEDS=a-b,...
+// for others; LOOPID_EXPLORE_CAUSE=name,... for a subset of causes). Prints
+// one line per case (top cause and the four criteria of check_case: C cause,
+// P parameter, G gain, F fit) and the hit rates per cause and plant kind,
+// then asserts minimum rates over what ran (see the bounds below).
+namespace {
+
+struct Tally {
+  int cases = 0, cause = 0, parameter = 0, gain = 0, fit = 0;
+  int detectable = 0, detected = 0;  ///< cases whose truth model gains >= 1 point; of those, cause right
+  void add(const Verdict& v, bool truth_gains) {
+    ++cases;
+    detectable += truth_gains;
+    detected += truth_gains && v.cause;
+    cause += v.cause;
+    parameter += v.cause && v.parameter;
+    gain += v.cause && v.gain;
+    fit += v.cause && v.fit;
+  }
+};
+
+// Minimum share of cases per cause and plant kind whose top finding names the
+// hidden cause (bound stated with its reason below the measured table in README).
+constexpr double kManyMinCauseRate = 0.9;
+
+std::string percent(int k, int n) {
+  std::ostringstream o;
+  o << k << "/" << n << " (" << (n ? 100.0 * k / n : 0.0) << " %)";
+  return o.str();
+}
+
+std::string flags(const Verdict& v) {
+  std::string s;
+  s += v.cause ? 'C' : '-';
+  s += v.parameter ? 'P' : '-';
+  s += v.gain ? 'G' : '-';
+  s += v.fit ? 'F' : '-';
+  return s;
+}
+
+}  // namespace
+
+TEST_CASE("diagnosis hit rate over many seeds per cause and plant kind", "[.][diagnose-many]") {
+  const char* env = std::getenv("LOOPID_MANY_SEEDS");
+  const std::vector<std::uint64_t> seeds = parse_seeds(env != nullptr ? env : "21-40");
+  const std::vector<HiddenPlant> kinds = {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo};
+  std::map<std::pair<int, int>, Tally> tally;
+  std::string failures;
+  for (Cause cause : kAllCauses) {
+    if (!cause_selected(cause)) continue;
+    for (HiddenPlant kind : kinds)
+      for (std::uint64_t seed : seeds) {
+        const Run r = run_case(cause, kind, seed);
+        const Verdict v = judge(r);
+        // With no effect every case counts; else the truth must gain the
+        // API's 1 point on the validation data for the effect to be findable.
+        const bool truth_gains = cause == Cause::kNone || r.truth_gain >= 1.0;
+        tally[{static_cast<int>(cause), static_cast<int>(kind)}].add(v, truth_gains);
+        const Finding* top = r.dx.findings.empty() ? nullptr : &r.dx.findings.front();
+        std::ostringstream line;
+        line << "case " << to_string(cause) << " | " << to_string(kind) << " | seed " << seed << " | top "
+             << (v.top.empty() ? "?" : v.top) << " | " << flags(v) << " | gain " << (top ? top->rank_gain : 0.0)
+             << " | after " << (top ? Eigen::VectorXd(top->fit_percent_after) : Eigen::VectorXd()).transpose()
+             << " | truth " << r.truth_fit.fit_percent.transpose() << " (gain " << r.truth_gain << ") | p " << (top ? top->p_value : 1.0) << " |";
+        if (top != nullptr)
+          for (const auto& [k, val] : top->parameters) {
+            line << " " << k << "=";
+            for (double x : val) line << x << " ";
+          }
+        line << "| true";
+        for (const auto& [k, val] : r.hc.parameters) {
+          line << " " << k << "=";
+          for (double x : val) line << x << " ";
+        }
+        std::cout << line.str() << "\n" << std::flush;
+        if (flags(v) != "CPGF") failures += summary(r);
+      }
+  }
+  std::ostringstream table;
+  table << "hit rates over seeds " << (env != nullptr ? env : "21-40")
+        << " (cause right | parameter | gain >= 1 | fit >= truth - 3 | cause right where the truth gains >= 1):";
+  Tally all_cause;
+  for (const auto& [key, t] : tally) {
+    table << "\n  " << to_string(static_cast<Cause>(key.first)) << " / " << to_string(static_cast<HiddenPlant>(key.second))
+          << ": " << percent(t.cause, t.cases) << " | " << percent(t.parameter, t.cases) << " | "
+          << percent(t.gain, t.cases) << " | " << percent(t.fit, t.cases) << " | " << percent(t.detected, t.detectable);
+    all_cause.cases += t.cases;
+    all_cause.detectable += t.detectable;
+    all_cause.detected += t.detected;
+    all_cause.cause += t.cause;
+    all_cause.parameter += t.parameter;
+    all_cause.gain += t.gain;
+    all_cause.fit += t.fit;
+  }
+  table << "\n  overall: " << percent(all_cause.cause, all_cause.cases) << " | "
+        << percent(all_cause.parameter, all_cause.cases) << " | " << percent(all_cause.gain, all_cause.cases) << " | "
+        << percent(all_cause.fit, all_cause.cases) << " | " << percent(all_cause.detected, all_cause.detectable);
+  std::cout << table.str() << "\n\ncases missing a criterion:\n" << failures << std::endl;
+  INFO(table.str());
+  for (const auto& [key, t] : tally) {
+    INFO(to_string(static_cast<Cause>(key.first)) << " / " << to_string(static_cast<HiddenPlant>(key.second)));
+    CHECK(t.cause >= kManyMinCauseRate * t.cases);
   }
 }

@@ -147,18 +147,28 @@ HiddenCase hidden_case(Cause cause, HiddenPlant kind, std::uint64_t seed, Eigen:
         break;
       }
       case Cause::kInputDelay: {
-        const int delay = static_cast<int>(uniform(2.0, 8.999));
+        // One transport delay per input (a 2x2 rig has two actuators, each
+        // with its own dead time), 2-8 samples each.
+        Eigen::VectorXi delay(m);
+        for (int j = 0; j < m; ++j) delay(j) = static_cast<int>(uniform(2.0, 8.999));
+        const int longest = delay.maxCoeff();
         auto buffer = std::make_shared<std::deque<Eigen::VectorXd>>();
-        oe.input_transform = [buffer, delay, m](Eigen::Index, const Eigen::VectorXd& u, const Eigen::VectorXd&) {
+        oe.input_transform = [buffer, delay, longest, m](Eigen::Index, const Eigen::VectorXd& u, const Eigen::VectorXd&) {
+          // buffer->back() is u(k), buffer->at(size - 1 - d) is u(k - d); zero before the start.
           buffer->push_back(u);
-          if (static_cast<int>(buffer->size()) <= delay) return Eigen::VectorXd(Eigen::VectorXd::Zero(m));
-          const Eigen::VectorXd out = buffer->front();
-          buffer->pop_front();
+          if (static_cast<int>(buffer->size()) > longest + 1) buffer->pop_front();
+          Eigen::VectorXd out = Eigen::VectorXd::Zero(m);
+          const int have = static_cast<int>(buffer->size());
+          for (int j = 0; j < m; ++j)
+            if (have - 1 - delay(j) >= 0) out(j) = (*buffer)[static_cast<size_t>(have - 1 - delay(j))](j);
           return out;
         };
-        hc.truth.delay = delay;
-        hc.parameters["samples"] = {static_cast<double>(delay)};
-        d << "delay " << delay << " samples";
+        hc.truth.delay = delay.minCoeff();
+        if (m > 1) hc.truth.input_delays = delay;
+        std::vector<double> samples_true(static_cast<size_t>(m));
+        for (int j = 0; j < m; ++j) samples_true[static_cast<size_t>(j)] = delay(j);
+        hc.parameters["samples"] = samples_true;
+        d << "delay " << delay.transpose() << " samples";
         break;
       }
       case Cause::kOutputOffset: {
