@@ -359,9 +359,17 @@ struct Tally {
   }
 };
 
-// Minimum share of cases per cause and plant kind whose top finding names the
-// hidden cause (bound stated with its reason below the measured table in README).
+// Minimum share of the findable cases (the truth model gains the API's 1
+// point on the validation data) per cause and plant kind whose top finding
+// names the hidden cause, and of all cases over every cause and kind. Measured
+// over seeds 21-40: 583/584 findable cases and 597/600 cases in all (the two
+// others: effects whose truth gains < 1 point, answered `none`). With 20
+// cases per cell, 90 % allows two misses: a cell whose true rate is 98 %
+// fails it with probability below 1 %, one that drops to 80 % passes it with
+// probability about 20 %; the overall bound (95 % of 600) catches a drop of a
+// few points across the board.
 constexpr double kManyMinCauseRate = 0.9;
+constexpr double kManyMinOverallRate = 0.95;
 
 std::string percent(int k, int n) {
   std::ostringstream o;
@@ -439,6 +447,7 @@ TEST_CASE("diagnosis hit rate over many seeds per cause and plant kind", "[.][di
   INFO(table.str());
   for (const auto& [key, t] : tally) {
     INFO(to_string(static_cast<Cause>(key.first)) << " / " << to_string(static_cast<HiddenPlant>(key.second)));
-    CHECK(t.cause >= kManyMinCauseRate * t.cases);
+    CHECK(t.detected >= kManyMinCauseRate * t.detectable);
   }
+  CHECK(all_cause.cause >= kManyMinOverallRate * all_cause.cases);
 }
