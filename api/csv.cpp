@@ -272,26 +272,32 @@ void parse_rows(std::string_view body, long first_line, const Table& table, RowC
         // Anything unusual (wrong cell count, a bad number) rolls the row back
         // and takes the general path below, which reports the error.
         if (std::memchr(line.data(), '"', line.size()) == nullptr) {
+          // One scan: each number is parsed where it starts and must end at
+          // a comma (or the line end for the last cell), blanks allowed around it.
           const std::size_t mark = values.size();
           const char* p = line.data();
           const char* const end = p + line.size();
-          int count = 0;
           bool ok = true;
-          while (true) {
-            const void* hit = std::memchr(p, ',', static_cast<std::size_t>(end - p));
-            const char* const stop = hit ? static_cast<const char*>(hit) : end;
+          for (int col = 0; col < ncols && ok; ++col) {
+            while (p < end && is_blank(*p)) ++p;
+            if (p < end && *p == '+' && p + 1 < end && p[1] != '-' && p[1] != '+') ++p;
             double v = 0.0;
-            if (count >= ncols || parse_number(std::string_view(p, static_cast<std::size_t>(stop - p)), &v) !=
-                                      NumberStatus::kOk) {
+            const auto [stop, ec] = std::from_chars(p, end, v, std::chars_format::general);
+            if (ec != std::errc() || stop == p || !std::isfinite(v)) {
               ok = false;
               break;
             }
+            p = stop;
+            while (p < end && is_blank(*p)) ++p;
+            if (col + 1 < ncols) {
+              if (p >= end || *p != ',') ok = false;
+              else ++p;
+            } else if (p != end) {
+              ok = false;
+            }
             values.push_back(v);
-            ++count;
-            if (stop == end) break;
-            p = stop + 1;
           }
-          if (ok && count == ncols) {
+          if (ok) {
             ++out->rows;
             return true;
           }

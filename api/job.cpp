@@ -498,7 +498,11 @@ bool diagnosis_wanted(const JobSpec& spec, const IdentifyResult& result) {
   return false;
 }
 
-json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& progress) {
+namespace {
+
+/// run_job's body; with `own` (the same object as `spec`) the datasets are
+/// moved out of the spec instead of copied.
+json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, const Progress& progress) {
   const auto start = Clock::now();
   auto report = [&](double f) {
     if (progress) progress(f);
@@ -507,14 +511,19 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
   Dataset identification, validation;
   std::string validation_source;
   if (spec.validation) {
-    identification = spec.data;
-    validation = *spec.validation;
+    identification = own ? std::move(own->data) : spec.data;
+    validation = own ? std::move(*own->validation) : *spec.validation;
     validation_source = "given dataset";
   } else if (spec.frf) {
-    identification = spec.data;
+    identification = own ? std::move(own->data) : spec.data;
     validation_source = "none (frequency-response data)";
   } else {
-    split(spec.data, spec.holdout, &identification, &validation);
+    if (own) {
+      identification = std::move(own->data);
+      split_in_place(&identification, spec.holdout, &validation);
+    } else {
+      split(spec.data, spec.holdout, &identification, &validation);
+    }
     validation_source = "holdout: last " + std::to_string(static_cast<int>(std::lround(spec.holdout * 100))) +
                         " % of the samples";
   }
@@ -602,6 +611,16 @@ json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& pro
   out["timings_ms"]["total"] = number_json(std::chrono::duration<double, std::milli>(Clock::now() - start).count());
   report(1.0);
   return out;
+}
+
+}  // namespace
+
+json run_job(const JobSpec& spec, const CancelToken* cancel, const Progress& progress) {
+  return run_job_impl(spec, nullptr, cancel, progress);
+}
+
+json run_job(JobSpec&& spec, const CancelToken* cancel, const Progress& progress) {
+  return run_job_impl(spec, &spec, cancel, progress);
 }
 
 }  // namespace loopid::api

@@ -82,6 +82,11 @@ using Progress = std::function<void(double)>;
 /// loopid::Cancelled when `cancel` fires at a checkpoint.
 nlohmann::json run_job(const JobSpec& spec, const CancelToken* cancel = nullptr, const Progress& progress = {});
 
+/// The same, moving the datasets out of `spec` instead of copying them (the
+/// identification part of a holdout split keeps the record's storage):
+/// `spec.data` and `spec.validation` are left empty.
+nlohmann::json run_job(JobSpec&& spec, const CancelToken* cancel = nullptr, const Progress& progress = {});
+
 /// Parses one dataset value of a spec ({"id"}, {"csv"}, {"dt", "signals"}) at
 /// JSON path `field`, with the spec's columns and dt in `options`.
 Dataset parse_dataset_value(const nlohmann::json& value, const std::string& field, const DatasetOptions& options,

@@ -1,11 +1,12 @@
 // The identification core alone, without process start-up or JSON output.
 //
 //   bench_core synth DATA.csv P [REPEATS] [THREADS]
-//     Parses DATA.csv (timed; read included; then once more on one thread,
-//     parse_1thread_ms, parse only), holds out the last 30 % for validation (as
+//     Maps DATA.csv (read_ms) and parses it (parse_ms; then once more on one
+//     thread, parse_1thread_ms), holds out the last 30 % for validation (as
 //     `loopid identify` does by default), runs OCID with markov order P
 //     REPEATS times (default 3) and prints one line of key=value pairs: the
-//     parse time, the best identify time, the best time of the ARX step alone
+//     parse time, the best identify time, the best with --refine off
+//     (identify_era_ms, the ERA chain alone), the best time of the ARX step alone
 //     (fit_arx, the Gram matrix and its factor), the identify step timings,
 //     the order and the eigenvalues of the identified A ("eig=re,im;re,im;...").
 //     THREADS sets ArxOptions::threads (0 = automatic).
@@ -29,6 +30,7 @@
 #include <vector>
 
 #include "api/csv.hpp"
+#include "api/platform.hpp"
 #include "core/arx.hpp"
 #include "core/identify.hpp"
 
@@ -37,21 +39,12 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
 
-std::string read_file(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot open " + path);
-  in.seekg(0, std::ios::end);
-  const auto size = static_cast<std::size_t>(in.tellg());
-  in.seekg(0);
-  std::string s;
-  s.resize(size);  // zero-fills; the file read dominates anyway
-  in.read(s.data(), static_cast<std::streamsize>(size));
-  return s;
-}
 
 int synth(const std::string& path, int p, int repeats, int threads) {
   const auto t0 = Clock::now();
-  const std::string text = read_file(path);
+  const auto file = loopid::api::FileText::open(path);
+  const std::string_view text = file->view();
+  const auto tr = Clock::now();
   loopid::api::DatasetOptions dopt;
   dopt.source = path;
   const loopid::Dataset all = loopid::api::parse_csv_dataset(text, dopt);
@@ -85,19 +78,33 @@ int synth(const std::string& path, int p, int repeats, int threads) {
       return 3;
     }
   }
+  double best_era = 1e300;  // the ERA chain alone (no prediction-error refinement)
   {
-    loopid::Dataset d = loopid::detrend(id);
+    loopid::IdentifyOptions era = opt;
+    era.refine = loopid::Refinement::kOff;
+    for (int r = 0; r < repeats; ++r) {
+      const auto a = Clock::now();
+      const loopid::IdentifyResult e = loopid::identify(id, &val, era);
+      best_era = std::min(best_era, ms(a, Clock::now()));
+      if (e.status != loopid::Status::kSuccess) return 3;
+    }
+  }
+  {
+    const loopid::DetrendInfo means = loopid::channel_means(id);
     loopid::ArxOptions ao = opt.arx;
     ao.feedback_regression = true;
     for (int r = 0; r < repeats; ++r) {
       const auto a = Clock::now();
-      const loopid::ArxResult ar = loopid::fit_arx(d, ao);
+      const loopid::ArxResult ar = loopid::fit_arx(id, ao, nullptr, &means);
       best_arx = std::min(best_arx, ms(a, Clock::now()));
       if (ar.status != loopid::Status::kSuccess) return 3;
     }
   }
-  std::printf("samples=%ld parse_ms=%.2f parse_1thread_ms=%.2f identify_ms=%.2f arx_ms=%.2f order=%d",
-              static_cast<long>(N), ms(t0, t1), parse_1thread, best_identify, best_arx, res.model.order());
+  std::printf(
+      "samples=%ld read_ms=%.2f parse_ms=%.2f parse_1thread_ms=%.2f identify_ms=%.2f identify_era_ms=%.2f arx_ms=%.2f "
+      "order=%d",
+      static_cast<long>(N), ms(t0, tr), ms(tr, t1), parse_1thread, best_identify, best_era, best_arx,
+      res.model.order());
   for (const auto& [k, v] : res.timings_ms) std::printf(" t_%s=%.2f", k.c_str(), v);
   if (res.has_validation)
     for (Eigen::Index i = 0; i < res.validation.fit_percent.size(); ++i)
@@ -176,6 +183,7 @@ int daisy(const std::string& dir) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  loopid::api::use_huge_pages(argv);  // as the loopid program does
   try {
     const std::string mode = argc > 1 ? argv[1] : "";
     if (mode == "synth" && argc >= 4)
@@ -184,7 +192,8 @@ int main(int argc, char** argv) {
     if (mode == "daisy" && argc >= 3) return daisy(argv[2]);
     if (mode == "parse" && argc >= 3) {
       const auto t0 = Clock::now();
-      const std::string text = read_file(argv[2]);
+      const auto file = loopid::api::FileText::open(argv[2]);
+      const std::string_view text = file->view();
       const auto t1 = Clock::now();
       loopid::api::DatasetOptions dopt;
       const loopid::Dataset d = loopid::api::parse_csv_dataset(text, dopt);

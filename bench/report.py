@@ -90,8 +90,15 @@ def main():
     for n in sizes:
         truth = [complex(*map(float, l.split())) for l in read(os.path.join(out, "truth_%s.txt" % n)).splitlines() if l]
         wall, cpu, rss = time_v(os.path.join(out, "loopid_time_%s.txt" % n))
-        thp_path = os.path.join(out, "loopid_thp_time_%s.txt" % n)
-        thp = time_v(thp_path) if os.path.exists(thp_path) else None
+        nothp_path = os.path.join(out, "loopid_nothp_time_%s.txt" % n)
+        nothp = time_v(nothp_path) if os.path.exists(nothp_path) else None
+        era_path = os.path.join(out, "loopid_era_time_%s.txt" % n)
+        era = time_v(era_path) if os.path.exists(era_path) else None
+        era_json = os.path.join(out, "loopid_era_%s.json" % n)
+        era_err = float("nan")
+        if os.path.exists(era_json):
+            modes = json.loads(read(era_json)).get("modes") or []
+            era_err = eig_error(truth, [complex(*m["eigenvalue"]) for m in modes])
         diag_path = os.path.join(out, "loopid_diag_time_%s.txt" % n)
         diag = time_v(diag_path) if os.path.exists(diag_path) else None
         diag_json = os.path.join(out, "loopid_diag_%s.json" % n)
@@ -108,7 +115,7 @@ def main():
             if os.path.exists(path) and read(path).strip():
                 kv = parse_kv(read(path))
                 peers[tool] = (float(kv["read_s"]), float(kv["estimate_s"]), eig_error(truth, parse_eigs(kv.get("eig", ""))))
-        rows.append((n, wall, cpu, rss, csv_mb, core, lo_err, peers, thp, diag, diag_ran))
+        rows.append((n, wall, cpu, rss, csv_mb, core, lo_err, peers, (nothp, era, era_err), diag, diag_ran))
 
     print()
     print("Closed-loop 2x2, 6-state plant, OCID p = 20 (loopid) | n4sid n = 6, s = 20 | arx na = nb = 20 (Octave %s)" %
@@ -117,14 +124,16 @@ def main():
     print("loopid whole = the `loopid identify --no-diagnose` process (start, read CSV, identify, validate, write JSON),")
     print("best of repeats; default CLI = one run without --no-diagnose (the diagnosis runs when the residual tests fail;")
     print("'diag' marks that it ran);")
-    print("(cpu) = its user + system CPU time; THP = the same with GLIBC_TUNABLES=glibc.malloc.hugetlb=1 (huge pages")
-    print("for large allocations); parse/identify/arx/validation = bench_core (in-process, best of repeats)")
+    print("(cpu) = its user + system CPU time; no huge pages = the same with LOOPID_HUGE_PAGES=0; ERA only = the same")
+    print("with --refine off; read+parse/identify/arx/validation/refine = bench_core (in-process, best of repeats)")
     print()
-    hdr = ("N", "loopid whole", "(cpu)", "whole, THP", "(cpu)", "default CLI", "parse", "identify", "arx", "validation", "oct n4sid", "oct arx",
-           "n4sid/whole", "arx/whole", "eig err loopid", "eig err n4sid", "eig err arx", "peak MB", "csv MB")
+    hdr = ("N", "loopid whole", "(cpu)", "no huge pages", "ERA only", "default CLI", "read+parse", "identify",
+           "identify ERA only", "arx",
+           "validation", "refine", "oct n4sid", "oct arx", "n4sid/whole", "arx/whole", "n4sid/ERA only", "arx/ERA only",
+           "eig err loopid", "ERA only", "eig err n4sid", "eig err arx", "peak MB", "csv MB")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
-    for n, wall, cpu, rss, csv_mb, core, lo_err, peers, thp, diag, diag_ran in rows:
+    for n, wall, cpu, rss, csv_mb, core, lo_err, peers, (nothp, era, era_err), diag, diag_ran in rows:
         n4 = peers.get("n4sid")
         ax = peers.get("arx")
         n4t = n4[0] + n4[1] if n4 else float("nan")
@@ -133,18 +142,23 @@ def main():
             "%.0e" % float(n),
             "%.3f" % wall,
             "%.3f" % cpu,
-            "%.3f" % thp[0] if thp else "-",
-            "%.3f" % thp[1] if thp else "-",
+            "%.3f" % nothp[0] if nothp else "-",
+            "%.3f" % era[0] if era else "-",
             ("%.3f%s" % (diag[0], " diag" if diag_ran else "")) if diag else "-",
-            "%.3f" % (float(core["parse_ms"]) / 1e3),
+            "%.3f" % ((float(core.get("read_ms", "0")) + float(core["parse_ms"])) / 1e3),
             "%.3f" % (float(core["identify_ms"]) / 1e3),
+            "%.3f" % (float(core.get("identify_era_ms", "nan")) / 1e3),
             "%.3f" % (float(core["arx_ms"]) / 1e3),
             "%.3f" % (float(core.get("t_validation", "nan")) / 1e3),
+            "%.3f" % (float(core.get("t_refine", "0")) / 1e3),
             "%.2f" % n4t,
             "%.2f" % axt,
             "%.1fx" % (n4t / wall),
             "%.1fx" % (axt / wall),
+            "%.1fx" % (n4t / era[0]) if era else "-",
+            "%.1fx" % (axt / era[0]) if era else "-",
             "%.2e" % lo_err,
+            "%.2e" % era_err,
             "%.2e" % n4[2] if n4 else "-",
             "%.2e" % ax[2] if ax else "-",
             "%.0f" % rss,

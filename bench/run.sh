@@ -61,9 +61,13 @@ for n in $SIZES; do
     fi
   done
   echo "   loopid identify: best ${best} s"
-  # The same with transparent huge pages for large allocations (fewer page faults).
-  GLIBC_TUNABLES=glibc.malloc.hugetlb=1 /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid \
-    --markov-order 20 --no-diagnose --out /dev/null --quiet 2>"$OUT/loopid_thp_time_$n.txt"
+  # The same without huge pages (loopid re-executes itself with glibc's
+  # huge-page tunable unless LOOPID_HUGE_PAGES=0), and the ERA chain alone
+  # (--refine off: no prediction-error refinement).
+  LOOPID_HUGE_PAGES=0 /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid \
+    --markov-order 20 --no-diagnose --out /dev/null --quiet 2>"$OUT/loopid_nothp_time_$n.txt"
+  /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose --refine off \
+    --out "$OUT/loopid_era_$n.json" --quiet 2>"$OUT/loopid_era_time_$n.txt"
   # The default command line: the diagnosis runs when the residual tests fail.
   /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 \
     --out "$OUT/loopid_diag_$n.json" --quiet 2>"$OUT/loopid_diag_time_$n.txt"

@@ -41,10 +41,12 @@ void fill_regressor(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, Eigen::I
   }
 }
 
-double channel_spread(const Eigen::RowVectorXd& x) {
+/// RMS spread of x about its mean, relative to max(1, max |x − c|) (c: the
+/// centre the channel is fitted about).
+double channel_spread(const Eigen::RowVectorXd& x, double c = 0.0) {
   if (x.size() == 0) return 0.0;
   const double mean = x.mean();
-  const double scale = std::max(1.0, x.cwiseAbs().maxCoeff());
+  const double scale = std::max(1.0, (x.array() - c).abs().maxCoeff());
   return std::sqrt((x.array() - mean).square().mean()) / scale;
 }
 
@@ -91,8 +93,8 @@ struct ChunkSums {
   Eigen::MatrixXd acc, zz;
 };
 
-void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf, int P, Eigen::Index a,
-                Eigen::Index b, Eigen::VectorXd* vbuf, Eigen::MatrixXd* zbuf, ChunkSums* out) {
+void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf, const Eigen::VectorXd& center,
+                int P, Eigen::Index a, Eigen::Index b, Eigen::VectorXd* vbuf, Eigen::MatrixXd* zbuf, ChunkSums* out) {
   const Eigen::Index m = u.rows(), q = y.rows(), w = m + q, mf = uf.rows(), W = w + mf + 1;
   const Eigen::Index L = static_cast<Eigen::Index>(P + 1) * w;
   constexpr Eigen::Index kBlock = 1024;
@@ -105,14 +107,14 @@ void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen:
     const Eigen::Index len = std::min(kBlock, b - k0);
     // Interleaved v(s) for s = k0 − P … k0 + len − 1.
     for (Eigen::Index s = k0 - P, o = 0; s < k0 + len; ++s, o += w) {
-      for (Eigen::Index c = 0; c < m; ++c) vb[o + c] = u(c, s);
-      for (Eigen::Index c = 0; c < q; ++c) vb[o + m + c] = y(c, s);
+      for (Eigen::Index c = 0; c < m; ++c) vb[o + c] = u(c, s) - center(c);
+      for (Eigen::Index c = 0; c < q; ++c) vb[o + m + c] = y(c, s) - center(m + c);
     }
     auto Z = zbuf->leftCols(len);
     for (Eigen::Index j = 0; j < len; ++j) {
       const double* vk = vb + (j + P) * w;
       for (Eigen::Index c = 0; c < w; ++c) Z(c, j) = vk[c];
-      for (Eigen::Index c = 0; c < mf; ++c) Z(w + c, j) = uf(c, k0 + j);
+      for (Eigen::Index c = 0; c < mf; ++c) Z(w + c, j) = uf(c, k0 + j) - center(w + c);
       Z(W - 1, j) = 1.0;
     }
     // Column j of the window map is ω(k0 + j); consecutive columns overlap.
@@ -126,13 +128,18 @@ void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen:
 }  // namespace
 
 ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf,
-                                        int P, bool feedthrough, bool offset, int threads, const CancelToken* cancel) {
+                                        int P, bool feedthrough, bool offset, int threads, const CancelToken* cancel,
+                                        const Eigen::VectorXd& center_in) {
   const Eigen::Index m = u.rows(), q = y.rows(), w = m + q, mf = uf.rows(), N = u.cols();
   LOOPID_THROW_UNLESS(y.cols() == N && (mf == 0 || uf.cols() == N),
                       "u has " + std::to_string(N) + " samples, y " + std::to_string(y.cols()) + ", u_f " +
                           std::to_string(uf.cols()));
   LOOPID_THROW_UNLESS(P >= 1 && N > P, "P = " + std::to_string(P) + " with N = " + std::to_string(N));
   LOOPID_THROW_UNLESS(threads >= 0, "threads = " + std::to_string(threads));
+  LOOPID_THROW_UNLESS(center_in.size() == 0 || center_in.size() == w + mf,
+                      "center has " + std::to_string(center_in.size()) + " entries, the channels " +
+                          std::to_string(w + mf));
+  const Eigen::VectorXd center = center_in.size() > 0 ? center_in : Eigen::VectorXd::Zero(w + mf);
   const Eigen::Index md = feedthrough ? m : 0, c0 = offset ? 1 : 0, hd = md + c0;
   const Eigen::Index nreg = hd + static_cast<Eigen::Index>(P) * w;
   const Eigen::Index W = w + mf + 1, one = W - 1;
@@ -155,7 +162,7 @@ ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::M
       const Eigen::Index c = next.fetch_add(1);
       if (c >= chunks) return;
       const Eigen::Index a = P + c * kChunk, b = std::min(N, a + kChunk);
-      chunk_sums(u, y, uf, P, a, b, &vbuf, &zbuf, &part[static_cast<std::size_t>(c)]);
+      chunk_sums(u, y, uf, center, P, a, b, &vbuf, &zbuf, &part[static_cast<std::size_t>(c)]);
     }
   };
   if (nt <= 1) {
@@ -191,7 +198,7 @@ ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::M
   // Lag-lag blocks G_{i,i+d} (rows v(k−i), columns v(k−i−d)), edge terms
   // accumulated along each block diagonal.
   Eigen::MatrixXd E(w, w);
-  auto v = [&](Eigen::Index s, Eigen::Index c) { return c < m ? u(c, s) : y(c - m, s); };
+  auto v = [&](Eigen::Index s, Eigen::Index c) { return (c < m ? u(c, s) : y(c - m, s)) - center(c); };
   for (Eigen::Index d = 0; d < P; ++d) {
     E.setZero();
     for (Eigen::Index i = 1; i + d <= P; ++i) {
@@ -228,7 +235,7 @@ ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::M
   return ne;
 }
 
-ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel) {
+ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel, const DetrendInfo* center) {
   ArxResult res;
   std::string why;
   if (!options.is_valid(&why)) {
@@ -252,8 +259,14 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
     res.message = "need at least one input and one output channel";
     return res;
   }
+  // Channel centres (the caller's means, removed on the fly), else zero.
+  auto centre_of = [&](const Eigen::VectorXd* mean, Eigen::Index rows) {
+    return mean != nullptr && mean->size() == rows ? *mean : Eigen::VectorXd(Eigen::VectorXd::Zero(rows));
+  };
+  const Eigen::VectorXd cu = centre_of(center ? &center->u_mean : nullptr, m);
+  const Eigen::VectorXd cy = centre_of(center ? &center->y_mean : nullptr, q);
   for (int j = 0; j < m; ++j) {
-    if (channel_spread(u.row(j)) < 1e-12) {
+    if (channel_spread(u.row(j), cu(j)) < 1e-12) {
       res.status = Status::kNoExcitation;
       const std::string name = j < static_cast<int>(data.input_names.size()) ? data.input_names[j] : "u" + std::to_string(j + 1);
       res.message = "input " + name + " is constant: no excitation";
@@ -261,7 +274,7 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
     }
   }
   for (int j = 0; j < q; ++j) {
-    if (channel_spread(y.row(j)) < 1e-14) {
+    if (channel_spread(y.row(j), cy(j)) < 1e-14) {
       res.status = Status::kNoExcitation;
       const std::string name = j < static_cast<int>(data.output_names.size()) ? data.output_names[j] : "y" + std::to_string(j + 1);
       res.message = "output " + name + " is constant: nothing to identify";
@@ -271,7 +284,8 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
   Eigen::MatrixXd uf;
   if (options.feedback_regression && data.has_reference()) {
     bool any = false;
-    for (Eigen::Index j = 0; j < data.r.rows(); ++j) any = any || channel_spread(data.r.row(j)) >= 1e-12;
+    const Eigen::VectorXd cr = centre_of(center ? &center->r_mean : nullptr, data.r.rows());
+    for (Eigen::Index j = 0; j < data.r.rows(); ++j) any = any || channel_spread(data.r.row(j), cr(j)) >= 1e-12;
     if (!any) {
       res.status = Status::kNoExcitation;
       res.message = "the reference r is constant: the closed loop is not excited (OCID needs excitation on r)";
@@ -329,8 +343,18 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
   res.rows = M;
 
   // Normal equations from lagged correlations (no regressor matrix).
+  Eigen::VectorXd cuf = Eigen::VectorXd::Zero(res.has_feedback ? m : 0);
+  if (center != nullptr && res.has_feedback) {
+    if (data.has_feedback()) cuf = centre_of(&center->uf_mean, m);
+    else cuf = cu - centre_of(&center->r_mean, m);  // u_f = u − r
+  }
+  Eigen::VectorXd centre_all;
+  if (center != nullptr) {
+    centre_all.resize(w + cuf.size());
+    centre_all << cu, cy, cuf;
+  }
   ArxNormalEquations ne = arx_normal_equations(u, y, res.has_feedback ? uf : Eigen::MatrixXd(), P, md > 0, c0 > 0,
-                                               options.threads, cancel);
+                                               options.threads, cancel, centre_all);
   res.threads = ne.threads;
   const Eigen::MatrixXd G = std::move(ne.G), PY = std::move(ne.PY), PF = std::move(ne.PF), YY = std::move(ne.YY),
                         FF = std::move(ne.FF);
@@ -436,17 +460,29 @@ ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelTo
     // Explicit regressor, column-pivoted QR: the rank-deficient case (noise-free
     // data with p above the observability index, or a given p that is too large).
     res.solver = "qr";
+    // This rare path uses the signals themselves: centred copies when the
+    // caller's means were removed on the fly above.
+    Eigen::MatrixXd u_centred, y_centred;
+    const Eigen::MatrixXd* uq = &u;
+    const Eigen::MatrixXd* yq = &y;
+    if (center != nullptr) {
+      u_centred = u.colwise() - cu;
+      y_centred = y.colwise() - cy;
+      uq = &u_centred;
+      yq = &y_centred;
+      if (res.has_feedback) uf.colwise() -= cuf;
+    }
     Eigen::MatrixXd Phi(M, len);
     Eigen::VectorXd col(nreg);
     for (Eigen::Index j = 0; j < M; ++j) {
-      fill_regressor(u, y, P + j, p, md, c0, col.head(len));
+      fill_regressor(*uq, *yq, P + j, p, md, c0, col.head(len));
       Phi.row(j) = (col.head(len).array() * sinv.head(len).array()).matrix().transpose();
     }
     if (use_qr) {
       Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi);
       qr.setThreshold(1e-10);
       res.rank = static_cast<int>(qr.rank());
-      const Eigen::MatrixXd Yt = y.middleCols(P, M).transpose();
+      const Eigen::MatrixXd Yt = yq->middleCols(P, M).transpose();
       theta_y = sinv.head(len).asDiagonal() * qr.solve(Yt);
       const Eigen::MatrixXd Ey = Yt - Phi * (s.head(len).asDiagonal() * theta_y);
       res.residual_covariance = Ey.transpose() * Ey / static_cast<double>(M);

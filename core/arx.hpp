@@ -114,6 +114,8 @@ struct ArxResult {
 /// so the cost is O(N (2m+q+1)(m+q) P) and the memory O(P(m+q)) per chunk.
 /// The samples are split into fixed chunks summed in a fixed order, so the
 /// result is the same for every `threads` (0 = automatic, see ArxOptions).
+/// A non-empty `center` (m + q + rows of uf entries: u, y, u_f) is subtracted
+/// from the signals as they are read, as if they had been centred first.
 struct ArxNormalEquations {
   Eigen::MatrixXd G, PY, PF, YY, FF;
   Eigen::Index rows = 0;  ///< N − P
@@ -121,12 +123,16 @@ struct ArxNormalEquations {
 };
 ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf,
                                         int P, bool feedthrough, bool offset, int threads = 0,
-                                        const CancelToken* cancel = nullptr);
+                                        const CancelToken* cancel = nullptr,
+                                        const Eigen::VectorXd& center = Eigen::VectorXd());
 
-/// Fits the OKID (and optionally OCID) ARX model to `data` (means are not
-/// removed here). Checks excitation: an input or output channel that is
+/// Fits the OKID (and optionally OCID) ARX model to `data`. Means are not
+/// removed here unless `center` is given: then its channel means are
+/// subtracted on the fly (the same model as on the detrended copy, without
+/// making one). Checks excitation: an input or output channel that is
 /// constant gives kNoExcitation naming the channel; N too small for p gives
 /// kNotEnoughData with the numbers.
-ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel = nullptr);
+ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel = nullptr,
+                  const DetrendInfo* center = nullptr);
 
 }  // namespace loopid

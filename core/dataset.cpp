@@ -89,7 +89,7 @@ Dataset remove_means(const Dataset& data, const DetrendInfo& m) {
   return out;
 }
 
-Dataset detrend(const Dataset& data, DetrendInfo* info) {
+DetrendInfo channel_means(const Dataset& data) {
   DetrendInfo m;
   m.u_mean = row_means(data.u);
   m.y_mean = row_means(data.y);
@@ -97,18 +97,40 @@ Dataset detrend(const Dataset& data, DetrendInfo* info) {
   m.uf_mean = row_means(data.uf);
   // Keep u = r + u_f consistent: when u_f is derived from u − r, its mean is
   // that of u − r, which the separate means already satisfy.
+  return m;
+}
+
+Dataset detrend(const Dataset& data, DetrendInfo* info) {
+  const DetrendInfo m = channel_means(data);
   if (info) *info = m;
   return remove_means(data, m);
 }
 
-void split(const Dataset& data, double holdout, Dataset* identification, Dataset* validation) {
+namespace {
+
+/// Identification length of a split (the validation part is the rest).
+Eigen::Index split_point(Eigen::Index n, double holdout) {
   LOOPID_THROW_UNLESS(holdout > 0.0 && holdout < 1.0, "holdout " + std::to_string(holdout) + " not in (0, 1)");
-  const Eigen::Index n = data.samples();
   const Eigen::Index n_val = static_cast<Eigen::Index>(static_cast<double>(n) * holdout + 0.5);
   const Eigen::Index n_id = n - n_val;
   LOOPID_THROW_UNLESS(n_id > 0 && n_val > 0, "cannot split " + std::to_string(n) + " samples");
+  return n_id;
+}
+
+}  // namespace
+
+void split(const Dataset& data, double holdout, Dataset* identification, Dataset* validation) {
+  const Eigen::Index n_id = split_point(data.samples(), holdout);
   if (identification) *identification = data.segment(0, n_id);
-  if (validation) *validation = data.segment(n_id, n_val);
+  if (validation) *validation = data.segment(n_id, data.samples() - n_id);
+}
+
+void split_in_place(Dataset* data, double holdout, Dataset* validation) {
+  const Eigen::Index n_id = split_point(data->samples(), holdout);
+  *validation = data->segment(n_id, data->samples() - n_id);
+  // Samples are columns: dropping the last ones keeps the leading storage
+  // (a shrinking reallocation, no copy of what stays).
+  for (Eigen::MatrixXd* x : {&data->u, &data->y, &data->r, &data->uf}) x->conservativeResize(x->rows(), n_id);
 }
 
 }  // namespace loopid

@@ -59,11 +59,17 @@ struct DetrendInfo {
 /// in `info` so results can be mapped back to physical units.
 Dataset detrend(const Dataset& data, DetrendInfo* info = nullptr);
 
+/// The channel means `detrend` would remove, without the copy.
+DetrendInfo channel_means(const Dataset& data);
 /// Applies given means (e.g. those of the identification part) to other data.
 Dataset remove_means(const Dataset& data, const DetrendInfo& means);
 
 /// Splits into identification (first 1 − holdout) and validation (last holdout)
 /// parts. holdout in (0, 1); throws std::invalid_argument otherwise.
 void split(const Dataset& data, double holdout, Dataset* identification, Dataset* validation);
+
+/// The same split without copying the identification part: `data` keeps the
+/// first 1 − holdout of its samples, `validation` receives the rest.
+void split_in_place(Dataset* data, double holdout, Dataset* validation);
 
 }  // namespace loopid

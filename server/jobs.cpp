@@ -315,7 +315,9 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
       value = std::clamp(value, 0.0, 1.0);
       if (value > running->progress.load()) running->progress.store(value);
     };
-    const nlohmann::json result = api::run_job(spec, &running->token, progress);
+    // The worker owns the prepared spec: its datasets move into the job (the
+    // identification part of a holdout split keeps the upload's storage).
+    const nlohmann::json result = api::run_job(std::move(spec), &running->token, progress);
     phases["run"] = timer.lap();
     const std::string result_text = result.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
     phases["serialize"] = timer.lap();

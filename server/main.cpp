@@ -14,6 +14,7 @@
 #include <thread>
 #include <vector>
 
+#include "api/platform.hpp"
 #include "server/auth.hpp"
 #include "server/config.hpp"
 #include "server/http.hpp"
@@ -67,6 +68,7 @@ int check_url(const std::string& url) {
 
 int main(int argc, char** argv) {
   if (argc == 3 && std::string(argv[1]) == "--check") return check_url(argv[2]);
+  loopid::api::use_huge_pages(argv);  // before any thread starts
 
   // Signals go to one thread that waits for them; every other thread
   // (created below) inherits this mask.
