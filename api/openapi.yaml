@@ -392,7 +392,7 @@ components:
         method: {type: string, enum: [auto, ocid, okid, frequency, recursive]}
         order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
         markov_order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
-        refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model (auto: on for OCID)'}
+        refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model (auto: kept when it lowers the one-step cost, and for OKID also the simulation error on the identification data)'}
         validation:
           type: object
           description: '{"dataset": {...}} | {"holdout": 0.3}'

@@ -135,16 +135,18 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
                               std::to_string(identification.dt));
     }
 
-    // 1. Detrend.
+    // 1. Detrend: the channel means, which the ARX removes as it reads the
+    // record (no detrended copy).
     auto t = Clock::now();
-    Dataset id = options.detrend ? detrend(identification, &res.detrend) : identification;
-    if (!options.detrend) {
+    const Dataset& id = identification;
+    if (options.detrend) {
+      res.detrend = channel_means(id);
+    } else {
       res.detrend.u_mean = Eigen::VectorXd::Zero(id.num_inputs());
       res.detrend.y_mean = Eigen::VectorXd::Zero(id.num_outputs());
       res.detrend.r_mean = Eigen::VectorXd::Zero(id.r.rows());
       res.detrend.uf_mean = Eigen::VectorXd::Zero(id.uf.rows());
     }
-    id.fill_default_names();
     res.timings_ms["detrend"] = ms_since(t);
 
     ArxOptions ao = options.arx;
@@ -157,7 +159,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     for (int pass = 0;; ++pass) {
       // 2. Observer (/controller) ARX.
       t = Clock::now();
-      res.arx = fit_arx(id, ao, cancel);
+      res.arx = fit_arx(id, ao, cancel, &res.detrend);
       res.timings_ms["arx"] = ms_since(t);
       if (res.arx.status != Status::kSuccess) {
         res.status = res.arx.status;
@@ -274,12 +276,13 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     // when u is independent of the noise (no feedback), and it puts the model's
     // free-run error, not only its Markov parameters, at the least-squares
     // optimum. Under feedback this would be biased, so OCID keeps the ERA B, D.
-    if (method == Method::kOkid && options.refit_input_matrices) {
+    // The refit as a function of the model (it also follows the refinement below).
+    auto refit_input_matrices = [&](StateSpace* fit) {
       const Dataset idop = remove_means(identification, res.operating_point);
       const Eigen::Index N = idop.samples();
-      const int nx = model.order();
+      const int nx = fit->order();
       std::vector<Eigen::MatrixXd> cols;
-      StateSpace unit = model;
+      StateSpace unit = *fit;
       unit.D.setZero();
       for (int j = 0; j < m; ++j) {
         for (int i = 0; i < nx; ++i) {
@@ -297,40 +300,68 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
           }
       }
       // Free response from x0.
-      for (auto& c : free_responses(model.A, model.C, N)) cols.push_back(std::move(c));
+      for (auto& c : free_responses(fit->A, fit->C, N)) cols.push_back(std::move(c));
       Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
       for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
       const Eigen::VectorXd target = idop.y.reshaped();
       // A slightly unstable ERA pole (a lightly damped mode estimated at
       // |z| > 1) is still fine for a least-squares fit over this record as long
       // as the free response stays bounded.
-      const double radius = model.poles().cwiseAbs().maxCoeff();
+      const double radius = fit->poles().cwiseAbs().maxCoeff();
       const bool bounded = std::log(std::max(radius, 1e-300)) * static_cast<double>(N) < std::log(1e6);
-      if (Phi.allFinite() && bounded) {
-        Eigen::VectorXd sc = Phi.colwise().norm().transpose();
-        for (Eigen::Index i = 0; i < sc.size(); ++i)
-          if (!(sc(i) > 0)) sc(i) = 1.0;
-        Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * sc.cwiseInverse().asDiagonal());
-        qr.setThreshold(1e-10);
-        const Eigen::VectorXd theta = sc.cwiseInverse().asDiagonal() * qr.solve(target);
-        if (theta.allFinite()) {
-          Eigen::Index at = 0;
-          for (int j = 0; j < m; ++j)
-            for (int i = 0; i < nx; ++i) model.B(i, j) = theta(at++);
-          if (options.estimate_feedthrough)
-            for (int j = 0; j < m; ++j)
-              for (int i = 0; i < q; ++i) model.D(i, j) = theta(at++);
-          res.input_matrices_refit = true;
-        }
-      }
-    }
+      if (!Phi.allFinite() || !bounded) return false;
+      Eigen::VectorXd sc = Phi.colwise().norm().transpose();
+      for (Eigen::Index i = 0; i < sc.size(); ++i)
+        if (!(sc(i) > 0)) sc(i) = 1.0;
+      Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * sc.cwiseInverse().asDiagonal());
+      qr.setThreshold(1e-10);
+      const Eigen::VectorXd theta = sc.cwiseInverse().asDiagonal() * qr.solve(target);
+      if (!theta.allFinite()) return false;
+      Eigen::Index at = 0;
+      for (int j = 0; j < m; ++j)
+        for (int i = 0; i < nx; ++i) fit->B(i, j) = theta(at++);
+      if (options.estimate_feedthrough)
+        for (int j = 0; j < m; ++j)
+          for (int i = 0; i < q; ++i) fit->D(i, j) = theta(at++);
+      return true;
+    };
+    const bool refit = method == Method::kOkid && options.refit_input_matrices;
+    if (refit) res.input_matrices_refit = refit_input_matrices(&model);
 
     // 4b. Prediction-error refinement of (A, B, C, D, K) from the ERA model.
-    if (options.refine == Refinement::kOn || (options.refine == Refinement::kAuto && method == Method::kOcid)) {
+    if (options.refine != Refinement::kOff) {
       t = Clock::now();
       PemOptions po = options.pem;
       po.estimate_feedthrough = po.estimate_feedthrough && ao.estimate_feedthrough;
+      const StateSpace era_model = model;
       res.refinement = refine_prediction_error(identification, &model, po, cancel, &res.operating_point);
+      // B and D of the refined model refitted to the simulation error as well.
+      if (res.refinement.applied && refit && refit_input_matrices(&model))
+        res.refinement.message += "; B, D then refitted to the simulation error";
+      if (res.refinement.applied && method == Method::kOkid && options.refine == Refinement::kAuto) {
+        // Open-loop data: the simulation error is a consistent criterion too,
+        // and the one the B, D refit above minimised; keep the refined model
+        // only when it also simulates the identification data better (mean
+        // over outputs of the squared relative error, x0 estimated).
+        const Dataset idop = remove_means(identification, res.operating_point);
+        ValidationOptions vo = options.validation;
+        vo.simulation = SimulationMode::kOpenLoop;
+        auto simulation_cost = [&](const StateSpace& s) {
+          const ValidationResult v = validate(s, idop, nullptr, vo);
+          if (v.status != Status::kSuccess || v.fit_percent.size() == 0) return std::numeric_limits<double>::infinity();
+          const double c = (1.0 - v.fit_percent.array() / 100.0).square().mean();
+          return std::isfinite(c) ? c : std::numeric_limits<double>::infinity();
+        };
+        const double c0 = simulation_cost(era_model), c1 = simulation_cost(model);
+        std::ostringstream s;
+        s << "; simulation error on the identification data " << c0 << " -> " << c1;
+        if (!(c1 < c0)) {
+          model = era_model;
+          res.refinement.applied = false;
+          s << ": kept the initial model (open-loop data, auto)";
+        }
+        res.refinement.message += s.str();
+      }
       res.timings_ms["refine"] = ms_since(t);
     }
 

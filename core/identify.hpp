@@ -51,10 +51,11 @@ struct IdentifyOptions {
   int controller_horizon = 0;
   /// Refine (A, B, C, D, K) by minimising the one-step prediction error
   /// (core/pem.hpp), starting from the ERA model; kept only when it lowers the
-  /// cost. F is derived afterwards from the refined (A, B). Auto: on for
-  /// OCID (closed-loop data, where the prediction error is the consistent
-  /// criterion), off for OKID (open-loop data, where B and D are refitted to
-  /// the simulation error instead).
+  /// cost. F is derived afterwards from the refined (A, B). Auto: for OCID
+  /// (closed-loop data, where the prediction error is the consistent
+  /// criterion) as on; for OKID (open-loop data, where B and D are first
+  /// refitted to the simulation error) the refined model is kept only when it
+  /// also lowers the simulation error on the identification data.
   Refinement refine = Refinement::kAuto;
   PemOptions pem;
   ValidationOptions validation;

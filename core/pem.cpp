@@ -246,14 +246,35 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   StateSpace cur = *model;
   std::string start = "from the ERA model";
   if (!(predictor_radius(cur) < 1.0)) {
-    // A stable plant can start from the output-error predictor (K = 0).
-    if (!cur.is_stable(1e-6)) {
-      res.status = Status::kUnstable;
-      res.message = "not refined: the initial predictor A - K C and A are both unstable";
-      return res;
+    if (cur.is_stable(1e-6)) {
+      // A stable plant can start from the output-error predictor (K = 0).
+      cur.K.setZero();
+      start = "from the ERA model with K = 0 (its A - K C was unstable)";
+    } else {
+      // Unstable A (a spurious ERA pole or an unstable plant): start from a
+      // stabilising predictor, the steady-state Kalman gain of (A, C) for unit
+      // state noise and output noise at the scale of C (any stabilising gain
+      // will do as a start; the iterations then fit K with the rest).
+      const Eigen::Index n = cur.order(), q = cur.num_outputs();
+      const double c_scale = std::max(cur.C.squaredNorm() / static_cast<double>(q), 1e-12);
+      Eigen::MatrixXd K;
+      if (!kalman_gain(cur.A, cur.C, Eigen::MatrixXd::Identity(n, n), c_scale * Eigen::MatrixXd::Identity(q, q),
+                       Eigen::MatrixXd::Zero(n, q), &K) ||
+          !K.allFinite()) {
+        res.status = Status::kUnstable;
+        res.message = "not refined: A and the initial predictor A - K C are unstable and (A, C) has no stabilising "
+                      "Kalman gain";
+        return res;
+      }
+      cur.K = K;
+      if (!(predictor_radius(cur) < 1.0)) {
+        res.status = Status::kUnstable;
+        res.message = "not refined: A and the initial predictor A - K C are unstable and the Kalman gain of (A, C) "
+                      "does not stabilise it";
+        return res;
+      }
+      start = "from the ERA model with a stabilising Kalman gain (its A and A - K C were unstable)";
     }
-    cur.K.setZero();
-    start = "from the ERA model with K = 0 (its A - K C was unstable)";
   }
   const Layout layout(model->order(), model->num_inputs(), model->num_outputs(), options.estimate_feedthrough);
   if (layout.total > options.max_parameters) {

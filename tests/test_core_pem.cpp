@@ -106,9 +106,26 @@ TEST_CASE("prediction-error refinement keeps the start when it cannot improve it
     S.K.resize(0, 0);
     CHECK_THROWS(loopid::refine_prediction_error(ex.data, &S, loopid::PemOptions()));
   }
-  SECTION("A and A - K C unstable: kUnstable, model untouched") {
+  SECTION("A and A - K C unstable: starts from a stabilising Kalman gain and reaches the truth's cost") {
     loopid::StateSpace S = P;
     S.K.setZero();
+    const loopid::PemResult r = loopid::refine_prediction_error(ex.data, &S, loopid::PemOptions());
+    INFO(r.message);
+    CHECK(r.status == Status::kSuccess);
+    CHECK(r.applied);
+    CHECK(r.message.find("stabilising Kalman gain") != std::string::npos);
+    const Eigen::VectorXd w = Eigen::VectorXd::Ones(1), x0 = Eigen::VectorXd::Zero(S.order());
+    const double refined = loopid::prediction_cost(S, x0, ex.data, w), truth = loopid::prediction_cost(P, x0, ex.data, w);
+    // The refined predictor is stable and fits about as well as the truth:
+    // within 2 % (about the parameter count over the sample count, 33/2000,
+    // which a fit to these samples can gain or the start can leave unmet).
+    CHECK(std::isfinite(refined));
+    CHECK(refined <= 1.02 * truth);
+  }
+  SECTION("A and A - K C unstable and (A, C) undetectable: kUnstable, model untouched") {
+    loopid::StateSpace S = P;
+    S.K.setZero();
+    S.C.setZero();
     const loopid::PemResult r = loopid::refine_prediction_error(ex.data, &S, loopid::PemOptions());
     CHECK(r.status == Status::kUnstable);
     CHECK_FALSE(r.applied);

@@ -87,30 +87,46 @@ void check_real_cases(const std::vector<RealCase>& cases, loopid::Refinement ref
 }
 
 const std::vector<RealCase> kRealCases = {
-    {"hair dryer", "hair_dryer/dryer.dat", {0}, {1}, 0, 500, 500, 500, 4, 15, {85.7}, 10.0},
-    {"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 800, 800, 224, 4, 20, {95.2}, 10.0},
-    {"CD player arm", "cd_player_arm/CD_player_arm.dat", {0, 1}, {2, 3}, 0, 1024, 1024, 1024, 8, 15, {53.3, 75.5}, 20.0},
+    {"hair dryer", "hair_dryer/dryer.dat", {0}, {1}, 0, 500, 500, 500, 4, 15, {85.7}, 0.5},
+    {"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 800, 800, 224, 4, 20, {95.2}, 0.5},
+    {"CD player arm", "cd_player_arm/CD_player_arm.dat", {0, 1}, {2, 3}, 0, 1024, 1024, 1024, 8, 15, {53.3, 75.5}, 0.5},
     {"glass furnace", "glass_furnace/glassfurnace.dat", {1, 2, 3}, {4, 5, 6, 7, 8, 9}, 0, 900, 900, 347, 5, 10,
-     {38.1, 36.6, 37.8, 66.2, 70.1, 43.5}, 20.0},
+     {38.1, 36.6, 37.8, 66.2, 70.1, 43.5}, 1.5},
   };
 }  // namespace
 
+// The default OKID: ERA, B and D refitted to the simulation error, and the
+// prediction-error refinement kept where it also simulates the
+// identification data better (hair dryer, robot arm, glass furnace; not the
+// CD arm). Measured: 87.0; 95.9; 68.9 / 83.9; 39.0 / 36.4 / 37.6 / 67.8 /
+// 69.1 / 43.8 %. Margins below the subspace reference: 0.5 points (rounding
+// of the published figures and of a different least-squares path), 1.5 on
+// the glass furnace, whose outputs 2, 3 and 5 are within 0.2, 0.2 and 1.0
+// points of n4sid (6 outputs, 900 samples: no method fits them well).
 TEST_CASE("OKID on DaISy data reaches the fits reported for subspace identification", "[real][identify]") {
-  // Margins: 10 points on the SISO sets (smooth, well-excited data); the CD
-  // arm's inputs are highly coloured closed-loop-converted signals and the glass
-  // furnace fits are low for every method (3 inputs, 6 outputs, 900 samples),
-  // so 20 points there. A fit far below these means a broken pipeline, not
-  // a different estimator.
-  check_real_cases({kRealCases[0], kRealCases[1], kRealCases[2]});
+  check_real_cases(kRealCases);
 }
 
-// The glass furnace with the default OKID (B, D refitted to the simulation
-// error, no prediction-error refinement): outputs 1-3 beat the subspace
-// reference (48.5, 48.0, 51.7 %) but outputs 4-6 (44.9, 41.5, 21.0 %) are more
-// than 20 points below it. With the refinement on (`--refine on`) every output
-// is within the margin (36.9, 36.0, 37.9, 61.0, 59.6, 28.2 %): the one-step
-// criterion trades outputs 1-3 for 4-6.
-TEST_CASE("OKID with the prediction-error refinement on the glass furnace reaches the subspace fits",
-          "[real][identify]") {
-  check_real_cases({kRealCases[3]}, loopid::Refinement::kOn);
+// Without the refinement the glass furnace trades outputs: 1-3 beat the
+// reference (48.5, 48.0, 51.7 %), 4-6 (44.9, 41.5, 21.0 %) are far below it;
+// the refinement is what brings 4-6 up.
+TEST_CASE("OKID without the refinement on the glass furnace trades outputs 1-3 for 4-6", "[real][identify]") {
+  const RealCase& c = kRealCases[3];
+  const Eigen::MatrixXd cols = read_columns(real_path(c.file));
+  const loopid::Dataset all = make_dataset(cols, c);
+  const loopid::Dataset id = all.segment(c.id_begin, c.id_len), val = all.segment(c.val_begin, c.val_len);
+  loopid::IdentifyOptions opt;
+  opt.era.order = c.order;
+  opt.arx.markov_order = c.block_rows;
+  opt.refine = loopid::Refinement::kOff;
+  const loopid::IdentifyResult off = loopid::identify(id, &val, opt);
+  opt.refine = loopid::Refinement::kAuto;
+  const loopid::IdentifyResult on = loopid::identify(id, &val, opt);
+  REQUIRE(off.status == loopid::Status::kSuccess);
+  REQUIRE(on.status == loopid::Status::kSuccess);
+  CHECK(on.refinement.applied);
+  INFO("off " << off.validation.fit_percent.transpose() << "; auto " << on.validation.fit_percent.transpose());
+  // Outputs 1-3 are better without it, 4-6 better with it, each by > 5 points.
+  for (Eigen::Index i = 0; i < 3; ++i) CHECK(off.validation.fit_percent(i) > on.validation.fit_percent(i) + 5.0);
+  for (Eigen::Index i = 3; i < 6; ++i) CHECK(on.validation.fit_percent(i) > off.validation.fit_percent(i) + 5.0);
 }

@@ -54,7 +54,8 @@ const char* kUsage =
     "                                 identification method (auto: OCID when r* or uf* columns exist)\n"
     "  --order N|auto                 model order (auto: from the Hankel singular values)\n"
     "  --markov-order P|auto          observer (ARX) order p (auto: information criterion)\n"
-    "  --refine auto|on|off           prediction-error refinement of the ERA model (auto: on for OCID)\n"
+    "  --refine auto|on|off           prediction-error refinement of the ERA model (auto: for OKID kept\n"
+    "                                 only if it also simulates the identification data better)\n"
     "  --prior PRIOR.json             prior model {\"model\": MODEL, \"controller\": ..} or a bare MODEL\n"
     "  --validate STEP.csv            validation dataset (default: hold out the last 30 %)\n"
     "  --holdout F                    fraction held out for validation, 0 < F < 1 (default 0.3)\n"
@@ -466,7 +467,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   }
   json result;
   try {
-    result = loopid::api::run_job(job);
+    result = loopid::api::run_job(std::move(job));
   } catch (const InputError& e) {
     throw relocate(e, data_path, prior_path, validate_path);
   }
