@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cctype>
 #include <charconv>
+#include <cstdint>
 #include <cmath>
 #include <cstring>
 #include <exception>
@@ -54,6 +55,55 @@ NumberStatus parse_number(std::string_view s, double* out) {
   if (ec != std::errc() || p != e) return NumberStatus::kNotNumber;
   if (!std::isfinite(*out)) return NumberStatus::kNonFinite;
   return NumberStatus::kOk;
+}
+
+/// Parses the decimal number starting at p (optional '-', digits, optional
+/// '.' and digits, optional exponent) when it has at most 19 significant
+/// digits, an integer mantissa m < 2^53 and a decimal exponent e with
+/// |e| ≤ 22: then m·10^e (or m / 10^−e) is one correctly rounded operation on
+/// exact doubles (Clinger's fast path), the value std::from_chars returns.
+/// Returns the end of the number, or nullptr for anything else (the caller
+/// then uses std::from_chars).
+const char* parse_simple_decimal(const char* p, const char* end, double* out) {
+  static constexpr double kPow10[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
+                                      1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+  const bool negative = p < end && *p == '-';
+  if (negative) ++p;
+  std::uint64_t m = 0;
+  int significant = 0, exponent = 0, int_digits = 0, frac_digits = 0;
+  for (; p < end && static_cast<unsigned>(*p - '0') <= 9; ++p, ++int_digits) {
+    if (m != 0 || *p != '0') ++significant;
+    m = m * 10 + static_cast<unsigned>(*p - '0');
+    if (significant > 19) return nullptr;
+  }
+  if (p < end && *p == '.') {
+    ++p;
+    for (; p < end && static_cast<unsigned>(*p - '0') <= 9; ++p, ++frac_digits) {
+      if (m != 0 || *p != '0') ++significant;
+      m = m * 10 + static_cast<unsigned>(*p - '0');
+      --exponent;
+      if (significant > 19) return nullptr;
+    }
+    if (frac_digits == 0) return nullptr;
+  }
+  if (int_digits == 0) return nullptr;
+  if (p < end && (*p == 'e' || *p == 'E')) {
+    ++p;
+    const bool eneg = p < end && *p == '-';
+    if (p < end && (*p == '-' || *p == '+')) ++p;
+    int e = 0, e_digits = 0;
+    for (; p < end && static_cast<unsigned>(*p - '0') <= 9; ++p, ++e_digits) {
+      e = e * 10 + (*p - '0');
+      if (e > 400) return nullptr;
+    }
+    if (e_digits == 0) return nullptr;
+    exponent += eneg ? -e : e;
+  }
+  if (m > (std::uint64_t{1} << 53) || exponent < -22 || exponent > 22) return nullptr;
+  const double v = static_cast<double>(m);
+  const double r = exponent >= 0 ? v * kPow10[exponent] : v / kPow10[-exponent];
+  *out = negative ? -r : r;
+  return p;
 }
 
 /// Splits one line into cells (comma separated, optional double quotes with
@@ -282,8 +332,12 @@ void parse_rows(std::string_view body, long first_line, const Table& table, RowC
             while (p < end && is_blank(*p)) ++p;
             if (p < end && *p == '+' && p + 1 < end && p[1] != '-' && p[1] != '+') ++p;
             double v = 0.0;
-            const auto [stop, ec] = std::from_chars(p, end, v, std::chars_format::general);
-            if (ec != std::errc() || stop == p || !std::isfinite(v)) {
+            const char* stop = parse_simple_decimal(p, end, &v);
+            if (stop == nullptr) {
+              const auto [q, ec] = std::from_chars(p, end, v, std::chars_format::general);
+              stop = ec == std::errc() && q != p && std::isfinite(v) ? q : nullptr;
+            }
+            if (stop == nullptr) {
               ok = false;
               break;
             }

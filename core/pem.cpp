@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <sstream>
+#include <thread>
 
 namespace loopid {
 
@@ -360,8 +361,17 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     // the whole record better too (x̂(0) = 0 for both; its transient is
     // negligible over a record this long).
     const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
-    const double c0 = prediction_cost(start_model, zero, data, w, operating_point);
-    const double c1 = prediction_cost(cur, zero, data, w, operating_point);
+    // The two passes are independent: one on a second thread.
+    double c0 = 0.0;
+    std::thread first([&] { c0 = prediction_cost(start_model, zero, data, w, operating_point); });
+    double c1 = 0.0;
+    try {
+      c1 = prediction_cost(cur, zero, data, w, operating_point);
+    } catch (...) {
+      first.join();
+      throw;
+    }
+    first.join();
     full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
     better = c1 < c0;
   }

@@ -1,7 +1,10 @@
 // Dataset parsing (api/csv.hpp): CSV and JSON forms, FRF CSV, located errors.
 #include <catch2/catch.hpp>
 
+#include <charconv>
 #include <cmath>
+#include <cstdio>
+#include <random>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -513,4 +516,52 @@ TEST_CASE("csv: a large body parsed in two halves gives the same table and error
     CHECK(e.details()[0].column == 1);
     CHECK(e.details()[0].message.find("does not increase") != std::string::npos);
   }
+}
+
+TEST_CASE("csv: numbers parse to exactly the value std::from_chars gives, in every notation", "[api][csv]") {
+  // The row parser takes a fast path for short decimals (Clinger's exact
+  // case) and std::from_chars for the rest; both must give the same double,
+  // bit for bit, on decimals of 1 to 17 significant digits in fixed and
+  // exponent notation, from 1e-30 to 1e30, with signs and leading zeros.
+  std::mt19937_64 rng(20261213);
+  std::uniform_real_distribution<double> mantissa(-1.0, 1.0);
+  std::uniform_int_distribution<int> decade(-30, 30), digits(1, 17), style(0, 4);
+  std::vector<std::string> cells;
+  for (int i = 0; i < 20000; ++i) {
+    const double x = mantissa(rng) * std::pow(10.0, decade(rng));
+    const int d = digits(rng);
+    char buf[128];
+    switch (style(rng)) {
+      case 0: std::snprintf(buf, sizeof buf, "%.*g", d, x); break;
+      case 1: std::snprintf(buf, sizeof buf, "%.*e", d - 1, x); break;
+      case 2: std::snprintf(buf, sizeof buf, "%.*f", d, x); break;
+      case 3: std::snprintf(buf, sizeof buf, "%.*E", d - 1, x); break;
+      default: std::snprintf(buf, sizeof buf, "00%.*f", d, std::abs(x)); break;
+    }
+    cells.push_back(buf);
+  }
+  cells.push_back("-0");
+  cells.push_back("0.0000000000000000000001");
+  cells.push_back("9007199254740993");   // 2^53 + 1: not exact, from_chars' rounding
+  cells.push_back("12345678901234567890");  // 20 digits
+  cells.push_back("1e22");
+  cells.push_back("1e23");
+  std::string csv = "u1,y1\n";
+  for (std::size_t i = 0; i < cells.size(); ++i) csv += cells[i] + ",1\n";
+  loopid::api::DatasetOptions opt;
+  opt.dt = 1.0;
+  opt.require_excitation = false;
+  const loopid::Dataset d = loopid::api::parse_csv_dataset(csv, opt);
+  REQUIRE(d.samples() == static_cast<Eigen::Index>(cells.size()));
+  int mismatches = 0;
+  for (std::size_t i = 0; i < cells.size(); ++i) {
+    double expected = 0.0;
+    const std::string& c = cells[i];
+    std::from_chars(c.data(), c.data() + c.size(), expected);
+    const double got = d.u(0, static_cast<Eigen::Index>(i));
+    if (!(got == expected && std::signbit(got) == std::signbit(expected))) {
+      if (mismatches++ < 5) WARN(c << ": parsed " << got << ", from_chars " << expected);
+    }
+  }
+  CHECK(mismatches == 0);
 }
