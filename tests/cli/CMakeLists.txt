@@ -11,7 +11,7 @@ if(NOT Python3_Interpreter_FOUND)
 endif()
 
 set(LOOPID_CLI_CASES
-  identify_good identify_options quiet_stdout_json diagnose diagnose_offset
+  identify_good identify_options stdin_and_env quiet_stdout_json diagnose diagnose_offset
   ragged nonnumeric constant_input missing_file missing_validation_file
   unknown_flag unknown_command no_arguments bad_flag_value help_version
   bad_prior good_prior identification_failed simulate unwritable_output)

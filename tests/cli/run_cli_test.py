@@ -92,6 +92,30 @@ def main():
         # The plant has poles 0.95 +- 0.2i; with order 2 they are identified.
         poles = sorted((m["eigenvalue"][0], m["eigenvalue"][1]) for m in r["modes"])
         check(all(abs(re - 0.95) < 0.01 and abs(abs(im) - 0.2) < 0.01 for re, im in poles), "poles %r" % poles)
+    elif case == "stdin_and_env":
+        # The same data mapped from a file, read from standard input ('-'), and
+        # with the huge-page re-execution turned off give the same model.
+        expect(loopid, 0, "identify", "good.csv", "--quiet", "--out", "from_file.json")
+        with open("good.csv") as f:
+            p = subprocess.run([loopid, "identify", "-", "--quiet", "--out", "from_stdin.json"], stdin=f,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True, timeout=300)
+        check(p.returncode == 0, "identify - (stdin) exit %d: %s" % (p.returncode, p.stderr))
+        env = dict(os.environ, LOOPID_HUGE_PAGES="0")
+        p = subprocess.run([loopid, "identify", "good.csv", "--quiet", "--out", "no_huge_pages.json"], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True, timeout=300)
+        check(p.returncode == 0, "LOOPID_HUGE_PAGES=0 exit %d: %s" % (p.returncode, p.stderr))
+        models = []
+        for name in ("from_file.json", "from_stdin.json", "no_huge_pages.json"):
+            with open(name) as f:
+                r = json.load(f)
+            models.append((r["model"]["A"], r["model"]["B"], r["model"]["C"], r["model"]["K"],
+                           r["validation"]["fit_percent"]))
+        # Bit-identical: the same bytes parsed by the same code.
+        check(models[0] == models[1], "stdin gave a different model")
+        check(models[0] == models[2], "LOOPID_HUGE_PAGES=0 gave a different model")
+        with open("empty.csv", "w") as f:
+            pass
+        expect(loopid, 2, "identify", "empty.csv", stderr_has=("empty.csv:1: empty file: no header row",))
     elif case == "quiet_stdout_json":
         out, err = expect(loopid, 0, "identify", "good.csv", "--quiet", "--out", "-")
         r = json.loads(out)
