@@ -14,6 +14,7 @@ bool PemOptions::is_valid(std::string* why) const {
   if (max_samples < 1) s << "max_samples must be >= 1; ";
   if (max_parameters < 1) s << "max_parameters must be >= 1; ";
   if (!(relative_tolerance >= 0)) s << "relative_tolerance must be >= 0; ";
+  if (threads < 0) s << "threads must be >= 0; ";
   if (why) *why = s.str();
   return s.str().empty();
 }
@@ -361,17 +362,21 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     // the whole record better too (x̂(0) = 0 for both; its transient is
     // negligible over a record this long).
     const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
-    // The two passes are independent: one on a second thread.
-    double c0 = 0.0;
-    std::thread first([&] { c0 = prediction_cost(start_model, zero, data, w, operating_point); });
-    double c1 = 0.0;
-    try {
+    // The two passes are independent: one on a second thread when allowed.
+    double c0 = 0.0, c1 = 0.0;
+    if (options.threads == 1) {
+      c0 = prediction_cost(start_model, zero, data, w, operating_point);
       c1 = prediction_cost(cur, zero, data, w, operating_point);
-    } catch (...) {
+    } else {
+      std::thread first([&] { c0 = prediction_cost(start_model, zero, data, w, operating_point); });
+      try {
+        c1 = prediction_cost(cur, zero, data, w, operating_point);
+      } catch (...) {
+        first.join();
+        throw;
+      }
       first.join();
-      throw;
     }
-    first.join();
     full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
     better = c1 < c0;
   }

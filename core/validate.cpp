@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <exception>
 #include <limits>
 #include <sstream>
+#include <thread>
 
 #include "core/simulate.hpp"
 
@@ -97,8 +99,12 @@ double dot(const double* a, const double* b, Eigen::Index n) {
 /// row per channel, and every lagged product of the block is a vectorised dot
 /// product on that buffer. O(N·q·(q+m)·lags) work, O(block·(q+m)) memory: no
 /// N-sized copy of the residual or the input.
+/// Records from this length on are split in two for the correlation sums
+/// and the simulation / prediction passes (see `threads`).
+constexpr Eigen::Index kSplitSamples = 65536;
+
 ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::MatrixXd* yhat,
-                                       const Eigen::MatrixXd& u, int max_lag) {
+                                       const Eigen::MatrixXd& u, int max_lag, int threads = 1) {
   ResidualAnalysis ra;
   const Eigen::Index q = y.rows(), m = u.rows(), N = y.cols();
   LOOPID_THROW_UNLESS(yhat == nullptr || (yhat->rows() == q && yhat->cols() == N), "y and yhat sizes differ");
@@ -121,34 +127,64 @@ ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::Ma
 
   // Sums over k: auto(i, L) = Σ e_i(k) e_i(k−L); pos[i·m+j](L) = Σ e_i(k) u_j(k−L);
   // neg[i·m+j](L) = Σ u_j(k) e_i(k−L) (the cross-correlation at lag −L).
-  Eigen::MatrixXd auto_sum = Eigen::MatrixXd::Zero(q, Lm + 1);
-  Eigen::MatrixXd pos = Eigen::MatrixXd::Zero(q * m, Lm + 1), neg = Eigen::MatrixXd::Zero(q * m, Lm + 1);
-  Eigen::VectorXd uu = Eigen::VectorXd::Zero(m);
-  const Eigen::Index block = 4096;
-  RowMajor buf(q + m, block + Lm);  // column c holds sample k0 − Lm + c
-  for (Eigen::Index k0 = 0; k0 < N; k0 += block) {
-    const Eigen::Index k1 = std::min(N, k0 + block);
-    const Eigen::Index off = k0 - Lm;
-    for (Eigen::Index s = std::max<Eigen::Index>(0, off); s < k1; ++s) {
-      const Eigen::Index c = s - off;
-      for (Eigen::Index i = 0; i < q; ++i) buf(i, c) = y(i, s) - (yhat ? (*yhat)(i, s) : 0.0) - e_mean(i);
-      for (Eigen::Index j = 0; j < m; ++j) buf(q + j, c) = u(j, s) - u_mean(j);
-    }
-    auto at = [&](Eigen::Index row, Eigen::Index sample) { return buf.data() + row * buf.cols() + (sample - off); };
-    for (Eigen::Index j = 0; j < m; ++j) uu(j) += dot(at(q + j, k0), at(q + j, k0), k1 - k0);
-    for (Eigen::Index L = 0; L <= Lm; ++L) {
-      const Eigen::Index start = std::max(k0, L);
-      const Eigen::Index len = k1 - start;
-      if (len <= 0) continue;
-      for (Eigen::Index i = 0; i < q; ++i) {
-        auto_sum(i, L) += dot(at(i, start), at(i, start - L), len);
-        for (Eigen::Index j = 0; j < m; ++j) {
-          pos(i * m + j, L) += dot(at(i, start), at(q + j, start - L), len);
-          if (L > 0) neg(i * m + j, L) += dot(at(q + j, start), at(i, start - L), len);
+  // Over a long record the samples are cut into two fixed halves summed
+  // separately (on two threads when allowed) and added in order: the same
+  // result for any thread count.
+  struct Sums {
+    Eigen::MatrixXd auto_sum, pos, neg;
+    Eigen::VectorXd uu;
+  };
+  auto sums_over = [&](Eigen::Index first, Eigen::Index last, Sums* out) {
+    out->auto_sum = Eigen::MatrixXd::Zero(q, Lm + 1);
+    out->pos = Eigen::MatrixXd::Zero(q * m, Lm + 1);
+    out->neg = Eigen::MatrixXd::Zero(q * m, Lm + 1);
+    out->uu = Eigen::VectorXd::Zero(m);
+    const Eigen::Index block = 4096;
+    RowMajor buf(q + m, block + Lm);  // column c holds sample k0 − Lm + c
+    for (Eigen::Index k0 = first; k0 < last; k0 += block) {
+      const Eigen::Index k1 = std::min(last, k0 + block);
+      const Eigen::Index off = k0 - Lm;
+      for (Eigen::Index s = std::max<Eigen::Index>(0, off); s < k1; ++s) {
+        const Eigen::Index c = s - off;
+        for (Eigen::Index i = 0; i < q; ++i) buf(i, c) = y(i, s) - (yhat ? (*yhat)(i, s) : 0.0) - e_mean(i);
+        for (Eigen::Index j = 0; j < m; ++j) buf(q + j, c) = u(j, s) - u_mean(j);
+      }
+      auto at = [&](Eigen::Index row, Eigen::Index sample) { return buf.data() + row * buf.cols() + (sample - off); };
+      for (Eigen::Index j = 0; j < m; ++j) out->uu(j) += dot(at(q + j, k0), at(q + j, k0), k1 - k0);
+      for (Eigen::Index L = 0; L <= Lm; ++L) {
+        const Eigen::Index start = std::max(k0, L);
+        const Eigen::Index len = k1 - start;
+        if (len <= 0) continue;
+        for (Eigen::Index i = 0; i < q; ++i) {
+          out->auto_sum(i, L) += dot(at(i, start), at(i, start - L), len);
+          for (Eigen::Index j = 0; j < m; ++j) {
+            out->pos(i * m + j, L) += dot(at(i, start), at(q + j, start - L), len);
+            if (L > 0) out->neg(i * m + j, L) += dot(at(q + j, start), at(i, start - L), len);
+          }
         }
       }
     }
+  };
+  Sums total, second;
+  const Eigen::Index cut = N >= kSplitSamples ? N / 2 : N;
+  if (cut < N && threads != 1) {
+    std::thread worker([&] { sums_over(cut, N, &second); });  // no throwing calls inside
+    sums_over(0, cut, &total);
+    worker.join();
+  } else {
+    sums_over(0, cut, &total);
+    if (cut < N) sums_over(cut, N, &second);
   }
+  if (cut < N) {
+    total.auto_sum += second.auto_sum;
+    total.pos += second.pos;
+    total.neg += second.neg;
+    total.uu += second.uu;
+  }
+  const Eigen::MatrixXd& auto_sum = total.auto_sum;
+  const Eigen::MatrixXd& pos = total.pos;
+  const Eigen::MatrixXd& neg = total.neg;
+  const Eigen::VectorXd& uu = total.uu;
 
   ra.autocorrelation.setZero(q, Lm + 1);
   ra.whiteness_p_value.setZero(q);
@@ -246,22 +282,51 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
     v.simulated_u = s.u;
     v.input_fit_percent = model_fit(data.u, s.u);
     if (s.diverged) v.message = "closed-loop simulation diverged";
-  } else {
-    v.x0 = estimate_initial_state(model, data.u, data.y);
-    v.simulated_y = simulate(model, data.u, v.x0);
+  }
+  // The one-step predictor is independent of the simulation: on a long
+  // record (and when allowed) it runs on a second thread.
+  const bool parallel = options.threads != 1 && data.samples() >= kSplitSamples && model.has_kalman_gain() &&
+                        std::thread::hardware_concurrency() >= 2;
+  auto run_predictor = [&] {
+    const Eigen::VectorXd xp = estimate_initial_state_predictor(model, data.u, data.y);
+    v.predicted_y = predict(model, data.u, data.y, xp);
+  };
+  std::thread predictor;
+  std::exception_ptr predictor_error;
+  if (parallel)
+    predictor = std::thread([&] {
+      try {
+        run_predictor();
+      } catch (...) {
+        predictor_error = std::current_exception();
+      }
+    });
+  if (mode != SimulationMode::kClosedLoop) {
+    try {
+      v.x0 = estimate_initial_state(model, data.u, data.y);
+      v.simulated_y = simulate(model, data.u, v.x0);
+    } catch (...) {
+      if (predictor.joinable()) predictor.join();
+      throw;
+    }
     if (!v.simulated_y.allFinite()) v.message = "free-run simulation diverged";
+  }
+  if (predictor.joinable()) {
+    predictor.join();
+    if (predictor_error) std::rethrow_exception(predictor_error);
+  } else if (model.has_kalman_gain()) {
+    run_predictor();
   }
   v.fit_percent = model_fit(data.y, v.simulated_y);
   // Residuals e = y − ŷ of the one-step predictor (or of the simulation),
-  // analysed without forming e.
+  // analysed without forming e (y is finite, so e is where ŷ is).
   const Eigen::MatrixXd* yhat = &v.simulated_y;
   if (model.has_kalman_gain()) {
-    const Eigen::VectorXd xp = estimate_initial_state_predictor(model, data.u, data.y);
-    v.predicted_y = predict(model, data.u, data.y, xp);
     v.prediction_fit_percent = model_fit(data.y, v.predicted_y);
     yhat = &v.predicted_y;
   }
-  if ((data.y - *yhat).allFinite()) v.residuals = residual_correlations(data.y, yhat, data.u, options.max_lag);
+  if (yhat->allFinite() && data.y.allFinite())
+    v.residuals = residual_correlations(data.y, yhat, data.u, options.max_lag, parallel ? 0 : 1);
   v.status = Status::kSuccess;
   return v;
 }

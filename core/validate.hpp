@@ -47,6 +47,10 @@ struct ValidationOptions {
   int max_lag = 25;  ///< correlation lags
   /// Weight of the control signal in the closed-loop x0 fit (0 = outputs only).
   double closed_loop_input_weight = 1.0;
+  /// 0: on a long record (65 536 samples or more) the one-step prediction
+  /// runs beside the simulation and the correlation sums on two threads;
+  /// 1: this thread only (a busy service). The results are the same.
+  int threads = 0;
 };
 
 struct ValidationResult {

@@ -307,9 +307,12 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
     api::JobSpec& spec = *prepared;
     phases["load"] = timer.lap();
     // With other workers running jobs too, the cores are already in use: the
-    // job's ARX Gram accumulation stays on this worker's thread (the result
-    // does not depend on the thread count).
+    // job's ARX Gram accumulation, validation passes and refinement cost
+    // passes stay on this worker's thread (the results do not depend on the
+    // thread count).
     spec.options.arx.threads = arx_threads_for_pool(busy_.load());
+    spec.options.validation.threads = spec.options.arx.threads;
+    spec.options.pem.threads = spec.options.arx.threads;
     // Progress stays in memory; the keeper stores it (off the job's thread).
     const api::Progress progress = [&](double value) {
       value = std::clamp(value, 0.0, 1.0);

@@ -221,3 +221,36 @@ TEST_CASE("validate analyses the residuals of the predictor it reports", "[core]
   CHECK_THAT(v.residuals.independence_p_value,
              lt::IsApprox(ref.independence_p_value, 1e-12, lt::CompareType::kAbsolute));
 }
+
+TEST_CASE("validation on a long record: the two-thread passes give the single-thread result", "[core][validate]") {
+  // From 65 536 samples the correlation sums are cut into two fixed halves
+  // and the predictor runs beside the simulation (ValidationOptions::threads
+  // = 0). Against the whole-record definitions (1e-12 absolute, the same
+  // products summed in another order) and against threads = 1 (identical:
+  // the same sums in the same order, on another thread).
+  lt::ExperimentOptions o;
+  o.samples = 70001;
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 17);
+  loopid::StateSpace model = ex.truth.plant;
+  const int q = model.num_outputs();
+  REQUIRE(loopid::kalman_gain(model.A, model.C, 0.05 * 0.05 * Eigen::MatrixXd::Identity(4, 4),
+                              0.05 * 0.05 * Eigen::MatrixXd::Identity(q, q), Eigen::MatrixXd::Zero(4, q), &model.K));
+  loopid::ValidationOptions two, one;
+  one.threads = 1;
+  const auto a = loopid::validate(model, ex.data, nullptr, two);
+  const auto b = loopid::validate(model, ex.data, nullptr, one);
+  REQUIRE(a.status == Status::kSuccess);
+  REQUIRE(b.status == Status::kSuccess);
+  CHECK(a.fit_percent == b.fit_percent);
+  CHECK(a.prediction_fit_percent == b.prediction_fit_percent);
+  CHECK(a.predicted_y == b.predicted_y);
+  CHECK(a.residuals.autocorrelation == b.residuals.autocorrelation);
+  CHECK(a.residuals.independence_p_value == b.residuals.independence_p_value);
+  const Eigen::MatrixXd e = ex.data.y - a.predicted_y;
+  const auto ref = direct_residual_analysis(e, ex.data.u, 25);
+  CHECK_THAT(a.residuals.autocorrelation, lt::IsApprox(ref.autocorrelation, 1e-12, lt::CompareType::kAbsolute));
+  for (int i = 0; i < q; ++i)
+    for (int j = 0; j < model.num_inputs(); ++j)
+      CHECK_THAT(a.residuals.cross_correlation[i][j],
+                 lt::IsApprox(ref.cross_correlation[i][j], 1e-12, lt::CompareType::kAbsolute));
+}
