@@ -4,6 +4,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <cstdint>
 #include <random>
 #include <utility>
 
@@ -202,16 +203,30 @@ TEST_CASE("blocked residual correlations equal the whole-record definitions", "[
   }
 }
 
+namespace {
+
+/// Noisy closed-loop data from the 2x2 test plant.
+lt::Experiment noisy_mimo(int samples, std::uint64_t seed) {
+  lt::ExperimentOptions o;
+  o.samples = samples;
+  return lt::make_experiment(lt::mimo_2x2(4), o, seed);
+}
+
+/// The plant with the Kalman gain of 0.05 process and measurement noise.
+loopid::StateSpace with_kalman_gain(loopid::StateSpace model) {
+  const Eigen::Index n = model.order(), q = model.num_outputs();
+  REQUIRE(loopid::kalman_gain(model.A, model.C, 0.05 * 0.05 * Eigen::MatrixXd::Identity(n, n),
+                              0.05 * 0.05 * Eigen::MatrixXd::Identity(q, q), Eigen::MatrixXd::Zero(n, q), &model.K));
+  return model;
+}
+
+}  // namespace
+
 TEST_CASE("validate analyses the residuals of the predictor it reports", "[core][validate]") {
   // validate() forms no residual matrix; its residual analysis must be that
   // of y − predicted_y (1e-12 absolute), on noisy data with a stable model.
-  lt::ExperimentOptions o;
-  o.samples = 9000;
-  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 13);
-  loopid::StateSpace model = ex.truth.plant;
-  const int q = model.num_outputs();
-  REQUIRE(loopid::kalman_gain(model.A, model.C, 0.05 * 0.05 * Eigen::MatrixXd::Identity(4, 4),
-                              0.05 * 0.05 * Eigen::MatrixXd::Identity(q, q), Eigen::MatrixXd::Zero(4, q), &model.K));
+  const lt::Experiment ex = noisy_mimo(9000, 13);
+  const loopid::StateSpace model = with_kalman_gain(ex.truth.plant);
   const auto v = loopid::validate(model, ex.data, nullptr, loopid::ValidationOptions());
   REQUIRE(v.status == Status::kSuccess);
   REQUIRE(v.predicted_y.cols() == ex.data.samples());
@@ -228,13 +243,9 @@ TEST_CASE("validation on a long record: the two-thread passes give the single-th
   // = 0). Against the whole-record definitions (1e-12 absolute, the same
   // products summed in another order) and against threads = 1 (identical:
   // the same sums in the same order, on another thread).
-  lt::ExperimentOptions o;
-  o.samples = 70001;
-  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 17);
-  loopid::StateSpace model = ex.truth.plant;
+  const lt::Experiment ex = noisy_mimo(70001, 17);
+  const loopid::StateSpace model = with_kalman_gain(ex.truth.plant);
   const int q = model.num_outputs();
-  REQUIRE(loopid::kalman_gain(model.A, model.C, 0.05 * 0.05 * Eigen::MatrixXd::Identity(4, 4),
-                              0.05 * 0.05 * Eigen::MatrixXd::Identity(q, q), Eigen::MatrixXd::Zero(4, q), &model.K));
   loopid::ValidationOptions two, one;
   one.threads = 1;
   const auto a = loopid::validate(model, ex.data, nullptr, two);

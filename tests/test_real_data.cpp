@@ -47,8 +47,7 @@ loopid::Dataset make_dataset(const Eigen::MatrixXd& cols, const RealCase& c) {
 }  // namespace
 
 namespace {
-void check_real_cases(const std::vector<RealCase>& cases, loopid::Refinement refine = loopid::Refinement::kAuto) {
-
+void check_real_cases(const std::vector<RealCase>& cases) {
   for (const auto& c : cases) {
     const Eigen::MatrixXd cols = read_columns(real_path(c.file));
     REQUIRE(cols.rows() >= c.val_begin + c.val_len);
@@ -60,7 +59,6 @@ void check_real_cases(const std::vector<RealCase>& cases, loopid::Refinement ref
     // The observer order p equals the reference run's block rows: the same
     // past horizon, and N ≫ p(m+q) on every set (1024 samples vs 60 for the CD arm).
     opt.arx.markov_order = c.block_rows;
-    opt.refine = refine;
     const auto res = loopid::identify(id, &val, opt);
     INFO(c.name << ": " << res.message);
     REQUIRE(res.status == loopid::Status::kSuccess);
