@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstring>
 #include <exception>
+#include <functional>
 #include <limits>
 #include <map>
 #include <sstream>
@@ -57,36 +58,60 @@ NumberStatus parse_number(std::string_view s, double* out) {
   return NumberStatus::kOk;
 }
 
+/// Reads the decimal digits at p into *m (m = 10·m + digit for each), eight
+/// at a time where eight in a row are digits (one 64-bit load; the bytes are
+/// checked and combined in parallel). Returns the end of the digits.
+[[gnu::always_inline]] inline const char* read_digits(const char* p, const char* end, std::uint64_t* m) {
+  std::uint64_t value = *m;
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+  while (end - p >= 8) {
+    std::uint64_t v;
+    std::memcpy(&v, p, 8);  // p[0] in the lowest byte
+    // Every byte is '0'..'9' iff its high nibble is 3 and adding 6 keeps it 3.
+    if (((v & 0xF0F0F0F0F0F0F0F0ULL) | (((v + 0x0606060606060606ULL) & 0xF0F0F0F0F0F0F0F0ULL) >> 4)) !=
+        0x3333333333333333ULL)
+      break;
+    v -= 0x3030303030303030ULL;
+    v = (v * 10 + (v >> 8)) & 0x00FF00FF00FF00FFULL;              // 4 two-digit numbers
+    v = (v * 100 + (v >> 16)) & 0x0000FFFF0000FFFFULL;            // 2 four-digit numbers
+    v = (v * 10000 + (v >> 32)) & 0x00000000FFFFFFFFULL;          // the eight digits
+    value = value * 100000000ULL + v;
+    p += 8;
+  }
+#endif
+  for (; p < end && static_cast<unsigned>(*p - '0') <= 9; ++p) value = value * 10 + static_cast<unsigned>(*p - '0');
+  *m = value;
+  return p;
+}
+
 /// Parses the decimal number starting at p (optional '-', digits, optional
-/// '.' and digits, optional exponent) when it has at most 19 significant
-/// digits, an integer mantissa m < 2^53 and a decimal exponent e with
-/// |e| ≤ 22: then m·10^e (or m / 10^−e) is one correctly rounded operation on
-/// exact doubles (Clinger's fast path), the value std::from_chars returns.
-/// Returns the end of the number, or nullptr for anything else (the caller
-/// then uses std::from_chars).
+/// '.' and digits, optional exponent) when it has at most 19 digits, an
+/// integer mantissa m ≤ 2^53 and a decimal exponent e with |e| ≤ 22: then
+/// m·10^e (or m / 10^−e) is one correctly rounded operation on exact doubles
+/// (Clinger's fast path), the value std::from_chars returns. Returns the end
+/// of the number, or nullptr for anything else (the caller then uses
+/// std::from_chars).
 const char* parse_simple_decimal(const char* p, const char* end, double* out) {
   static constexpr double kPow10[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
                                       1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
   const bool negative = p < end && *p == '-';
   if (negative) ++p;
   std::uint64_t m = 0;
-  int significant = 0, exponent = 0, int_digits = 0, frac_digits = 0;
-  for (; p < end && static_cast<unsigned>(*p - '0') <= 9; ++p, ++int_digits) {
-    if (m != 0 || *p != '0') ++significant;
-    m = m * 10 + static_cast<unsigned>(*p - '0');
-    if (significant > 19) return nullptr;
-  }
-  if (p < end && *p == '.') {
-    ++p;
-    for (; p < end && static_cast<unsigned>(*p - '0') <= 9; ++p, ++frac_digits) {
-      if (m != 0 || *p != '0') ++significant;
-      m = m * 10 + static_cast<unsigned>(*p - '0');
-      --exponent;
-      if (significant > 19) return nullptr;
-    }
-    if (frac_digits == 0) return nullptr;
-  }
+  const char* const int_begin = p;
+  p = read_digits(p, end, &m);
+  const auto int_digits = p - int_begin;
   if (int_digits == 0) return nullptr;
+  long digits = static_cast<long>(int_digits);
+  int exponent = 0;
+  if (p < end && *p == '.') {
+    const char* const frac_begin = ++p;
+    p = read_digits(p, end, &m);
+    const auto frac_digits = p - frac_begin;
+    if (frac_digits == 0) return nullptr;
+    digits += static_cast<long>(frac_digits);
+    exponent = -static_cast<int>(frac_digits);
+  }
+  if (digits > 19) return nullptr;  // m may have wrapped; from_chars decides
   if (p < end && (*p == 'e' || *p == 'E')) {
     ++p;
     const bool eneg = p < end && *p == '-';
@@ -217,11 +242,13 @@ class RowLines {
 struct Table {
   std::vector<std::string> names;
   Eigen::Index rows = 0;
-  /// Row-major rows × names.size(): the first `rows_first` rows in `values`,
-  /// the others in `values_second` (the second half of a CSV parsed on two threads).
-  std::vector<double> values;
-  std::vector<double> values_second;
-  Eigen::Index rows_first = 0;
+  /// Column c of the file is row row_of[c] of blocks[block_of[c]] (channels ×
+  /// rows, column-major: one row's values of a block are contiguous). The CSV
+  /// reader of a dataset puts each role's columns in a block of their own, in
+  /// the role's order, so the parsed values are the dataset's matrices; by
+  /// default all columns form one block.
+  std::vector<Eigen::MatrixXd> blocks;
+  std::vector<int> block_of, row_of;
   bool csv = true;
   std::string source;          ///< ErrorDetail::source
   long header_line = 1;
@@ -230,12 +257,14 @@ struct Table {
   bool json_has_time_field = false;
 
   int cols() const { return static_cast<int>(names.size()); }
-  /// The values of row r (names.size() of them).
-  const double* row(Eigen::Index r) const {
-    if (r < rows_first) return values.data() + static_cast<std::size_t>(r) * names.size();
-    return values_second.data() + static_cast<std::size_t>(r - rows_first) * names.size();
+  double at(Eigen::Index r, int c) const { return blocks[block_of[c]](row_of[c], r); }
+  /// All columns in one block, in file order.
+  void single_block() {
+    block_of.assign(names.size(), 0);
+    row_of.resize(names.size());
+    for (std::size_t c = 0; c < names.size(); ++c) row_of[c] = static_cast<int>(c);
+    blocks.assign(1, Eigen::MatrixXd(cols(), 0));
   }
-  double at(Eigen::Index r, int c) const { return row(r)[c]; }
 
   ErrorDetail header(int col, std::string message) const {
     ErrorDetail d;
@@ -298,109 +327,129 @@ const char* number_problem(NumberStatus s) {
 
 /// Data rows of one line-aligned piece of a CSV body.
 struct RowChunk {
-  std::vector<double> values;  ///< row-major rows × ncols
   Eigen::Index rows = 0;
   RowLines lines;              ///< rows counted from the chunk's start
   long last_line = 0;          ///< number of the chunk's last physical line
 };
 
+/// Where one column's values go: value of row r at base[r · stride].
+struct ColumnSink {
+  double* base;
+  Eigen::Index stride;
+};
+
+/// Parses one data row at p with `ncols` plain numeric cells (blanks around
+/// them allowed) into row `row` of `sinks`, ending at a line end ("\n",
+/// "\r\n" or the end of the text). Returns the start of the next line, or
+/// nullptr when the row is anything else (a comment, a blank line, a quote,
+/// a bad or missing cell): the general path then handles that line.
+inline const char* parse_plain_row(const char* p, const char* const end, const int ncols, const ColumnSink* sinks,
+                                   const Eigen::Index row) {
+  for (int col = 0; col < ncols; ++col) {
+    while (p < end && is_blank(*p)) ++p;
+    if (p < end && *p == '+' && p + 1 < end && p[1] != '-' && p[1] != '+') ++p;
+    double* const dst = sinks[col].base + row * sinks[col].stride;
+    const char* stop = parse_simple_decimal(p, end, dst);
+    if (stop == nullptr) {
+      double v = 0.0;
+      const auto [q, ec] = std::from_chars(p, end, v, std::chars_format::general);
+      if (ec != std::errc() || q == p || !std::isfinite(v)) return nullptr;
+      *dst = v;
+      stop = q;
+    }
+    p = stop;
+    while (p < end && is_blank(*p)) ++p;
+    if (col + 1 < ncols) {
+      if (p >= end || *p != ',') return nullptr;
+      ++p;
+    }
+  }
+  if (p < end && *p == '\r') ++p;
+  if (p == end) return p;
+  return *p == '\n' ? p + 1 : nullptr;
+}
+
 /// Parses the data rows of `body` (whole lines; its first line is number
-/// `first_line`) against the header in `table`. Throws InputError at the
-/// first bad row, naming its line and column.
-void parse_rows(std::string_view body, long first_line, const Table& table, RowChunk* out) {
+/// `first_line`) against the header in `table`, into the table's blocks from
+/// row `row0` on (they have room for one row per line). Throws InputError at
+/// the first bad row, naming its line and column.
+void parse_rows(std::string_view body, long first_line, Table* table_out, Eigen::Index row0, RowChunk* out) {
+  const Table& table = *table_out;
   const int ncols = table.cols();
   const std::string& source = table.source;
-  // One row per newline (exact without comment or blank lines).
-  const auto newlines = static_cast<std::size_t>(std::count(body.begin(), body.end(), '\n')) + 1;
-  out->values.reserve(newlines * static_cast<std::size_t>(ncols));
-  std::vector<double>& values = out->values;
-  out->last_line = for_each_line(
-      body,
-      [&](long line_no, std::string_view line) {
-        out->lines.add(out->rows, line_no);
-        // Fast path for a row without quotes: one scan, cells parsed in place.
-        // Anything unusual (wrong cell count, a bad number) rolls the row back
-        // and takes the general path below, which reports the error.
-        if (std::memchr(line.data(), '"', line.size()) == nullptr) {
-          // One scan: each number is parsed where it starts and must end at
-          // a comma (or the line end for the last cell), blanks allowed around it.
-          const std::size_t mark = values.size();
-          const char* p = line.data();
-          const char* const end = p + line.size();
-          bool ok = true;
-          for (int col = 0; col < ncols && ok; ++col) {
-            while (p < end && is_blank(*p)) ++p;
-            if (p < end && *p == '+' && p + 1 < end && p[1] != '-' && p[1] != '+') ++p;
-            double v = 0.0;
-            const char* stop = parse_simple_decimal(p, end, &v);
-            if (stop == nullptr) {
-              const auto [q, ec] = std::from_chars(p, end, v, std::chars_format::general);
-              stop = ec == std::errc() && q != p && std::isfinite(v) ? q : nullptr;
-            }
-            if (stop == nullptr) {
-              ok = false;
-              break;
-            }
-            p = stop;
-            while (p < end && is_blank(*p)) ++p;
-            if (col + 1 < ncols) {
-              if (p >= end || *p != ',') ok = false;
-              else ++p;
-            } else if (p != end) {
-              ok = false;
-            }
-            values.push_back(v);
-          }
-          if (ok) {
-            ++out->rows;
-            return true;
-          }
-          values.resize(mark);
-        }
-        const int count = for_each_cell(
-            line,
-            [&](int index, std::string_view cell, bool) {
-              if (index >= ncols) {
-                int total = index;
-                for_each_cell(line, [&](int i, std::string_view, bool) { total = i + 1; }, [](int, const char*) {});
-                ErrorDetail d = plain("", "ragged row: " + std::to_string(total) + " fields, the header has " +
-                                              std::to_string(ncols),
-                                      source);
-                d.line = line_no;
-                d.column = ncols + 1;
-                fail(d);
-              }
-              double v = 0.0;
-              const NumberStatus st = parse_number(cell, &v);
-              if (st != NumberStatus::kOk) {
-                ErrorDetail d = plain(table.names[index],
-                                      std::string(number_problem(st)) + " '" + std::string(cell) + "' in column " +
-                                          table.names[index],
-                                      source);
+  std::vector<ColumnSink> sinks(static_cast<std::size_t>(ncols));
+  for (int c = 0; c < ncols; ++c) {
+    Eigen::MatrixXd& block = table_out->blocks[static_cast<std::size_t>(table.block_of[c])];
+    sinks[static_cast<std::size_t>(c)] = {block.data() + table.row_of[c] + row0 * block.rows(), block.rows()};
+  }
+  const char* p = body.data();
+  const char* const end = p + body.size();
+  long line_no = first_line;
+  while (p < end) {
+    // Fast path: plain numeric rows, one scan, cells parsed in place.
+    if (const char* next = parse_plain_row(p, end, ncols, sinks.data(), out->rows)) {
+      out->lines.add(out->rows, line_no);
+      ++out->rows;
+      ++line_no;
+      p = next;
+      continue;
+    }
+    // General path for this line: blank and comment lines are skipped,
+    // quoted cells unescaped, and a bad row reported with its line and column.
+    const void* hit = std::memchr(p, '\n', static_cast<std::size_t>(end - p));
+    const char* const line_end = hit ? static_cast<const char*>(hit) : end;
+    for_each_line(
+        std::string_view(p, static_cast<std::size_t>(line_end - p)),
+        [&](long, std::string_view line) {
+          out->lines.add(out->rows, line_no);
+          const int count = for_each_cell(
+              line,
+              [&](int index, std::string_view cell, bool) {
+                if (index >= ncols) {
+                  int total = index;
+                  for_each_cell(line, [&](int i, std::string_view, bool) { total = i + 1; }, [](int, const char*) {});
+                  ErrorDetail d = plain("", "ragged row: " + std::to_string(total) + " fields, the header has " +
+                                                std::to_string(ncols),
+                                        source);
+                  d.line = line_no;
+                  d.column = ncols + 1;
+                  fail(d);
+                }
+                double v = 0.0;
+                const NumberStatus st = parse_number(cell, &v);
+                if (st != NumberStatus::kOk) {
+                  ErrorDetail d = plain(table.names[index],
+                                        std::string(number_problem(st)) + " '" + std::string(cell) + "' in column " +
+                                            table.names[index],
+                                        source);
+                  d.line = line_no;
+                  d.column = index + 1;
+                  fail(d);
+                }
+                sinks[static_cast<std::size_t>(index)].base[out->rows * sinks[static_cast<std::size_t>(index)].stride] = v;
+              },
+              [&](int index, const char* message) {
+                ErrorDetail d = plain(index < ncols ? table.names[index] : "", message, source);
                 d.line = line_no;
                 d.column = index + 1;
                 fail(d);
-              }
-              values.push_back(v);
-            },
-            [&](int index, const char* message) {
-              ErrorDetail d = plain(index < ncols ? table.names[index] : "", message, source);
-              d.line = line_no;
-              d.column = index + 1;
-              fail(d);
-            });
-        if (count < ncols) {
-          ErrorDetail d = plain("", "ragged row: " + std::to_string(count) + " fields, the header has " +
-                                        std::to_string(ncols),
-                                source);
-          d.line = line_no;
-          d.column = count + 1;
-          fail(d);
-        }
-        ++out->rows;
-        return true;
-      },
-      first_line, false);
+              });
+          if (count < ncols) {
+            ErrorDetail d = plain("", "ragged row: " + std::to_string(count) + " fields, the header has " +
+                                          std::to_string(ncols),
+                                  source);
+            d.line = line_no;
+            d.column = count + 1;
+            fail(d);
+          }
+          ++out->rows;
+          return true;
+        },
+        line_no, false);
+    ++line_no;
+    p = hit ? line_end + 1 : end;
+  }
+  out->last_line = line_no - 1;
 }
 
 /// Bodies from this size on are parsed on two threads.
@@ -411,8 +460,11 @@ constexpr std::size_t kParallelBodyBytes = std::size_t{1} << 20;
 /// threads; the second half numbers its lines from 1 and is shifted by the
 /// first half's line count afterwards. The first error in the file is the one
 /// reported: an error in the first half wins, and an error in the second half
-/// is found again by parsing that half with its true line numbers.
-Table read_csv_table(std::string_view text, const std::string& source, int threads = 0) {
+/// is found again by parsing that half with its true line numbers. `place`
+/// (called once the header is read) lays out the table's blocks; by default
+/// all columns form one block.
+Table read_csv_table(std::string_view text, const std::string& source, int threads = 0,
+                     const std::function<void(Table*)>& place = {}) {
   Table table;
   table.source = source;
   bool have_header = false;
@@ -456,6 +508,8 @@ Table read_csv_table(std::string_view text, const std::string& source, int threa
     d.line = std::max(1L, lines);
     fail(d);
   }
+  if (place) place(&table);
+  else table.single_block();
   const std::string_view body = text.substr(body_start);
   const long first_line = table.header_line + 1;
   const unsigned hardware = std::max(1u, std::thread::hardware_concurrency());
@@ -465,25 +519,48 @@ Table read_csv_table(std::string_view text, const std::string& source, int threa
     const void* nl = std::memchr(body.data() + body.size() / 2, '\n', body.size() - body.size() / 2);
     cut = nl ? static_cast<std::size_t>(static_cast<const char*>(nl) - body.data()) + 1 : body.size();
   }
+  const auto lines_in = [](std::string_view piece) {
+    return static_cast<Eigen::Index>(std::count(piece.begin(), piece.end(), '\n')) + 1;
+  };
+  // Room for one row per line (exact without comment or blank lines); the
+  // blocks are cut to the rows found at the end (a shrinking realloc).
+  const auto allocate = [&](Eigen::Index rows) {
+    for (Eigen::MatrixXd& block : table.blocks) block.resize(block.rows(), rows);
+  };
+  const auto finish = [&](Eigen::Index rows) {
+    for (Eigen::MatrixXd& block : table.blocks) block.conservativeResize(block.rows(), rows);
+    table.rows = rows;
+  };
   if (!two || cut >= body.size()) {
+    allocate(lines_in(body));
     RowChunk all;
-    parse_rows(body, first_line, table, &all);
-    table.values = std::move(all.values);
-    table.rows = table.rows_first = all.rows;
+    parse_rows(body, first_line, &table, 0, &all);
+    finish(all.rows);
     table.row_lines = std::move(all.lines);
     return table;
   }
+  // The second half is written from the first half's room on (its line
+  // count, counted on the worker beside the second's) and moved up if the
+  // first half had comment or blank lines.
+  const std::string_view head = body.substr(0, cut), tail = body.substr(cut);
+  Eigen::Index head_room = 0, tail_room = 0;
+  {
+    std::thread counter([&] { tail_room = lines_in(tail); });
+    head_room = lines_in(head) - 1;  // the head ends at a line end
+    counter.join();
+  }
+  allocate(head_room + tail_room);
   RowChunk first, second;
   std::exception_ptr second_error;
   std::thread worker([&] {
     try {
-      parse_rows(body.substr(cut), 1, table, &second);
+      parse_rows(tail, 1, &table, head_room, &second);
     } catch (...) {
       second_error = std::current_exception();
     }
   });
   try {
-    parse_rows(body.substr(0, cut), first_line, table, &first);
+    parse_rows(head, first_line, &table, 0, &first);
   } catch (...) {
     worker.join();
     throw;
@@ -493,13 +570,14 @@ Table read_csv_table(std::string_view text, const std::string& source, int threa
     // Parse the second half again, numbered from the line after the first
     // half's last: the same error, at its line in the file.
     RowChunk again;
-    parse_rows(body.substr(cut), first.last_line + 1, table, &again);
+    parse_rows(tail, first.last_line + 1, &table, head_room, &again);
     std::rethrow_exception(second_error);  // not reached: the same rows fail again
   }
-  table.values = std::move(first.values);
-  table.values_second = std::move(second.values);
-  table.rows_first = first.rows;
-  table.rows = first.rows + second.rows;
+  if (first.rows < head_room)
+    for (Eigen::MatrixXd& block : table.blocks)
+      std::memmove(block.data() + first.rows * block.rows(), block.data() + head_room * block.rows(),
+                   static_cast<std::size_t>(second.rows * block.rows()) * sizeof(double));
+  finish(first.rows + second.rows);
   table.row_lines = std::move(first.lines);
   table.row_lines.append(second.lines, first.rows, first.last_line);
   return table;
@@ -604,9 +682,35 @@ Roles assign_roles(const Table& table, const std::optional<ColumnMap>& map) {
   return roles;
 }
 
-Dataset build_dataset(const Table& table, const DatasetOptions& options, std::optional<double> own_dt,
+/// Lays out the blocks of a dataset's table by role: the time column, the
+/// inputs, outputs, references and feedback signals (each in the role's
+/// order, so build_dataset takes the blocks as they are), then the unused columns.
+void place_by_role(Table* table, const Roles& roles) {
+  const std::vector<int> time = roles.time >= 0 ? std::vector<int>{roles.time} : std::vector<int>{};
+  const std::vector<const std::vector<int>*> groups = {&time, &roles.inputs, &roles.outputs, &roles.references,
+                                                       &roles.feedback};
+  const int C = table->cols();
+  table->block_of.assign(static_cast<std::size_t>(C), -1);
+  table->row_of.assign(static_cast<std::size_t>(C), 0);
+  std::vector<int> rows(groups.size() + 1, 0);
+  for (std::size_t b = 0; b < groups.size(); ++b)
+    for (int c : *groups[b]) {
+      table->block_of[static_cast<std::size_t>(c)] = static_cast<int>(b);
+      table->row_of[static_cast<std::size_t>(c)] = rows[b]++;
+    }
+  for (int c = 0; c < C; ++c)
+    if (table->block_of[static_cast<std::size_t>(c)] < 0) {
+      table->block_of[static_cast<std::size_t>(c)] = static_cast<int>(groups.size());
+      table->row_of[static_cast<std::size_t>(c)] = rows.back()++;
+    }
+  table->blocks.clear();
+  for (int r : rows) table->blocks.emplace_back(r, 0);
+}
+
+/// The dataset of `table` with its column `roles`; takes the blocks of the
+/// table that hold exactly one role's columns in order (place_by_role).
+Dataset build_dataset(Table& table, const Roles& roles, const DatasetOptions& options, std::optional<double> own_dt,
                       std::optional<double> own_t0) {
-  const Roles roles = assign_roles(table, options.columns);
   if (options.require_outputs && roles.outputs.empty())
     fail(table.whole("no output column (names starting with 'y', or columns.outputs)"));
   // API.md: u = r + u_f, so r and u_f without u determine u.
@@ -692,16 +796,22 @@ Dataset build_dataset(const Table& table, const DatasetOptions& options, std::op
   data.t0 = t0;
   auto fill = [&](const std::vector<int>& cols, Eigen::MatrixXd* out, std::vector<std::string>* names) {
     const Eigen::Index rows = static_cast<Eigen::Index>(cols.size());
-    out->resize(rows, N);
     names->clear();
     for (int c : cols) names->push_back(table.names[c]);
-    if (rows == 0) return;
-    // Sample by sample: one table row read, one contiguous column written.
-    double* dst = out->data();
-    for (Eigen::Index k = 0; k < N; ++k) {
-      const double* src = table.row(k);
-      for (Eigen::Index i = 0; i < rows; ++i) *dst++ = src[cols[static_cast<std::size_t>(i)]];
+    if (rows > 0) {
+      // A block holding exactly these columns in this order is the matrix.
+      const int b = table.block_of[cols.front()];
+      bool whole = table.blocks[static_cast<std::size_t>(b)].rows() == rows;
+      for (Eigen::Index i = 0; i < rows && whole; ++i)
+        whole = table.block_of[cols[static_cast<std::size_t>(i)]] == b && table.row_of[cols[static_cast<std::size_t>(i)]] == i;
+      if (whole) {
+        *out = std::move(table.blocks[static_cast<std::size_t>(b)]);
+        return;
+      }
     }
+    out->resize(rows, N);
+    for (Eigen::Index k = 0; k < N; ++k)
+      for (Eigen::Index i = 0; i < rows; ++i) (*out)(i, k) = table.at(k, cols[static_cast<std::size_t>(i)]);
   };
   fill(roles.inputs, &data.u, &data.input_names);
   fill(roles.outputs, &data.y, &data.output_names);
@@ -803,8 +913,14 @@ nlohmann::json to_json(const ColumnMap& map) {
 }
 
 Dataset parse_csv_dataset(std::string_view text, const DatasetOptions& options) {
-  const Table table = read_csv_table(text, options.source, options.threads);
-  return build_dataset(table, options, std::nullopt, std::nullopt);
+  // The roles are known from the header: the rows are parsed straight into
+  // the dataset's matrices.
+  Roles roles;
+  Table table = read_csv_table(text, options.source, options.threads, [&](Table* t) {
+    roles = assign_roles(*t, options.columns);
+    place_by_role(t, roles);
+  });
+  return build_dataset(table, roles, options, std::nullopt, std::nullopt);
 }
 
 Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& options, const std::string& field) {
@@ -843,8 +959,10 @@ Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& option
       fail(plain(path, "has " + std::to_string(a.size()) + " samples, " + table.names[0] + " has " + std::to_string(N),
                  options.source));
   }
-  table.rows = table.rows_first = static_cast<Eigen::Index>(N);
-  table.values.resize(N * static_cast<std::size_t>(C));
+  const Roles roles = assign_roles(table, options.columns);
+  table.rows = static_cast<Eigen::Index>(N);
+  table.single_block();
+  table.blocks.front().resize(C, table.rows);
   for (int c = 0; c < C; ++c) {
     const nlohmann::json& a = (*signals)[table.names[c]];
     for (std::size_t k = 0; k < N; ++k) {
@@ -852,10 +970,10 @@ Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& option
       if (!v.is_number()) fail(table.cell(static_cast<Eigen::Index>(k), c, "not a number"));
       const double x = v.get<double>();
       if (!std::isfinite(x)) fail(table.cell(static_cast<Eigen::Index>(k), c, "NaN or Inf"));
-      table.values[k * static_cast<std::size_t>(C) + static_cast<std::size_t>(c)] = x;
+      table.blocks.front()(c, static_cast<Eigen::Index>(k)) = x;
     }
   }
-  return build_dataset(table, options, dt, t0);
+  return build_dataset(table, roles, options, dt, t0);
 }
 
 nlohmann::json parse_json_text(std::string_view text, const std::string& source) {

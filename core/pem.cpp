@@ -2,6 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <condition_variable>
+#include <mutex>
+#include <optional>
+#include <exception>
 #include <limits>
 #include <sstream>
 #include <thread>
@@ -84,6 +88,89 @@ inline void combine_rows(double* dst, Eigen::Index len, const double* a, const d
   }
 }
 
+/// H = Σ JᵀJ (lower triangle) and g = Σ Jᵀ(W e) over the columns of Jt
+/// (one per weighted output sample), summed over fixed chunks of columns in
+/// order: on a second thread while the sensitivities of later samples are
+/// still being computed (`background`), or all at the end on this thread.
+/// The sums are the same either way.
+class ChunkedGram {
+ public:
+  ChunkedGram(const Eigen::MatrixXd& Jt, const Eigen::VectorXd& we, Eigen::Index chunk, bool background)
+      : Jt_(Jt), we_(we), chunk_(std::max<Eigen::Index>(1, chunk)), total_(Jt.cols()) {
+    H_.setZero(Jt.rows(), Jt.rows());
+    g_.setZero(Jt.rows());
+    if (background) worker_ = std::thread([this] { consume(); });
+  }
+  ChunkedGram(const ChunkedGram&) = delete;
+  ChunkedGram& operator=(const ChunkedGram&) = delete;
+  ~ChunkedGram() {
+    if (worker_.joinable()) {
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        stop_ = true;
+      }
+      ready_cv_.notify_one();
+      worker_.join();
+    }
+  }
+  /// Columns [0, cols) of Jt and we are final.
+  void produced(Eigen::Index cols) {
+    if (!worker_.joinable()) return;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      ready_ = cols;
+    }
+    ready_cv_.notify_one();
+  }
+  Eigen::Index chunk() const { return chunk_; }
+  /// All columns final: the sums (H symmetric).
+  void finish(Eigen::MatrixXd* H, Eigen::VectorXd* g) {
+    if (worker_.joinable()) {
+      produced(total_);
+      worker_.join();
+    } else {
+      for (Eigen::Index b = 0; b < total_; b += chunk_) add(b, std::min(chunk_, total_ - b));
+    }
+    *H = H_.selfadjointView<Eigen::Lower>();
+    *g = g_;
+  }
+
+ private:
+  void add(Eigen::Index begin, Eigen::Index len) {
+    H_.selfadjointView<Eigen::Lower>().rankUpdate(Jt_.middleCols(begin, len));
+    g_.noalias() += Jt_.middleCols(begin, len) * we_.segment(begin, len);
+  }
+  void consume() {
+    Eigen::Index done = 0;
+    while (done < total_) {
+      const Eigen::Index next = std::min(done + chunk_, total_);
+      Eigen::Index ready = 0;
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        ready_cv_.wait(lock, [&] { return stop_ || ready_ >= next; });
+        if (stop_) return;
+        ready = ready_;
+      }
+      while (done < total_ && std::min(done + chunk_, total_) <= ready) {
+        const Eigen::Index len = std::min(chunk_, total_ - done);
+        add(done, len);
+        done += len;
+      }
+    }
+  }
+
+  const Eigen::MatrixXd& Jt_;
+  const Eigen::VectorXd& we_;
+  const Eigen::Index chunk_, total_;
+  Eigen::MatrixXd H_;
+  Eigen::VectorXd g_;
+  std::thread worker_;
+  std::mutex mutex_;
+  std::condition_variable ready_cv_;
+  Eigen::Index ready_ = 0;
+  bool stop_ = false;
+};
+
 /// One pass: cost, and (when H, g are given) the Gauss–Newton matrix JᵀJ and
 /// gradient Jᵀ(W e) from the sensitivity recursion. The sensitivities are
 /// row-major (one contiguous row per state or output over all parameters) and
@@ -92,7 +179,7 @@ inline void combine_rows(double* dst, Eigen::Index len, const double* a, const d
 /// Jᵀ is stored column by column (one column per weighted output sample).
 double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                       Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g,
-                      const CancelToken* cancel = nullptr) {
+                      const CancelToken* cancel = nullptr, int threads = 1) {
   using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
   Eigen::VectorXd x = x0, e(q), xn(n);
@@ -112,6 +199,11 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
     rK = s.K;
     we.resize(Jt.cols());
   }
+  // JᵀJ of a large pass is summed on a second thread as the samples come, when allowed.
+  const Eigen::Index gram_chunk = 1024 * q;
+  const bool background = jac && threads != 1 && Jt.cols() * P * P >= (Eigen::Index{1} << 24);
+  std::optional<ChunkedGram> gram;
+  if (jac) gram.emplace(Jt, we, gram_chunk, background);
   double cost = 0.0;
   for (Eigen::Index k = 0; k < N; ++k) {
     if ((k & 255) == 0) check_cancel(cancel);
@@ -134,6 +226,7 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
         const Eigen::Index r = (k - transient) * q;
         for (Eigen::Index i = 0; i < q; ++i) Jt.col(r + i) = w(i) * dE.row(i).transpose();
         we.segment(r, q) = e.cwiseProduct(w);
+        if ((r + q) % gram_chunk == 0) gram->produced(r + q);
       }
       // ∂x̂⁺ = A ∂x̂ + K ∂e + ∂A x̂ + ∂B u + ∂K e.
       for (Eigen::Index i = 0; i < n; ++i)
@@ -152,12 +245,7 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
     x.swap(xn);
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
-  if (jac) {
-    H->setZero(P, P);
-    H->selfadjointView<Eigen::Lower>().rankUpdate(Jt);
-    *H = H->selfadjointView<Eigen::Lower>();
-    g->noalias() = Jt * we;
-  }
+  if (jac) gram->finish(H, g);
   const Eigen::Index counted = std::max<Eigen::Index>(1, N - transient);
   return cost / static_cast<double>(counted * q);
 }
@@ -175,49 +263,50 @@ Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op) {
   return d;
 }
 
-/// The cost of predictor_pass without the Jacobian, in plain loops over
-/// row-major copies (a long record costs ~n(n + m + 2q) multiply-adds per
-/// sample, without per-sample matrix-expression overhead); the operating
-/// point `op` is removed on the fly.
+/// The cost of predictor_pass without the Jacobian, over blocks of samples:
+/// in the predictor form x̂(k+1) = Ā x̂(k) + B̄ u(k) + K y(k) the input part
+/// B̄ u + K y of a block and, afterwards, its errors e = y − C x̂ − D u are
+/// matrix products, and only Ā x̂ (n² multiply-adds, a dependency chain of
+/// length n) is left in the sample-by-sample recursion. The operating point
+/// `op` is removed on the fly.
+/// Samples [begin, begin + count) of `data` (count < 0: to the end).
 double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
-                 const DetrendInfo* op, const CancelToken* cancel) {
+                 const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin = 0, Eigen::Index count = -1) {
   using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
-  const RowMajor A = s.A, B = s.B, C = s.C, D = s.D, K = s.K;
+  const Eigen::Index N = count < 0 ? data.samples() - begin : count, n = s.order(), q = s.num_outputs(),
+                     m = s.num_inputs();
+  const RowMajor Abar = s.A - s.K * s.C;
+  const Eigen::MatrixXd Bbar = s.B - s.K * s.D;
   const Eigen::VectorXd um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
   const Eigen::VectorXd ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
-  Eigen::VectorXd x = x0, xn(n), e(q), du(m);
+  constexpr Eigen::Index kBlock = 4096;
+  Eigen::MatrixXd du, dy, V, X, E;
+  Eigen::VectorXd x = x0, xn(n);
   double cost = 0.0;
-  for (Eigen::Index k = 0; k < N; ++k) {
-    if ((k & 4095) == 0) {
-      check_cancel(cancel);
-      if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
+  for (Eigen::Index k0 = 0; k0 < N; k0 += kBlock) {
+    check_cancel(cancel);
+    const Eigen::Index L = std::min(kBlock, N - k0);
+    du = data.u.middleCols(begin + k0, L).colwise() - um;
+    dy = data.y.middleCols(begin + k0, L).colwise() - ym;
+    V.noalias() = Bbar * du;
+    V.noalias() += s.K * dy;
+    X.resize(n, L);
+    for (Eigen::Index k = 0; k < L; ++k) {
+      X.col(k) = x;
+      const double* v = V.col(k).data();
+      for (Eigen::Index i = 0; i < n; ++i) {
+        const double* a = Abar.row(i).data();
+        double acc = v[i];
+        for (Eigen::Index j = 0; j < n; ++j) acc += a[j] * x(j);
+        xn(i) = acc;
+      }
+      x.swap(xn);
     }
-    const double* uk = data.u.col(k).data();
-    const double* yk = data.y.col(k).data();
-    for (Eigen::Index j = 0; j < m; ++j) du(j) = uk[j] - um(j);
-    for (Eigen::Index i = 0; i < q; ++i) {
-      const double* ci = C.row(i).data();
-      const double* di = D.row(i).data();
-      double v = yk[i] - ym(i);
-      for (Eigen::Index j = 0; j < n; ++j) v -= ci[j] * x(j);
-      for (Eigen::Index j = 0; j < m; ++j) v -= di[j] * du(j);
-      e(i) = v;
-      cost += (w(i) * v) * (w(i) * v);
-    }
-    for (Eigen::Index i = 0; i < n; ++i) {
-      const double* ai = A.row(i).data();
-      const double* bi = B.row(i).data();
-      const double* ki = K.row(i).data();
-      double v = 0.0;
-      for (Eigen::Index j = 0; j < n; ++j) v += ai[j] * x(j);
-      for (Eigen::Index j = 0; j < m; ++j) v += bi[j] * du(j);
-      for (Eigen::Index j = 0; j < q; ++j) v += ki[j] * e(j);
-      xn(i) = v;
-    }
-    x.swap(xn);
+    E.noalias() = dy - s.C * X;
+    E.noalias() -= s.D * du;
+    cost += (w.asDiagonal() * E).squaredNorm();
+    if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
-  if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
 }
 
@@ -313,13 +402,67 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   Eigen::VectorXd theta = pack(cur, x0, layout);
   Eigen::MatrixXd H;
   Eigen::VectorXd g;
-  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel);
+  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel, options.threads);
   res.cost_before = cost;
   if (!std::isfinite(cost)) {
     res.status = Status::kUnstable;
     res.message = "the initial one-step prediction error is not finite";
     return res;
   }
+  // On a longer record the result is judged by the cost over the whole
+  // record, taken as the mean over its two halves, each predicted from
+  // x̂ = 0 (the restart's transient is negligible at this length, and the
+  // halves can run on two threads). The start model's is computed beside
+  // the iterations when allowed.
+  const bool judge_whole = data.samples() > N;
+  const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
+  const Eigen::Index half = data.samples() / 2;
+  auto whole_cost = [&](const StateSpace& model, bool two_threads) {
+    if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
+    auto part = [&](Eigen::Index begin, Eigen::Index count) {
+      return cost_pass(model, zero, data, w, operating_point, nullptr, begin, count);
+    };
+    double a = 0.0, b = 0.0;
+    if (two_threads) {
+      std::exception_ptr error;
+      std::thread other([&] {
+        try {
+          b = part(half, data.samples() - half);
+        } catch (...) {
+          error = std::current_exception();
+        }
+      });
+      try {
+        a = part(0, half);
+      } catch (...) {
+        other.join();
+        throw;
+      }
+      other.join();
+      if (error) std::rethrow_exception(error);
+    } else {
+      a = part(0, half);
+      b = part(half, data.samples() - half);
+    }
+    return (a * static_cast<double>(half) + b * static_cast<double>(data.samples() - half)) /
+           static_cast<double>(data.samples());
+  };
+  double c0 = 0.0;
+  std::exception_ptr c0_error;
+  struct Joined {
+    std::thread thread;
+    ~Joined() {
+      if (thread.joinable()) thread.join();
+    }
+  } start_cost;
+  if (judge_whole && options.threads != 1)
+    start_cost.thread = std::thread([&] {
+      try {
+        c0 = whole_cost(start_model, false);
+      } catch (...) {
+        c0_error = std::current_exception();
+      }
+    });
   double lambda = 1e-3;
   StateSpace trial = cur;
   Eigen::VectorXd trial_x0 = x0;
@@ -350,32 +493,26 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     if (!accepted) break;
     const double drop = (cost - new_cost) / cost;
     unpack(theta, layout, &cur, &x0);
-    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel);
-    if (drop < options.relative_tolerance) break;
+    if (drop < options.relative_tolerance || it + 1 == options.max_iterations) {
+      cost = new_cost;  // the last step: its cost, no Jacobian needed
+      break;
+    }
+    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel, options.threads);
   }
   res.cost_after = cost;
   res.status = Status::kSuccess;
   bool better = cost < res.cost_before;
   std::ostringstream full;
-  if (better && data.samples() > N) {
+  if (better && judge_whole) {
     // Fitted on the first N samples only: keep the result only if it predicts
     // the whole record better too (x̂(0) = 0 for both; its transient is
     // negligible over a record this long).
-    const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
-    // The two passes are independent: one on a second thread when allowed.
-    double c0 = 0.0, c1 = 0.0;
-    if (options.threads == 1) {
-      c0 = prediction_cost(start_model, zero, data, w, operating_point);
-      c1 = prediction_cost(cur, zero, data, w, operating_point);
+    const double c1 = whole_cost(cur, options.threads != 1);
+    if (start_cost.thread.joinable()) {
+      start_cost.thread.join();
+      if (c0_error) std::rethrow_exception(c0_error);
     } else {
-      std::thread first([&] { c0 = prediction_cost(start_model, zero, data, w, operating_point); });
-      try {
-        c1 = prediction_cost(cur, zero, data, w, operating_point);
-      } catch (...) {
-        first.join();
-        throw;
-      }
-      first.join();
+      c0 = whole_cost(start_model, false);
     }
     full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
     better = c1 < c0;

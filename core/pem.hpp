@@ -41,8 +41,9 @@ struct PemOptions {
   Eigen::Index max_parameters = 300;
   bool estimate_feedthrough = true;  ///< refine D too (false: D kept)
   double relative_tolerance = 1e-5;  ///< stop when the cost falls by less
-  /// 0: the two whole-record cost passes of a long record run on two
-  /// threads; 1: on this thread (a busy service). The result is the same.
+  /// 0: on a long record the start model's whole-record cost pass runs on a
+  /// second thread beside the iterations; 1: everything on this thread (a
+  /// busy service). The result is the same.
   int threads = 0;
   bool is_valid(std::string* why) const;
 };

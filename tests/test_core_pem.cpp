@@ -159,3 +159,59 @@ TEST_CASE("prediction-error refinement keeps the start when it cannot improve it
     CHECK(S.A == P.A);
   }
 }
+
+TEST_CASE("prediction cost over blocks matches the sample-by-sample innovations recursion", "[core][pem]") {
+  // cost_pass runs the predictor form x̂⁺ = (A − K C) x̂ + (B − K D) u + K y
+  // over blocks; the definition is e = y − C x̂ − D u, x̂⁺ = A x̂ + B u + K e.
+  // Same number up to rounding (1e-12 relative: ~10⁴ samples of sums of
+  // O(1) terms), on a record that is not a whole number of blocks.
+  lt::ExperimentOptions o;
+  o.samples = 9001;
+  o.noise = lt::NoiseForm::kInnovations;
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 81);
+  loopid::StateSpace S = ex.truth.plant;
+  S.D.setConstant(0.01);
+  const Eigen::VectorXd w = (Eigen::VectorXd(2) << 1.0, 0.5).finished();
+  const Eigen::VectorXd x0 = Eigen::VectorXd::LinSpaced(S.order(), -1.0, 1.0);
+  Eigen::VectorXd x = x0;
+  double sum = 0.0;
+  for (Eigen::Index k = 0; k < ex.data.samples(); ++k) {
+    const Eigen::VectorXd e = ex.data.y.col(k) - S.C * x - S.D * ex.data.u.col(k);
+    sum += e.cwiseProduct(w).squaredNorm();
+    x = S.A * x + S.B * ex.data.u.col(k) + S.K * e;
+  }
+  const double expected = sum / static_cast<double>(ex.data.samples() * 2);
+  const double cost = loopid::prediction_cost(S, x0, ex.data, w);
+  CHECK(std::abs(cost - expected) <= 1e-12 * expected);
+}
+
+TEST_CASE("prediction-error refinement gives the same model on one thread and on two", "[core][pem]") {
+  // A 2x2 record longer than the refinement's window: the whole-record
+  // judgement and the background JᵀJ sums run on a second thread with
+  // threads = 0; the sums are taken over the same chunks in the same order,
+  // so the result must be identical, not just close.
+  lt::ExperimentOptions o;
+  o.samples = 30000;
+  o.noise = lt::NoiseForm::kInnovations;
+  o.process_noise = 0.05;
+  o.measurement_noise = 0.01;
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 82);
+  const loopid::StateSpace start = perturbed(ex.truth.plant, 1e-2, 9);
+  loopid::StateSpace one = start, two = start;
+  loopid::PemOptions po;
+  po.threads = 1;
+  const loopid::PemResult r1 = loopid::refine_prediction_error(ex.data, &one, po);
+  po.threads = 0;
+  const loopid::PemResult r2 = loopid::refine_prediction_error(ex.data, &two, po);
+  INFO(r1.message << " | " << r2.message);
+  REQUIRE(r1.status == Status::kSuccess);
+  CHECK(r1.samples < ex.data.samples());
+  CHECK(r1.applied);
+  CHECK(r1.message == r2.message);
+  CHECK(r1.cost_after == r2.cost_after);
+  CHECK(one.A == two.A);
+  CHECK(one.B == two.B);
+  CHECK(one.C == two.C);
+  CHECK(one.K == two.K);
+  CHECK(one.D == two.D);
+}
