@@ -452,6 +452,25 @@ void parse_rows(std::string_view body, long first_line, Table* table_out, Eigen:
   out->last_line = line_no - 1;
 }
 
+/// Number of '\n' in `text`: 16 bytes at a time into byte counters that
+/// are emptied every 255 steps (a loop the compiler turns into vector
+/// compares; std::count's 64-bit counter runs several times slower).
+Eigen::Index count_newlines(std::string_view text) {
+  constexpr std::size_t kLanes = 16, kSteps = 255;
+  const auto* p = reinterpret_cast<const unsigned char*>(text.data());
+  std::size_t left = text.size();
+  Eigen::Index total = 0;
+  while (left >= kLanes * kSteps) {
+    unsigned char lanes[kLanes] = {};
+    for (std::size_t step = 0; step < kSteps; ++step, p += kLanes)
+      for (std::size_t l = 0; l < kLanes; ++l) lanes[l] = static_cast<unsigned char>(lanes[l] + (p[l] == '\n'));
+    for (unsigned char c : lanes) total += c;
+    left -= kLanes * kSteps;
+  }
+  for (; left > 0; --left, ++p) total += *p == '\n';
+  return total;
+}
+
 /// Bodies from this size on are parsed on two threads.
 constexpr std::size_t kParallelBodyBytes = std::size_t{1} << 20;
 
@@ -519,9 +538,7 @@ Table read_csv_table(std::string_view text, const std::string& source, int threa
     const void* nl = std::memchr(body.data() + body.size() / 2, '\n', body.size() - body.size() / 2);
     cut = nl ? static_cast<std::size_t>(static_cast<const char*>(nl) - body.data()) + 1 : body.size();
   }
-  const auto lines_in = [](std::string_view piece) {
-    return static_cast<Eigen::Index>(std::count(piece.begin(), piece.end(), '\n')) + 1;
-  };
+  const auto lines_in = [](std::string_view piece) { return count_newlines(piece) + 1; };
   // Room for one row per line (exact without comment or blank lines); the
   // blocks are cut to the rows found at the end (a shrinking realloc).
   const auto allocate = [&](Eigen::Index rows) {
