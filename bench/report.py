@@ -124,8 +124,8 @@ def main():
     print("loopid whole = the `loopid identify --no-diagnose` process (start, read CSV, identify, validate, write JSON),")
     print("best of repeats; default CLI = one run without --no-diagnose (the diagnosis runs when the residual tests fail;")
     print("'diag' marks that it ran);")
-    print("(cpu) = its user + system CPU time; no huge pages = the same with LOOPID_HUGE_PAGES=0; ERA only = the same")
-    print("with --refine off; read+parse/identify/arx/validation/refine = bench_core (in-process, best of repeats)")
+    print("(cpu) = its user + system CPU time; no huge pages = the same with LOOPID_HUGE_PAGES=0 and ERA only = the same")
+    print("with --refine off (both best of repeats too); read+parse/identify/arx/validation/refine = bench_core (in-process, best of repeats)")
     print()
     hdr = ("N", "loopid whole", "(cpu)", "no huge pages", "ERA only", "default CLI", "read+parse", "identify",
            "identify ERA only", "arx",

@@ -44,30 +44,43 @@ LOOPID="$BUILD_DIR/loopid"
 CORE="$BUILD_DIR/bench/bench_core"
 GEN="$BUILD_DIR/bench/bench_gen_closed_loop"
 
+# best_run TIME_FILE JSON_OUT env [VAR=VALUE..] -- COMMAND..: runs COMMAND
+# --out JSON_OUT --quiet REPEATS times under /usr/bin/time -v and keeps the
+# time report of the fastest run (wall clock) in TIME_FILE; sets $best.
+best_run() {
+  local time_file="$1" json="$2"
+  shift 2
+  [ "$1" = env ] && shift
+  local vars=()
+  while [ "$1" != -- ]; do vars+=("$1"); shift; done
+  shift
+  best=""
+  for i in $(seq "$REPEATS"); do
+    env "${vars[@]}" /usr/bin/time -v "$@" --out "$json" --quiet 2>"$OUT/time_try.txt"
+    local w
+    w=$(python3 -c "import re,sys;t=re.search(r'wall clock.*: (\S+)',open(sys.argv[1]).read()).group(1).split(':');print(sum(float(p)*60**i for i,p in enumerate(reversed(t))))" "$OUT/time_try.txt")
+    if [ -z "$best" ] || python3 -c "import sys;sys.exit(0 if float(sys.argv[1])<float(sys.argv[2]) else 1)" "$w" "$best"; then
+      best="$w"; cp "$OUT/time_try.txt" "$time_file"
+    fi
+  done
+}
+
 for n in $SIZES; do
   echo "== N = $n"
   [ -f "$OUT/cl_$n.csv" ] || "$GEN" "$n" "$OUT/cl_$n.csv" "$OUT/truth_$n.txt"
-  # loopid, whole process: best wall time of REPEATS runs (the /usr/bin/time -v of that run kept).
-  # Read CSV + identify (with validation on the holdout) + write JSON; the
-  # diagnosis, which runs by default when the residual tests fail, is timed
-  # separately below (the peers have nothing like it).
-  best=""
-  for i in $(seq "$REPEATS"); do
-    /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose \
-      --out "$OUT/loopid_$n.json" --quiet 2>"$OUT/time_try.txt"
-    w=$(python3 -c "import re,sys;t=re.search(r'wall clock.*: (\S+)',open(sys.argv[1]).read()).group(1).split(':');print(sum(float(p)*60**i for i,p in enumerate(reversed(t))))" "$OUT/time_try.txt")
-    if [ -z "$best" ] || python3 -c "import sys;sys.exit(0 if float(sys.argv[1])<float(sys.argv[2]) else 1)" "$w" "$best"; then
-      best="$w"; cp "$OUT/time_try.txt" "$OUT/loopid_time_$n.txt"
-    fi
-  done
+  # loopid, whole process: read CSV + identify (with validation on the
+  # holdout) + write JSON; the diagnosis, which runs by default when the
+  # residual tests fail, is timed separately below (the peers have nothing
+  # like it). Also the same without huge pages (loopid re-executes itself
+  # with glibc's huge-page tunable unless LOOPID_HUGE_PAGES=0), and the ERA
+  # chain alone (--refine off: no prediction-error refinement).
+  best_run "$OUT/loopid_time_$n.txt" "$OUT/loopid_$n.json" env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
+    --method ocid --markov-order 20 --no-diagnose
   echo "   loopid identify: best ${best} s"
-  # The same without huge pages (loopid re-executes itself with glibc's
-  # huge-page tunable unless LOOPID_HUGE_PAGES=0), and the ERA chain alone
-  # (--refine off: no prediction-error refinement).
-  LOOPID_HUGE_PAGES=0 /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid \
-    --markov-order 20 --no-diagnose --out /dev/null --quiet 2>"$OUT/loopid_nothp_time_$n.txt"
-  /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose --refine off \
-    --out "$OUT/loopid_era_$n.json" --quiet 2>"$OUT/loopid_era_time_$n.txt"
+  best_run "$OUT/loopid_nothp_time_$n.txt" /dev/null env LOOPID_HUGE_PAGES=0 -- "$LOOPID" identify \
+    "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose
+  best_run "$OUT/loopid_era_time_$n.txt" "$OUT/loopid_era_$n.json" env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
+    --method ocid --markov-order 20 --no-diagnose --refine off
   # The default command line: the diagnosis runs when the residual tests fail.
   /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 \
     --out "$OUT/loopid_diag_$n.json" --quiet 2>"$OUT/loopid_diag_time_$n.txt"
