@@ -592,8 +592,9 @@ Table read_csv_table(std::string_view text, const std::string& source, int threa
   }
   if (first.rows < head_room)
     for (Eigen::MatrixXd& block : table.blocks)
-      std::memmove(block.data() + first.rows * block.rows(), block.data() + head_room * block.rows(),
-                   static_cast<std::size_t>(second.rows * block.rows()) * sizeof(double));
+      if (block.size() > 0)
+        std::memmove(block.data() + first.rows * block.rows(), block.data() + head_room * block.rows(),
+                     static_cast<std::size_t>(second.rows * block.rows()) * sizeof(double));
   finish(first.rows + second.rows);
   table.row_lines = std::move(first.lines);
   table.row_lines.append(second.lines, first.rows, first.last_line);
