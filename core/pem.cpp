@@ -3,10 +3,10 @@
 #include <algorithm>
 #include <cmath>
 #include <condition_variable>
-#include <mutex>
-#include <optional>
 #include <exception>
 #include <limits>
+#include <mutex>
+#include <optional>
 #include <sstream>
 #include <thread>
 
@@ -122,7 +122,6 @@ class ChunkedGram {
     }
     ready_cv_.notify_one();
   }
-  Eigen::Index chunk() const { return chunk_; }
   /// All columns final: the sums (H symmetric).
   void finish(Eigen::MatrixXd* H, Eigen::VectorXd* g) {
     if (worker_.joinable()) {
