@@ -5,6 +5,7 @@
 #include <complex>
 #include <functional>
 #include <limits>
+#include <map>
 #include <memory>
 #include <numeric>
 #include <sstream>
@@ -900,57 +901,58 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
 
   // ---- input delay: one delay per input on the integer grid 0..max_delay.
   // The simulation error is multimodal in the delays (a lightly damped plant
-  // fits nearly as well one period of its mode further on), so the grid is
-  // searched exhaustively when it has at most 1000 points (two inputs);
-  // beyond that, by coordinate descent (each input's delay on the grid with
-  // the others fixed, until none changes) from each of the three best delays
-  // common to every input ----
+  // fits nearly as well one period of its mode further on). The delay common
+  // to every input is searched exhaustively; with several inputs, each delay
+  // is then refined by coordinate descent (each input's delay on the whole
+  // grid with the others fixed, until none changes) from each of the three
+  // best local minima of the common-delay cost, so that every basin the
+  // common line sees is explored, not three neighbours of one. A point of the
+  // grid is costed once however many descents pass through it ----
   {
+    std::map<std::vector<int>, double> costed;
     auto delay_cost = [&](const Eigen::VectorXi& d) {
+      const std::vector<int> key(d.data(), d.data() + d.size());
+      const auto it = costed.find(key);
+      if (it != costed.end()) return it->second;
       ExtendedModel e = base;
       e.delay = d.minCoeff();
       if (m > 1) e.input_delays = d;
-      return evaluate(e, identification, ctrl, 0, false, &base_basis).fit.cost;
+      const double c = evaluate(e, identification, ctrl, 0, false, &base_basis).fit.cost;
+      costed.emplace(key, c);
+      return c;
     };
     const int max_d = static_cast<int>(std::min<Eigen::Index>(options.max_delay, N / 4 - 1));
     double best = kInf;
     Eigen::VectorXi best_d = Eigen::VectorXi::Zero(m);
-    auto consider = [&](const Eigen::VectorXi& d) {
-      if (d.maxCoeff() == 0) return;
-      const double c = delay_cost(d);
-      if (c < best) {
-        best = c;
-        best_d = d;
-      }
-      check();
-    };
     // The best delay common to every input (for the evidence, and the starts).
-    std::vector<std::pair<double, int>> common;
+    std::vector<double> line(static_cast<size_t>(std::max(max_d + 1, 1)), kInf);
     for (int d = 1; d <= max_d; ++d) {
-      common.push_back({delay_cost(Eigen::VectorXi::Constant(m, d)), d});
+      line[static_cast<size_t>(d)] = delay_cost(Eigen::VectorXi::Constant(m, d));
       check();
     }
-    std::sort(common.begin(), common.end());
-    const double common_cost = common.empty() ? kInf : common.front().first;
-    if (!common.empty()) {
-      best = common.front().first;
-      best_d.setConstant(common.front().second);
-    }
-    double points = 1;
-    for (int j = 0; j < m; ++j) points *= max_d + 1;
-    if (m > 1 && points <= 1000) {
-      Eigen::VectorXi d = Eigen::VectorXi::Zero(m);
-      for (;;) {
-        int j = 0;
-        while (j < m && d(j) == max_d) d(j++) = 0;
-        if (j == m) break;
-        ++d(j);
-        if (d.minCoeff() != d.maxCoeff()) consider(d);  // the common ones are done
+    for (int d = 1; d <= max_d; ++d)
+      if (line[static_cast<size_t>(d)] < best) {
+        best = line[static_cast<size_t>(d)];
+        best_d.setConstant(d);
       }
-    } else if (m > 1) {
-      for (size_t s = 0; s < common.size() && s < 3; ++s) {
-        Eigen::VectorXi at = Eigen::VectorXi::Constant(m, common[s].second);
-        double at_cost = common[s].first;
+    const double common_cost = best;
+    if (m > 1 && max_d >= 1) {
+      // Starts: the local minima of the common-delay cost, best first, then
+      // (when there are fewer than three) the best remaining delays.
+      std::vector<std::pair<double, int>> minima, rest;
+      for (int d = 1; d <= max_d; ++d) {
+        const double c = line[static_cast<size_t>(d)];
+        const bool left = d == 1 || c <= line[static_cast<size_t>(d - 1)];
+        const bool right = d == max_d || c <= line[static_cast<size_t>(d + 1)];
+        (left && right ? minima : rest).push_back({c, d});
+      }
+      std::sort(minima.begin(), minima.end());
+      std::sort(rest.begin(), rest.end());
+      const size_t local_minima = minima.size();
+      minima.insert(minima.end(), rest.begin(), rest.end());
+      for (size_t s = 0; s < minima.size() && s < 3; ++s) {
+        Eigen::VectorXi at = Eigen::VectorXi::Constant(m, minima[s].second);
+        double at_cost = minima[s].first;
         for (int sweep = 0; sweep < 4; ++sweep) {
           bool changed = false;
           for (int j = 0; j < m; ++j)
@@ -967,6 +969,43 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
               }
             }
           if (!changed) break;
+        }
+        if (at_cost < best) {
+          best = at_cost;
+          best_d = at;
+        }
+      }
+      // The descents above move a delay anywhere on its grid, so they can
+      // jump to another basin; each local minimum of the common line is also
+      // descended within its own basin, one sample of one or every input at a
+      // time, which finds per-input delays close to a common one.
+      for (size_t s = 0; s < local_minima; ++s) {
+        Eigen::VectorXi at = Eigen::VectorXi::Constant(m, minima[s].second);
+        double at_cost = minima[s].first;
+        for (bool moved = true; moved;) {
+          moved = false;
+          Eigen::VectorXi next = at;
+          double next_cost = at_cost;
+          for (int j = -1; j < m; ++j)
+            for (int step = -1; step <= 1; step += 2) {
+              Eigen::VectorXi trial = at;
+              if (j < 0)
+                trial.array() += step;
+              else
+                trial(j) += step;
+              if (trial.minCoeff() < 0 || trial.maxCoeff() > max_d || trial.maxCoeff() == 0) continue;
+              const double c = delay_cost(trial);
+              check();
+              if (c < next_cost) {
+                next = trial;
+                next_cost = c;
+              }
+            }
+          if (next_cost < at_cost) {
+            at = next;
+            at_cost = next_cost;
+            moved = true;
+          }
         }
         if (at_cost < best) {
           best = at_cost;
