@@ -402,18 +402,23 @@ void parse_rows(std::string_view body, long first_line, Table* table_out, Eigen:
         std::string_view(p, static_cast<std::size_t>(line_end - p)),
         [&](long, std::string_view line) {
           out->lines.add(out->rows, line_no);
+          // A row with `fields` cells where the header has ncols; `column` is
+          // the first one too many or missing.
+          const auto ragged = [&](int fields, int column) {
+            ErrorDetail d = plain("", "ragged row: " + std::to_string(fields) + " fields, the header has " +
+                                          std::to_string(ncols),
+                                  source);
+            d.line = line_no;
+            d.column = column;
+            fail(d);
+          };
           const int count = for_each_cell(
               line,
               [&](int index, std::string_view cell, bool) {
                 if (index >= ncols) {
                   int total = index;
                   for_each_cell(line, [&](int i, std::string_view, bool) { total = i + 1; }, [](int, const char*) {});
-                  ErrorDetail d = plain("", "ragged row: " + std::to_string(total) + " fields, the header has " +
-                                                std::to_string(ncols),
-                                        source);
-                  d.line = line_no;
-                  d.column = ncols + 1;
-                  fail(d);
+                  ragged(total, ncols + 1);
                 }
                 double v = 0.0;
                 const NumberStatus st = parse_number(cell, &v);
@@ -426,7 +431,8 @@ void parse_rows(std::string_view body, long first_line, Table* table_out, Eigen:
                   d.column = index + 1;
                   fail(d);
                 }
-                sinks[static_cast<std::size_t>(index)].base[out->rows * sinks[static_cast<std::size_t>(index)].stride] = v;
+                const ColumnSink& sink = sinks[static_cast<std::size_t>(index)];
+                sink.base[out->rows * sink.stride] = v;
               },
               [&](int index, const char* message) {
                 ErrorDetail d = plain(index < ncols ? table.names[index] : "", message, source);
@@ -434,14 +440,7 @@ void parse_rows(std::string_view body, long first_line, Table* table_out, Eigen:
                 d.column = index + 1;
                 fail(d);
               });
-          if (count < ncols) {
-            ErrorDetail d = plain("", "ragged row: " + std::to_string(count) + " fields, the header has " +
-                                          std::to_string(ncols),
-                                  source);
-            d.line = line_no;
-            d.column = count + 1;
-            fail(d);
-          }
+          if (count < ncols) ragged(count, count + 1);
           ++out->rows;
           return true;
         },
