@@ -565,3 +565,41 @@ TEST_CASE("csv: numbers parse to exactly the value std::from_chars gives, in eve
   }
   CHECK(mismatches == 0);
 }
+
+TEST_CASE("csv: roles parsed into their own blocks on two threads, with mapped, ignored and derived columns",
+          "[api][csv]") {
+  // Columns out of role order, an ignored one between them, u derived from
+  // r + uf, and comment lines in both halves: each role's block must hold
+  // exactly the generated values (they are written with 17 digits, so they
+  // parse back exactly), the same on one thread and on two.
+  const int N = 50000;
+  std::ostringstream os;
+  os.precision(17);
+  os << "y_b,noise,time,uf1,y_a,r1\n";
+  for (int k = 0; k < N; ++k) {
+    if (k % 1201 == 7) os << "# pause " << k << "\n\n";
+    os << value(k, 0) << ',' << value(k, 5) << ',' << k * 0.01 << ',' << value(k, 1) << ',' << value(k, 2) << ','
+       << value(k, 3) << '\n';
+  }
+  const std::string text = os.str();
+  REQUIRE(text.size() > (std::size_t{1} << 21));
+  loopid::api::ColumnMap map;
+  map.time = "time";
+  map.outputs = std::vector<std::string>{"y_a", "y_b"};
+  map.references = std::vector<std::string>{"r1"};
+  map.feedback = std::vector<std::string>{"uf1"};
+  for (int threads : {1, 2}) {
+    INFO("threads " << threads);
+    DatasetOptions opt = with_threads(threads);
+    opt.columns = map;
+    const Dataset d = parse_csv_dataset(text, opt);
+    REQUIRE(d.samples() == N);
+    CHECK(d.output_names == std::vector<std::string>{"y_a", "y_b"});
+    CHECK(d.dt == Approx(0.01).epsilon(1e-9));
+    bool exact = true;
+    for (int k = 0; k < N && exact; ++k)
+      exact = d.y(0, k) == value(k, 2) && d.y(1, k) == value(k, 0) && d.r(0, k) == value(k, 3) &&
+              d.uf(0, k) == value(k, 1) && d.u(0, k) == value(k, 3) + value(k, 1);
+    CHECK(exact);
+  }
+}
