@@ -1,5 +1,6 @@
 #include "api/platform.hpp"
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstdlib>
@@ -10,6 +11,10 @@
 #include <sstream>
 
 #include "api/errors.hpp"
+
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 
 #if defined(__unix__)
 #include <fcntl.h>
@@ -96,6 +101,18 @@ void use_huge_pages(char** argv) {
   // exec failed: run on without; the variable keeps a later exec from retrying.
 #else
   static_cast<void>(argv);
+#endif
+}
+
+void tune_allocator_for_server(int arenas) {
+#if defined(__GLIBC__)
+  const char* tunables = std::getenv("GLIBC_TUNABLES");
+  const auto given = [tunables](const char* name) { return tunables != nullptr && std::strstr(tunables, name) != nullptr; };
+  if (!given("glibc.malloc.arena_max")) ::mallopt(M_ARENA_MAX, std::max(2, arenas));
+  if (!given("glibc.malloc.mmap_threshold")) ::mallopt(M_MMAP_THRESHOLD, 32 << 20);
+  if (!given("glibc.malloc.trim_threshold")) ::mallopt(M_TRIM_THRESHOLD, 64 << 20);
+#else
+  static_cast<void>(arenas);
 #endif
 }
 

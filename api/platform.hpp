@@ -42,4 +42,16 @@ class FileText {
 /// any thread starts; returns normally when it does nothing or exec fails.
 void use_huge_pages(char** argv);
 
+/// Sets glibc's allocator up for a long-running multi-threaded server:
+/// `arenas` arenas (at least 2), and fixed mmap (32 MiB) and trim (64 MiB)
+/// thresholds instead of the adaptive ones. Otherwise a request that reads
+/// a 1 MB upload on one of dozens of connection threads lands in an arena
+/// whose free memory was handed back to the kernel, and faults in every
+/// page again: 3-4 ms of a 10 ms request for a 0.8 MB CSV here. Memory kept
+/// for reuse is bounded by arenas x 64 MiB. Each setting given in
+/// `GLIBC_TUNABLES` (glibc.malloc.arena_max, .mmap_threshold,
+/// .trim_threshold) is left as given. Call before any thread starts; does
+/// nothing without glibc.
+void tune_allocator_for_server(int arenas);
+
 }  // namespace loopid::api

@@ -329,6 +329,11 @@ struct HttpApi::Impl {
   /// exceptions reach the exception handler.
   httplib::Server::Handler wrap(RouteHandler handler) {
     return [handler](const httplib::Request& req, httplib::Response& res) {
+      // From the headers to the handler: reading the body.
+      if (!req.body.empty()) {
+        t_context.phases_ms["read"] =
+            std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_context.start).count();
+      }
       try {
         handler(req, res);
       } catch (const ProblemException& p) {

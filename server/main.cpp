@@ -5,6 +5,7 @@
 #include <signal.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdio>
@@ -69,6 +70,8 @@ int check_url(const std::string& url) {
 int main(int argc, char** argv) {
   if (argc == 3 && std::string(argv[1]) == "--check") return check_url(argv[2]);
   loopid::api::use_huge_pages(argv);  // before any thread starts
+  // One arena per hardware thread, at most 8 (at most 512 MiB kept for reuse).
+  loopid::api::tune_allocator_for_server(static_cast<int>(std::min(8u, std::thread::hardware_concurrency())));
 
   // Signals go to one thread that waits for them; every other thread
   // (created below) inherits this mask.

@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cstring>
 #include <filesystem>
+#include <limits>
 #include <stdexcept>
 
 #include "server/util.hpp"
@@ -55,11 +56,6 @@ class Statement {
   /// Binds large text without copying: `value` must outlive the step.
   Statement& bind_large(int index, const std::string& value) {
     check(sqlite3_bind_text64(stmt_, index, value.data(), value.size(), SQLITE_STATIC, SQLITE_UTF8));
-    return *this;
-  }
-  /// Binds bytes without copying: `value` must outlive the step.
-  Statement& bind_blob(int index, const std::string& value) {
-    check(sqlite3_bind_blob64(stmt_, index, value.data(), value.size(), SQLITE_STATIC));
     return *this;
   }
   Statement& bind(int index, std::int64_t value) {
@@ -145,6 +141,23 @@ class Transaction {
   sqlite3* db_;
   bool done_ = false;
 };
+
+/// Writes `bytes` into the zeroblob of `column` in the row `rowid` of
+/// `table` just inserted: the bytes go straight into the pages, with no
+/// record-sized copy (binding a large blob builds the whole record in a
+/// fresh allocation first, one page fault per 4 KiB of upload).
+void write_blob(sqlite3* db, const char* table, const char* column, sqlite3_int64 rowid, const std::string& bytes) {
+  if (bytes.empty()) return;
+  if (bytes.size() > static_cast<std::size_t>(std::numeric_limits<int>::max())) {
+    throw std::runtime_error("sqlite blob write failed: " + std::to_string(bytes.size()) + " bytes is above 2 GiB");
+  }
+  sqlite3_blob* blob = nullptr;
+  int rc = sqlite3_blob_open(db, "main", table, column, rowid, 1, &blob);
+  if (rc == SQLITE_OK) rc = sqlite3_blob_write(blob, bytes.data(), static_cast<int>(bytes.size()), 0);
+  const int closed = sqlite3_blob_close(blob);
+  if (rc == SQLITE_OK) rc = closed;
+  if (rc != SQLITE_OK) throw std::runtime_error(std::string("sqlite blob write failed: ") + sqlite3_errmsg(db));
+}
 
 constexpr const char* kJobColumns =
     "seq, id, owner, state, request_id, idempotency_key, body_sha256, created_at, started_at, finished_at, "
@@ -421,9 +434,10 @@ AdmitResult SqliteStore::create_job(const NewJob& job, int max_queued, int max_o
     s.step();
   }
   for (const auto& payload : job.payloads) {
-    Statement s(db_, "INSERT INTO job_payloads (job_id, pointer, body) VALUES (?1, ?2, ?3)");
-    s.bind(1, job.id).bind(2, payload.pointer).bind_blob(3, payload.text);
+    Statement s(db_, "INSERT INTO job_payloads (job_id, pointer, body) VALUES (?1, ?2, zeroblob(?3))");
+    s.bind(1, job.id).bind(2, payload.pointer).bind(3, static_cast<std::int64_t>(payload.text.size()));
     s.step();
+    write_blob(db_, "job_payloads", "body", sqlite3_last_insert_rowid(db_), payload.text);
   }
   tx.commit();
   return AdmitResult::kCreated;
@@ -671,10 +685,11 @@ DatasetRecord SqliteStore::put_dataset(const DatasetRecord& dataset, bool* creat
   {
     Statement s(db_,
                 "INSERT INTO datasets (id, owner, sha256, content_type, body, meta, created_at) "
-                "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)");
+                "VALUES (?1, ?2, ?3, ?4, zeroblob(?5), ?6, ?7)");
     s.bind(1, dataset.id).bind(2, dataset.owner).bind(3, dataset.sha256).bind(4, dataset.content_type);
-    s.bind_blob(5, dataset.body).bind(6, dataset.meta).bind(7, dataset.created_at);
+    s.bind(5, static_cast<std::int64_t>(dataset.body.size())).bind(6, dataset.meta).bind(7, dataset.created_at);
     s.step();
+    write_blob(db_, "datasets", "body", sqlite3_last_insert_rowid(db_), dataset.body);
   }
   tx.commit();
   if (created != nullptr) *created = true;
