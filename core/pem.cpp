@@ -16,6 +16,7 @@ bool PemOptions::is_valid(std::string* why) const {
   std::ostringstream s;
   if (max_iterations < 0) s << "max_iterations must be >= 0; ";
   if (max_samples < 1) s << "max_samples must be >= 1; ";
+  if (whole_record_steps < 0) s << "whole_record_steps must be >= 0; ";
   if (max_parameters < 1) s << "max_parameters must be >= 1; ";
   if (!(relative_tolerance >= 0)) s << "relative_tolerance must be >= 0; ";
   if (threads < 0) s << "threads must be >= 0; ";
@@ -262,6 +263,53 @@ Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op) {
   return d;
 }
 
+/// z ← M z + V(:, k) over the columns k of V, each z stored in Z(:, k)
+/// before it is advanced; from the last column to the first when `reverse`.
+/// The recursion of a block of samples in predictor form: with the order a
+/// compile-time constant (up to 8) the n × n product stays in registers and
+/// its n rows are independent chains.
+template <int N>
+void recurse_fixed(const Eigen::MatrixXd& M, const Eigen::MatrixXd& V, Eigen::MatrixXd* Z, Eigen::VectorXd* z,
+                   bool reverse) {
+  using Vec = Eigen::Matrix<double, N, 1>;
+  const Eigen::Matrix<double, N, N> Mf = M;
+  Vec zf = *z;
+  const Eigen::Index L = V.cols();
+  Z->resize(N, L);
+  for (Eigen::Index t = 0; t < L; ++t) {
+    const Eigen::Index k = reverse ? L - 1 - t : t;
+    Eigen::Map<Vec>(Z->col(k).data()) = zf;
+    zf = Mf * zf + Eigen::Map<const Vec>(V.col(k).data());
+  }
+  *z = zf;
+}
+
+void recurse(const Eigen::MatrixXd& M, const Eigen::MatrixXd& V, Eigen::MatrixXd* Z, Eigen::VectorXd* z,
+             bool reverse) {
+  switch (M.rows()) {
+    case 1: return recurse_fixed<1>(M, V, Z, z, reverse);
+    case 2: return recurse_fixed<2>(M, V, Z, z, reverse);
+    case 3: return recurse_fixed<3>(M, V, Z, z, reverse);
+    case 4: return recurse_fixed<4>(M, V, Z, z, reverse);
+    case 5: return recurse_fixed<5>(M, V, Z, z, reverse);
+    case 6: return recurse_fixed<6>(M, V, Z, z, reverse);
+    case 7: return recurse_fixed<7>(M, V, Z, z, reverse);
+    case 8: return recurse_fixed<8>(M, V, Z, z, reverse);
+    default: break;
+  }
+  // Column by column: z⁺ = v + Σ_j z_j M(:, j), the n entries updated together.
+  const Eigen::Index n = M.rows(), L = V.cols();
+  Z->resize(n, L);
+  Eigen::VectorXd zn(n);
+  for (Eigen::Index t = 0; t < L; ++t) {
+    const Eigen::Index k = reverse ? L - 1 - t : t;
+    Z->col(k) = *z;
+    zn = V.col(k);
+    for (Eigen::Index j = 0; j < n; ++j) zn += (*z)(j) * M.col(j);
+    *z = zn;
+  }
+}
+
 /// The cost of predictor_pass without the Jacobian, over blocks of samples:
 /// in the predictor form x̂(k+1) = Ā x̂(k) + B̄ u(k) + K y(k) the input part
 /// B̄ u + K y of a block and, afterwards, its errors e = y − C x̂ − D u are
@@ -271,16 +319,14 @@ Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op) {
 /// Samples [begin, begin + count) of `data` (count < 0: to the end).
 double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                  const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin = 0, Eigen::Index count = -1) {
-  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  const Eigen::Index N = count < 0 ? data.samples() - begin : count, n = s.order(), q = s.num_outputs(),
-                     m = s.num_inputs();
-  const RowMajor Abar = s.A - s.K * s.C;
+  const Eigen::Index N = count < 0 ? data.samples() - begin : count, q = s.num_outputs(), m = s.num_inputs();
+  const Eigen::MatrixXd Abar = s.A - s.K * s.C;
   const Eigen::MatrixXd Bbar = s.B - s.K * s.D;
   const Eigen::VectorXd um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
   const Eigen::VectorXd ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
   constexpr Eigen::Index kBlock = 4096;
   Eigen::MatrixXd du, dy, V, X, E;
-  Eigen::VectorXd x = x0, xn(n);
+  Eigen::VectorXd x = x0;
   double cost = 0.0;
   for (Eigen::Index k0 = 0; k0 < N; k0 += kBlock) {
     check_cancel(cancel);
@@ -289,23 +335,84 @@ double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& 
     dy = data.y.middleCols(begin + k0, L).colwise() - ym;
     V.noalias() = Bbar * du;
     V.noalias() += s.K * dy;
-    X.resize(n, L);
-    for (Eigen::Index k = 0; k < L; ++k) {
-      X.col(k) = x;
-      const double* v = V.col(k).data();
-      for (Eigen::Index i = 0; i < n; ++i) {
-        const double* a = Abar.row(i).data();
-        double acc = v[i];
-        for (Eigen::Index j = 0; j < n; ++j) acc += a[j] * x(j);
-        xn(i) = acc;
-      }
-      x.swap(xn);
-    }
+    recurse(Abar, V, &X, &x, false);
     E.noalias() = dy - s.C * X;
     E.noalias() -= s.D * du;
     cost += (w.asDiagonal() * E).squaredNorm();
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
+  return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
+}
+
+/// Cost and gradient over samples [begin, begin + count) of `data`, predicted
+/// from x̂ = 0, by the adjoint of the innovations predictor. With
+/// V = ½ Σ_k ‖W e(k)‖², x̂(k+1) = A x̂(k) + B u(k) + K e(k),
+/// e(k) = y(k) − C x̂(k) − D u(k), the multipliers run backwards from λ(N) = 0:
+///   μ(k) = W² e(k) + Kᵀ λ(k+1),   λ(k) = Aᵀ λ(k+1) − Cᵀ μ(k) = Āᵀ λ(k+1) − Cᵀ W² e(k),
+/// and ∂V/∂A = Σ λ(k+1) x̂(k)ᵀ, ∂V/∂B = Σ λ(k+1) u(k)ᵀ, ∂V/∂K = Σ λ(k+1) e(k)ᵀ,
+/// ∂V/∂C = −Σ μ(k) x̂(k)ᵀ, ∂V/∂D = −Σ μ(k) u(k)ᵀ: the entries of θ before x̂(0)
+/// of predictor_pass's gradient, at O(n²) per sample instead of O(n·P). The
+/// forward pass keeps the state at the start of each block of samples only;
+/// the backward pass recomputes a block's states from it. `gradient` gets
+/// the sum over the samples (layout.x0 entries); returns the cost as
+/// cost_pass does (the mean of ‖W e‖² over samples and outputs).
+double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::VectorXd& w, const DetrendInfo* op,
+                    const Layout& layout, Eigen::Index begin, Eigen::Index count, Eigen::VectorXd* gradient,
+                    const CancelToken* cancel) {
+  const Eigen::Index N = count, n = s.order(), q = s.num_outputs(), m = s.num_inputs();
+  const Eigen::MatrixXd Abar = s.A - s.K * s.C;
+  const Eigen::MatrixXd AbarT = Abar.transpose();
+  const Eigen::MatrixXd Bbar = s.B - s.K * s.D;
+  const Eigen::VectorXd um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
+  const Eigen::VectorXd ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
+  const Eigen::VectorXd w2 = w.cwiseAbs2();
+  constexpr Eigen::Index kBlock = 4096;
+  const Eigen::Index blocks = (N + kBlock - 1) / kBlock;
+  Eigen::MatrixXd starts(n, std::max<Eigen::Index>(1, blocks));
+  Eigen::MatrixXd du, dy, V, X, E, G, Lam, M;
+  Eigen::VectorXd x(n), lam = Eigen::VectorXd::Zero(n);
+  // Block b: deviation signals, states from the block's first (X), errors.
+  auto block = [&](Eigen::Index b) {
+    const Eigen::Index k0 = b * kBlock, L = std::min(kBlock, N - k0);
+    du = data.u.middleCols(begin + k0, L).colwise() - um;
+    dy = data.y.middleCols(begin + k0, L).colwise() - ym;
+    V.noalias() = Bbar * du;
+    V.noalias() += s.K * dy;
+    x = starts.col(b);
+    recurse(Abar, V, &X, &x, false);
+    E.noalias() = dy - s.C * X;
+    E.noalias() -= s.D * du;
+  };
+  double cost = 0.0;
+  starts.col(0).setZero();
+  for (Eigen::Index b = 0; b < blocks; ++b) {
+    check_cancel(cancel);
+    block(b);
+    cost += (w.asDiagonal() * E).squaredNorm();
+    if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
+    if (b + 1 < blocks) starts.col(b + 1) = x;
+  }
+  Eigen::MatrixXd gA = Eigen::MatrixXd::Zero(n, n), gB = Eigen::MatrixXd::Zero(n, m), gK = Eigen::MatrixXd::Zero(n, q),
+                  gC = Eigen::MatrixXd::Zero(q, n), gD = Eigen::MatrixXd::Zero(q, m);
+  for (Eigen::Index b = blocks - 1; b >= 0; --b) {
+    check_cancel(cancel);
+    block(b);
+    G.noalias() = -s.C.transpose() * (w2.asDiagonal() * E);
+    recurse(AbarT, G, &Lam, &lam, true);  // column k: λ(k+1)
+    M.noalias() = w2.asDiagonal() * E;
+    M.noalias() += s.K.transpose() * Lam;
+    gA.noalias() += Lam * X.transpose();
+    gB.noalias() += Lam * du.transpose();
+    gK.noalias() += Lam * E.transpose();
+    gC.noalias() -= M * X.transpose();
+    gD.noalias() -= M * du.transpose();
+  }
+  gradient->resize(layout.x0);
+  gradient->segment(layout.a, n * n) = gA.reshaped();
+  gradient->segment(layout.b, n * m) = gB.reshaped();
+  gradient->segment(layout.c, q * n) = gC.reshaped();
+  gradient->segment(layout.k, n * q) = gK.reshaped();
+  if (layout.with_d()) gradient->segment(layout.d, q * m) = gD.reshaped();
   return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
 }
 
@@ -315,6 +422,23 @@ double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const
                        const Eigen::VectorXd& weights, const DetrendInfo* operating_point) {
   if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
   return cost_pass(model, x0, data, weights, operating_point, nullptr);
+}
+
+double prediction_cost_gradient(const StateSpace& model, const Dataset& data, const Eigen::VectorXd& weights,
+                                PredictionGradient* gradient, const DetrendInfo* operating_point) {
+  const Eigen::Index n = model.order(), m = model.num_inputs(), q = model.num_outputs();
+  if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
+  const Layout layout(n, m, q, true);
+  Eigen::VectorXd g;
+  const double cost = adjoint_pass(model, data, weights, operating_point, layout, 0, data.samples(), &g, nullptr);
+  // adjoint_pass differentiates ½ Σ ‖W e‖²; the cost is Σ ‖W e‖² / (N q).
+  g *= 2.0 / static_cast<double>(std::max<Eigen::Index>(1, data.samples()) * q);
+  gradient->A = g.segment(layout.a, n * n).reshaped(n, n);
+  gradient->B = g.segment(layout.b, n * m).reshaped(n, m);
+  gradient->C = g.segment(layout.c, q * n).reshaped(q, n);
+  gradient->K = g.segment(layout.k, n * q).reshaped(n, q);
+  gradient->D = g.segment(layout.d, q * m).reshaped(q, m);
+  return cost;
 }
 
 PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const PemOptions& options,
@@ -416,23 +540,21 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   const bool judge_whole = data.samples() > N;
   const Eigen::VectorXd zero = Eigen::VectorXd::Zero(cur.order());
   const Eigen::Index half = data.samples() / 2;
-  auto whole_cost = [&](const StateSpace& model, bool two_threads) {
-    if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
-    auto part = [&](Eigen::Index begin, Eigen::Index count) {
-      return cost_pass(model, zero, data, w, operating_point, nullptr, begin, count);
-    };
+  // f(begin, count, part) over the two halves, on two threads when allowed:
+  // the mean weighted by their lengths.
+  auto over_halves = [&](const auto& f, bool two_threads) {
     double a = 0.0, b = 0.0;
     if (two_threads) {
       std::exception_ptr error;
       std::thread other([&] {
         try {
-          b = part(half, data.samples() - half);
+          b = f(half, data.samples() - half, 1);
         } catch (...) {
           error = std::current_exception();
         }
       });
       try {
-        a = part(0, half);
+        a = f(0, half, 0);
       } catch (...) {
         other.join();
         throw;
@@ -440,11 +562,31 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
       other.join();
       if (error) std::rethrow_exception(error);
     } else {
-      a = part(0, half);
-      b = part(half, data.samples() - half);
+      a = f(0, half, 0);
+      b = f(half, data.samples() - half, 1);
     }
     return (a * static_cast<double>(half) + b * static_cast<double>(data.samples() - half)) /
            static_cast<double>(data.samples());
+  };
+  auto whole_cost = [&](const StateSpace& model, bool two_threads) {
+    if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
+    return over_halves(
+        [&](Eigen::Index begin, Eigen::Index count, int) {
+          return cost_pass(model, zero, data, w, operating_point, nullptr, begin, count);
+        },
+        two_threads);
+  };
+  // The same cost and its gradient (θ without x̂(0)), by the adjoint pass.
+  auto whole_gradient = [&](const StateSpace& model, Eigen::VectorXd* gradient, bool two_threads) {
+    if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
+    Eigen::VectorXd parts[2];
+    const double c = over_halves(
+        [&](Eigen::Index begin, Eigen::Index count, int part) {
+          return adjoint_pass(model, data, w, operating_point, layout, begin, count, &parts[part], cancel);
+        },
+        two_threads);
+    if (std::isfinite(c)) *gradient = parts[0] + parts[1];
+    return c;
   };
   double c0 = 0.0;
   std::exception_ptr c0_error;
@@ -506,7 +648,9 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     // Fitted on the first N samples only: keep the result only if it predicts
     // the whole record better too (x̂(0) = 0 for both; its transient is
     // negligible over a record this long).
-    const double c1 = whole_cost(cur, options.threads != 1);
+    const bool two = options.threads != 1;
+    Eigen::VectorXd grad;
+    double c1 = options.whole_record_steps > 0 ? whole_gradient(cur, &grad, two) : whole_cost(cur, two);
     if (start_cost.thread.joinable()) {
       start_cost.thread.join();
       if (c0_error) std::rethrow_exception(c0_error);
@@ -515,6 +659,47 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     }
     full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
     better = c1 < c0;
+    if (better && grad.size() == layout.x0 && grad.allFinite()) {
+      // Gauss–Newton steps on the whole record: its gradient from the
+      // adjoint pass, its curvature that of the window (JᵀJ over N samples,
+      // scaled to the record's length; x̂(0) left out, the record being
+      // predicted from x̂ = 0). The window's estimate has the window's
+      // statistical error; these steps take it towards the whole record's.
+      const Eigen::Index P0 = layout.x0;
+      Eigen::MatrixXd Hr = H.topLeftCorner(P0, P0) * (static_cast<double>(data.samples()) / static_cast<double>(N));
+      const Eigen::VectorXd diag = Hr.diagonal().cwiseMax(1e-12 * std::max(Hr.diagonal().maxCoeff(), 1e-300));
+      int taken = 0;
+      double mu = lambda;
+      for (int step_i = 0; step_i < options.whole_record_steps; ++step_i) {
+        const bool last = step_i + 1 == options.whole_record_steps;
+        bool ok = false;
+        for (int attempt = 0; attempt < 3 && !ok; ++attempt) {
+          check_cancel(cancel);
+          Eigen::MatrixXd M = Hr;
+          M.diagonal() += mu * diag;
+          Eigen::VectorXd t = pack(cur, x0, layout);
+          t.head(P0) += M.ldlt().solve(-grad);
+          if (!t.allFinite()) break;
+          unpack(t, layout, &trial, &trial_x0);
+          Eigen::VectorXd next_grad;
+          const double c2 = last ? whole_cost(trial, two) : whole_gradient(trial, &next_grad, two);
+          if (c2 < c1) {
+            ok = true;
+            cur = trial;
+            x0 = trial_x0;
+            c1 = c2;
+            grad = next_grad;
+            ++taken;
+            mu = std::max(mu / 3.0, 1e-9);
+          } else {
+            mu *= 10.0;
+          }
+        }
+        if (!ok) break;
+      }
+      full << ", " << c1 << " after " << taken << " Gauss-Newton step" << (taken == 1 ? "" : "s")
+           << " on all samples";
+    }
   }
   if (better) {
     cur.F = model->F;

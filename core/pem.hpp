@@ -39,6 +39,10 @@ struct PemOptions {
   /// n² + n(m + 2q) + qm + n grows as n², one iteration as n⁴ (about 300
   /// parameters: n = 15 SISO, n = 12 for 2×2).
   Eigen::Index max_parameters = 300;
+  /// On a record longer than max_samples: Gauss–Newton steps on the whole
+  /// record after the iterations (gradient by the adjoint recursion, about
+  /// three passes over the record each; curvature from the window). 0: none.
+  int whole_record_steps = 1;
   bool estimate_feedthrough = true;  ///< refine D too (false: D kept)
   double relative_tolerance = 1e-5;  ///< stop when the cost falls by less
   /// 0: on a long record the start model's whole-record cost pass runs on a
@@ -65,6 +69,17 @@ struct PemResult {
 /// removed on the fly.
 double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const Dataset& data,
                        const Eigen::VectorXd& weights, const DetrendInfo* operating_point = nullptr);
+
+/// The gradient of prediction_cost from x̂(0) = 0 with respect to each
+/// matrix of the innovations form (same shapes as the model's).
+struct PredictionGradient {
+  Eigen::MatrixXd A, B, C, D, K;
+};
+
+/// prediction_cost from x̂(0) = 0 and, by the adjoint recursion (one
+/// forward and one backward pass, O(n²) per sample), its gradient.
+double prediction_cost_gradient(const StateSpace& model, const Dataset& data, const Eigen::VectorXd& weights,
+                                PredictionGradient* gradient, const DetrendInfo* operating_point = nullptr);
 
 /// Refines A, B, C, K (and D) of `model` in place. `data` are deviation
 /// signals, or physical signals with their `operating_point` (its u and y

@@ -5,6 +5,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <complex>
 #include <random>
 
 #include "core/pem.hpp"
@@ -214,4 +215,103 @@ TEST_CASE("prediction-error refinement gives the same model on one thread and on
   CHECK(one.C == two.C);
   CHECK(one.K == two.K);
   CHECK(one.D == two.D);
+}
+
+TEST_CASE("prediction cost gradient by the adjoint recursion matches central differences", "[core][pem]") {
+  // Every entry of ∂cost/∂(A, B, C, D, K) against (c(θ + h) − c(θ − h)) / 2h
+  // with h = 1e-6: the difference quotient's error is O(h²) ≈ 1e-12 plus
+  // rounding of the cost (1e-16 / h ≈ 1e-10 relative), so 1e-6 of the
+  // largest gradient entry leaves room and still fails on a wrong sign,
+  // transpose or missing term. A 2x2 model with D ≠ 0, on a record with a
+  // removed operating point (the on-the-fly mean path) and unequal weights.
+  lt::ExperimentOptions o;
+  o.samples = 5000;
+  o.noise = lt::NoiseForm::kInnovations;
+  o.process_noise = 0.05;
+  o.measurement_noise = 0.02;
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 83);
+  loopid::StateSpace S = perturbed(ex.truth.plant, 3e-3, 11);
+  S.D = (Eigen::MatrixXd(2, 2) << 0.02, -0.01, 0.015, 0.03).finished();
+  loopid::Dataset physical = ex.data;
+  loopid::DetrendInfo op;
+  op.u_mean = (Eigen::VectorXd(2) << 0.3, -0.2).finished();
+  op.y_mean = (Eigen::VectorXd(2) << 1.5, 0.7).finished();
+  physical.u.colwise() += op.u_mean;
+  physical.y.colwise() += op.y_mean;
+  const Eigen::VectorXd w = (Eigen::VectorXd(2) << 1.0, 0.6).finished();
+  const Eigen::VectorXd zero = Eigen::VectorXd::Zero(S.order());
+  loopid::PredictionGradient g;
+  const double cost = loopid::prediction_cost_gradient(S, physical, w, &g, &op);
+  REQUIRE(std::isfinite(cost));
+  CHECK(std::abs(cost - loopid::prediction_cost(S, zero, ex.data, w)) <= 1e-12 * cost);
+  auto check_block = [&](Eigen::MatrixXd loopid::StateSpace::*field, const Eigen::MatrixXd& analytic, const char* name) {
+    REQUIRE(analytic.rows() == (S.*field).rows());
+    REQUIRE(analytic.cols() == (S.*field).cols());
+    double scale = 0.0, worst = 0.0;
+    for (Eigen::Index i = 0; i < analytic.size(); ++i) {
+      const double h = 1e-6;
+      loopid::StateSpace plus = S, minus = S;
+      (plus.*field).data()[i] += h;
+      (minus.*field).data()[i] -= h;
+      const double fd = (loopid::prediction_cost(plus, zero, ex.data, w) - loopid::prediction_cost(minus, zero, ex.data, w)) / (2 * h);
+      worst = std::max(worst, std::abs(fd - analytic.data()[i]));
+      scale = std::max(scale, std::abs(fd));
+    }
+    INFO(name << ": largest entry " << scale << ", largest difference " << worst);
+    CHECK(scale > 0.0);
+    CHECK(worst <= 1e-6 * scale);
+  };
+  check_block(&loopid::StateSpace::A, g.A, "A");
+  check_block(&loopid::StateSpace::B, g.B, "B");
+  check_block(&loopid::StateSpace::C, g.C, "C");
+  check_block(&loopid::StateSpace::D, g.D, "D");
+  check_block(&loopid::StateSpace::K, g.K, "K");
+}
+
+TEST_CASE("prediction-error refinement on a long record takes whole-record Gauss-Newton steps", "[core][pem]") {
+  // Iterations on a 4000-sample window of a 60000-sample noisy 2x2 record
+  // leave the window's statistical error; the whole-record steps must lower
+  // the whole-record cost below the window result's, and move the model
+  // towards the truth: its frequency response error over the record's
+  // band must shrink (seeded data; both runs see the same window result).
+  lt::ExperimentOptions o;
+  o.samples = 60000;
+  o.noise = lt::NoiseForm::kInnovations;
+  o.process_noise = 0.1;
+  o.measurement_noise = 0.05;
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 84);
+  const loopid::StateSpace start = perturbed(ex.truth.plant, 2e-2, 12);
+  loopid::PemOptions po;
+  po.max_samples = 4000;
+  po.whole_record_steps = 0;
+  loopid::StateSpace window = start, whole = start;
+  const loopid::PemResult r0 = loopid::refine_prediction_error(ex.data, &window, po);
+  po.whole_record_steps = 2;
+  const loopid::PemResult r2 = loopid::refine_prediction_error(ex.data, &whole, po);
+  INFO(r0.message << " | " << r2.message);
+  REQUIRE(r0.applied);
+  REQUIRE(r2.applied);
+  CHECK(r2.message.find("Gauss-Newton step") != std::string::npos);
+  const Eigen::VectorXd w = Eigen::VectorXd::Ones(2), zero = Eigen::VectorXd::Zero(start.order());
+  const double c_window = loopid::prediction_cost(window, zero, ex.data, w);
+  const double c_whole = loopid::prediction_cost(whole, zero, ex.data, w);
+  CHECK(c_whole < c_window);
+  // The plant's frequency response against the truth's on 64 frequencies.
+  auto response_error = [&](const loopid::StateSpace& s) {
+    double err = 0.0;
+    for (int i = 1; i <= 64; ++i) {
+      const std::complex<double> z = std::polar(1.0, M_PI * i / 65.0);
+      auto G = [&](const loopid::StateSpace& p) {
+        const Eigen::MatrixXcd I = Eigen::MatrixXcd::Identity(p.order(), p.order());
+        return Eigen::MatrixXcd(p.C.cast<std::complex<double>>() * (z * I - p.A.cast<std::complex<double>>()).inverse() *
+                                    p.B.cast<std::complex<double>>() +
+                                p.D.cast<std::complex<double>>());
+      };
+      err += (G(s) - G(ex.truth.plant)).squaredNorm();
+    }
+    return std::sqrt(err / 64.0);
+  };
+  const double e_window = response_error(window), e_whole = response_error(whole);
+  INFO("frequency response error: window " << e_window << ", with whole-record steps " << e_whole);
+  CHECK(e_whole < e_window);
 }
