@@ -658,8 +658,9 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
       c0 = whole_cost(start_model, false);
     }
     full << "; on all " << data.samples() << " samples " << c0 << " -> " << c1;
-    better = c1 < c0;
-    if (better && grad.size() == layout.x0 && grad.allFinite()) {
+    // The steps start from the window result even when it predicts the
+    // record worse than the start model: they may still bring it below.
+    if (std::isfinite(c1) && grad.size() == layout.x0 && grad.allFinite()) {
       // Gauss–Newton steps on the whole record: its gradient from the
       // adjoint pass, its curvature that of the window (JᵀJ over N samples,
       // scaled to the record's length; x̂(0) left out, the record being
@@ -700,6 +701,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
       full << ", " << c1 << " after " << taken << " Gauss-Newton step" << (taken == 1 ? "" : "s")
            << " on all samples";
     }
+    better = c1 < c0;
   }
   if (better) {
     cur.F = model->F;

@@ -199,6 +199,44 @@ TEST_CASE("identify on noisy closed-loop data from open-loop-unstable plants", "
   check_noisy_accuracy({plant_cases()[1], plant_cases()[3]});
 }
 
+TEST_CASE("on records longer than the refinement's window the whole-record step lowers the pole errors",
+          "[core][identify]") {
+  // The refinement iterates on the first 10 000 samples of a 60 000-sample
+  // record; the whole-record Gauss–Newton step takes the estimate towards
+  // the record's. Over the 12 noisy closed-loop cases (4 plants, stable,
+  // open-loop unstable, SISO and 2x2, × 3 seeds) the geometric mean of the
+  // largest pole error must fall by at least 1.5× (measured: 1.45e-3 →
+  // 5.7e-4, 2.5×; 1/√6 of the window's statistical error would be 2.4×), and
+  // the step must be taken in every case.
+  double log_without = 0.0, log_with = 0.0;
+  int cases = 0;
+  for (const auto& c : plant_cases()) {
+    for (std::uint64_t seed : {601u, 602u, 603u}) {
+      const lt::Experiment ex = fast_predictor_experiment(c.plant, noisy_options(60000), seed + 10 * c.seed);
+      const auto& P = ex.truth.plant;
+      double err[2] = {0.0, 0.0};
+      for (int steps : {0, 1}) {
+        loopid::IdentifyOptions opt;
+        opt.arx.markov_order = markov_order_for(ex.truth.predictor_radius);
+        opt.era.order = P.order();
+        opt.pem.whole_record_steps = steps;
+        const auto res = loopid::identify(ex.data, nullptr, opt);
+        INFO(c.name << " seed " << seed << ": " << res.refinement.message);
+        REQUIRE(res.status == Status::kSuccess);
+        if (steps == 1) CHECK(res.refinement.message.find("after 1 Gauss-Newton step") != std::string::npos);
+        err[steps] = lt::spectrum_distance(res.model.poles(), P.poles());
+      }
+      WARN(c.name << " seed " << seed << ": max|dlambda| " << err[0] << " -> " << err[1]);
+      log_without += std::log(err[0]);
+      log_with += std::log(err[1]);
+      ++cases;
+    }
+  }
+  const double without = std::exp(log_without / cases), with = std::exp(log_with / cases);
+  INFO("geometric mean of the largest pole error: " << without << " -> " << with);
+  CHECK(with * 1.5 < without);
+}
+
 TEST_CASE("a nearly uncontrollable unstable mode converges as the record grows", "[core][identify]") {
   // The first draw of the SISO unstable seed 603, which the accuracy test
   // rejects: its unstable pole's input residue is 0.3 % of the largest, so
