@@ -6,7 +6,9 @@ usage: service_bench.py URL JOB.csv SMALL.csv CORE_MS [SECONDS] [CONCURRENCY]
 
 1. Overhead of one job (JOB.csv, method ocid, markov_order 20): POST the CSV,
    long-poll GET /v1/jobs/ID?wait=60 until it ends. The overhead is the
-   client's latency (POST sent to final status parsed) minus the job's own
+   client's latency (POST sent to the last byte of the final status
+   received; the client's own JSON decode of it, ~2 ms for the 147 kB
+   result of a 1e4 job in CPython, is printed apart) minus the job's own
    timings_ms.total (api::run_job: identification, refinement, validation and
    the diagnosis when it runs), i.e. HTTP, CSV parse, JSON, store, worker
    hand-off and long-poll wake-up; best and median of REPEATS runs (env,
@@ -107,24 +109,33 @@ class Connection(http.client.HTTPConnection):
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
-def run_job(host, port, body, query):
-    """Returns (latency s, POST-to-202 s, final job status)."""
+def run_job(host, port, body, query, timing=None):
+    """Returns (latency s, POST-to-202 s, final job status). The latency
+    ends when the final status is parsed. With a dict `timing`, also
+    timing["received"]: seconds to the last byte of the final response,
+    before this client decodes its JSON."""
     conn = Connection(host, port, timeout=120)
     t0 = time.perf_counter()
     conn.request("POST", "/v1/jobs?" + query, body=body, headers={"Content-Type": "text/csv"})
     resp = conn.getresponse()
-    job = json.loads(resp.read())
+    raw = resp.read()
+    received = time.perf_counter() - t0
+    job = json.loads(raw)
     if resp.status != 202:
         raise RuntimeError("submit: HTTP %d %s" % (resp.status, job))
     t_post = time.perf_counter() - t0
     while job["status"] not in ("succeeded", "failed", "cancelled"):
         conn.request("GET", "/v1/jobs/%s?wait=60" % job["id"])
         resp = conn.getresponse()
-        job = json.loads(resp.read())
+        raw = resp.read()
+        received = time.perf_counter() - t0
+        job = json.loads(raw)
         if job["status"] not in ("succeeded", "failed", "cancelled") and resp.getheader("Retry-After"):
             time.sleep(float(resp.getheader("Retry-After")))
     elapsed = time.perf_counter() - t0
     conn.close()
+    if timing is not None:
+        timing["received"] = received
     if job["status"] != "succeeded":
         raise RuntimeError("job %s: %s" % (job["id"], job.get("error") or job["status"]))
     return elapsed, t_post, job
@@ -140,10 +151,12 @@ def overhead(host, port, body, query, repeats):
     run_job(host, port, body, query)  # warm-up
     runs = []
     for _ in range(repeats):
-        elapsed, t_post, job = run_job(host, port, body, query)
+        timing = {}
+        elapsed, t_post, job = run_job(host, port, body, query, timing)
         t = job["result"]["timings_ms"]
         runs.append({"latency": elapsed * 1e3, "post": t_post * 1e3, "total": t["total"],
-                     "identify": t.get("identify", 0.0), "overhead": elapsed * 1e3 - t["total"],
+                     "identify": t.get("identify", 0.0), "overhead": timing["received"] * 1e3 - t["total"],
+                     "decode": (elapsed - timing["received"]) * 1e3,
                      "diagnosis": job["result"].get("diagnosis_requested")})
     return runs
 
@@ -154,9 +167,11 @@ def describe(name, runs, core_ms):
     limit = max(0.1 * core_ms, 5.0)
     print("%s: latency %.1f ms (best; median %.1f), the job's timings_ms.total %.1f ms (identify %.1f, diagnosis %s), "
           "overhead best %.1f ms / median %.1f ms of which POST-to-202 %.1f ms; target max(10 %% of %.1f ms core, 5 ms)"
-          " = %.1f ms: %s" % (name, best["latency"], median([r["latency"] for r in runs]), best["total"],
-                              best["identify"], "ran" if best["diagnosis"] else "off", best["overhead"], med,
-                              best["post"], core_ms, limit, "met" if best["overhead"] <= limit else "not met"))
+          " = %.1f ms: %s; then this client decodes the final response's JSON in %.1f ms (median, not in the overhead)"
+          % (name, best["latency"], median([r["latency"] for r in runs]), best["total"],
+             best["identify"], "ran" if best["diagnosis"] else "off", best["overhead"], med,
+             best["post"], core_ms, limit, "met" if best["overhead"] <= limit else "not met",
+             median([r["decode"] for r in runs])))
 
 
 def throughput(host, port, body, query, seconds, conc):
