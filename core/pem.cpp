@@ -310,35 +310,94 @@ void recurse(const Eigen::MatrixXd& M, const Eigen::MatrixXd& V, Eigen::MatrixXd
   }
 }
 
-/// The cost of predictor_pass without the Jacobian, over blocks of samples:
-/// in the predictor form x̂(k+1) = Ā x̂(k) + B̄ u(k) + K y(k) the input part
-/// B̄ u + K y of a block and, afterwards, its errors e = y − C x̂ − D u are
-/// matrix products, and only Ā x̂ (n² multiply-adds, a dependency chain of
-/// length n) is left in the sample-by-sample recursion. The operating point
-/// `op` is removed on the fly.
-/// Samples [begin, begin + count) of `data` (count < 0: to the end).
+/// The innovations predictor in predictor form, x̂(k+1) = Ā x̂(k) + B̄ u(k) +
+/// K y(k) with Ā = A − K C, B̄ = B − K D, over a block of samples at a time:
+/// the input part B̄ u + K y and the errors e = y − C x̂ − D u are products
+/// with inner dimension m, q or n, evaluated coefficient-wise (a blocked
+/// matrix product spends more in packing than in arithmetic at these
+/// sizes), and only Ā x̂ is left in the sample-by-sample recursion. The
+/// operating point is removed on the fly.
+class BlockPredictor {
+ public:
+  BlockPredictor(const StateSpace& s, const DetrendInfo* op)
+      : Abar(s.A - s.K * s.C), Bbar(s.B - s.K * s.D), C(s.C), D(s.D), K(s.K) {
+    const Eigen::Index m = s.num_inputs(), q = s.num_outputs();
+    um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
+    ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
+  }
+  /// Samples [k0, k0 + L) of `data`: du, dy, the states X from *x (left at
+  /// the state after the block) and the errors E.
+  void run(const Dataset& data, Eigen::Index k0, Eigen::Index L, Eigen::VectorXd* x) {
+    du = data.u.middleCols(k0, L).colwise() - um;
+    dy = data.y.middleCols(k0, L).colwise() - ym;
+    switch (Abar.rows()) {
+      case 1: return run_fixed<1>(x);
+      case 2: return run_fixed<2>(x);
+      case 3: return run_fixed<3>(x);
+      case 4: return run_fixed<4>(x);
+      case 5: return run_fixed<5>(x);
+      case 6: return run_fixed<6>(x);
+      case 7: return run_fixed<7>(x);
+      case 8: return run_fixed<8>(x);
+      default: break;
+    }
+    V.noalias() = Bbar.lazyProduct(du);
+    V.noalias() += K.lazyProduct(dy);
+    recurse(Abar, V, &X, x, false);
+    E = dy;
+    E.noalias() -= C.lazyProduct(X);
+    E.noalias() -= D.lazyProduct(du);
+  }
+  const Eigen::MatrixXd Abar, Bbar, C, D, K;
+  Eigen::VectorXd um, ym;
+  Eigen::MatrixXd du, dy, V, X, E;
+
+ private:
+  /// The same with the order a compile-time constant: one sample at a time,
+  /// state in registers, the input and error terms as fixed-size columns.
+  template <int N>
+  void run_fixed(Eigen::VectorXd* x) {
+    using Vec = Eigen::Matrix<double, N, 1>;
+    const Eigen::Matrix<double, N, N> Af = Abar;
+    const Eigen::Index L = du.cols(), m = du.rows(), q = dy.rows();
+    const Eigen::MatrixXd Ct = C.transpose();
+    X.resize(N, L);
+    E.resize(q, L);
+    Vec xf = *x;
+    for (Eigen::Index k = 0; k < L; ++k) {
+      Eigen::Map<Vec>(X.col(k).data()) = xf;
+      Vec xn = Af * xf;
+      for (Eigen::Index j = 0; j < m; ++j) {
+        const double uj = du(j, k);
+        xn += uj * Eigen::Map<const Vec>(Bbar.col(j).data());
+      }
+      for (Eigen::Index i = 0; i < q; ++i) {
+        const double yi = dy(i, k);
+        xn += yi * Eigen::Map<const Vec>(K.col(i).data());
+        double ei = yi - Eigen::Map<const Vec>(Ct.col(i).data()).dot(xf);
+        for (Eigen::Index j = 0; j < m; ++j) ei -= D(i, j) * du(j, k);
+        E(i, k) = ei;
+      }
+      xf = xn;
+    }
+    *x = xf;
+  }
+};
+
+/// The cost of predictor_pass without the Jacobian, over blocks of samples
+/// (BlockPredictor), from x̂(0) = x0; the operating point `op` is removed
+/// on the fly. Samples [begin, begin + count) of `data` (count < 0: to the end).
 double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                  const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin = 0, Eigen::Index count = -1) {
-  const Eigen::Index N = count < 0 ? data.samples() - begin : count, q = s.num_outputs(), m = s.num_inputs();
-  const Eigen::MatrixXd Abar = s.A - s.K * s.C;
-  const Eigen::MatrixXd Bbar = s.B - s.K * s.D;
-  const Eigen::VectorXd um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
-  const Eigen::VectorXd ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
+  const Eigen::Index N = count < 0 ? data.samples() - begin : count, q = s.num_outputs();
   constexpr Eigen::Index kBlock = 4096;
-  Eigen::MatrixXd du, dy, V, X, E;
+  BlockPredictor bp(s, op);
   Eigen::VectorXd x = x0;
   double cost = 0.0;
   for (Eigen::Index k0 = 0; k0 < N; k0 += kBlock) {
     check_cancel(cancel);
-    const Eigen::Index L = std::min(kBlock, N - k0);
-    du = data.u.middleCols(begin + k0, L).colwise() - um;
-    dy = data.y.middleCols(begin + k0, L).colwise() - ym;
-    V.noalias() = Bbar * du;
-    V.noalias() += s.K * dy;
-    recurse(Abar, V, &X, &x, false);
-    E.noalias() = dy - s.C * X;
-    E.noalias() -= s.D * du;
-    cost += (w.asDiagonal() * E).squaredNorm();
+    bp.run(data, begin + k0, std::min(kBlock, N - k0), &x);
+    cost += (w.asDiagonal() * bp.E).squaredNorm();
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
   return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
@@ -360,28 +419,20 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
                     const Layout& layout, Eigen::Index begin, Eigen::Index count, Eigen::VectorXd* gradient,
                     const CancelToken* cancel) {
   const Eigen::Index N = count, n = s.order(), q = s.num_outputs(), m = s.num_inputs();
-  const Eigen::MatrixXd Abar = s.A - s.K * s.C;
-  const Eigen::MatrixXd AbarT = Abar.transpose();
-  const Eigen::MatrixXd Bbar = s.B - s.K * s.D;
-  const Eigen::VectorXd um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
-  const Eigen::VectorXd ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
+  BlockPredictor bp(s, op);
+  const Eigen::MatrixXd AbarT = bp.Abar.transpose();
   const Eigen::VectorXd w2 = w.cwiseAbs2();
   constexpr Eigen::Index kBlock = 4096;
   const Eigen::Index blocks = (N + kBlock - 1) / kBlock;
   Eigen::MatrixXd starts(n, std::max<Eigen::Index>(1, blocks));
-  Eigen::MatrixXd du, dy, V, X, E, G, Lam, M;
+  Eigen::MatrixXd G, Lam, M;
+  const Eigen::MatrixXd &X = bp.X, &E = bp.E, &du = bp.du;
   Eigen::VectorXd x(n), lam = Eigen::VectorXd::Zero(n);
-  // Block b: deviation signals, states from the block's first (X), errors.
+  // Block b from its first state.
   auto block = [&](Eigen::Index b) {
-    const Eigen::Index k0 = b * kBlock, L = std::min(kBlock, N - k0);
-    du = data.u.middleCols(begin + k0, L).colwise() - um;
-    dy = data.y.middleCols(begin + k0, L).colwise() - ym;
-    V.noalias() = Bbar * du;
-    V.noalias() += s.K * dy;
+    const Eigen::Index k0 = b * kBlock;
     x = starts.col(b);
-    recurse(Abar, V, &X, &x, false);
-    E.noalias() = dy - s.C * X;
-    E.noalias() -= s.D * du;
+    bp.run(data, begin + k0, std::min(kBlock, N - k0), &x);
   };
   double cost = 0.0;
   starts.col(0).setZero();
@@ -397,10 +448,10 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   for (Eigen::Index b = blocks - 1; b >= 0; --b) {
     check_cancel(cancel);
     block(b);
-    G.noalias() = -s.C.transpose() * (w2.asDiagonal() * E);
+    M = w2.asDiagonal() * E;
+    G.noalias() = -s.C.transpose().lazyProduct(M);
     recurse(AbarT, G, &Lam, &lam, true);  // column k: λ(k+1)
-    M.noalias() = w2.asDiagonal() * E;
-    M.noalias() += s.K.transpose() * Lam;
+    M.noalias() += s.K.transpose().lazyProduct(Lam);
     gA.noalias() += Lam * X.transpose();
     gB.noalias() += Lam * du.transpose();
     gK.noalias() += Lam * E.transpose();
