@@ -303,7 +303,18 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
       for (auto& c : free_responses(fit->A, fit->C, N)) cols.push_back(std::move(c));
       Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
       for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
-      const Eigen::VectorXd target = idop.y.reshaped();
+      Eigen::VectorXd target = idop.y.reshaped();
+      // Each output's error relative to its own size (the criterion the
+      // choice below uses, and the one a fit percentage per output scores).
+      Eigen::VectorXd rel = Eigen::VectorXd::Ones(q);
+      for (int i = 0; i < q; ++i) {
+        const double norm = idop.y.row(i).norm();
+        if (norm > 0 && std::isfinite(norm)) rel(i) = 1.0 / norm;
+      }
+      for (Eigen::Index k = 0; k < N; ++k) {
+        Phi.middleRows(k * q, q) = rel.asDiagonal() * Phi.middleRows(k * q, q);
+        target.segment(k * q, q) = rel.asDiagonal() * target.segment(k * q, q);
+      }
       // A slightly unstable ERA pole (a lightly damped mode estimated at
       // |z| > 1) is still fine for a least-squares fit over this record as long
       // as the free response stays bounded.
