@@ -89,24 +89,26 @@ const std::vector<RealCase> kRealCases = {
     {"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 800, 800, 224, 4, 20, {95.2}, 0.5},
     {"CD player arm", "cd_player_arm/CD_player_arm.dat", {0, 1}, {2, 3}, 0, 1024, 1024, 1024, 8, 15, {53.3, 75.5}, 0.5},
     {"glass furnace", "glass_furnace/glassfurnace.dat", {1, 2, 3}, {4, 5, 6, 7, 8, 9}, 0, 900, 900, 347, 5, 10,
-     {38.1, 36.6, 37.8, 66.2, 70.1, 43.5}, 1.5},
+     {38.1, 36.6, 37.8, 66.2, 70.1, 43.5}, 1.0},
   };
 }  // namespace
 
 // The default OKID: ERA, B and D refitted to the simulation error, and the
 // prediction-error refinement kept where it also simulates the
 // identification data better (hair dryer, robot arm, glass furnace; not the
-// CD arm). Measured: 87.0; 95.9; 68.9 / 83.9; 39.0 / 36.4 / 37.6 / 67.8 /
-// 69.1 / 43.8 %. Margins below the subspace reference: 0.5 points (rounding
-// of the published figures and of a different least-squares path), 1.5 on
-// the glass furnace, whose outputs 2, 3 and 5 are within 0.2, 0.2 and 1.0
-// points of n4sid (6 outputs, 900 samples: no method fits them well).
+// CD arm); B and D are refitted with each output's error relative to its
+// size. Measured: 87.0; 95.9; 68.9 / 83.9; 40.0 / 37.0 / 38.6 / 66.9 / 69.5
+// / 44.7 %. Margins below the subspace reference: 0.5 points (rounding of
+// the published figures and of a different least-squares path), 1.0 on the
+// glass furnace, whose output 5 is 0.6 points below n4sid (6 outputs, 900
+// samples: no method fits them well; with an unweighted refit outputs 2, 3
+// and 5 were 0.2, 0.2 and 1.0 below).
 TEST_CASE("OKID on DaISy data reaches the fits reported for subspace identification", "[real][identify]") {
   check_real_cases(kRealCases);
 }
 
 // Without the refinement the glass furnace trades outputs: 1-3 beat the
-// reference (48.5, 48.0, 51.7 %), 4-6 (44.9, 41.5, 21.0 %) are far below it;
+// reference (48.9, 48.2, 52.0 %), 4-6 (44.7, 41.2, 21.4 %) are far below it;
 // the refinement is what brings 4-6 up.
 TEST_CASE("OKID without the refinement on the glass furnace trades outputs 1-3 for 4-6", "[real][identify]") {
   const RealCase& c = kRealCases[3];
