@@ -176,15 +176,18 @@ class ChunkedGram {
 /// row-major (one contiguous row per state or output over all parameters) and
 /// updated row by row (combine_rows): the products are n × n times n × P with P ≫ n,
 /// where a blocked matrix product costs more in packing than in arithmetic.
-/// Jᵀ is stored column by column (one column per weighted output sample).
+/// Jᵀ is stored column by column (one column per weighted output sample), in
+/// `jt` when given (kept between passes: P × N q doubles, whose fresh pages
+/// would be faulted in again on every pass).
 double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                       Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g,
-                      const CancelToken* cancel = nullptr, int threads = 1) {
+                      const CancelToken* cancel = nullptr, int threads = 1, Eigen::MatrixXd* jt = nullptr) {
   using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
   Eigen::VectorXd x = x0, e(q), xn(n);
   RowMajor S, dE, Sn, mC, rA, rK;  // mC = −C, rA = A, rK = K row-major (coefficient rows)
-  Eigen::MatrixXd Jt;
+  Eigen::MatrixXd own;
+  Eigen::MatrixXd& Jt = jt != nullptr ? *jt : own;
   Eigen::VectorXd we;
   const bool jac = layout != nullptr;
   const Eigen::Index P = jac ? layout->total : 0;
@@ -576,7 +579,8 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   Eigen::VectorXd theta = pack(cur, x0, layout);
   Eigen::MatrixXd H;
   Eigen::VectorXd g;
-  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel, options.threads);
+  Eigen::MatrixXd jt;
+  double cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel, options.threads, &jt);
   res.cost_before = cost;
   if (!std::isfinite(cost)) {
     res.status = Status::kUnstable;
@@ -689,7 +693,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
       cost = new_cost;  // the last step: its cost, no Jacobian needed
       break;
     }
-    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel, options.threads);
+    cost = predictor_pass(cur, x0, d, w, 0, &layout, &H, &g, cancel, options.threads, &jt);
   }
   res.cost_after = cost;
   res.status = Status::kSuccess;
