@@ -406,6 +406,50 @@ double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& 
   return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
 }
 
+/// The backward recursion of adjoint_pass over one block, from its last
+/// sample to its first: Λ(:, k) = λ(k+1), M(:, k) = μ(k) = W² e(k) + Kᵀ λ(k+1),
+/// λ(k) = Āᵀ λ(k+1) − Cᵀ W² e(k); `lam` enters as λ after the block and
+/// leaves as λ at its first sample. N: the order at compile time (Dynamic:
+/// any order).
+template <int N>
+void adjoint_block(const Eigen::MatrixXd& AbarT, const Eigen::MatrixXd& Ct, const Eigen::MatrixXd& K,
+                   const Eigen::VectorXd& w2, const Eigen::MatrixXd& E, Eigen::VectorXd* lam, Eigen::MatrixXd* Lam,
+                   Eigen::MatrixXd* M) {
+  using Vec = Eigen::Matrix<double, N, 1>;
+  const Eigen::Index n = AbarT.rows(), q = E.rows(), L = E.cols();
+  const Eigen::Matrix<double, N, N> At = AbarT;
+  Lam->resize(n, L);
+  M->resize(q, L);
+  Vec l = *lam;
+  for (Eigen::Index k = L - 1; k >= 0; --k) {
+    Eigen::Map<Vec>(Lam->col(k).data(), n) = l;
+    Vec next = At * l;
+    for (Eigen::Index i = 0; i < q; ++i) {
+      const double we = w2(i) * E(i, k);
+      (*M)(i, k) = we + Eigen::Map<const Vec>(K.col(i).data(), n).dot(l);
+      next -= we * Eigen::Map<const Vec>(Ct.col(i).data(), n);
+    }
+    l = next;
+  }
+  *lam = l;
+}
+
+void adjoint_block(const Eigen::MatrixXd& AbarT, const Eigen::MatrixXd& Ct, const Eigen::MatrixXd& K,
+                   const Eigen::VectorXd& w2, const Eigen::MatrixXd& E, Eigen::VectorXd* lam, Eigen::MatrixXd* Lam,
+                   Eigen::MatrixXd* M) {
+  switch (AbarT.rows()) {
+    case 1: return adjoint_block<1>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 2: return adjoint_block<2>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 3: return adjoint_block<3>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 4: return adjoint_block<4>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 5: return adjoint_block<5>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 6: return adjoint_block<6>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 7: return adjoint_block<7>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    case 8: return adjoint_block<8>(AbarT, Ct, K, w2, E, lam, Lam, M);
+    default: return adjoint_block<Eigen::Dynamic>(AbarT, Ct, K, w2, E, lam, Lam, M);
+  }
+}
+
 /// Cost and gradient over samples [begin, begin + count) of `data`, predicted
 /// from x̂ = 0, by the adjoint of the innovations predictor. With
 /// V = ½ Σ_k ‖W e(k)‖², x̂(k+1) = A x̂(k) + B u(k) + K e(k),
@@ -428,7 +472,8 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   constexpr Eigen::Index kBlock = 4096;
   const Eigen::Index blocks = (N + kBlock - 1) / kBlock;
   Eigen::MatrixXd starts(n, std::max<Eigen::Index>(1, blocks));
-  Eigen::MatrixXd G, Lam, M;
+  const Eigen::MatrixXd Ct = s.C.transpose();
+  Eigen::MatrixXd Lam, M, Z;
   const Eigen::MatrixXd &X = bp.X, &E = bp.E, &du = bp.du;
   Eigen::VectorXd x(n), lam = Eigen::VectorXd::Zero(n);
   // Block b from its first state.
@@ -446,21 +491,22 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
     if (b + 1 < blocks) starts.col(b + 1) = x;
   }
-  Eigen::MatrixXd gA = Eigen::MatrixXd::Zero(n, n), gB = Eigen::MatrixXd::Zero(n, m), gK = Eigen::MatrixXd::Zero(n, q),
-                  gC = Eigen::MatrixXd::Zero(q, n), gD = Eigen::MatrixXd::Zero(q, m);
+  // [∂A ∂B ∂K] = Σ λ(k+1) [x̂; u; e]ᵀ and [∂C ∂D] = −Σ μ(k) [x̂; u]ᵀ, one
+  // matrix product each per block.
+  Eigen::MatrixXd gABK = Eigen::MatrixXd::Zero(n, n + m + q), gCD = Eigen::MatrixXd::Zero(q, n + m);
   for (Eigen::Index b = blocks - 1; b >= 0; --b) {
     check_cancel(cancel);
     block(b);
-    M = w2.asDiagonal() * E;
-    G.noalias() = -s.C.transpose().lazyProduct(M);
-    recurse(AbarT, G, &Lam, &lam, true);  // column k: λ(k+1)
-    M.noalias() += s.K.transpose().lazyProduct(Lam);
-    gA.noalias() += Lam * X.transpose();
-    gB.noalias() += Lam * du.transpose();
-    gK.noalias() += Lam * E.transpose();
-    gC.noalias() -= M * X.transpose();
-    gD.noalias() -= M * du.transpose();
+    adjoint_block(AbarT, Ct, s.K, w2, E, &lam, &Lam, &M);
+    Z.resize(n + m + q, X.cols());
+    Z.topRows(n) = X;
+    Z.middleRows(n, m) = du;
+    Z.bottomRows(q) = E;
+    gABK.noalias() += Lam * Z.transpose();
+    gCD.noalias() -= M * Z.topRows(n + m).transpose();
   }
+  const Eigen::MatrixXd gA = gABK.leftCols(n), gB = gABK.middleCols(n, m), gK = gABK.rightCols(q),
+                        gC = gCD.leftCols(n), gD = gCD.rightCols(m);
   gradient->resize(layout.x0);
   gradient->segment(layout.a, n * n) = gA.reshaped();
   gradient->segment(layout.b, n * m) = gB.reshaped();

@@ -222,14 +222,17 @@ TEST_CASE("prediction cost gradient by the adjoint recursion matches central dif
   // with h = 1e-6: the difference quotient's error is O(h²) ≈ 1e-12 plus
   // rounding of the cost (1e-16 / h ≈ 1e-10 relative), so 1e-6 of the
   // largest gradient entry leaves room and still fails on a wrong sign,
-  // transpose or missing term. A 2x2 model with D ≠ 0, on a record with a
-  // removed operating point (the on-the-fly mean path) and unequal weights.
+  // transpose or missing term. 2x2 models with D ≠ 0, on a record with a
+  // removed operating point (the on-the-fly mean path) and unequal weights;
+  // order 4 runs the fixed-order kernels, order 9 the general ones.
+  const int order = GENERATE(4, 9);
+  INFO("order " << order);
   lt::ExperimentOptions o;
   o.samples = 5000;
   o.noise = lt::NoiseForm::kInnovations;
   o.process_noise = 0.05;
   o.measurement_noise = 0.02;
-  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 83);
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(order), o, 83);
   loopid::StateSpace S = perturbed(ex.truth.plant, 3e-3, 11);
   S.D = (Eigen::MatrixXd(2, 2) << 0.02, -0.01, 0.015, 0.03).finished();
   loopid::Dataset physical = ex.data;
