@@ -32,6 +32,16 @@ loopid::StateSpace perturbed(const loopid::StateSpace& P, double size, std::uint
   return S;
 }
 
+/// Innovations-form noise of the given sizes on a record of `samples`.
+lt::ExperimentOptions innovations(Eigen::Index samples, double process, double measurement) {
+  lt::ExperimentOptions o;
+  o.samples = samples;
+  o.noise = lt::NoiseForm::kInnovations;
+  o.process_noise = process;
+  o.measurement_noise = measurement;
+  return o;
+}
+
 }  // namespace
 
 TEST_CASE("prediction-error refinement returns to the true model on noise-free closed-loop data", "[core][pem]") {
@@ -191,12 +201,7 @@ TEST_CASE("prediction-error refinement gives the same model on one thread and on
   // judgement and the background JᵀJ sums run on a second thread with
   // threads = 0; the sums are taken over the same chunks in the same order,
   // so the result must be identical, not just close.
-  lt::ExperimentOptions o;
-  o.samples = 30000;
-  o.noise = lt::NoiseForm::kInnovations;
-  o.process_noise = 0.05;
-  o.measurement_noise = 0.01;
-  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 82);
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), innovations(30000, 0.05, 0.01), 82);
   const loopid::StateSpace start = perturbed(ex.truth.plant, 1e-2, 9);
   loopid::StateSpace one = start, two = start;
   loopid::PemOptions po;
@@ -227,12 +232,7 @@ TEST_CASE("prediction cost gradient by the adjoint recursion matches central dif
   // order 4 runs the fixed-order kernels, order 9 the general ones.
   const int order = GENERATE(4, 9);
   INFO("order " << order);
-  lt::ExperimentOptions o;
-  o.samples = 5000;
-  o.noise = lt::NoiseForm::kInnovations;
-  o.process_noise = 0.05;
-  o.measurement_noise = 0.02;
-  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(order), o, 83);
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(order), innovations(5000, 0.05, 0.02), 83);
   loopid::StateSpace S = perturbed(ex.truth.plant, 3e-3, 11);
   S.D = (Eigen::MatrixXd(2, 2) << 0.02, -0.01, 0.015, 0.03).finished();
   loopid::Dataset physical = ex.data;
@@ -277,12 +277,7 @@ TEST_CASE("prediction-error refinement on a long record takes whole-record Gauss
   // the whole-record cost below the window result's, and move the model
   // towards the truth: its frequency response error over the record's
   // band must shrink (seeded data; both runs see the same window result).
-  lt::ExperimentOptions o;
-  o.samples = 60000;
-  o.noise = lt::NoiseForm::kInnovations;
-  o.process_noise = 0.1;
-  o.measurement_noise = 0.05;
-  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), o, 84);
+  const lt::Experiment ex = lt::make_experiment(lt::mimo_2x2(4), innovations(60000, 0.1, 0.05), 84);
   const loopid::StateSpace start = perturbed(ex.truth.plant, 2e-2, 12);
   loopid::PemOptions po;
   po.max_samples = 4000;
