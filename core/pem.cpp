@@ -9,6 +9,7 @@
 #include <optional>
 #include <sstream>
 #include <thread>
+#include <type_traits>
 
 namespace loopid {
 
@@ -266,64 +267,34 @@ Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op) {
   return d;
 }
 
-/// z ← M z + V(:, k) over the columns k of V, each z stored in Z(:, k)
-/// before it is advanced; from the last column to the first when `reverse`.
-/// The recursion of a block of samples in predictor form: with the order a
-/// compile-time constant (up to 8) the n × n product stays in registers and
-/// its n rows are independent chains.
-template <int N>
-void recurse_fixed(const Eigen::MatrixXd& M, const Eigen::MatrixXd& V, Eigen::MatrixXd* Z, Eigen::VectorXd* z,
-                   bool reverse) {
-  using Vec = Eigen::Matrix<double, N, 1>;
-  const Eigen::Matrix<double, N, N> Mf = M;
-  Vec zf = *z;
-  const Eigen::Index L = V.cols();
-  Z->resize(N, L);
-  for (Eigen::Index t = 0; t < L; ++t) {
-    const Eigen::Index k = reverse ? L - 1 - t : t;
-    Eigen::Map<Vec>(Z->col(k).data()) = zf;
-    zf = Mf * zf + Eigen::Map<const Vec>(V.col(k).data());
-  }
-  *z = zf;
-}
-
-void recurse(const Eigen::MatrixXd& M, const Eigen::MatrixXd& V, Eigen::MatrixXd* Z, Eigen::VectorXd* z,
-             bool reverse) {
-  switch (M.rows()) {
-    case 1: return recurse_fixed<1>(M, V, Z, z, reverse);
-    case 2: return recurse_fixed<2>(M, V, Z, z, reverse);
-    case 3: return recurse_fixed<3>(M, V, Z, z, reverse);
-    case 4: return recurse_fixed<4>(M, V, Z, z, reverse);
-    case 5: return recurse_fixed<5>(M, V, Z, z, reverse);
-    case 6: return recurse_fixed<6>(M, V, Z, z, reverse);
-    case 7: return recurse_fixed<7>(M, V, Z, z, reverse);
-    case 8: return recurse_fixed<8>(M, V, Z, z, reverse);
-    default: break;
-  }
-  // Column by column: z⁺ = v + Σ_j z_j M(:, j), the n entries updated together.
-  const Eigen::Index n = M.rows(), L = V.cols();
-  Z->resize(n, L);
-  Eigen::VectorXd zn(n);
-  for (Eigen::Index t = 0; t < L; ++t) {
-    const Eigen::Index k = reverse ? L - 1 - t : t;
-    Z->col(k) = *z;
-    zn = V.col(k);
-    for (Eigen::Index j = 0; j < n; ++j) zn += (*z)(j) * M.col(j);
-    *z = zn;
+/// Calls f(std::integral_constant<int, N>{}) with N = n for n ≤ 8 (the
+/// block kernels then keep the state in registers, the n × n product
+/// unrolled) and N = Eigen::Dynamic for larger orders.
+template <class F>
+void with_order(Eigen::Index n, F&& f) {
+  switch (n) {
+    case 1: return f(std::integral_constant<int, 1>{});
+    case 2: return f(std::integral_constant<int, 2>{});
+    case 3: return f(std::integral_constant<int, 3>{});
+    case 4: return f(std::integral_constant<int, 4>{});
+    case 5: return f(std::integral_constant<int, 5>{});
+    case 6: return f(std::integral_constant<int, 6>{});
+    case 7: return f(std::integral_constant<int, 7>{});
+    case 8: return f(std::integral_constant<int, 8>{});
+    default: return f(std::integral_constant<int, Eigen::Dynamic>{});
   }
 }
 
 /// The innovations predictor in predictor form, x̂(k+1) = Ā x̂(k) + B̄ u(k) +
-/// K y(k) with Ā = A − K C, B̄ = B − K D, over a block of samples at a time:
-/// the input part B̄ u + K y and the errors e = y − C x̂ − D u are products
-/// with inner dimension m, q or n, evaluated coefficient-wise (a blocked
-/// matrix product spends more in packing than in arithmetic at these
-/// sizes), and only Ā x̂ is left in the sample-by-sample recursion. The
-/// operating point is removed on the fly.
+/// K y(k) with Ā = A − K C, B̄ = B − K D, over a block of samples at a time,
+/// one sample after the other with the input and error terms fused into the
+/// state update (as matrix products their inner dimension m, q or n is so
+/// small that packing costs more than the arithmetic). The operating point
+/// is removed on the fly.
 class BlockPredictor {
  public:
   BlockPredictor(const StateSpace& s, const DetrendInfo* op)
-      : Abar(s.A - s.K * s.C), Bbar(s.B - s.K * s.D), C(s.C), D(s.D), K(s.K) {
+      : Abar(s.A - s.K * s.C), Bbar(s.B - s.K * s.D), Ct(s.C.transpose()), D(s.D), K(s.K) {
     const Eigen::Index m = s.num_inputs(), q = s.num_outputs();
     um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
     ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
@@ -333,51 +304,29 @@ class BlockPredictor {
   void run(const Dataset& data, Eigen::Index k0, Eigen::Index L, Eigen::VectorXd* x) {
     du = data.u.middleCols(k0, L).colwise() - um;
     dy = data.y.middleCols(k0, L).colwise() - ym;
-    switch (Abar.rows()) {
-      case 1: return run_fixed<1>(x);
-      case 2: return run_fixed<2>(x);
-      case 3: return run_fixed<3>(x);
-      case 4: return run_fixed<4>(x);
-      case 5: return run_fixed<5>(x);
-      case 6: return run_fixed<6>(x);
-      case 7: return run_fixed<7>(x);
-      case 8: return run_fixed<8>(x);
-      default: break;
-    }
-    V.noalias() = Bbar.lazyProduct(du);
-    V.noalias() += K.lazyProduct(dy);
-    recurse(Abar, V, &X, x, false);
-    E = dy;
-    E.noalias() -= C.lazyProduct(X);
-    E.noalias() -= D.lazyProduct(du);
+    with_order(Abar.rows(), [&](auto order) { run_block<decltype(order)::value>(x); });
   }
-  const Eigen::MatrixXd Abar, Bbar, C, D, K;
+  const Eigen::MatrixXd Abar, Bbar, Ct, D, K;
   Eigen::VectorXd um, ym;
-  Eigen::MatrixXd du, dy, V, X, E;
+  Eigen::MatrixXd du, dy, X, E;
 
  private:
-  /// The same with the order a compile-time constant: one sample at a time,
-  /// state in registers, the input and error terms as fixed-size columns.
   template <int N>
-  void run_fixed(Eigen::VectorXd* x) {
+  void run_block(Eigen::VectorXd* x) {
     using Vec = Eigen::Matrix<double, N, 1>;
     const Eigen::Matrix<double, N, N> Af = Abar;
-    const Eigen::Index L = du.cols(), m = du.rows(), q = dy.rows();
-    const Eigen::MatrixXd Ct = C.transpose();
-    X.resize(N, L);
+    const Eigen::Index n = Abar.rows(), L = du.cols(), m = du.rows(), q = dy.rows();
+    X.resize(n, L);
     E.resize(q, L);
     Vec xf = *x;
     for (Eigen::Index k = 0; k < L; ++k) {
-      Eigen::Map<Vec>(X.col(k).data()) = xf;
+      Eigen::Map<Vec>(X.col(k).data(), n) = xf;
       Vec xn = Af * xf;
-      for (Eigen::Index j = 0; j < m; ++j) {
-        const double uj = du(j, k);
-        xn += uj * Eigen::Map<const Vec>(Bbar.col(j).data());
-      }
+      for (Eigen::Index j = 0; j < m; ++j) xn += du(j, k) * Eigen::Map<const Vec>(Bbar.col(j).data(), n);
       for (Eigen::Index i = 0; i < q; ++i) {
         const double yi = dy(i, k);
-        xn += yi * Eigen::Map<const Vec>(K.col(i).data());
-        double ei = yi - Eigen::Map<const Vec>(Ct.col(i).data()).dot(xf);
+        xn += yi * Eigen::Map<const Vec>(K.col(i).data(), n);
+        double ei = yi - Eigen::Map<const Vec>(Ct.col(i).data(), n).dot(xf);
         for (Eigen::Index j = 0; j < m; ++j) ei -= D(i, j) * du(j, k);
         E(i, k) = ei;
       }
@@ -409,8 +358,7 @@ double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& 
 /// The backward recursion of adjoint_pass over one block, from its last
 /// sample to its first: Λ(:, k) = λ(k+1), M(:, k) = μ(k) = W² e(k) + Kᵀ λ(k+1),
 /// λ(k) = Āᵀ λ(k+1) − Cᵀ W² e(k); `lam` enters as λ after the block and
-/// leaves as λ at its first sample. N: the order at compile time (Dynamic:
-/// any order).
+/// leaves as λ at its first sample. N: the order (with_order).
 template <int N>
 void adjoint_block(const Eigen::MatrixXd& AbarT, const Eigen::MatrixXd& Ct, const Eigen::MatrixXd& K,
                    const Eigen::VectorXd& w2, const Eigen::MatrixXd& E, Eigen::VectorXd* lam, Eigen::MatrixXd* Lam,
@@ -432,22 +380,6 @@ void adjoint_block(const Eigen::MatrixXd& AbarT, const Eigen::MatrixXd& Ct, cons
     l = next;
   }
   *lam = l;
-}
-
-void adjoint_block(const Eigen::MatrixXd& AbarT, const Eigen::MatrixXd& Ct, const Eigen::MatrixXd& K,
-                   const Eigen::VectorXd& w2, const Eigen::MatrixXd& E, Eigen::VectorXd* lam, Eigen::MatrixXd* Lam,
-                   Eigen::MatrixXd* M) {
-  switch (AbarT.rows()) {
-    case 1: return adjoint_block<1>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 2: return adjoint_block<2>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 3: return adjoint_block<3>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 4: return adjoint_block<4>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 5: return adjoint_block<5>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 6: return adjoint_block<6>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 7: return adjoint_block<7>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    case 8: return adjoint_block<8>(AbarT, Ct, K, w2, E, lam, Lam, M);
-    default: return adjoint_block<Eigen::Dynamic>(AbarT, Ct, K, w2, E, lam, Lam, M);
-  }
 }
 
 /// Cost and gradient over samples [begin, begin + count) of `data`, predicted
@@ -472,7 +404,6 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   constexpr Eigen::Index kBlock = 4096;
   const Eigen::Index blocks = (N + kBlock - 1) / kBlock;
   Eigen::MatrixXd starts(n, std::max<Eigen::Index>(1, blocks));
-  const Eigen::MatrixXd Ct = s.C.transpose();
   Eigen::MatrixXd Lam, M, Z;
   const Eigen::MatrixXd &X = bp.X, &E = bp.E, &du = bp.du;
   Eigen::VectorXd x(n), lam = Eigen::VectorXd::Zero(n);
@@ -497,7 +428,9 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   for (Eigen::Index b = blocks - 1; b >= 0; --b) {
     check_cancel(cancel);
     block(b);
-    adjoint_block(AbarT, Ct, s.K, w2, E, &lam, &Lam, &M);
+    with_order(n, [&](auto order) {
+      adjoint_block<decltype(order)::value>(AbarT, bp.Ct, s.K, w2, E, &lam, &Lam, &M);
+    });
     Z.resize(n + m + q, X.cols());
     Z.topRows(n) = X;
     Z.middleRows(n, m) = du;
