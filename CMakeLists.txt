@@ -29,7 +29,7 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(Threads REQUIRED)
 
 # ---- core: the identification library (Eigen + standard library only) ----
-file(GLOB LOOPID_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/core/*.cpp)
+file(GLOB_RECURSE LOOPID_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/core/*.cpp)
 add_library(loopid_core STATIC ${LOOPID_CORE_SOURCES})
 target_include_directories(loopid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(loopid_core PUBLIC Eigen3::Eigen Threads::Threads)

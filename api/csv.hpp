@@ -22,7 +22,7 @@
 #include <vector>
 
 #include "api/errors.hpp"
-#include "core/dataset.hpp"
+#include "core/model/dataset.hpp"
 
 namespace loopid::api {
 

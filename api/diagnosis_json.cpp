@@ -17,7 +17,7 @@
 
 #include "api/job.hpp"
 #include "api/model_json.hpp"
-#include "core/diagnose.hpp"
+#include "core/diagnosis/diagnose.hpp"
 
 namespace loopid::api {
 
@@ -77,7 +77,7 @@ json extended_model_json(const ExtendedModel& e, double dt) {
   }
   if (!e.is_linear() || e.input_offset.size() || e.output_offset.size() || e.change_sample >= 0 ||
       e.disturbance_omega > 0)
-    j["note"] = "A, B, C, D are the linear part; the fields beside them complete the model (core/diagnose.hpp)";
+    j["note"] = "A, B, C, D are the linear part; the fields beside them complete the model (core/diagnosis/diagnose.hpp)";
   return j;
 }
 

@@ -16,12 +16,12 @@
 
 #include "api/csv.hpp"
 #include "api/errors.hpp"
-#include "core/controller.hpp"
-#include "core/dataset.hpp"
-#include "core/frequency.hpp"
-#include "core/identify.hpp"
-#include "core/recursive.hpp"
-#include "core/status.hpp"
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/methods/frequency.hpp"
+#include "core/okid/identify.hpp"
+#include "core/methods/recursive.hpp"
+#include "core/model/status.hpp"
 
 namespace loopid::api {
 

@@ -12,9 +12,9 @@
 #include <vector>
 
 #include "api/errors.hpp"
-#include "core/controller.hpp"
-#include "core/dataset.hpp"
-#include "core/state_space.hpp"
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/model/state_space.hpp"
 
 namespace loopid::api {
 

@@ -6,10 +6,10 @@
 
 #include <nlohmann/json.hpp>
 
-#include "core/dataset.hpp"
-#include "core/frequency.hpp"
-#include "core/identify.hpp"
-#include "core/recursive.hpp"
+#include "core/model/dataset.hpp"
+#include "core/methods/frequency.hpp"
+#include "core/okid/identify.hpp"
+#include "core/methods/recursive.hpp"
 
 namespace loopid::api {
 

@@ -31,8 +31,8 @@
 
 #include "api/csv.hpp"
 #include "api/platform.hpp"
-#include "core/arx.hpp"
-#include "core/identify.hpp"
+#include "core/okid/arx.hpp"
+#include "core/okid/identify.hpp"
 
 namespace {
 

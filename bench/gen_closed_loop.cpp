@@ -25,7 +25,7 @@
 #include <random>
 #include <string>
 
-#include "core/state_space.hpp"
+#include "core/model/state_space.hpp"
 
 namespace {
 

@@ -7,7 +7,7 @@
 #
 # Environment: BUILD_DIR (default build-perf), OUT (default $BUILD_DIR/bench-out),
 # SIZES, REPEATS (loopid runs per size, best kept; default 3), REAL (the DaISy
-# folder, default ../shared/data/real), PORT (service,
+# folder, default data/real), PORT (service,
 # default 18093), SKIP_OCTAVE=1, SKIP_SERVICE=1.
 # Installs octave and octave-control with apt-get when octave-cli is missing
 # (root or sudo), builds loopid, loopid-server and the bench programs in
@@ -19,7 +19,7 @@ OUT="${OUT:-$BUILD_DIR/bench-out}"
 SIZES="${SIZES:-10000 100000 1000000}"
 REPEATS="${REPEATS:-3}"
 PORT="${PORT:-18093}"
-REAL="${REAL:-$ROOT/../shared/data/real}"
+REAL="${REAL:-$ROOT/data/real}"
 export SIZES
 
 sudo_if_needed() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }

@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# Builds loopid and runs the whole test suite (Catch2 unit tests, CLI tests
-# and service tests against a real loopid-server over loopback).
+# Builds loopid with its tests and runs the whole suite (Catch2 unit tests, CLI
+# tests and service tests against a real loopid-server over loopback).
 #   scripts/test.sh              Release build in build/, warnings as errors
 #   scripts/test.sh --sanitize   ASan+UBSan build in build-asan/
+# Fails when a test fails, when no test is registered, and when fewer tests ran
+# than `ctest -N` lists (a configure that silently dropped a group of tests
+# cannot pass). Prints the time of each stage.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+t0=$SECONDS
+stage() { echo "== [$((SECONDS - t0)) s] $*"; }
+
+stage "dependencies"
 bash scripts/install-deps.sh
 build=build
 extra=()
@@ -14,7 +21,26 @@ if [ "${1:-}" = "--sanitize" ]; then
   export ASAN_OPTIONS=detect_leaks=0:abort_on_error=1
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 fi
-cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DLOOPID_WERROR=ON "${extra[@]}"
+stage "configure $build (tests on)"
+# Tests and the server are switched on explicitly: the run command builds the
+# same folder without tests, and the CMake cache would otherwise keep that.
+cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DLOOPID_WERROR=ON \
+  -DLOOPID_BUILD_TESTS=ON -DLOOPID_BUILD_SERVER=ON "${extra[@]}"
+stage "build"
 cmake --build "$build" -j "$(nproc)"
 cd "$build"
-ctest --output-on-failure -j "$(nproc)" --timeout 900
+listed=$(ctest -N | sed -n 's/^Total Tests: *\([0-9]*\)$/\1/p')
+if [ -z "$listed" ] || [ "$listed" -eq 0 ]; then
+  echo "test.sh: ctest lists no tests in $build: the suite was not configured" >&2
+  exit 1
+fi
+stage "run $listed tests"
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+ctest --no-tests=error --output-on-failure -j "$(nproc)" --timeout 900 2>&1 | tee "$log"
+ran=$(sed -n 's/.*tests passed, [0-9]* tests\{0,1\} failed out of \([0-9]*\)$/\1/p' "$log" | tail -1)
+if [ "${ran:-0}" -ne "$listed" ]; then
+  echo "test.sh: ${ran:-0} tests ran, ctest -N lists $listed" >&2
+  exit 1
+fi
+stage "done: $ran tests passed"

@@ -20,7 +20,7 @@
 #include <vector>
 
 #include "api/job.hpp"
-#include "core/status.hpp"
+#include "core/model/status.hpp"
 #include "server/metrics.hpp"
 #include "server/store.hpp"
 

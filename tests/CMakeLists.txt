@@ -11,7 +11,7 @@ target_link_libraries(loopid_tests PRIVATE loopid_api Catch2::Catch2)
 target_compile_options(loopid_tests PRIVATE ${LOOPID_WARNINGS})
 target_compile_definitions(loopid_tests PRIVATE
   LOOPID_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
-  LOOPID_SHARED_DIR="${CMAKE_SOURCE_DIR}/../shared"
+  LOOPID_DATA_DIR="${CMAKE_SOURCE_DIR}/data"
   LOOPID_BINARY_DIR="${CMAKE_BINARY_DIR}")
 catch_discover_tests(loopid_tests)
 

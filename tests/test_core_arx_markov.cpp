@@ -7,8 +7,8 @@
 #include <string>
 #include <vector>
 
-#include "core/arx.hpp"
-#include "core/markov.hpp"
+#include "core/okid/arx.hpp"
+#include "core/okid/markov.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

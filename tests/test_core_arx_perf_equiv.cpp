@@ -1,4 +1,4 @@
-// The ARX normal equations from lagged correlations (core/arx.hpp,
+// The ARX normal equations from lagged correlations (core/okid/arx.hpp,
 // arx_normal_equations) against the direct sums over an explicit regressor
 // matrix built here from the documented layout, on seeded random data.
 // Tolerance 1e-10 relative to the largest entry of each matrix: both are sums
@@ -10,7 +10,7 @@
 
 #include <random>
 
-#include "core/arx.hpp"
+#include "core/okid/arx.hpp"
 
 namespace {
 

@@ -1,4 +1,4 @@
-// Diagnosis (core/diagnose.hpp): closed-loop experiments with one effect
+// Diagnosis (core/diagnosis/diagnose.hpp): closed-loop experiments with one effect
 // hidden in them (tests/support/hidden_effects.hpp); the diagnosis of the
 // nominal prior must name the effect, estimate its parameters, and gain fit
 // on the held-out part.
@@ -14,9 +14,9 @@
 #include <string>
 #include <vector>
 
-#include "core/diagnose.hpp"
-#include "core/identify.hpp"
-#include "core/simulate.hpp"
+#include "core/diagnosis/diagnose.hpp"
+#include "core/okid/identify.hpp"
+#include "core/model/simulate.hpp"
 #include "support/closed_loop.hpp"
 #include "support/hidden_effects.hpp"
 

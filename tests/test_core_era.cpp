@@ -7,7 +7,7 @@
 #include <random>
 #include <vector>
 
-#include "core/era.hpp"
+#include "core/okid/era.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

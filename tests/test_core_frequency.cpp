@@ -10,7 +10,7 @@
 #include <random>
 #include <vector>
 
-#include "core/frequency.hpp"
+#include "core/methods/frequency.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "core/identify.hpp"
+#include "core/okid/identify.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 
@@ -161,7 +161,7 @@ void check_noisy_accuracy(const std::vector<Case>& cases) {
   // the mode's weight. ERA alone left a fast, weakly excited pole 0.4 off
   // (SISO unstable seed 603: |z| = 0.48 with 18 % of the largest modal
   // weight) and a 2x2 one 0.09 off; the prediction-error refinement
-  // (core/pem.hpp) brings every pole within 0.01 here, so 0.06 is the bound.
+  // (core/okid/pem.hpp) brings every pole within 0.01 here, so 0.06 is the bound.
   for (const auto& c : cases) {
     for (std::uint64_t seed : {601u, 602u, 603u}) {
       const lt::Experiment ex = fast_predictor_experiment(c.plant, noisy_options(8000), seed + 10 * c.seed);

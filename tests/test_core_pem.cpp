@@ -1,4 +1,4 @@
-// Prediction-error refinement (core/pem.hpp): from a perturbed start it must
+// Prediction-error refinement (core/okid/pem.hpp): from a perturbed start it must
 // return to the model that generated noise-free data, and it must never
 // raise the cost it minimises.
 
@@ -8,7 +8,7 @@
 #include <complex>
 #include <random>
 
-#include "core/pem.hpp"
+#include "core/okid/pem.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

@@ -12,7 +12,7 @@
 #include <random>
 #include <vector>
 
-#include "core/recursive.hpp"
+#include "core/methods/recursive.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

@@ -7,9 +7,9 @@
 #include <cmath>
 #include <random>
 
-#include "core/arx.hpp"
-#include "core/controller.hpp"
-#include "core/simulate.hpp"
+#include "core/okid/arx.hpp"
+#include "core/model/controller.hpp"
+#include "core/model/simulate.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

@@ -8,7 +8,7 @@
 #include <complex>
 #include <random>
 
-#include "core/state_space.hpp"
+#include "core/model/state_space.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

@@ -8,8 +8,8 @@
 #include <random>
 #include <utility>
 
-#include "core/controller.hpp"
-#include "core/validate.hpp"
+#include "core/model/controller.hpp"
+#include "core/okid/validate.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 

@@ -1,4 +1,4 @@
-// Identification on measured DaISy data sets (shared/data/real, README there):
+// Identification on measured DaISy data sets (data/real, README there):
 // the splits and orders of Van Overschee & De Moor's application examples.
 // Reference fits: Octave n4sid on the same splits reached 85.7 % (hair dryer),
 // 95.2 % (robot arm), [53.3 75.5] (CD player arm) and
@@ -14,7 +14,7 @@
 #include <string>
 #include <vector>
 
-#include "core/identify.hpp"
+#include "core/okid/identify.hpp"
 #include "support/real_data.hpp"
 
 namespace {

@@ -1,4 +1,4 @@
-// Diagnosis on measured data (shared/data/real, README there) against simple
+// Diagnosis on measured data (data/real, README there) against simple
 // physical priors. How each prior was built is stated with it (and in
 // tests/real/make_priors.py, which writes the same priors as JSON for
 // `loopid diagnose DATA.csv --prior PRIOR.json --validate VALID.csv`).
@@ -12,8 +12,8 @@
 #include <string>
 #include <vector>
 
-#include "core/diagnose.hpp"
-#include "core/identify.hpp"
+#include "core/diagnosis/diagnose.hpp"
+#include "core/okid/identify.hpp"
 #include "support/real_data.hpp"
 
 using namespace loopid;

@@ -26,8 +26,8 @@
 #include "api/job.hpp"
 #include "api/model_json.hpp"
 #include "api/platform.hpp"
-#include "core/simulate.hpp"
-#include "core/status.hpp"
+#include "core/model/simulate.hpp"
+#include "core/model/status.hpp"
 
 namespace {
 

@@ -6,14 +6,14 @@ and the CSV files (API.md format) to run them with the CLI:
     loopid diagnose OUTDIR/emps_id.csv --prior tests/real/emps_prior.json --validate OUTDIR/emps_val.csv
 
 Writes the priors next to this script (emps_prior.json, tanks_prior.json,
-dryer_prior.json) and the CSVs to OUTDIR. Data: ../shared/data/real (README there).
+dryer_prior.json) and the CSVs to OUTDIR. Data: data/real of the repository (README there).
 """
 import json, os, sys
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import cont2discrete
 
-REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', '..', '..', 'shared', 'data', 'real')
+REAL = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), 'data', 'real')
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 

@@ -17,7 +17,7 @@
 ///   weights (not the Kalman gain). x̂ starts at zero, so on noise-free data
 ///   started from x0 = 0 the estimate equals the state throughout.
 ///
-/// Signals are channel-major (core/dataset.hpp). The recorded u is the
+/// Signals are channel-major (core/model/dataset.hpp). The recorded u is the
 /// commanded control signal (the controller output), unless
 /// `record_applied_input` is set; r is the excitation, so u_f = u − r = −F x̂.
 
@@ -26,8 +26,8 @@
 #include <random>
 #include <string>
 
-#include "core/dataset.hpp"
-#include "core/state_space.hpp"
+#include "core/model/dataset.hpp"
+#include "core/model/state_space.hpp"
 
 namespace loopid {
 namespace testing {

@@ -15,8 +15,8 @@
 #include <string>
 #include <vector>
 
-#include "core/controller.hpp"
-#include "core/diagnose.hpp"
+#include "core/model/controller.hpp"
+#include "core/diagnosis/diagnose.hpp"
 #include "support/closed_loop.hpp"
 
 namespace loopid {

@@ -1,5 +1,5 @@
 #pragma once
-// Readers for the measured datasets in ../shared/data/real (whitespace-
+// Readers for the measured datasets in data/real (whitespace-
 // separated numbers, one sample per line, no header), shared by the tests
 // that identify and diagnose them.
 
@@ -35,7 +35,7 @@ inline Eigen::MatrixXd read_columns(const std::string& path) {
   return m;
 }
 
-/// Path of a file under ../shared/data/real.
-inline std::string real_path(const std::string& rel) { return std::string(LOOPID_SHARED_DIR) + "/data/real/" + rel; }
+/// Path of a file under data/real of the repository.
+inline std::string real_path(const std::string& rel) { return std::string(LOOPID_DATA_DIR) + "/real/" + rel; }
 
 }  // namespace loopid::testing

@@ -1,0 +1,197 @@
+#pragma once
+/// \file diagnose.hpp
+/// Diagnosis (API.md "Diagnosis"): what the baseline model's simulation gets
+/// wrong, which effect explains it, the baseline extended by that effect, and
+/// the fit gained on validation data.
+///
+/// One mechanism serves every cause: an `ExtendedModel` is the baseline plant
+/// with optional parts (an added mode, an input delay, input/output offsets, an
+/// input gain, a static saturation, Coulomb friction, a gain change at a
+/// sample, a sinusoidal output disturbance), and `simulate_extended` runs it
+/// exactly as validation runs the baseline — open loop on the measured u, or
+/// closed loop with the controller on r. Each candidate cause is a
+/// parameterisation θ ↦ ExtendedModel, fitted on the identification data by
+/// minimising the simulation error (initial state by least squares inside,
+/// Levenberg–Marquardt over θ, grids for the integer parameters), then
+/// evaluated on the validation data. Residual analysis (mean, lagged
+/// cross-correlation with u, periodogram lines, windowed gains, amplitude and
+/// velocity dependence) provides the starting values and the evidence.
+///
+/// Signals are channel-major (core/model/dataset.hpp). Frequencies of modes and
+/// disturbances are reported in Hz with the data's dt.
+
+#include <Eigen/Dense>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/model/state_space.hpp"
+#include "core/model/status.hpp"
+#include "core/okid/validate.hpp"
+
+namespace loopid {
+
+enum class Cause {
+  kNone,
+  kMissingMode,
+  kInputDelay,
+  kOutputOffset,
+  kInputOffset,
+  kGainError,
+  kInputSaturation,
+  kFriction,
+  kTimeVariation,
+  kPeriodicDisturbance,
+};
+/// The API.md cause name ("missing_mode", ...).
+const char* to_string(Cause cause);
+
+/// The baseline plant with the parts a cause adds. Empty vectors mean "absent".
+/// Per sample k (absolute index k + sample_offset for the time-dependent parts):
+///   u_d,j = u_cmd,j(k − d_j)                                (d_j ≥ 0; zero before the start)
+///   u_s   = clip(u_d + input_offset, −saturation, saturation)
+///   u_a   = input_gain ∘ (u_s − friction ∘ sign(v(k)))     (∘ elementwise)
+///           ∘ change_ratio                                  (only for k ≥ change_sample)
+///   x+    = A x + B u_a,  y = C x + D u_a + output_offset + a_c cos(ω k) + a_s sin(ω k)
+/// v(k) is the motion: the difference (C x)_j(k) − (C x)_j(k−1) of output
+/// `velocity_output` j (or (C x)_j itself when `velocity_is_output`), or the
+/// measured y_j(k) − y_j(k−1) when `velocity_measured`.
+/// The disturbance coefficients a_c, a_s are the state of an undamped
+/// oscillator at ω: like x0 they are estimated by least squares on each
+/// dataset; `disturbance_amplitude` reports the ones of the identification data.
+struct ExtendedModel {
+  StateSpace plant;
+  /// Input delay d_j [samples] of every input, unless `input_delays` is set.
+  int delay = 0;
+  /// One delay per input (size m), replacing `delay` when set: actuators with
+  /// different dead times. `delay` is then kept at their minimum.
+  Eigen::VectorXi input_delays;
+  Eigen::VectorXd input_offset, output_offset, saturation, friction, input_gain, change_ratio;
+  int velocity_output = -1;
+  bool velocity_is_output = false;
+  /// The motion from the measured output (its sample difference) instead of
+  /// the simulated one: with process noise the simulated motion's sign is
+  /// often wrong at low speed, the measured one is what the rig had.
+  bool velocity_measured = false;
+  Eigen::Index change_sample = -1;
+  double disturbance_omega = 0.0;  ///< rad/sample; 0 = no disturbance
+  Eigen::MatrixXd disturbance_amplitude;  ///< q×2 (cos, sin) on the identification data
+  /// Use `disturbance_amplitude` as known (data continuing the identification
+  /// record: a disturbance independent of the input keeps its phase) instead
+  /// of estimating the coefficients with x0.
+  bool disturbance_known = false;
+
+  bool is_linear() const { return saturation.size() == 0 && friction.size() == 0; }
+  /// d_j: the delay of input j.
+  int input_delay(Eigen::Index j) const {
+    return j < input_delays.size() ? input_delays(j) : delay;
+  }
+  /// The delays differ between the inputs.
+  bool per_input_delay() const { return input_delays.size() > 1 && input_delays.maxCoeff() != input_delays.minCoeff(); }
+  /// The linear time-invariant part as one state-space model: the plant with
+  /// the delay as shift-register states and the input gain folded into B and D
+  /// (offsets, saturation, friction, the change and the disturbance are
+  /// reported beside it).
+  StateSpace linear_model() const;
+};
+
+/// Simulated measured outputs and plant inputs (commanded u in closed loop,
+/// the measured u in open loop).
+struct ExtendedSignals {
+  Eigen::MatrixXd y, u;
+  bool diverged = false;
+};
+
+/// Runs `model` on `data`: open loop on data.u when `controller` is null, else
+/// closed loop with `controller` driven by data's reference. `z0` = [x0; xc0]
+/// (plant then kStateSpace-controller state) followed, when the model has a
+/// disturbance, by its 2q oscillator coefficients; empty = zero.
+/// `sample_offset` is the absolute index of data's first sample.
+ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& data, const Controller* controller,
+                                  const Eigen::VectorXd& z0, Eigen::Index sample_offset);
+
+/// A model's simulation on a dataset, initial state by least squares.
+struct ExtendedFit {
+  Eigen::VectorXd z0;
+  ExtendedSignals signals;
+  Eigen::VectorXd fit_percent;        ///< per output
+  Eigen::VectorXd input_fit_percent;  ///< per input (closed loop)
+  double cost = 0.0;  ///< Σ of squared scaled errors (outputs, and inputs in closed loop)
+};
+
+/// Fits z0 (see simulate_extended) by least squares and returns the fits.
+/// `x0_at_rest` fixes the plant and controller state at zero (the
+/// disturbance coefficients are still fitted).
+ExtendedFit evaluate_extended(const ExtendedModel& model, const Dataset& data, const Controller* controller,
+                              Eigen::Index sample_offset, bool x0_at_rest = false);
+
+struct DiagnosisOptions {
+  /// Simulation of the baseline (as validation): auto = open loop for a stable
+  /// baseline, closed loop (needs a controller and r) otherwise.
+  SimulationMode simulation = SimulationMode::kAuto;
+  int max_delay = 25;            ///< largest input delay tried [samples]
+  int change_grid = 24;          ///< change-time candidates on the identification record
+  double min_gain_percent = 1.0; ///< a finding below this gain does not count (API.md)
+  /// A finding counts only when its cost reduction on the identification data
+  /// is significant: p-value of χ² = ΔJ·N/(τ·J) with the extension's
+  /// parameter count as degrees of freedom (τ: the residual's correlation
+  /// time). Guards against gains fitted to coloured noise, e.g. in
+  /// closed-loop simulations where the noise dominates the residual.
+  double max_p_value = 1e-3;
+  int max_lag = 25;              ///< residual correlation lags in the evidence
+  int max_iterations = 30;       ///< Levenberg–Marquardt iterations per candidate
+  /// The validation data continue the identification record (a holdout):
+  /// a periodic disturbance keeps its fitted amplitude and phase there. False
+  /// for a separate validation file (its coefficients are then estimated like x0).
+  bool validation_continues = true;
+};
+
+struct Finding {
+  Cause cause = Cause::kNone;
+  double score = 0.0;   ///< fraction of the baseline's validation error the extension removes, in [0, 1]
+  std::string evidence;
+  std::map<std::string, std::vector<double>> parameters;
+  /// For `friction`: which motion ("y1 difference"); empty otherwise.
+  std::string velocity_from;
+  Eigen::VectorXd fit_percent_after, input_fit_percent_after;
+  /// Per output: the output fit gain, or in closed loop the larger of it and
+  /// the input fit gain (API.md).
+  Eigen::VectorXd gain_percent;
+  double rank_gain = 0.0;        ///< mean of gain_percent: the ranking key
+  double identification_cost = 0.0;  ///< scaled SSE on the identification data
+  /// Significance of the cost reduction on the identification data (see
+  /// DiagnosisOptions::max_p_value) and its description for the evidence.
+  double p_value = 1.0;
+  std::string significance;
+  ExtendedModel model;
+};
+
+struct DiagnosisResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  std::string baseline;             ///< "prior" or "identified"
+  SimulationMode simulation = SimulationMode::kOpenLoop;
+  std::string simulation_reason;
+  Eigen::VectorXd fit_percent_before, input_fit_percent_before;
+  std::vector<Finding> findings;    ///< best first; `none` alone when nothing gains
+  ExtendedModel extended_model;     ///< the best finding's model (the baseline for `none`)
+  Eigen::VectorXd fit_percent_after, input_fit_percent_after;
+  std::string residual_summary;     ///< whiteness, independence, mean of the baseline residual
+};
+
+/// Diagnoses `baseline` (the prior model, or the identified model as a
+/// deviation model: then pass the data with the operating point removed).
+/// `identification` is the data extensions are fitted on, `validation` the
+/// data gains are measured on (`validation_offset`: the absolute index of its
+/// first sample, e.g. the identification length for a holdout).
+/// `controller` (may be null) closes the loop in closed-loop simulation.
+/// `identified` (may be null) is the model identified from the same data:
+/// its modes that the baseline lacks are `missing_mode` candidates.
+DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline_name, const Dataset& identification,
+                         const Dataset& validation, Eigen::Index validation_offset, const Controller* controller,
+                         const StateSpace* identified, const DiagnosisOptions& options,
+                         const CancelToken* cancel = nullptr);
+
+}  // namespace loopid

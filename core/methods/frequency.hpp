@@ -1,0 +1,201 @@
+#pragma once
+/// \file frequency.hpp
+/// Frequency-domain state-space identification (SSFD, okid-ocid-ssfd-notes.txt §9).
+///
+/// Data: FRF samples G(z_k) (q × m) at z_k = exp(j 2π f_k dt), optional weights
+/// w_k ≥ 0. Fit (§9.2): minimise Σ_k w_k² ‖G(z_k) − Ĝ(z_k)‖² in two linear
+/// steps, Markov parameters from a matrix-fraction curve fit, then ERA.
+///
+/// LMFD (§9.3): G = Q̄⁻¹R̄, Q̄(z) = I_q + Σ_{i=1..p} Q̄_i z^{−i}, R̄(z) = Σ_{i=0..p} R̄_i z^{−i}.
+/// Q̄ G = R̄ gives, per frequency, G(z_k) = Θ̄ Φ̄_k with
+///   Θ̄ = [−Q̄_1 … −Q̄_p  R̄_0 … R̄_p],   Φ̄_k = [G z_k^{−1}; …; G z_k^{−p}; I_m; z_k^{−1} I_m; …; z_k^{−p} I_m];
+/// Θ̄ real: [Re Ψ̄  Im Ψ̄] = Θ̄ [Re Φ̄  Im Φ̄] (the stacked Re/Im system of §9.3),
+/// solved by least squares with column k scaled by w_k.
+/// Markov parameters (§9.3): Y_0 = R̄_0, Y_k = R̄_k − Σ_{i=1..min(k,p)} Q̄_i Y_{k−i}
+/// (R̄_k = 0 for k > p): the coefficients of z^{−k} in Q̄ G = R̄.
+///
+/// RMFD (§9.4): G = R Q⁻¹, Q(z) = I_m + Σ Q_i z^{−i}: G(z_k) = Φ_k Θ with
+///   Φ_k = [G z_k^{−1} … G z_k^{−p}  I_q  z_k^{−1} I_q … z_k^{−p} I_q],  Θ = [−Q_1; …; −Q_p; R_0; …; R_p],
+/// [Re Ψ; Im Ψ] = [Re Φ; Im Φ] Θ; Markov Y_0 = R_0, Y_k = R_k − Σ_{i=1..min(k,p)} Y_{k−i} Q_i.
+///
+/// Canonical realisations as a check: LMFD → observable form (§9.3)
+///   A = [0 … 0 −Q̄_p; I … 0 −Q̄_{p−1}; …; 0 … I −Q̄_1], B = [R̄_p − Q̄_p D; …; R̄_1 − Q̄_1 D],
+///   C = [0 … 0 I_q], D = R̄_0 (pq states);
+/// RMFD → controllable form (§9.4)
+///   A = [0 I … 0; …; 0 … 0 I; −Q_p … −Q_1], B = [0; …; 0; I_m],
+///   C = [R_p − R_0 Q_p … R_1 − R_0 Q_1], D = R_0 (pm states).
+///
+/// FRF from time data (H1, Welch): Hann-windowed segments of length L with 50 %
+/// overlap; per bin, cross-spectra S_ab = Σ_segments A(f) B(f)ᴴ. Open loop,
+/// Ĝ = S_yu S_uu⁻¹ (H1). With a reference r (closed loop) the H1 estimate
+/// against u is biased by the feedback, so Ĝ = S_yr S_ur⁻¹ (r is independent
+/// of the noise). Resolution 1/(L dt).
+
+#include <Eigen/Dense>
+#include <complex>
+#include <string>
+#include <vector>
+
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/okid/identify.hpp"
+#include "core/okid/era.hpp"
+#include "core/model/state_space.hpp"
+#include "core/model/status.hpp"
+
+namespace loopid {
+
+/// FRF samples: f [Hz] increasing in [0, Nyquist), G[k] q × m, weights (empty = ones).
+struct FrequencyData {
+  double dt = 1.0;
+  Eigen::VectorXd f;
+  Eigen::VectorXd w;
+  std::vector<Eigen::MatrixXcd> G;
+  int num_outputs() const { return G.empty() ? 0 : static_cast<int>(G.front().rows()); }
+  int num_inputs() const { return G.empty() ? 0 : static_cast<int>(G.front().cols()); }
+  /// Throws std::invalid_argument when sizes or frequencies are inconsistent.
+  void check_consistent() const;
+};
+
+/// Frequency response of `model` at the frequencies of `data` (f in Hz).
+std::vector<Eigen::MatrixXcd> frequency_response(const StateSpace& model, const Eigen::VectorXd& f);
+
+struct WelchOptions {
+  /// Segment length L (samples); 0 = automatic: the largest power of two
+  /// ≤ N/8, at least 32 (and ≤ N).
+  int segment_length = 0;
+  double overlap = 0.5;  ///< fraction of L shared by consecutive segments
+  /// With a reference in the data, estimate G = S_yr S_ur⁻¹ (closed loop);
+  /// false = H1 against u always.
+  bool use_reference = true;
+  bool is_valid(std::string* why) const;
+};
+
+struct WelchResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  FrequencyData frf;  ///< bins 1 … L/2 − 1 (DC and Nyquist excluded)
+  int segment_length = 0, segments = 0;
+  double overlap = 0.5;
+  double resolution_hz = 0.0;
+  std::string window = "hann";
+  std::string estimator;  ///< "H1: S_yu S_uu^-1" or "S_yr S_ur^-1 (reference)"
+  /// Multiple coherence of each output with the excitation, per bin (q × bins).
+  Eigen::MatrixXd coherence;
+};
+
+/// FRF estimate from time-domain data (means removed per segment).
+WelchResult estimate_frf(const Dataset& data, const WelchOptions& options);
+
+/// Welch auto-spectrum (Hann, 50 % overlap) of every row of `x`, summed over
+/// rows, at bins 0 … L/2 (frequencies k/(L dt)); `f` receives the frequencies.
+Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_length, Eigen::VectorXd* f);
+
+enum class MatrixFraction { kLeft, kRight };
+const char* to_string(MatrixFraction form);
+
+/// A matrix-fraction fit: Q_i, R_i (LMFD: Q̄_i q × q, R̄_i q × m; RMFD: Q_i m × m, R_i q × m).
+struct MfdFit {
+  MatrixFraction form = MatrixFraction::kLeft;
+  int degree = 0;                     ///< p
+  std::vector<Eigen::MatrixXd> Q;     ///< Q_1 … Q_p (index i−1)
+  std::vector<Eigen::MatrixXd> R;     ///< R_0 … R_p
+  double weighted_residual = 0.0;     ///< ‖w (Q̄G − R̄)‖ of the linear equations, relative to ‖w G‖
+  int rank = 0, unknowns = 0;
+};
+
+/// LMFD (§9.3) or RMFD (§9.4) linear least-squares fit of degree p ≥ 1.
+MfdFit fit_matrix_fraction(const FrequencyData& data, MatrixFraction form, int degree);
+
+/// System Markov parameters Y_0 … Y_count of a fit (recursions of §9.3/§9.4).
+std::vector<Eigen::MatrixXd> mfd_markov(const MfdFit& fit, int count);
+
+/// Observable (LMFD) or controllable (RMFD) canonical realisation of a fit.
+StateSpace canonical_realization(const MfdFit& fit, double dt);
+
+/// Weighted relative FRF error ‖w (G − Ĝ)‖_F / ‖w G‖_F over all frequencies.
+double frf_relative_error(const FrequencyData& data, const std::vector<Eigen::MatrixXcd>& fitted);
+
+/// Per channel (i, j), row-major over outputs then inputs:
+/// 100 (1 − ‖w (G_ij − Ĝ_ij)‖ / ‖w G_ij‖).
+Eigen::VectorXd frf_fit_percent(const FrequencyData& data, const std::vector<Eigen::MatrixXcd>& fitted);
+
+struct FrequencyOptions {
+  /// Model order (0 = automatic from the Hankel singular values, at most era.max_order).
+  int order = 0;
+  /// Matrix-fraction degree p (0 = automatic: for each form, the p in
+  /// 1 … p_max minimising K' log(RSS_p / K') + 2 · unknowns, K' = 2 · frequencies · channels;
+  /// p_max = ceil(max_order / q) for the LMFD, ceil(max_order / m) for the RMFD,
+  /// bounded by the equations available).
+  int degree = 0;
+  /// Both forms are fitted and realised; the one whose ERA model has the smaller
+  /// weighted FRF error is kept (`both = false` with `form` fixes one).
+  bool both = true;
+  MatrixFraction form = MatrixFraction::kLeft;
+  EraOptions era;  ///< order, max_order (default 30), Hankel sizes
+  /// After ERA, refit B and D by weighted linear least squares on the FRF with
+  /// A and C fixed (Ĝ is linear in B, D).
+  bool refit_input_matrices = true;
+  bool estimate_feedthrough = true;
+  bool is_valid(std::string* why) const;
+};
+
+struct FrequencyFitSummary {
+  MfdFit fit;
+  std::vector<std::pair<int, double>> degree_candidates;  ///< (p, criterion)
+  std::string degree_rule;
+  EraResult era;
+  StateSpace model;
+  double model_error = 0.0;      ///< frf_relative_error of the ERA (+ refit) model
+  double canonical_error = 0.0;  ///< frf_relative_error of the canonical realisation
+  bool ok = false;
+  std::string message;
+};
+
+struct FrequencyResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  StateSpace model;
+  EraResult era;  ///< ERA of the chosen fit's Markov parameters
+  std::vector<Eigen::MatrixXd> markov;  ///< Y_0 … of the chosen fit
+  FrequencyFitSummary lmfd, rmfd;
+  MatrixFraction chosen = MatrixFraction::kLeft;
+  std::string chosen_rule;
+  bool input_matrices_refit = false;
+  std::vector<Eigen::MatrixXcd> fitted;  ///< model FRF at the data frequencies
+  Eigen::VectorXd fit_percent;           ///< per channel
+  double relative_error = 0.0;
+};
+
+/// SSFD identification from FRF data.
+FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOptions& options,
+                                   const CancelToken* cancel = nullptr);
+
+/// The job-level pipeline of `method: frequency`. `frf` holds the data FRF the
+/// model was fitted to; `welch` is set when it was estimated from time data.
+struct FrequencyIdentifyResult {
+  IdentifyResult result;
+  FrequencyResult frequency;
+  FrequencyData frf;
+  bool estimated = false;
+  WelchResult welch;
+};
+
+/// From FRF data: `options.era.order` and `options.arx.markov_order` (the
+/// matrix-fraction degree p) as given; no validation data (unit step
+/// responses of the model and of the prior are reported instead).
+FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const IdentifyOptions& options,
+                                               const FrequencyOptions& frequency, const StateSpace* prior = nullptr,
+                                               const CancelToken* cancel = nullptr);
+
+/// From time data: means removed, FRF estimated by Welch (with the reference
+/// when there is one), fitted, and the model validated like `identify` (a
+/// closed-loop validation uses the given controller, else the one OCID
+/// identifies on the same data).
+FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, const Dataset* validation,
+                                                const IdentifyOptions& options, const FrequencyOptions& frequency,
+                                                const WelchOptions& welch, const StateSpace* prior = nullptr,
+                                                const Controller* prior_controller = nullptr,
+                                                const CancelToken* cancel = nullptr);
+
+}  // namespace loopid

@@ -1,0 +1,221 @@
+#pragma once
+/// \file recursive.hpp
+/// Matchable-observable model and recursive parameter estimation
+/// (matchable-observable-recursive.txt, Romano & Pait).
+///
+/// Model structure, eqs. (1)–(2): with a fixed observable pair (C, A),
+///   x(k+1) = (A + D(θ)(I − G(θ))⁻¹C) x(k) + B(θ) u(k),   y(k) = (I − G(θ))⁻¹ C x(k),
+/// G strictly lower triangular (q × q), D(θ) n × q, B(θ) n × m. Equivalently
+/// x(k+1) = A x + D(θ) y + B(θ) u and y = C x + G y: the model's own one-step
+/// predictor has the fixed dynamics A, and in innovations form the Kalman gain
+/// is K = D(θ) (e = (I − G)⁻¹ ε, ε_i the per-output prediction error).
+///
+/// (C, A) from eqs. (3)–(4): block diagonal over the outputs, block i of size
+/// n_i (the observability indices, Σ n_i = n), A_i in right companion form with
+/// characteristic polynomial λ_i(q) (ones on the subdiagonal, last column
+/// −[λ_{i,0} … λ_{i,n_i−1}]ᵀ), C_i = [0 … 0 1]. Then
+///   C_i (zI − A_i)⁻¹ = [1, z, …, z^{n_i−1}] / λ_i(z),
+/// and λ_i is a real monic factor of a stable α(q) of degree n̄ = max n_i;
+/// here α has real roots (`alpha_poles`) and λ_i is the product of its first
+/// n_i factors, κ_i = α/λ_i of the rest.
+///
+/// Regressors, Proposition 1 / eq. (5)–(6): filtered signals
+/// s^f = q^n̄/α(q) s for every output and input channel s, ξ_k stacks
+/// s^f(k−n̄) … s^f(k−1) per channel (outputs first); M_i (n̄ × n_i) is the
+/// Toeplitz matrix whose column l holds the coefficients of q^l κ_i(q), so the
+/// entry (channel c, l) of M_iᵀξ_k is (q^l/λ_i(q)) s_c(k). The predictor of
+/// output i is ŷ_i(k) = φ_i(k)ᵀ θ_i with
+///   φ_i = [M_iᵀ ξ_k; y_1(k) … y_{i−1}(k); 1],  θ_i = [vec[D_i B_i]; g_i1 … g_i,i−1; c_i],
+/// [D_i B_i] the n_i rows of block i (vec stacks columns: channel-major), and a
+/// constant c_i for the operating point (data are detrended first; the
+/// constant absorbs the offset of the means from the equilibrium).
+///
+/// Recursive estimation, eqs. (7)–(11): random-walk parameters
+/// θ_i(k) = θ_i(k−1) + w_i(k) (cov Q_i), y_i(k) = φ_i(k)ᵀθ_i(k−1) + v_i(k)
+/// (var R_i), tracked per output by the Kalman filter
+///   K_i(k) = P φ / (R_i + φᵀPφ),  θ̂ += K_i (y_i − φᵀθ̂),  P ← P − P φ φᵀ P/(R_i + φᵀPφ) + Q_i.
+/// The batch least-squares solve of the same regressors is computed too.
+///
+/// Identifiability: the relation of an output j (monic of degree n_j in y_j)
+/// shifted by q^s lies in the span of φ_i for s < n_i − n_j, and for
+/// s = n_i − n_j too when j < i (its leading term is then y_j(k), the g_ij
+/// regressor), so the full φ_i of (5)–(6) is rank deficient on noise-free data
+/// whenever some n_j ≤ n_i. The leading terms are dropped: (q^l/λ_i) y_j for
+/// l = n_j … n_i − 1 (D_i(l, j) = 0), and g_ij when n_j ≤ n_i (the degree
+/// bounds of the echelon form). Every system with these indices keeps a
+/// representation and θ is unique.
+///
+/// Default α in the pipeline (`identify_recursive`): the real parts of the n̄
+/// slowest eigenvalues of the Kalman predictor A − KC of an OKID/OCID model of
+/// the same data (the structure's predictor then nearly matches the optimal
+/// one); `recursive_estimate` alone falls back to the bandwidth rule below.
+
+#include <Eigen/Dense>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/okid/identify.hpp"
+#include "core/model/state_space.hpp"
+#include "core/model/status.hpp"
+
+namespace loopid {
+
+struct RecursiveOptions {
+  /// Observability indices n_1 … n_q (Σ = model order); empty = the generic
+  /// indices of `order`: n_i = ⌊n/q⌋, plus one for the first n mod q outputs.
+  std::vector<int> observability_indices;
+  /// Model order used when no indices are given (must then be ≥ 1).
+  int order = 0;
+  /// Real roots of α (n̄ = max n_i of them, each in (−1, 1)); empty = automatic:
+  /// all n̄ roots at ρ = clamp(exp(−2π f_b dt), 0, 0.9), f_b the frequency below
+  /// which 90 % of the output power lies (Welch periodogram of the detrended y).
+  std::vector<double> alpha_poles;
+  /// Process-noise covariances Q_i = process_noise[i] · I (one per output);
+  /// empty = automatic from `memory`.
+  std::vector<double> process_noise;
+  /// Automatic Q_i = R_i / T² · M_i⁺, M_i = mean φ_i φ_iᵀ (pseudo-inverse over
+  /// the excited directions): steady state P ≈ (R_i/T) M_i⁺, so the filter
+  /// forgets at the rate 1/T in every direction (an effective memory of T samples). 0 = auto:
+  /// T = clamp(N/20, 50, 1000). +inf = Q_i = 0 (time-invariant parameters).
+  double memory = 0.0;
+  /// Measurement-noise variances R_i (one per output); empty or ≤ 0 entries =
+  /// the residual variance of the batch least-squares solve (floored at
+  /// 1e−14 · mean y_i²).
+  std::vector<double> measurement_noise;
+  /// Initial covariance P_i(0) = initial_covariance · R_i · diag(1 / mean φ_j²)
+  /// (a prior worth 1/initial_covariance samples), θ_i(0) = 0.
+  double initial_covariance = 1e6;
+  /// Samples skipped at the start (the α filters start at rest, so their
+  /// transient is excluded). −1 = auto: until the impulse response of 1/α(q)
+  /// has decayed below 1e−10 of its peak (at most N/4).
+  int transient = -1;
+  /// Remove channel means and estimate the constant c_i.
+  bool detrend = true;
+  /// Which estimate gives the model: the batch least squares (true) or the
+  /// final Kalman-filter estimate (false).
+  bool model_from_batch = true;
+  bool is_valid(std::string* why) const;
+};
+
+struct RecursiveResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  std::vector<int> observability_indices;
+  std::string indices_rule;
+  std::vector<double> alpha_poles;
+  Eigen::VectorXd alpha;  ///< α coefficients, highest power first: [1, a_1, …, a_n̄]
+  std::string alpha_rule;
+  double bandwidth_hz = 0.0;  ///< f_b of the automatic α rule (0 when given)
+  int transient = 0;          ///< samples skipped
+  double memory = 0.0;        ///< T of the automatic Q (inf when Q = 0; 0 when Q given)
+  std::string q_rule, r_rule;
+  /// Per output i: names of the free parameters; batch and final KF θ_i in the
+  /// full layout (structural zeros included); Q_i diagonal (free parameters).
+  std::vector<std::vector<std::string>> parameter_names;
+  std::vector<Eigen::VectorXd> theta_batch, theta_final, process_noise_diagonal;
+  /// Numerical rank of each output's regressor (below the parameter count:
+  /// θ_i not unique, the minimum-norm batch solution is reported).
+  std::vector<int> batch_rank;
+  Eigen::VectorXd measurement_noise;     ///< R_i
+  Eigen::VectorXd innovation_variance;   ///< mean (y_i − φᵀθ̂(k−1))² over the processed samples, per output
+  Eigen::VectorXd batch_residual_variance;
+  /// θ trajectory: one row per free parameter (`parameter_names`; all outputs' in order),
+  /// one column per processed sample (sample index `first_sample` + column).
+  Eigen::MatrixXd theta_trajectory;
+  /// Predicted innovation variance R_i + φᵀPφ per output and sample (same columns).
+  Eigen::MatrixXd innovation_variance_trajectory;
+  Eigen::Index first_sample = 0;
+  /// The model from the chosen θ (K = D(θ), D = 0) and the fixed pair (A, C).
+  StateSpace model;
+  Eigen::MatrixXd A_fixed, C_fixed;
+  Eigen::VectorXd offset;     ///< c_i of the chosen θ
+  DetrendInfo detrend;        ///< means removed
+  Eigen::VectorXd y_equilibrium;  ///< y0 − ȳ implied by the offsets
+  std::string model_from;
+};
+
+/// Generic observability indices of an order-n model with q outputs.
+std::vector<int> generic_observability_indices(int order, int outputs);
+
+/// Monic polynomial coefficients (highest power first) with the given real roots.
+Eigen::VectorXd poly_from_roots(const std::vector<double>& roots);
+
+/// The fixed pair (C, A) of eqs. (3)–(4) for the indices and α roots.
+void matchable_observable_pair(const std::vector<int>& indices, const std::vector<double>& alpha_poles,
+                               Eigen::MatrixXd* A, Eigen::MatrixXd* C);
+
+/// The model (1)–(2) from θ (one vector per output, layout as above; the
+/// trailing constant c_i may be present or not) and the fixed pair.
+StateSpace matchable_observable_model(const std::vector<int>& indices, const std::vector<double>& alpha_poles,
+                                      int inputs, const std::vector<Eigen::VectorXd>& theta, double dt);
+
+/// Regressors φ_i(k) of Proposition 1 for every output i: phi[i] is d_i × N
+/// (columns before the filters have n̄ past samples use zero initial state).
+std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y,
+                                                             const std::vector<int>& indices,
+                                                             const std::vector<double>& alpha_poles, bool offset);
+
+/// Runs the estimator on `data` (order or indices in `options`).
+RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& options,
+                                   const CancelToken* cancel = nullptr);
+
+/// A change of the plant during the record, found on the same regressors: the
+/// split sample c minimising the total residual of separate batch fits on
+/// [start, c) and [c, N) (least-squares change point), tested against the
+/// single fit with the likelihood ratio ((N'/τ) log(RSS_1/RSS_2) ~ χ²_d, d the
+/// number of free parameters, τ the integrated autocorrelation time of the
+/// single-fit residual: the fixed-α predictor leaves coloured residuals) and a
+/// Bonferroni factor for the candidates.
+/// For the diagnosis' `time_variation` (a parameter jump is also visible in
+/// the θ trajectory).
+struct ParameterChange {
+  bool detected = false;
+  Eigen::Index change_sample = -1;  ///< first sample of the second segment (data index)
+  double change_time_s = 0.0;       ///< t0 + change_sample · dt
+  double statistic = 0.0;           ///< N' log(RSS_1 / RSS_2), summed over outputs
+  int dof = 0;                      ///< free parameters over all outputs
+  double p_value = 1.0;             ///< χ² survival × number of candidates (capped at 1)
+  int candidates = 0;
+  double correlation_time = 1.0;    ///< largest τ over the outputs
+  StateSpace before, after;         ///< models of the two segments
+  /// DC-gain ratio after/before, q × m (entrywise; NaN where the gain before is ~0).
+  Eigen::MatrixXd gain_ratio;
+};
+
+/// Searches change points on a grid of `candidates` samples, each segment at
+/// least `min_segment` samples (0 = max(10 × parameters, N/10)). Uses the
+/// indices, α and transient of `fitted` (a successful `recursive_estimate` on
+/// the same data and options). `significance`: the detection level of the
+/// Bonferroni-corrected p-value.
+ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOptions& options,
+                                        const RecursiveResult& fitted, int candidates = 200,
+                                        Eigen::Index min_segment = 0, double significance = 1e-3);
+
+/// The job-level pipeline of `method: recursive`: the order (when neither
+/// `recursive.order` nor indices are given) comes from the Hankel singular
+/// values of an OKID/OCID run on the same data (`identification.era.order`
+/// given is used as is); that run's identified controller closes the loop in
+/// closed-loop validation when no controller is given. The result carries the
+/// model, its Markov parameters (system and Kalman, K = D(θ)), modes and the
+/// validation like `identify`, with `method = kRecursive`, and the change-point
+/// test of the parameters.
+struct RecursiveIdentifyResult {
+  IdentifyResult result;
+  RecursiveResult recursive;
+  ParameterChange change;  ///< `detect_parameter_change` on the identification data
+};
+RecursiveIdentifyResult identify_recursive(const Dataset& identification, const Dataset* validation,
+                                           const IdentifyOptions& options, const RecursiveOptions& recursive,
+                                           const StateSpace* prior = nullptr, const Controller* prior_controller = nullptr,
+                                           const CancelToken* cancel = nullptr);
+
+/// Validation of `res->model` (and of the prior) exactly as `identify` does it:
+/// on `validation` with the operating point removed, or unit step responses
+/// without validation data. Used by the recursive and frequency pipelines.
+void validate_identified(IdentifyResult* res, const Dataset* validation, const ValidationOptions& options,
+                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel);
+
+}  // namespace loopid

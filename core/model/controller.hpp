@@ -1,0 +1,78 @@
+#pragma once
+/// \file controller.hpp
+/// The feedback law that ran during an experiment, as one general mechanism:
+/// a discrete LTI system from [r; y] to the plant input u,
+///   xc(k+1) = Ac xc(k) + Bc [r(k); y(k)],   u(k) = Cc xc(k) + Dc [r(k); y(k)].
+/// Both controller forms of API.md and the controller identified by OCID are
+/// converted to this form.
+
+#include <Eigen/Dense>
+#include <string>
+#include <vector>
+
+#include "core/model/state_space.hpp"
+
+namespace loopid {
+
+struct Controller {
+  /// Where the controller came from ("given state_space", "given observer_state_feedback",
+  /// "identified (OCID feedback regression)", ...), reported in results.
+  std::string origin;
+  /// kStateSpace uses Ac..Dc; kArx evaluates u(k) = r(k) + Σ d_i u(k−i) + c_i y(k−i)
+  /// directly (same input/output map, O(p·m·(m+q)) per sample instead of a dense
+  /// p(m+q)-state realisation).
+  enum class Form { kNone, kStateSpace, kArx } form = Form::kNone;
+  Eigen::MatrixXd Ac, Bc, Cc, Dc;  ///< nc×nc, nc×(m+q), m×nc, m×(m+q)
+  std::vector<Eigen::MatrixXd> arx_d;  ///< d_i, m×m, i = 1..p (kArx)
+  std::vector<Eigen::MatrixXd> arx_c;  ///< c_i, m×q, i = 1..p (kArx)
+  int num_references = 0;          ///< m: the first m inputs are r
+  int num_outputs = 0;             ///< q: the last q inputs are y
+
+  bool empty() const { return form == Form::kNone; }
+  /// State dimension: nc for kStateSpace, p(m+q) for kArx.
+  int order() const;
+  void check_consistent() const;
+};
+
+/// u = r − F x̂, x̂+ = A x̂ + B u + L (y − C x̂) with the plant's A, B, C (API.md).
+Controller observer_state_feedback(const StateSpace& plant, const Eigen::MatrixXd& F,
+                                   const Eigen::MatrixXd& L);
+
+/// A state-space controller whose inputs are an arbitrary selection of
+/// references and outputs: `input_map[j]` gives, for the controller's j-th
+/// input, the index in [r; y] (0..m−1 for r, m..m+q−1 for y). Unlisted signals
+/// get zero columns.
+Controller state_space_controller(const Eigen::MatrixXd& A, const Eigen::MatrixXd& B,
+                                  const Eigen::MatrixXd& C, const Eigen::MatrixXd& D,
+                                  const std::vector<int>& input_map, int m, int q);
+
+/// The controller identified by the OCID feedback regression
+///   u(k) = r(k) + Σ_{i=1..p} ( d_i u(k−i) + c_i y(k−i) ),
+/// evaluated directly (Form::kArx); its state is the last p samples of u and y.
+/// `d[i−1]` is d_i (m×m), `c[i−1]` is c_i (m×q).
+Controller arx_controller(const std::vector<Eigen::MatrixXd>& d, const std::vector<Eigen::MatrixXd>& c);
+
+/// Runs a controller sample by sample (both forms), so every closed-loop
+/// simulation (linear or with an input nonlinearity) steps it the same way:
+///   u(k) = feedforward(r(k)) + Dy y(k);   then update(r(k), y(k), u(k)).
+/// `feedforward` is everything but the direct y(k) term (state, r(k), and for
+/// the ARX form the u/y history); Dy is the controller's y-feedthrough (zero
+/// for the ARX form, whose y terms start at lag 1).
+class ControllerRunner {
+ public:
+  /// `xc0` (empty = zero) is the initial state of a kStateSpace controller;
+  /// the ARX form starts with a zero history.
+  ControllerRunner(const Controller& controller, Eigen::Index samples, const Eigen::VectorXd& xc0 = Eigen::VectorXd());
+  Eigen::VectorXd feedforward(const Eigen::VectorXd& r) const;
+  const Eigen::MatrixXd& y_feedthrough() const { return Dy_; }
+  void update(const Eigen::VectorXd& r, const Eigen::VectorXd& y, const Eigen::VectorXd& u);
+
+ private:
+  const Controller& c_;
+  Eigen::MatrixXd Dr_, Dy_;
+  Eigen::VectorXd xc_, ry_;
+  Eigen::MatrixXd u_hist_, y_hist_;  ///< ARX form: past samples, column k
+  Eigen::Index k_ = 0;
+};
+
+}  // namespace loopid

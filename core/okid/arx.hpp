@@ -1,0 +1,138 @@
+#pragma once
+/// \file arx.hpp
+/// Observer (OKID) and observer/controller (OCID) ARX least squares.
+///
+/// OKID, seed eq. (18) of closed-loop-markov-recursions.txt and §7.1 of
+/// okid-ocid-ssfd-notes.txt: with v(k) = [u(k); y(k)] and the regressor
+/// φ(k) = [u(k); 1; v(k−1); …; v(k−p)] (length m + 1 + p(m+q)), k = p … N−1,
+///   y(k) = D u(k) + c_y + Σ_{i=1..p} ( α_i u(k−i) + β_i y(k−i) ) + ε(k),
+/// α_i = C Ā^{i−1}(B − K D), β_i = C Ā^{i−1} K, Ā = A − K C.
+///
+/// OCID, seed eq. (19): the feedback signal as a second output with **no u(k)
+/// term** (notes §8.3, D̄ = [D 0; 0 0]; MATH.md):
+///   u_f(k) = Σ_{i=1..p} ( d_i u(k−i) + c_i y(k−i) ) + η(k).
+///
+/// The normal equations are formed once for the largest Markov order
+/// considered (Gram matrix of the column-scaled regressor) and factored by
+/// Cholesky; because the regressor is nested in p, the residual covariance of
+/// every p ≤ p_max follows from the same factor, which is how `markov_order`
+/// auto is chosen (AIC by default, or BIC). The factorization stops at the first regressor
+/// column whose pivot falls below `min_rcond` (a column that is numerically a
+/// combination of the previous ones, as on noise-free data for p above the
+/// observability index); the automatic choice then stays below that p. A
+/// given p beyond it is solved by column-pivoted QR on the explicit
+/// regressor, and the result says so (`solver`, `rank`, `message`).
+
+#include <Eigen/Dense>
+#include <string>
+#include <vector>
+
+#include "core/model/dataset.hpp"
+#include "core/model/status.hpp"
+
+namespace loopid {
+
+struct ArxOptions {
+  /// Observer (Markov) order p; 0 = choose by BIC in [min_markov_order, max_markov_order].
+  int markov_order = 0;
+  /// Smallest p considered by the automatic choice; 0 = ceil(20 / q) (at least
+  /// 10), so that the ARX-implied order p·q leaves room above the plant order
+  /// for the Hankel singular values to show a noise floor. Noise-free data
+  /// lower it to where the regressor loses rank.
+  int min_markov_order = 0;
+  /// Largest p considered by the automatic choice; further capped so that the
+  /// number of regression rows is at least `samples_per_parameter` times the
+  /// number of regressors.
+  int max_markov_order = 60;
+  /// Required ratio of rows (N − p) to regressors m + p(m+q).
+  double samples_per_parameter = 5.0;
+  /// Also fit the feedback-signal regression (OCID). Needs u_f (or r and u).
+  bool feedback_regression = false;
+  /// Estimate the feedthrough D (the u(k) term). false forces D = 0.
+  bool estimate_feedthrough = true;
+  /// Add a constant regressor (affine ARX) so operating-point offsets that
+  /// remain after mean removal (a finite record's means are not the
+  /// equilibrium) do not bias the Markov parameters.
+  bool estimate_offset = true;
+  /// Relative ridge on the scaled Gram matrix (λ·I added, unit diagonal scale).
+  double ridge = 0.0;
+  /// Relative pivot threshold of the Cholesky factorization of the scaled Gram
+  /// matrix (squared sine of the angle between a column and the span of the
+  /// previous ones); below it the column counts as dependent.
+  double min_rcond = 1e-10;
+  /// Criterion for automatic p: "aic" (default: the truncation bias C Ā^p x
+  /// matters more for the Markov parameters than BIC's parsimony admits) or "bic".
+  std::string criterion = "aic";
+  /// Threads for the Gram-matrix accumulation: 0 = automatic (the hardware
+  /// threads, when the data span more than one 32768-sample chunk), 1 = the
+  /// calling thread only (what a busy worker pool wants). The result does not
+  /// depend on it: the chunks and the order of their reduction are fixed.
+  int threads = 0;
+
+  bool is_valid(std::string* why) const;
+};
+
+struct ArxResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  int markov_order = 0;          ///< p used
+  std::string markov_order_rule; ///< how p was chosen
+  std::vector<std::pair<int, double>> markov_order_candidates;  ///< (p, criterion)
+  int num_inputs = 0, num_outputs = 0;
+  Eigen::MatrixXd D;              ///< q×m (zero when not estimated)
+  Eigen::VectorXd offset;         ///< constant term of the y equation, q
+  Eigen::VectorXd feedback_offset;  ///< constant term of the u_f equation, m
+  std::vector<Eigen::MatrixXd> alpha;  ///< α_i, q×m, i = 1..p (index i−1)
+  std::vector<Eigen::MatrixXd> beta;   ///< β_i, q×q
+  bool has_feedback = false;
+  std::vector<Eigen::MatrixXd> d;      ///< d_i, m×m (OCID)
+  std::vector<Eigen::MatrixXd> c;      ///< c_i, m×q (OCID)
+  Eigen::MatrixXd residual_covariance;          ///< of ε, q×q
+  Eigen::MatrixXd feedback_residual_covariance; ///< of η, m×m
+  int rank = 0;                   ///< numerical rank of the regressor
+  int regressors = 0;             ///< columns of the regressor (y equation)
+  Eigen::Index rows = 0;          ///< regression rows N − p
+  double rcond = 0.0;             ///< reciprocal condition estimate of the scaled Gram matrix
+  std::string solver;             ///< "cholesky" or "qr"
+  /// True when p was limited by the regressor losing rank (noise-free data):
+  /// the observer is then deadbeat of minimal order.
+  bool rank_limited = false;
+  /// True when a given p was factored with one extra lag to probe for rank
+  /// loss (the regression then has N − p − 1 rows).
+  bool rank_probe = false;
+  int threads = 0;                ///< threads used for the Gram accumulation
+};
+
+/// Normal equations of the ARX least squares over the rows k = P … N−1, with
+/// the regressor φ(k) = [u(k) (if feedthrough); 1 (if offset); v(k−1); …;
+/// v(k−P)], v = [u; y] (length hd + P(m+q), hd = m·feedthrough + offset):
+///   G = Σ φφᵀ, PY = Σ φ yᵀ(k), PF = Σ φ u_fᵀ(k), YY = Σ y yᵀ, FF = Σ u_f u_fᵀ
+/// (PF and FF empty when `uf` has no rows). Formed without the regressor
+/// matrix: the lag-lag blocks of G are the lagged correlations
+/// R_d = Σ_k v(k) v(k−d)ᵀ (d = 0 … P−1) plus the rows that enter and leave at
+/// the edges, G_{i,i+d} = R_d + Σ_{s=P−i}^{P−1} v(s)v(s−d)ᵀ − Σ_{s=N−i}^{N−1} v(s)v(s−d)ᵀ,
+/// so the cost is O(N (2m+q+1)(m+q) P) and the memory O(P(m+q)) per chunk.
+/// The samples are split into fixed chunks summed in a fixed order, so the
+/// result is the same for every `threads` (0 = automatic, see ArxOptions).
+/// A non-empty `center` (m + q + rows of uf entries: u, y, u_f) is subtracted
+/// from the signals as they are read, as if they had been centred first.
+struct ArxNormalEquations {
+  Eigen::MatrixXd G, PY, PF, YY, FF;
+  Eigen::Index rows = 0;  ///< N − P
+  int threads = 1;        ///< threads used
+};
+ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf,
+                                        int P, bool feedthrough, bool offset, int threads = 0,
+                                        const CancelToken* cancel = nullptr,
+                                        const Eigen::VectorXd& center = Eigen::VectorXd());
+
+/// Fits the OKID (and optionally OCID) ARX model to `data`. Means are not
+/// removed here unless `center` is given: then its channel means are
+/// subtracted on the fly (the same model as on the detrended copy, without
+/// making one). Checks excitation: an input or output channel that is
+/// constant gives kNoExcitation naming the channel; N too small for p gives
+/// kNotEnoughData with the numbers.
+ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel = nullptr,
+                  const DetrendInfo* center = nullptr);
+
+}  // namespace loopid

@@ -1,0 +1,77 @@
+#pragma once
+/// \file validate.hpp
+/// Model validation on measured data:
+///  - NRMSE fit 100·(1 − ‖y − ŷ‖/‖y − mean(y)‖) per output (`model_fit`);
+///  - free-run (open loop) or closed-loop simulation with x0 by least squares;
+///  - one-step prediction fit;
+///  - residual auto-correlation and residual/input cross-correlation with the
+///    95 % band 1.96/√N, Ljung–Box whiteness test and a cross-correlation
+///    independence test (χ² p-values);
+///  - modes.
+
+#include <Eigen/Dense>
+#include <string>
+#include <vector>
+
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/model/state_space.hpp"
+#include "core/model/status.hpp"
+
+namespace loopid {
+
+/// NRMSE fit per row of y (q×N). A constant measured channel gives −inf/NaN-free 0.
+Eigen::VectorXd model_fit(const Eigen::MatrixXd& y, const Eigen::MatrixXd& yhat);
+
+struct ResidualAnalysis {
+  int max_lag = 0;
+  double confidence_95 = 0.0;              ///< 1.96/√N
+  Eigen::MatrixXd autocorrelation;         ///< q × (max_lag+1), lag 0..max_lag, normalised
+  /// cross_correlation[i][j]: residual i vs input j, lags −max_lag..max_lag (2L+1)
+  std::vector<std::vector<Eigen::VectorXd>> cross_correlation;
+  Eigen::VectorXd whiteness_p_value;       ///< per output, Ljung–Box over lags 1..L
+  Eigen::VectorXd independence_p_value;    ///< per output, over all inputs, lags 0..L
+};
+
+/// Correlation analysis of residuals e (q×N) against inputs u (m×N).
+ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::MatrixXd& u, int max_lag);
+
+/// Upper-tail probability of the χ² distribution with `dof` degrees of freedom.
+double chi_square_survival(double x, double dof);
+
+enum class SimulationMode { kAuto, kOpenLoop, kClosedLoop };
+const char* to_string(SimulationMode mode);
+
+struct ValidationOptions {
+  SimulationMode simulation = SimulationMode::kAuto;
+  int max_lag = 25;  ///< correlation lags
+  /// Weight of the control signal in the closed-loop x0 fit (0 = outputs only).
+  double closed_loop_input_weight = 1.0;
+  /// 0: on a long record (65 536 samples or more) the one-step prediction
+  /// runs beside the simulation and the correlation sums on two threads;
+  /// 1: this thread only (a busy service). The results are the same.
+  int threads = 0;
+};
+
+struct ValidationResult {
+  Status status = Status::kNotRun;
+  std::string message;
+  SimulationMode simulation = SimulationMode::kOpenLoop;
+  std::string simulation_reason;    ///< why open or closed loop
+  std::string controller_origin;    ///< controller used in closed loop
+  Eigen::VectorXd fit_percent;              ///< per output
+  Eigen::VectorXd prediction_fit_percent;   ///< per output (empty without K)
+  Eigen::VectorXd input_fit_percent;        ///< per input (closed loop only)
+  Eigen::VectorXd x0;
+  Eigen::MatrixXd simulated_y;   ///< q×N
+  Eigen::MatrixXd simulated_u;   ///< m×N (closed loop only)
+  Eigen::MatrixXd predicted_y;   ///< q×N (with K)
+  ResidualAnalysis residuals;    ///< of the one-step prediction errors (or simulation errors without K)
+};
+
+/// Validates `model` on `data`. `controller` (may be null/empty) closes the
+/// loop when the simulation is closed loop; it needs r (or u and u_f) in data.
+ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
+                          const ValidationOptions& options);
+
+}  // namespace loopid
