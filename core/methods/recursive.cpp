@@ -496,39 +496,6 @@ using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 }  // namespace
 
-void validate_identified(IdentifyResult* res, const Dataset* validation, const ValidationOptions& options,
-                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel) {
-  const StateSpace& model = res->model;
-  const int m = model.num_inputs(), q = model.num_outputs();
-  const Controller* loop_controller = nullptr;
-  if (prior_controller != nullptr && !prior_controller->empty()) loop_controller = prior_controller;
-  else if (!res->identified_controller.empty()) loop_controller = &res->identified_controller;
-  res->has_prior = prior != nullptr;
-  if (validation != nullptr) {
-    validation->check_consistent();
-    LOOPID_THROW_UNLESS(validation->num_inputs() == m && validation->num_outputs() == q,
-                        "validation data has " + std::to_string(validation->num_inputs()) + " inputs and " +
-                            std::to_string(validation->num_outputs()) + " outputs, the model " + std::to_string(m) +
-                            " and " + std::to_string(q));
-    const Dataset val = remove_means(*validation, res->operating_point);
-    res->has_validation = true;
-    res->validation = validate(model, val, loop_controller, options);
-    check_cancel(cancel);
-    if (prior) {
-      ValidationOptions vo = options;
-      if (vo.simulation == SimulationMode::kAuto) vo.simulation = res->validation.simulation;
-      if (vo.simulation == SimulationMode::kClosedLoop && loop_controller == nullptr) vo.simulation = SimulationMode::kOpenLoop;
-      res->prior_validation = validate(*prior, val, loop_controller, vo);
-    }
-  } else {
-    const int steps = 200;
-    const bool closed = !model.is_stable(1e-6) && loop_controller != nullptr;
-    res->step_closed_loop = closed;
-    res->step_identified = closed ? closed_loop_step_response(model, *loop_controller, steps) : step_response(model, steps);
-    if (prior) res->step_prior = closed ? closed_loop_step_response(*prior, *loop_controller, steps) : step_response(*prior, steps);
-  }
-}
-
 RecursiveIdentifyResult identify_recursive(const Dataset& identification, const Dataset* validation,
                                            const IdentifyOptions& options, const RecursiveOptions& recursive,
                                            const StateSpace* prior, const Controller* prior_controller,

@@ -58,6 +58,7 @@
 #include "core/model/controller.hpp"
 #include "core/model/dataset.hpp"
 #include "core/okid/identify.hpp"
+#include "core/okid/pipeline.hpp"
 #include "core/model/state_space.hpp"
 #include "core/model/status.hpp"
 
@@ -212,10 +213,6 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
                                            const StateSpace* prior = nullptr, const Controller* prior_controller = nullptr,
                                            const CancelToken* cancel = nullptr);
 
-/// Validation of `res->model` (and of the prior) exactly as `identify` does it:
-/// on `validation` with the operating point removed, or unit step responses
-/// without validation data. Used by the recursive and frequency pipelines.
-void validate_identified(IdentifyResult* res, const Dataset* validation, const ValidationOptions& options,
-                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel);
+
 
 }  // namespace loopid

@@ -44,10 +44,21 @@ inline void check_cancel(const CancelToken* token) {
   if (token != nullptr && token->cancelled()) throw Cancelled();
 }
 
-/// Contract check in the style of DRAKE_THROW_UNLESS.
-#define LOOPID_THROW_UNLESS(cond, msg)                                                  \
-  do {                                                                                  \
-    if (!(cond)) throw std::invalid_argument(std::string(__func__) + ": " + (msg));     \
+namespace internal {
+/// Throws std::invalid_argument("FUNC: MESSAGE (condition 'CONDITION' failed
+/// at FILE:LINE)"), FILE relative to the source tree. Used by
+/// LOOPID_THROW_UNLESS; not called directly.
+[[noreturn]] void throw_contract_violation(const char* condition, const char* file, int line, const char* function,
+                                           const std::string& message);
+}  // namespace internal
+
+/// Contract check in the style of Drake's DRAKE_THROW_UNLESS: when `cond` is
+/// false, throws std::invalid_argument whose message names the function, then
+/// `msg` (which should print the values involved, e.g. "prior model has 2
+/// inputs, the data 1"), then the condition's text and its file:line.
+#define LOOPID_THROW_UNLESS(cond, msg)                                                          \
+  do {                                                                                          \
+    if (!(cond)) ::loopid::internal::throw_contract_violation(#cond, __FILE__, __LINE__, __func__, (msg)); \
   } while (0)
 
 }  // namespace loopid

@@ -1,0 +1,59 @@
+#include "core/okid/pipeline.hpp"
+
+#include <cmath>
+
+#include "core/model/simulate.hpp"
+
+namespace loopid {
+
+void check_prior(const StateSpace* prior, int inputs, int outputs, double dt, const std::string& data_name) {
+  if (prior == nullptr) return;
+  prior->check_consistent();
+  LOOPID_THROW_UNLESS(prior->num_inputs() == inputs && prior->num_outputs() == outputs,
+                      "prior model has " + std::to_string(prior->num_inputs()) + " inputs and " +
+                          std::to_string(prior->num_outputs()) + " outputs, " + data_name + " " +
+                          std::to_string(inputs) + " and " + std::to_string(outputs));
+  if (dt > 0)
+    LOOPID_THROW_UNLESS(std::abs(prior->dt - dt) <= 1e-6 * dt, "prior model dt = " + std::to_string(prior->dt) +
+                                                                    " differs from the dt of " + data_name + " = " +
+                                                                    std::to_string(dt));
+}
+
+void validate_identified(IdentifyResult* res, const Dataset* validation, const ValidationOptions& options,
+                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel,
+                         PipelineClock* clock) {
+  if (clock != nullptr) clock->start("validation");
+  const StateSpace& model = res->model;
+  const int m = model.num_inputs(), q = model.num_outputs();
+  const Controller* loop_controller = nullptr;
+  if (prior_controller != nullptr && !prior_controller->empty()) loop_controller = prior_controller;
+  else if (!res->identified_controller.empty()) loop_controller = &res->identified_controller;
+  res->has_prior = prior != nullptr;
+  if (validation != nullptr) {
+    validation->check_consistent();
+    LOOPID_THROW_UNLESS(validation->num_inputs() == m && validation->num_outputs() == q,
+                        "validation data has " + std::to_string(validation->num_inputs()) + " inputs and " +
+                            std::to_string(validation->num_outputs()) + " outputs, the identification data " +
+                            std::to_string(m) + " and " + std::to_string(q));
+    const Dataset val = remove_means(*validation, res->operating_point);
+    res->has_validation = true;
+    res->validation = validate(model, val, loop_controller, options);
+    check_cancel(cancel);
+    if (prior) {
+      ValidationOptions vo = options;
+      // The prior is simulated the same way as the identified model.
+      if (vo.simulation == SimulationMode::kAuto) vo.simulation = res->validation.simulation;
+      if (vo.simulation == SimulationMode::kClosedLoop && loop_controller == nullptr) vo.simulation = SimulationMode::kOpenLoop;
+      res->prior_validation = validate(*prior, val, loop_controller, vo);
+    }
+  } else {
+    const int steps = 200;
+    const bool closed = !model.is_stable(1e-6) && loop_controller != nullptr;
+    res->step_closed_loop = closed;
+    res->step_identified = closed ? closed_loop_step_response(model, *loop_controller, steps) : step_response(model, steps);
+    if (prior) res->step_prior = closed ? closed_loop_step_response(*prior, *loop_controller, steps) : step_response(*prior, steps);
+  }
+  if (clock != nullptr) clock->stop();
+}
+
+}  // namespace loopid

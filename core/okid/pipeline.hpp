@@ -1,0 +1,106 @@
+#pragma once
+/// \file pipeline.hpp
+/// The skeleton every identification method runs in (`identify` of
+/// core/okid/identify.hpp, `identify_recursive` and the frequency entry
+/// points of core/methods/): the option check, the checks of the data and of
+/// the prior against each other, the stage timers, cancellation, and the
+/// common tail — the identified and the prior model validated the same way
+/// (or their step responses when there is no validation data).
+///
+/// A method writes its stages as the body of `run_pipeline`:
+///
+///     IdentifyResult res;
+///     run_pipeline(&res, options, [&](PipelineClock& clock) {
+///       check_prior(prior, data.num_inputs(), data.num_outputs(), data.dt, "the data");
+///       clock.start("arx"); ...; clock.stop();
+///       if (failed) return fail(&res, status, message);
+///       ...
+///       validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+///       return Status::kSuccess;
+///     });
+
+#include <chrono>
+#include <map>
+#include <string>
+#include <utility>
+
+#include "core/model/controller.hpp"
+#include "core/model/dataset.hpp"
+#include "core/model/state_space.hpp"
+#include "core/model/status.hpp"
+#include "core/okid/identify.hpp"
+#include "core/okid/validate.hpp"
+
+namespace loopid {
+
+/// Wall-clock stage timer writing milliseconds into a result's `timings_ms`.
+class PipelineClock {
+ public:
+  using Clock = std::chrono::steady_clock;
+  explicit PipelineClock(std::map<std::string, double>* timings) : timings_(timings), stage_start_(Clock::now()) {}
+  /// Starts timing `stage` (one stage at a time; a new start ends nothing).
+  void start(std::string stage) {
+    stage_ = std::move(stage);
+    stage_start_ = Clock::now();
+  }
+  /// Records the stage started last as timings_ms[stage] (overwriting an
+  /// earlier entry of the same name, as a repeated pass does).
+  void stop() { (*timings_)[stage_] = ms_since(stage_start_); }
+  /// Milliseconds since `t0`.
+  static double ms_since(Clock::time_point t0) {
+    return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  }
+
+ private:
+  std::map<std::string, double>* timings_;
+  std::string stage_;
+  Clock::time_point stage_start_;
+};
+
+/// Sets `res` to a failure and returns its status (for `return fail(...)` in a body).
+inline Status fail(IdentifyResult* res, Status status, std::string message) {
+  res->status = status;
+  res->message = std::move(message);
+  return status;
+}
+
+/// Contract checks of a prior model against the data it is compared with:
+/// consistent matrices, `inputs` × `outputs` channels, and (when dt > 0) the
+/// same sample time within 1e-6 relative. `data_name` names the other side in
+/// the message ("the data", "the FRF"). Throws std::invalid_argument.
+void check_prior(const StateSpace* prior, int inputs, int outputs, double dt, const std::string& data_name);
+
+/// The common tail. With `validation`: checks it against the model's
+/// channels, removes the identification operating point from it, validates
+/// the identified model (closing the loop with the given controller, else the
+/// identified one, when the simulation is closed loop) and the prior the same
+/// way. Without: the unit step responses of both (in closed loop when the
+/// identified model is unstable and a controller is known). Times itself as
+/// the "validation" stage when `clock` is given.
+void validate_identified(IdentifyResult* res, const Dataset* validation, const ValidationOptions& options,
+                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel,
+                         PipelineClock* clock = nullptr);
+
+/// Runs one identification: checks `options.is_valid` (kInvalidInput with its
+/// message), calls `body(clock)` (which returns the final status: kSuccess, or
+/// the status it set with `fail`), turns a cancellation into kCancelled, and
+/// records timings_ms["total"]. Contract errors (std::invalid_argument) pass
+/// through to the caller.
+template <class Options, class Body>
+void run_pipeline(IdentifyResult* res, const Options& options, Body&& body) {
+  const auto t0 = PipelineClock::Clock::now();
+  PipelineClock clock(&res->timings_ms);
+  std::string why;
+  if (!options.is_valid(&why)) {
+    fail(res, Status::kInvalidInput, why);
+  } else {
+    try {
+      res->status = body(clock);
+    } catch (const Cancelled&) {
+      fail(res, Status::kCancelled, "cancelled");
+    }
+  }
+  res->timings_ms["total"] = PipelineClock::ms_since(t0);
+}
+
+}  // namespace loopid
