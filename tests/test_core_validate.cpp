@@ -6,7 +6,9 @@
 #include <cmath>
 #include <cstdint>
 #include <random>
+#include <string>
 #include <utility>
+#include <vector>
 
 #include "core/model/controller.hpp"
 #include "core/okid/validate.hpp"
@@ -264,4 +266,91 @@ TEST_CASE("validation on a long record: the two-thread passes give the single-th
     for (int j = 0; j < model.num_inputs(); ++j)
       CHECK_THAT(a.residuals.cross_correlation[i][j],
                  lt::IsApprox(ref.cross_correlation[i][j], 1e-12, lt::CompareType::kAbsolute));
+}
+
+TEST_CASE("validation options: defaults valid, each bad field named with its value", "[core][validate]") {
+  std::string why = "unset";
+  CHECK(loopid::ValidationOptions().is_valid(&why));
+  CHECK(why.empty());
+  struct Bad {
+    const char* text;  // expected in the message
+    void (*set)(loopid::ValidationOptions&);
+  };
+  const std::vector<Bad> bad = {
+      {"simulation = 9", [](loopid::ValidationOptions& o) { o.simulation = static_cast<loopid::SimulationMode>(9); }},
+      {"max_lag = 0, must be >= 1", [](loopid::ValidationOptions& o) { o.max_lag = 0; }},
+      {"closed_loop_input_weight = -1, must be finite and >= 0",
+       [](loopid::ValidationOptions& o) { o.closed_loop_input_weight = -1.0; }},
+      {"closed_loop_input_weight = inf", [](loopid::ValidationOptions& o) { o.closed_loop_input_weight = HUGE_VAL; }},
+      {"closed_loop_input_weight = nan",
+       [](loopid::ValidationOptions& o) { o.closed_loop_input_weight = std::nan(""); }},
+      {"threads = -1, must be >= 0", [](loopid::ValidationOptions& o) { o.threads = -1; }},
+  };
+  lt::ExperimentOptions eo;
+  eo.samples = 400;
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), eo, 5);
+  for (const Bad& b : bad) {
+    loopid::ValidationOptions o;
+    b.set(o);
+    INFO(b.text);
+    CHECK_FALSE(o.is_valid(&why));
+    CHECK(why.find(b.text) != std::string::npos);
+    const auto v = loopid::validate(ex.truth.plant, ex.data, nullptr, o);
+    CHECK(v.status == Status::kInvalidInput);
+    CHECK(v.message == why);
+  }
+  loopid::ValidationOptions edge;
+  edge.max_lag = 1;
+  edge.closed_loop_input_weight = 0.0;
+  edge.threads = 1;
+  CHECK(edge.is_valid(&why));
+}
+
+TEST_CASE("choose_simulation: the mode and the caller's wording of the reason", "[core][validate]") {
+  using loopid::SimulationMode;
+  const loopid::Controller none;
+  loopid::Controller ctrl;  // only its presence and origin matter here
+  ctrl.form = loopid::Controller::Form::kStateSpace;
+  ctrl.origin = "given";
+  const loopid::SimulationWording model;  // validation's
+  loopid::SimulationWording baseline;
+  baseline.noun = "baseline";
+  baseline.closing = " in open loop: loop closed with the ";
+  baseline.missing = "closed-loop diagnosis needs a controller and the reference r";
+  auto choice = loopid::choose_simulation(SimulationMode::kAuto, true, &ctrl, true, model);
+  CHECK(choice.mode == SimulationMode::kOpenLoop);
+  CHECK(choice.reason == "the model is stable: free run driven by the measured input u");
+  choice = loopid::choose_simulation(SimulationMode::kAuto, true, &ctrl, true, baseline);
+  CHECK(choice.reason == "the baseline is stable: free run driven by the measured input u");
+  choice = loopid::choose_simulation(SimulationMode::kAuto, false, &ctrl, true, model);
+  CHECK(choice.mode == SimulationMode::kClosedLoop);
+  CHECK(choice.reason ==
+        "the model is unstable (or integrating) in open loop: the loop is closed with the given controller, driven "
+        "by the measured reference r");
+  choice = loopid::choose_simulation(SimulationMode::kAuto, false, &ctrl, true, baseline);
+  CHECK(choice.reason ==
+        "the baseline is unstable in open loop: loop closed with the given controller, driven by the measured "
+        "reference r");
+  for (const loopid::Controller* c : {static_cast<const loopid::Controller*>(nullptr), &none}) {
+    choice = loopid::choose_simulation(SimulationMode::kAuto, false, c, true, model);
+    CHECK(choice.mode == SimulationMode::kOpenLoop);
+    CHECK(choice.reason ==
+          "the model is unstable in open loop but no controller and reference are available: free run (expect "
+          "divergence)");
+  }
+  choice = loopid::choose_simulation(SimulationMode::kAuto, false, &ctrl, false, model);
+  CHECK(choice.mode == SimulationMode::kOpenLoop);
+  choice = loopid::choose_simulation(SimulationMode::kClosedLoop, true, &ctrl, true, model);
+  CHECK(choice.status == Status::kSuccess);
+  CHECK(choice.mode == SimulationMode::kClosedLoop);
+  CHECK(choice.reason == "closed loop requested: given controller driven by r");
+  choice = loopid::choose_simulation(SimulationMode::kClosedLoop, true, &ctrl, false, baseline);
+  CHECK(choice.status == Status::kInvalidInput);
+  CHECK(choice.message == "closed-loop diagnosis needs a controller and the reference r");
+  choice = loopid::choose_simulation(SimulationMode::kClosedLoop, true, nullptr, true, model);
+  CHECK(choice.status == Status::kInvalidInput);
+  CHECK(choice.message == "closed-loop simulation needs a controller (given or identified by OCID) and the reference r");
+  choice = loopid::choose_simulation(SimulationMode::kOpenLoop, false, &ctrl, true, model);
+  CHECK(choice.mode == SimulationMode::kOpenLoop);
+  CHECK(choice.reason == "open loop requested: free run driven by u");
 }

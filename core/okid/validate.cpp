@@ -227,6 +227,51 @@ ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::Matrix
   return residual_correlations(e, nullptr, u, max_lag);
 }
 
+bool ValidationOptions::is_valid(std::string* why) const {
+  std::ostringstream s;
+  if (simulation != SimulationMode::kAuto && simulation != SimulationMode::kOpenLoop &&
+      simulation != SimulationMode::kClosedLoop)
+    s << "simulation = " << static_cast<int>(simulation) << ", must be auto, open_loop or closed_loop; ";
+  if (max_lag < 1) s << "max_lag = " << max_lag << ", must be >= 1; ";
+  if (!(std::isfinite(closed_loop_input_weight) && closed_loop_input_weight >= 0))
+    s << "closed_loop_input_weight = " << closed_loop_input_weight << ", must be finite and >= 0; ";
+  if (threads < 0) s << "threads = " << threads << ", must be >= 0; ";
+  if (why) *why = s.str();
+  return s.str().empty();
+}
+
+SimulationChoice choose_simulation(SimulationMode requested, bool stable, const Controller* controller,
+                                   bool have_reference, const SimulationWording& wording) {
+  SimulationChoice c;
+  const bool have_controller = controller != nullptr && !controller->empty();
+  const std::string the = "the " + wording.noun + " is ";
+  if (requested == SimulationMode::kAuto) {
+    if (stable) {
+      c.mode = SimulationMode::kOpenLoop;
+      c.reason = the + "stable: free run driven by the measured input u";
+    } else if (have_controller && have_reference) {
+      c.mode = SimulationMode::kClosedLoop;
+      c.reason = the + "unstable" + wording.closing + controller->origin +
+                 " controller, driven by the measured reference r";
+    } else {
+      c.mode = SimulationMode::kOpenLoop;
+      c.reason = the + "unstable" + wording.no_loop;
+    }
+  } else if (requested == SimulationMode::kClosedLoop) {
+    if (!have_controller || !have_reference) {
+      c.status = Status::kInvalidInput;
+      c.message = wording.missing;
+      return c;
+    }
+    c.mode = SimulationMode::kClosedLoop;
+    c.reason = "closed loop requested: " + controller->origin + " controller driven by r";
+  } else {
+    c.mode = SimulationMode::kOpenLoop;
+    c.reason = "open loop requested: free run driven by u";
+  }
+  return c;
+}
+
 ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
                           const ValidationOptions& options) {
   ValidationResult v;
@@ -236,36 +281,23 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
                       "data has " + std::to_string(data.num_inputs()) + " inputs and " +
                           std::to_string(data.num_outputs()) + " outputs, the model " +
                           std::to_string(model.num_inputs()) + " and " + std::to_string(model.num_outputs()));
-  const bool stable = model.is_stable(1e-6);
-  const bool have_controller = controller != nullptr && !controller->empty();
+  std::string why;
+  if (!options.is_valid(&why)) {
+    v.status = Status::kInvalidInput;
+    v.message = why;
+    return v;
+  }
   // r is the measured reference, or u − u_f (formed only when the loop is closed).
   const Eigen::Index r_rows = data.has_reference() || data.has_feedback() ? data.u.rows() : 0;
-  const bool have_r = r_rows == model.num_inputs();
-  SimulationMode mode = options.simulation;
-  if (mode == SimulationMode::kAuto) {
-    if (stable) {
-      mode = SimulationMode::kOpenLoop;
-      v.simulation_reason = "the model is stable: free run driven by the measured input u";
-    } else if (have_controller && have_r) {
-      mode = SimulationMode::kClosedLoop;
-      v.simulation_reason =
-          "the model is unstable (or integrating) in open loop: the loop is closed with the " + controller->origin +
-          " controller, driven by the measured reference r";
-    } else {
-      mode = SimulationMode::kOpenLoop;
-      v.simulation_reason = "the model is unstable in open loop but no controller and reference are available: "
-                            "free run (expect divergence)";
-    }
-  } else if (mode == SimulationMode::kClosedLoop) {
-    if (!have_controller || !have_r) {
-      v.status = Status::kInvalidInput;
-      v.message = "closed-loop simulation needs a controller (given or identified by OCID) and the reference r";
-      return v;
-    }
-    v.simulation_reason = "closed loop requested: " + controller->origin + " controller driven by r";
-  } else {
-    v.simulation_reason = "open loop requested: free run driven by u";
+  const SimulationChoice choice =
+      choose_simulation(options.simulation, model.is_stable(1e-6), controller, r_rows == model.num_inputs());
+  if (choice.status != Status::kSuccess) {
+    v.status = choice.status;
+    v.message = choice.message;
+    return v;
   }
+  const SimulationMode mode = choice.mode;
+  v.simulation_reason = choice.reason;
   v.simulation = mode;
   if (mode == SimulationMode::kClosedLoop) {
     v.controller_origin = controller->origin;

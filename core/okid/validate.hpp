@@ -42,15 +42,48 @@ double chi_square_survival(double x, double dof);
 enum class SimulationMode { kAuto, kOpenLoop, kClosedLoop };
 const char* to_string(SimulationMode mode);
 
+/// The words of a caller's simulation reasons (validation's by default): the
+/// reasons read "the <noun> is stable: …", "the <noun> is unstable" +
+/// `closing` + origin + " controller, driven by the measured reference r",
+/// "the <noun> is unstable" + `no_loop`.
+struct SimulationWording {
+  std::string noun = "model";  ///< what is simulated
+  std::string closing = " (or integrating) in open loop: the loop is closed with the ";
+  std::string no_loop = " in open loop but no controller and reference are available: free run (expect divergence)";
+  /// The message when closed loop is requested without a controller or r.
+  std::string missing = "closed-loop simulation needs a controller (given or identified by OCID) and the reference r";
+};
+
+/// The simulation mode chosen, and why.
+struct SimulationChoice {
+  SimulationMode mode = SimulationMode::kOpenLoop;
+  std::string reason;
+  Status status = Status::kSuccess;  ///< kInvalidInput: closed loop requested without controller or r
+  std::string message;               ///< wording.missing when status is kInvalidInput
+};
+
+/// The open/closed-loop choice of validation and diagnosis: kAuto gives open
+/// loop for a `stable` model, closed loop when it is unstable and a
+/// `controller` (non-null, non-empty) and the reference (`have_reference`)
+/// are available, open loop otherwise; kClosedLoop needs both (else status
+/// kInvalidInput); kOpenLoop is taken as requested.
+SimulationChoice choose_simulation(SimulationMode requested, bool stable, const Controller* controller,
+                                   bool have_reference, const SimulationWording& wording = SimulationWording());
+
 struct ValidationOptions {
   SimulationMode simulation = SimulationMode::kAuto;
-  int max_lag = 25;  ///< correlation lags
-  /// Weight of the control signal in the closed-loop x0 fit (0 = outputs only).
+  int max_lag = 25;  ///< correlation lags (>= 1; at most N/4 are used)
+  /// Weight of the control signal in the closed-loop x0 fit (0 = outputs
+  /// only; finite, >= 0).
   double closed_loop_input_weight = 1.0;
   /// 0: on a long record (65 536 samples or more) the one-step prediction
   /// runs beside the simulation and the correlation sums on two threads;
-  /// 1: this thread only (a busy service). The results are the same.
+  /// 1: this thread only (a busy service). The results are the same. >= 0.
   int threads = 0;
+
+  /// Checks every field's range; `why` (may be null) gets the violations,
+  /// e.g. "max_lag = 0, must be >= 1; ".
+  bool is_valid(std::string* why) const;
 };
 
 struct ValidationResult {
@@ -71,6 +104,9 @@ struct ValidationResult {
 
 /// Validates `model` on `data`. `controller` (may be null/empty) closes the
 /// loop when the simulation is closed loop; it needs r (or u and u_f) in data.
+/// Status kInvalidInput (with the message) when `options` are invalid or a
+/// closed loop is requested without controller or reference; throws
+/// std::invalid_argument when the data's and the model's dimensions differ.
 ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
                           const ValidationOptions& options);
 
