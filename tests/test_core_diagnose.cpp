@@ -451,3 +451,72 @@ TEST_CASE("diagnosis hit rate over many seeds per cause and plant kind", "[.][di
   }
   CHECK(all_cause.cause >= kManyMinOverallRate * all_cause.cases);
 }
+
+// Options: the defaults are valid; each field out of its range is rejected
+// with its name and value, and diagnose() answers kInvalidInput with that
+// message (before any fit).
+TEST_CASE("diagnosis options: defaults valid, each bad field named with its value", "[diagnose]") {
+  std::string why = "unset";
+  CHECK(DiagnosisOptions().is_valid(&why));
+  CHECK(why.empty());
+  CHECK(DiagnosisOptions().is_valid(nullptr));
+  struct Bad {
+    const char* text;  // expected in the message
+    void (*set)(DiagnosisOptions&);
+  };
+  const std::vector<Bad> bad = {
+      {"simulation = 7", [](DiagnosisOptions& o) { o.simulation = static_cast<SimulationMode>(7); }},
+      {"max_delay = -1, must be >= 0", [](DiagnosisOptions& o) { o.max_delay = -1; }},
+      {"change_grid = 0, must be >= 1", [](DiagnosisOptions& o) { o.change_grid = 0; }},
+      {"min_gain_percent = -0.5, must be finite and >= 0", [](DiagnosisOptions& o) { o.min_gain_percent = -0.5; }},
+      {"min_gain_percent = inf", [](DiagnosisOptions& o) { o.min_gain_percent = HUGE_VAL; }},
+      {"max_p_value = 0, must be in (0, 1]", [](DiagnosisOptions& o) { o.max_p_value = 0.0; }},
+      {"max_p_value = 1.5, must be in (0, 1]", [](DiagnosisOptions& o) { o.max_p_value = 1.5; }},
+      {"max_p_value = nan", [](DiagnosisOptions& o) { o.max_p_value = std::nan(""); }},
+      {"max_lag = 0, must be >= 1", [](DiagnosisOptions& o) { o.max_lag = 0; }},
+      {"max_iterations = 0, must be >= 1", [](DiagnosisOptions& o) { o.max_iterations = 0; }},
+  };
+  const HiddenCase hc = hidden_case(Cause::kNone, HiddenPlant::kSisoStable, 11);
+  Dataset ident, valid;
+  split(hc.experiment.data, 0.3, &ident, &valid);
+  for (const Bad& b : bad) {
+    DiagnosisOptions o;
+    b.set(o);
+    INFO(b.text);
+    CHECK_FALSE(o.is_valid(&why));
+    CHECK(why.find(b.text) != std::string::npos);
+    const DiagnosisResult dx = diagnose(hc.nominal, "prior", ident, valid, ident.samples(), &hc.controller, nullptr, o);
+    CHECK(dx.status == Status::kInvalidInput);
+    CHECK(dx.message == why);
+    CHECK(dx.findings.empty());
+  }
+  // Every violation is listed.
+  DiagnosisOptions two;
+  two.max_delay = -2;
+  two.max_iterations = -3;
+  CHECK_FALSE(two.is_valid(&why));
+  CHECK(why.find("max_delay = -2") != std::string::npos);
+  CHECK(why.find("max_iterations = -3") != std::string::npos);
+  // The boundaries are admissible.
+  DiagnosisOptions edge;
+  edge.max_delay = 0;
+  edge.change_grid = 1;
+  edge.min_gain_percent = 0.0;
+  edge.max_p_value = 1.0;
+  edge.max_lag = 1;
+  edge.max_iterations = 1;
+  CHECK(edge.is_valid(&why));
+}
+
+// Closed loop requested without a controller: kInvalidInput with the
+// diagnosis's wording (choose_simulation, shared with validation).
+TEST_CASE("diagnosis: closed loop requested without a controller is invalid input", "[diagnose]") {
+  const HiddenCase hc = hidden_case(Cause::kNone, HiddenPlant::kSisoStable, 11);
+  Dataset ident, valid;
+  split(hc.experiment.data, 0.3, &ident, &valid);
+  DiagnosisOptions o;
+  o.simulation = SimulationMode::kClosedLoop;
+  const DiagnosisResult dx = diagnose(hc.nominal, "prior", ident, valid, ident.samples(), nullptr, nullptr, o);
+  CHECK(dx.status == Status::kInvalidInput);
+  CHECK(dx.message == "closed-loop diagnosis needs a controller and the reference r");
+}

@@ -19,6 +19,16 @@
 ///
 /// Signals are channel-major (core/model/dataset.hpp). Frequencies of modes and
 /// disturbances are reported in Hz with the data's dt.
+///
+/// The package (internal headers are for its own files): extended_model.cpp
+/// (ExtendedModel::linear_model, simulate_extended), evaluation.hpp/.cpp
+/// (initial state by least squares, the cost, evaluate_extended),
+/// family.hpp/.cpp (the Levenberg–Marquardt fit of a family θ ↦ model),
+/// residuals.hpp/.cpp (residual analysis, the significance test),
+/// causes.hpp (the context and contract of a cause), causes.cpp (the table of
+/// causes), causes/<name>.cpp (one fit per cause), diagnose.cpp (the baseline,
+/// the loop over the table, the ranking). docs/adding-a-cause.md explains how
+/// a cause is added.
 
 #include <Eigen/Dense>
 #include <map>
@@ -131,21 +141,26 @@ struct DiagnosisOptions {
   /// Simulation of the baseline (as validation): auto = open loop for a stable
   /// baseline, closed loop (needs a controller and r) otherwise.
   SimulationMode simulation = SimulationMode::kAuto;
-  int max_delay = 25;            ///< largest input delay tried [samples]
-  int change_grid = 24;          ///< change-time candidates on the identification record
-  double min_gain_percent = 1.0; ///< a finding below this gain does not count (API.md)
+  int max_delay = 25;            ///< largest input delay tried [samples], >= 0 (at most N/4 − 1 are)
+  /// Change-time candidates on the identification record, >= 1 (fewer than 4 act as 4).
+  int change_grid = 24;
+  double min_gain_percent = 1.0; ///< a finding below this gain does not count (API.md); finite, >= 0
   /// A finding counts only when its cost reduction on the identification data
   /// is significant: p-value of χ² = ΔJ·N/(τ·J) with the extension's
   /// parameter count as degrees of freedom (τ: the residual's correlation
   /// time). Guards against gains fitted to coloured noise, e.g. in
-  /// closed-loop simulations where the noise dominates the residual.
+  /// closed-loop simulations where the noise dominates the residual. In (0, 1].
   double max_p_value = 1e-3;
-  int max_lag = 25;              ///< residual correlation lags in the evidence
-  int max_iterations = 30;       ///< Levenberg–Marquardt iterations per candidate
+  int max_lag = 25;              ///< residual correlation lags in the evidence, >= 1
+  int max_iterations = 30;       ///< Levenberg–Marquardt iterations per candidate, >= 1
   /// The validation data continue the identification record (a holdout):
   /// a periodic disturbance keeps its fitted amplitude and phase there. False
   /// for a separate validation file (its coefficients are then estimated like x0).
   bool validation_continues = true;
+
+  /// Checks every field's range; `why` (may be null) gets the violations,
+  /// e.g. "max_delay = -1, must be >= 0; ".
+  bool is_valid(std::string* why) const;
 };
 
 struct Finding {
@@ -181,14 +196,48 @@ struct DiagnosisResult {
   std::string residual_summary;     ///< whiteness, independence, mean of the baseline residual
 };
 
-/// Diagnoses `baseline` (the prior model, or the identified model as a
-/// deviation model: then pass the data with the operating point removed).
-/// `identification` is the data extensions are fitted on, `validation` the
-/// data gains are measured on (`validation_offset`: the absolute index of its
-/// first sample, e.g. the identification length for a holdout).
-/// `controller` (may be null) closes the loop in closed-loop simulation.
-/// `identified` (may be null) is the model identified from the same data:
-/// its modes that the baseline lacks are `missing_mode` candidates.
+/// Diagnoses `baseline`: which cause of the vocabulary (Cause) explains what
+/// its simulation gets wrong.
+///
+/// The baseline is simulated as validation simulates a model (open or closed
+/// loop, see DiagnosisOptions::simulation) with its initial state fitted by
+/// least squares; the cost is J = Σ of squared errors of the outputs (and, in
+/// closed loop, the inputs), each channel scaled by 1/std of its measurement.
+/// For every cause an extension of the baseline is fitted on
+/// `identification` by minimising J, then simulated on `validation`. A
+/// finding counts when its gain on the validation data is at least
+/// `options.min_gain_percent` fit-percent points and its cost reduction on
+/// the identification data has p <= `options.max_p_value`; findings are
+/// ranked by gain, the one with fewer parameters first among near ties.
+///
+/// \param baseline      the model to diagnose (order n, m inputs, q outputs): the
+///                      prior model, or the identified model as a deviation model
+///                      (then pass the data with the operating point removed).
+///                      Its Kalman gain K and F are ignored.
+/// \param baseline_name reported as DiagnosisResult::baseline ("prior" or "identified").
+/// \param identification the data extensions are fitted on (m inputs, q outputs;
+///                      channel names filled, e.g. by Dataset::fill_default_names).
+/// \param validation    the data gains are measured on (same channels).
+/// \param validation_offset the absolute index of validation's first sample (the
+///                      identification length for a holdout): time-dependent parts
+///                      (a change time, a disturbance's phase) run on.
+/// \param controller    (may be null) closes the loop in closed-loop simulation,
+///                      driven by the reference of both datasets.
+/// \param identified    (may be null) the model identified from the same data: its
+///                      modes that the baseline lacks seed `missing_mode`.
+/// \param options       see DiagnosisOptions.
+/// \param cancel        (may be null) polled between the candidate fits.
+/// \return status kSuccess with the findings (best first; `none` alone when
+///         nothing counts), the fits before and after on the validation data,
+///         the extended model of the best finding, the simulation mode and its
+///         reason, and the baseline residual's summary. Failure statuses:
+///         kInvalidInput when `options` are invalid (`message` names the field
+///         and its value) or when closed loop is requested without a
+///         controller or without the reference r in both datasets.
+/// \throws Cancelled when `cancel` is set (at the next checkpoint).
+/// \throws std::invalid_argument when `baseline` or a dataset is inconsistent
+///         (StateSpace::check_consistent, Dataset::check_consistent) or their
+///         input/output counts differ.
 DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline_name, const Dataset& identification,
                          const Dataset& validation, Eigen::Index validation_offset, const Controller* controller,
                          const StateSpace* identified, const DiagnosisOptions& options,

@@ -1,0 +1,40 @@
+// The table of causes (core/diagnosis/causes.hpp): one entry per cause, its
+// fit function in core/diagnosis/causes/<name>.cpp.
+
+#include "core/diagnosis/causes.hpp"
+
+namespace loopid::diagnosis {
+
+const std::vector<CauseEntry>& cause_table() {
+  // Evaluation order. No cause reads another's candidates (`found`), so the
+  // order matters only for the ranking: findings whose gains are equal keep
+  // this order (stable sort), and the results are compared bit for bit.
+  // The first three are linear in θ in open loop (one LM step converges).
+  static const std::vector<CauseEntry> table = {
+      {Cause::kOutputOffset, "output_offset", fit_output_offset, [](int, int q) { return q; }},
+      {Cause::kInputOffset, "input_offset", fit_input_offset, [](int m, int) { return m; }},
+      {Cause::kGainError, "gain_error", fit_gain_error, [](int m, int) { return m; }},
+      // One delay per input (grid-searched).
+      {Cause::kInputDelay, "input_delay", fit_input_delay, [](int m, int) { return m; }},
+      {Cause::kInputSaturation, "input_saturation", fit_input_saturation, [](int m, int) { return m; }},
+      // A level per input, and the choice of the motion.
+      {Cause::kFriction, "friction", fit_friction, [](int m, int) { return m + 1; }},
+      // A ratio per input, and the change time.
+      {Cause::kTimeVariation, "time_variation", fit_time_variation, [](int m, int) { return m + 1; }},
+      // The frequency, and a cosine and a sine coefficient per output.
+      {Cause::kPeriodicDisturbance, "periodic_disturbance", fit_periodic_disturbance,
+       [](int, int q) { return 1 + 2 * q; }},
+      // The pole (modulus and angle) and its 2×m input matrix (the output
+      // matrix is the seed's).
+      {Cause::kMissingMode, "missing_mode", fit_missing_mode, [](int m, int) { return 2 + 2 * m; }},
+  };
+  return table;
+}
+
+const CauseEntry* find_cause(Cause cause) {
+  for (const CauseEntry& e : cause_table())
+    if (e.cause == cause) return &e;
+  return nullptr;
+}
+
+}  // namespace loopid::diagnosis

@@ -1,0 +1,115 @@
+#pragma once
+/// \file causes.hpp
+/// Internal to core/diagnosis: the contract between diagnose() and the causes.
+///
+/// Each cause is one file core/diagnosis/causes/<name>.cpp defining
+/// `std::vector<Candidate> fit_<name>(const DiagnosisContext&)`, and one entry
+/// of cause_table() (causes.cpp). diagnose() builds the context (the baseline
+/// and its residual analysis), calls the fit functions in table order,
+/// appending their candidates, then measures every candidate on the
+/// validation data and ranks them. See docs/adding-a-cause.md.
+
+#include <Eigen/Dense>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "core/diagnosis/evaluation.hpp"
+#include "core/diagnosis/residuals.hpp"
+
+namespace loopid::diagnosis {
+
+/// One fitted extension of the baseline, before it is measured on the
+/// validation data.
+struct Candidate {
+  Cause cause;
+  ExtendedModel model;
+  double ident_cost;  ///< its cost J on the identification data (Fitted::cost)
+  /// Reported parameters (API.md), e.g. {"samples", {3}}.
+  std::map<std::string, std::vector<double>> parameters;
+  std::string velocity_from;  ///< Finding::velocity_from (friction), else empty
+  std::string evidence;       ///< why: the fitted values and the residual facts
+};
+
+/// What the fit functions share. Built by diagnose() once per call; the
+/// references point to diagnose()'s arguments.
+struct DiagnosisContext {
+  DiagnosisContext(const Dataset& identification, const Dataset& validation, Eigen::Index validation_offset,
+                   const Controller* loop_controller, const StateSpace& baseline_model,
+                   const StateSpace* identified_model, const DiagnosisOptions& diagnosis_options,
+                   const CancelToken* cancel_token)
+      : ident(identification), valid(validation), valid_offset(validation_offset), controller(loop_controller),
+        closed(loop_controller != nullptr), baseline(baseline_model), identified(identified_model),
+        options(diagnosis_options), cancel(cancel_token), m(baseline_model.num_inputs()),
+        q(baseline_model.num_outputs()), N(identification.samples()),
+        dt(identification.dt > 0 ? identification.dt : 1.0) {}
+
+  // ---- the arguments of diagnose() ----
+  const Dataset& ident;        ///< the data extensions are fitted on (sample offset 0)
+  const Dataset& valid;        ///< the data gains are measured on
+  Eigen::Index valid_offset;   ///< absolute index of valid's first sample
+  /// The controller of the closed-loop simulation; null when the simulation
+  /// is open loop (pass it as is to evaluate / simulate_extended).
+  const Controller* controller;
+  bool closed;                 ///< closed-loop simulation (controller != null)
+  const StateSpace& baseline;  ///< the baseline model as given (its modes)
+  const StateSpace* identified;  ///< the model identified from the same data, or null
+  const DiagnosisOptions& options;
+  const CancelToken* cancel;
+
+  // ---- sizes ----
+  int m, q;        ///< inputs, outputs
+  Eigen::Index N;  ///< identification samples
+  double dt;       ///< sample time (1 when the data has none)
+
+  // ---- the baseline (filled by diagnose() before the first fit) ----
+  ExtendedModel base;     ///< the baseline plant (K and F removed): what every cause extends
+  StateBasis base_basis;  ///< its state basis on the identification data (share it in fit_family)
+  Evaluation before;      ///< the baseline on the identification data (cost, signals, residual)
+  BaselineResidual residual;  ///< residual analysis of `before`
+  Eigen::VectorXd ustd, ystd;  ///< std of each measured input / output (at least 1e-12): typical scales
+  Eigen::VectorXd umax;        ///< max |u_j| of each measured input (at least 1e-12)
+
+  /// The candidates of the causes earlier in the table (for a cause that
+  /// builds on another's result: place it after that cause in the table).
+  const std::vector<Candidate>* found = nullptr;
+
+  /// Throws Cancelled when the cancel token is set.
+  void check() const { check_cancel(cancel); }
+  const std::string& out_name(Eigen::Index i) const { return ident.output_names.at(static_cast<size_t>(i)); }
+  const std::string& in_name(Eigen::Index j) const { return ident.input_names.at(static_cast<size_t>(j)); }
+};
+
+/// A cause's fit: its candidates (none, one, or several) on the context's
+/// identification data. Must not change anything but its result; may throw
+/// Cancelled (call check() between expensive steps).
+using CauseFit = std::vector<Candidate> (*)(const DiagnosisContext&);
+
+struct CauseEntry {
+  Cause cause;
+  const char* name;  ///< the API.md name, to_string(cause)
+  CauseFit fit;
+  /// The parameters the extension adds for m inputs and q outputs (integer
+  /// and grid-searched ones count as one): the degrees of freedom of the
+  /// significance test and the parsimony tie-break of the ranking.
+  int (*parameters)(int m, int q);
+};
+
+/// Every cause, in evaluation order (which is also the order of equally
+/// ranked findings).
+const std::vector<CauseEntry>& cause_table();
+
+/// The entry of `cause`, or null (Cause::kNone).
+const CauseEntry* find_cause(Cause cause);
+
+std::vector<Candidate> fit_output_offset(const DiagnosisContext& c);
+std::vector<Candidate> fit_input_offset(const DiagnosisContext& c);
+std::vector<Candidate> fit_gain_error(const DiagnosisContext& c);
+std::vector<Candidate> fit_input_delay(const DiagnosisContext& c);
+std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c);
+std::vector<Candidate> fit_friction(const DiagnosisContext& c);
+std::vector<Candidate> fit_time_variation(const DiagnosisContext& c);
+std::vector<Candidate> fit_periodic_disturbance(const DiagnosisContext& c);
+std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c);
+
+}  // namespace loopid::diagnosis

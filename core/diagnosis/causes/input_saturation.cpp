@@ -1,0 +1,46 @@
+// Cause `input_saturation`: a static limit ±L_j on each actuator input.
+
+#include <sstream>
+
+#include "core/diagnosis/causes.hpp"
+#include "core/diagnosis/family.hpp"
+#include "core/diagnosis/format.hpp"
+
+namespace loopid::diagnosis {
+
+std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
+  // A grid on the fraction of max|u|, then LM from the best point.
+  const ExtendedModel& base = c.base;
+  double best = kInf, best_frac = 1.0;
+  for (double frac : {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95}) {
+    ExtendedModel e = base;
+    e.saturation = c.umax * frac;
+    const double cost = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis).fit.cost;
+    if (cost < best) {
+      best = cost;
+      best_frac = frac;
+    }
+    c.check();
+  }
+  Family f;
+  f.cause = Cause::kInputSaturation;
+  f.theta0 = c.umax * best_frac;
+  f.typical = c.ustd;
+  f.make = [&base](const Eigen::VectorXd& th) {
+    ExtendedModel e = base;
+    e.saturation = th.cwiseAbs();
+    return e;
+  };
+  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Eigen::VectorXd lim = r.theta.cwiseAbs();
+  std::ostringstream ev;
+  ev << "fitted limit [" << vec_list(lim) << "]";
+  for (int j = 0; j < c.m; ++j) {
+    const double clipped = (c.ident.u.row(j).array().abs() > lim(j)).cast<double>().mean() * 100.0;
+    ev << "; commanded |" << c.in_name(j) << "| exceeds it on " << fmt(clipped, 3) << " % of the samples (max "
+       << fmt(c.umax(j)) << ")";
+  }
+  return {Candidate{Cause::kInputSaturation, r.model, r.cost, {{"limit", to_vec(lim)}}, "", ev.str()}};
+}
+
+}  // namespace loopid::diagnosis

@@ -1,0 +1,98 @@
+// Cause `time_variation`: the plant's input gains change by a ratio per
+// input at one sample of the record.
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+#include <utility>
+
+#include "core/diagnosis/causes.hpp"
+#include "core/diagnosis/family.hpp"
+#include "core/diagnosis/format.hpp"
+
+namespace loopid::diagnosis {
+
+namespace {
+
+// The ratios θ of a change at sample `at`, from θ0.
+Family change_at(const DiagnosisContext& c, Eigen::Index at, const Eigen::VectorXd& theta0) {
+  Family f;
+  f.cause = Cause::kTimeVariation;
+  f.theta0 = theta0;
+  f.typical = Eigen::VectorXd::Ones(c.m);
+  f.make = [&base = c.base, at](const Eigen::VectorXd& th) {
+    ExtendedModel e = base;
+    e.change_sample = at;
+    e.change_ratio = th;
+    return e;
+  };
+  return f;
+}
+
+struct Change {
+  Fitted fit;
+  Eigen::Index at = -1;
+};
+
+// Coarse grid of options.change_grid change times on 5..95 % of the record,
+// three Levenberg–Marquardt steps from ratio 1 at each point (in closed loop
+// the cost is not quadratic in the ratio, so one step can misjudge a point);
+// the three best points are fitted to convergence. `spacing`: of the grid.
+Change coarse_change(const DiagnosisContext& c, double* spacing) {
+  const Eigen::VectorXd ones = Eigen::VectorXd::Ones(c.m);
+  const int G = std::max(4, c.options.change_grid);
+  const double lo = 0.05 * static_cast<double>(c.N), hi = 0.95 * static_cast<double>(c.N);
+  *spacing = (hi - lo) / (G - 1);
+  std::vector<std::pair<double, Eigen::Index>> coarse;
+  for (int g = 0; g < G; ++g) {
+    const Eigen::Index at = static_cast<Eigen::Index>(std::lround(lo + g * *spacing));
+    coarse.push_back({fit_family(change_at(c, at, ones), c, 3, &c.base_basis).cost, at});
+    c.check();
+  }
+  std::sort(coarse.begin(), coarse.end());
+  Change best;
+  for (size_t i = 0; i < coarse.size() && i < 3; ++i) {
+    Fitted r = fit_family(change_at(c, coarse[i].second, ones), c, c.options.max_iterations, &c.base_basis);
+    if (r.cost < best.fit.cost) {
+      best.fit = std::move(r);
+      best.at = coarse[i].second;
+    }
+    c.check();
+  }
+  return best;
+}
+
+}  // namespace
+
+std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
+  if (c.N < 40) return {};
+  double spacing = 0.0;
+  Change best = coarse_change(c, &spacing);
+  // Refine the change time on a finer grid around the best coarse one,
+  // starting each point from the best ratio.
+  const Eigen::Index c0 = best.at;
+  const Eigen::VectorXd theta_c0 = best.fit.theta;
+  for (int g = -4; g <= 4; ++g) {
+    if (g == 0) continue;
+    const Eigen::Index at = c0 + static_cast<Eigen::Index>(std::lround(g * spacing / 4.0));
+    if (at <= 1 || at >= c.N - 1) continue;
+    Fitted r = fit_family(change_at(c, at, theta_c0), c, 2, &c.base_basis);
+    if (r.cost < best.fit.cost) {
+      best.fit = std::move(r);
+      best.at = at;
+    }
+  }
+  if (best.at != c0)
+    best.fit = fit_family(change_at(c, best.at, best.fit.theta), c, c.options.max_iterations, &c.base_basis);
+  const double t = c.ident.t0 + best.at * c.dt;
+  std::ostringstream ev;
+  ev << "plant gain after t = " << fmt(t, 5) << " s (sample " << best.at << ") is [" << vec_list(best.fit.theta)
+     << "]x the gain before";
+  return {Candidate{Cause::kTimeVariation, best.fit.model, best.fit.cost,
+                    {{"change_time_s", {t}},
+                     {"change_sample", {static_cast<double>(best.at)}},
+                     {"ratio", to_vec(best.fit.theta)}},
+                    "", ev.str()}};
+}
+
+}  // namespace loopid::diagnosis

@@ -1,0 +1,101 @@
+// Levenberg–Marquardt fit of a candidate family (core/diagnosis/family.hpp).
+
+#include "core/diagnosis/family.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/diagnosis/causes.hpp"
+
+namespace loopid::diagnosis {
+
+Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iterations, const StateBasis* shared) {
+  Fitted best;
+  best.theta = f.theta0;
+  best.model = f.make(best.theta);
+  StateBasis own;
+  if (shared == nullptr) own = state_basis(best.model, cx.ident, cx.controller, 0);
+  const StateBasis* basis = shared != nullptr ? shared : &own;
+  Evaluation ev = evaluate(best.model, cx.ident, cx.controller, 0, false, basis);
+  best.cost = ev.fit.cost;
+  const Eigen::Index P = f.theta0.size();
+  if (P == 0 || !std::isfinite(best.cost)) return best;
+  double lambda = 1e-3;
+  Eigen::VectorXd r = ev.residual;
+  for (int it = 0; it < max_iterations; ++it) {
+    if (cx.cancel != nullptr && cx.cancel->cancelled()) throw Cancelled();
+    Eigen::MatrixXd J(r.size(), P);
+    for (Eigen::Index i = 0; i < P; ++i) {
+      Eigen::VectorXd th = best.theta;
+      const double h = 1e-5 * std::max(std::abs(th(i)), f.typical(i));
+      th(i) += h;
+      const Evaluation e = evaluate(f.make(th), cx.ident, cx.controller, 0, false, basis);
+      J.col(i) = (r - e.residual) / h;  // d(simulation)/dθ
+    }
+    const Eigen::MatrixXd JtJ = J.transpose() * J;
+    const Eigen::VectorXd g = J.transpose() * r;
+    bool improved = false;
+    for (int tries = 0; tries < 8 && !improved; ++tries) {
+      Eigen::MatrixXd Aug = JtJ;
+      for (Eigen::Index i = 0; i < P; ++i) Aug(i, i) += lambda * std::max(JtJ(i, i), 1e-12);
+      const Eigen::VectorXd step = Aug.ldlt().solve(g);
+      if (!step.allFinite()) break;
+      const Eigen::VectorXd th = best.theta + step;
+      ExtendedModel mdl = f.make(th);
+      Evaluation e = evaluate(mdl, cx.ident, cx.controller, 0, false, basis);
+      if (e.fit.cost < best.cost) {
+        const double rel = (best.cost - e.fit.cost) / best.cost;
+        best.theta = th;
+        best.model = std::move(mdl);
+        best.cost = e.fit.cost;
+        r = e.residual;
+        lambda = std::max(lambda / 4, 1e-9);
+        improved = true;
+        if (rel < 1e-7) return best;
+      } else {
+        lambda *= 8;
+      }
+    }
+    if (!improved) break;
+  }
+  return best;
+}
+
+Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical) {
+  Family f;
+  f.cause = cause;
+  f.theta0 = theta0;
+  f.typical = typical;
+  const ExtendedModel& base = cx.base;
+  f.make = [&base, field](const Eigen::VectorXd& th) {
+    ExtendedModel e = base;
+    e.*field = th;
+    return e;
+  };
+  return fit_family(f, cx, cx.options.max_iterations, &cx.base_basis);
+}
+
+double golden(const std::function<double(double)>& f, double a, double b, int iterations) {
+  const double g = (std::sqrt(5.0) - 1) / 2;
+  double c = b - g * (b - a), d = a + g * (b - a);
+  double fc = f(c), fd = f(d);
+  for (int i = 0; i < iterations; ++i) {
+    if (fc < fd) {
+      b = d;
+      d = c;
+      fd = fc;
+      c = b - g * (b - a);
+      fc = f(c);
+    } else {
+      a = c;
+      c = d;
+      fc = fd;
+      d = a + g * (b - a);
+      fd = f(d);
+    }
+  }
+  return fc < fd ? c : d;
+}
+
+}  // namespace loopid::diagnosis

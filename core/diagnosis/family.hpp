@@ -1,0 +1,52 @@
+#pragma once
+/// \file family.hpp
+/// Internal to core/diagnosis: candidate families θ ↦ ExtendedModel and their
+/// fit on the identification data.
+///
+/// fit_family minimises the evaluation cost J(θ) (core/diagnosis/evaluation.hpp)
+/// by Levenberg–Marquardt with forward-difference Jacobians, step
+/// h_i = 1e-5·max(|θ_i|, typical_i); the initial state is re-fitted at every
+/// point (variable projection). The damping λ starts at 1e-3, is divided by 4
+/// on an accepted step and multiplied by 8 on a rejected one (8 tries per
+/// iteration); the fit stops when no step is accepted or the relative cost
+/// decrease falls below 1e-7.
+
+#include <Eigen/Dense>
+#include <functional>
+
+#include "core/diagnosis/evaluation.hpp"
+
+namespace loopid::diagnosis {
+
+struct DiagnosisContext;
+
+struct Family {
+  Cause cause = Cause::kNone;
+  Eigen::VectorXd theta0;
+  Eigen::VectorXd typical;  ///< scale of each parameter (finite-difference steps)
+  std::function<ExtendedModel(const Eigen::VectorXd&)> make;
+};
+
+struct Fitted {
+  Eigen::VectorXd theta;
+  ExtendedModel model;
+  double cost = kInf;  ///< J at theta on the identification data
+};
+
+/// Fits `f` on the identification data of `cx` (at most `max_iterations` LM
+/// iterations). `shared`: the state basis to use for every θ (else one is
+/// computed from the model at θ0). Throws Cancelled when cx.cancel is set.
+Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iterations,
+                  const StateBasis* shared = nullptr);
+
+/// The family "the baseline with one vector-valued part set to θ" (an offset,
+/// the input gain), fitted from θ0 with the baseline's basis and
+/// options.max_iterations.
+Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical);
+
+/// Golden-section minimisation of a scalar function on [a, b] (`iterations`
+/// reductions of the bracket).
+double golden(const std::function<double(double)>& f, double a, double b, int iterations);
+
+}  // namespace loopid::diagnosis
