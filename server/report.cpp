@@ -1,13 +1,17 @@
 #include "server/report.hpp"
 
+#include <cmath>
 #include <cstdio>
 
+#include "api/mode_summary.hpp"
 #include "server/util.hpp"
 
 namespace loopid::server {
 namespace {
 
 using json = nlohmann::json;
+using api::SummaryMode;
+using api::summary_modes;
 
 std::string show(const json& value) {
   if (value.is_null()) return "n/a";
@@ -79,9 +83,10 @@ std::string render_report(const std::string& job_id, const std::string& status, 
     const json& modes = at_path(r, {"modes"});
     if (modes.is_array()) {
       std::string list;
-      for (const auto& m : modes) {
-        list += (list.empty() ? "" : "<br>") + show(at_path(m, {"frequency_hz"})) + " Hz, damping " +
-                show(at_path(m, {"damping_ratio"})) + (at_path(m, {"stable"}) == json(false) ? ", unstable" : "");
+      for (const SummaryMode& m : summary_modes(modes)) {
+        const auto num = [](double x) { return std::isnan(x) ? json() : json(x); };
+        list += (list.empty() ? "" : "<br>") + show(num(m.frequency_hz)) + " Hz, damping " + show(num(m.damping_ratio)) +
+                (m.pair ? " (complex pair)" : m.imag == 0.0 ? " (real)" : "") + (m.stable ? "" : ", unstable");
       }
       row(out, "modes", list.empty() ? "n/a" : list);
     }

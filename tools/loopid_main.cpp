@@ -24,6 +24,7 @@
 #include "api/csv.hpp"
 #include "api/errors.hpp"
 #include "api/job.hpp"
+#include "api/mode_summary.hpp"
 #include "api/model_json.hpp"
 #include "api/platform.hpp"
 #include "core/model/simulate.hpp"
@@ -251,13 +252,14 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
   os << "  modes       " << std::left << std::setw(28) << "eigenvalue" << std::setw(12) << "Hz" << std::setw(12)
      << "damping"
      << "stable\n";
-  for (const json& m : r["modes"]) {
+  for (const loopid::api::SummaryMode& m : loopid::api::summary_modes(r["modes"])) {
     std::ostringstream ev;
-    const double re = m["eigenvalue"][0].is_number() ? m["eigenvalue"][0].get<double>() : NAN;
-    const double im = m["eigenvalue"][1].is_number() ? m["eigenvalue"][1].get<double>() : NAN;
-    ev << std::setprecision(6) << re << (im < 0 ? " - " : " + ") << std::abs(im) << "i";
-    os << "              " << std::setw(28) << ev.str() << std::setw(12) << fmt(m["frequency_hz"], 4) << std::setw(12)
-       << fmt(m["damping_ratio"], 4) << (m["stable"].get<bool>() ? "yes" : "NO") << "\n";
+    ev << std::setprecision(6) << m.real;
+    if (m.pair) ev << " +/- " << m.imag << "i";
+    else if (m.imag != 0.0) ev << (m.imag < 0 ? " - " : " + ") << std::abs(m.imag) << "i";  // no conjugate listed
+    const auto num = [](double x) { return std::isnan(x) ? json() : json(x); };  // null in the JSON: "n/a"
+    os << "              " << std::setw(28) << ev.str() << std::setw(12) << fmt(num(m.frequency_hz), 4) << std::setw(12)
+       << fmt(num(m.damping_ratio), 4) << (m.stable ? "yes" : "NO") << "\n";
   }
   os << std::right;
   const json& v = r["validation"];

@@ -267,10 +267,37 @@ def summary(job, result=None):
                 lines.append("prediction fit [%%]: %s" % _numbers(val.get("prediction_fit_percent")))
             if val.get("input_fit_percent") is not None:
                 lines.append("input fit [%%]: %s" % _numbers(val.get("input_fit_percent")))
-        for mode in (result.get("modes") or [])[:8]:
-            lines.append("mode: %.4g Hz, damping %.4g%s" % (mode.get("frequency_hz") or 0.0, mode.get("damping_ratio") or 0.0,
-                                                          "" if mode.get("stable", True) else ", unstable"))
+        for mode in summary_modes(result.get("modes"))[:8]:
+            lines.append("mode: %.4g Hz, damping %.4g%s%s" % (mode.get("frequency_hz") or 0.0, mode.get("damping_ratio") or 0.0,
+                                                            " (complex pair)" if mode["pair"] else "",
+                                                            "" if mode.get("stable", True) else ", unstable"))
     return "\n".join(lines)
+
+
+def summary_modes(modes):
+    """The result's `modes` (one entry per eigenvalue) as a person reads them:
+    a complex-conjugate pair is one mode. Each returned entry is the JSON mode
+    (the one with positive imaginary part for a pair) plus "pair": True/False."""
+    modes = [m for m in (modes or []) if isinstance(m, dict)]
+
+    def eig(m):
+        ev = m.get("eigenvalue") or [None, None]
+        return (ev[0], ev[1]) if isinstance(ev, list) and len(ev) == 2 else (None, None)
+
+    def conjugates(a, b):
+        (ra, ia), (rb, ib) = a, b
+        if None in (ra, ia, rb, ib) or ia == 0:
+            return False
+        scale = max(1.0, abs(ra), abs(ia))
+        return abs(ra - rb) <= 1e-9 * scale and abs(ia + ib) <= 1e-9 * scale
+
+    out = []
+    for i, m in enumerate(modes):
+        paired = any(j != i and conjugates(eig(m), eig(o)) for j, o in enumerate(modes))
+        if paired and eig(m)[1] < 0:
+            continue  # listed with its partner
+        out.append(dict(m, pair=paired))
+    return out
 
 
 def _numbers(values, fmt="%.2f"):

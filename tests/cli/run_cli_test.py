@@ -79,6 +79,19 @@ def main():
         check(r["validation"]["fit_percent"][0] > 80, "fit %r <= 80 %%" % r["validation"]["fit_percent"])
         check(r["data"]["identification"]["samples"] == 2100, "holdout 0.3 of 3000 should leave 2100")
         check(len(r["validation"]["step_response"]["t"]) == 900, "step_response.t has the 900 validation samples")
+        # The summary lists a complex pair as one mode: one line per eigenvalue
+        # with Im >= 0, the pair written re +/- im i (the JSON keeps both).
+        lines = out.splitlines()
+        start = next(i for i, l in enumerate(lines) if l.lstrip().startswith("modes"))
+        rows = []
+        for l in lines[start + 1:]:
+            if not l.startswith("              ") or not l.strip():
+                break
+            rows.append(l)
+        pairs = sum(1 for m in r["modes"] if m["eigenvalue"][1] > 0)
+        reals = sum(1 for m in r["modes"] if m["eigenvalue"][1] == 0)
+        check(len(rows) == pairs + reals, "summary mode rows %r, expected %d pairs + %d real" % (rows, pairs, reals))
+        check(sum("+/-" in l for l in rows) == pairs, "each pair printed as re +/- im i: %r" % rows)
     elif case == "identify_options":
         expect(loopid, 0, "identify", "good.csv", "--method", "okid", "--order", "2", "--markov-order", "20",
                "--validate", "step.csv", "--simulation", "open_loop", "--quiet", "--out", "r2.json")

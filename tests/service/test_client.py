@@ -32,6 +32,12 @@ class ClientEndToEnd(ServiceTest):
         text = loopid_client.summary(done)
         self.assertIn("order:", text)
         self.assertIn("Hankel singular values", text)
+        # A complex pair is one mode in the summary and in the report; the
+        # JSON keeps one entry per eigenvalue.
+        modes = done["result"]["modes"]
+        distinct = sum(1 for m in modes if m["eigenvalue"][1] >= 0)
+        self.assertEqual(text.count("\nmode: "), min(distinct, 8), text)
+        self.assertEqual(c.report(job["id"]).count(" Hz, damping "), distinct)
 
         spec_job = c.submit({"dataset": gen_data.closed_loop_signals(400, seed=42), "method": "okid"},
                             idempotency_key="client-key-1")
@@ -55,6 +61,22 @@ class ClientEndToEnd(ServiceTest):
         with self.assertRaises(loopid_client.LoopidError) as ctx:
             c.status("job_00000000000000000000000000000000")
         self.assertEqual(ctx.exception.status, 404)
+
+    def test_summary_modes(self):
+        # Pairs (in either order), a real mode, a lone complex eigenvalue whose
+        # conjugate is not listed, and an entry with null numbers.
+        modes = [{"eigenvalue": [0.9, -0.2], "frequency_hz": 3.0, "damping_ratio": 0.1, "stable": True},
+                 {"eigenvalue": [0.5, 0.0], "frequency_hz": 0.0, "damping_ratio": 1.0, "stable": True},
+                 {"eigenvalue": [0.9, 0.2], "frequency_hz": 3.0, "damping_ratio": 0.1, "stable": True},
+                 {"eigenvalue": [0.1, 0.7], "frequency_hz": 20.0, "damping_ratio": 0.05, "stable": True},
+                 {"eigenvalue": [0.1, -0.7], "frequency_hz": 20.0, "damping_ratio": 0.05, "stable": True},
+                 {"eigenvalue": [1.1, 0.3], "frequency_hz": 5.0, "damping_ratio": -0.02, "stable": False},
+                 {"eigenvalue": [None, None], "frequency_hz": None, "damping_ratio": None, "stable": True}]
+        got = loopid_client.summary_modes(modes)
+        self.assertEqual([(m["eigenvalue"], m["pair"]) for m in got],
+                         [([0.5, 0.0], False), ([0.9, 0.2], True), ([0.1, 0.7], True), ([1.1, 0.3], False),
+                          ([None, None], False)])
+        self.assertEqual(loopid_client.summary_modes(None), [])
 
     def cli(self, *args):
         env = dict(os.environ, LOOPID_URL=self.server.url)
