@@ -90,7 +90,7 @@ TEST_CASE("SSFD on exact FRFs of random MIMO systems recovers the frequency resp
     const StateSpace P = plant_with_feedthrough(c.n, c.m, c.q, c.seed);
     const FrequencyData d = exact_frf(P, 256);
     loopid::FrequencyOptions o;  // automatic degree and order
-    const loopid::FrequencyResult r = loopid::identify_frequency(d, o);
+    const loopid::FrequencyResult r = loopid::identify_frequency(d, o, true);
     REQUIRE(r.status == Status::kSuccess);
     CHECK(r.model.order() == c.n);
     // Exact data and the true order: the ERA model reproduces the FRF up to
@@ -117,7 +117,7 @@ TEST_CASE("SSFD with 1 % FRF noise stays within a few percent of the truth", "[f
   const FrequencyData clean = exact_frf(P, 400);
   loopid::FrequencyOptions o;
   o.era.order = 4;
-  const loopid::FrequencyResult r = loopid::identify_frequency(d, o);
+  const loopid::FrequencyResult r = loopid::identify_frequency(d, o, true);
   REQUIRE(r.status == Status::kSuccess);
   // 1 % noise on 400 frequencies averages down: the fitted response is within
   // 1 % (relative to the peak) of the true one, poles within 0.01.
@@ -144,11 +144,11 @@ TEST_CASE("Frequency weighting moves the accuracy of a reduced-order fit to the 
   loopid::FrequencyOptions o;
   o.era.order = 2;
   o.degree = 2;
-  const loopid::FrequencyResult plain = loopid::identify_frequency(d, o);
+  const loopid::FrequencyResult plain = loopid::identify_frequency(d, o, true);
   d.w = Eigen::VectorXd::Constant(d.f.size(), 0.001);
   for (Eigen::Index k = 0; k < d.f.size(); ++k)
     if (d.f(k) <= f_hi) d.w(k) = 1.0;
-  const loopid::FrequencyResult weighted = loopid::identify_frequency(d, o);
+  const loopid::FrequencyResult weighted = loopid::identify_frequency(d, o, true);
   REQUIRE(plain.status == Status::kSuccess);
   REQUIRE(weighted.status == Status::kSuccess);
   const double e_plain = frf_error(d, plain.model, f_lo, f_hi), e_weighted = frf_error(d, weighted.model, f_lo, f_hi);
@@ -194,7 +194,7 @@ TEST_CASE("Welch FRF from a closed-loop run matches the true FRF in the excited 
   // SSFD on the estimated FRF: order 4, poles near the truth.
   loopid::FrequencyOptions fo;
   fo.era.order = 4;
-  const loopid::FrequencyResult r = loopid::identify_frequency(w.frf, fo);
+  const loopid::FrequencyResult r = loopid::identify_frequency(w.frf, fo, true);
   REQUIRE(r.status == Status::kSuccess);
   INFO("poles " << lt::format_spectrum(r.model.poles()) << " vs " << lt::format_spectrum(P.poles()));
   CHECK(lt::spectrum_distance(r.model.poles(), P.poles()) < 0.02);
@@ -233,4 +233,58 @@ TEST_CASE("Welch on open-loop data is the H1 estimate, exact for noise-free peri
   CHECK(worst < 1e-2 * peak);
   // Coherence is 1 without noise.
   CHECK(w.coherence.minCoeff() > 0.999);
+}
+
+TEST_CASE("IdentifyOptions::estimate_feedthrough = false gives D = 0 in the frequency pipelines", "[frequency]") {
+  const StateSpace P = plant_with_feedthrough(4, 2, 2, 31);
+  const FrequencyData d = exact_frf(P, 256);
+  loopid::IdentifyOptions options;
+  options.era.order = 4;
+  const loopid::FrequencyOptions fo;
+  SECTION("the flag on: D is estimated") {
+    const loopid::FrequencyIdentifyResult r = loopid::identify_frequency_frf(d, nullptr, options, fo);
+    REQUIRE(r.result.status == Status::kSuccess);
+    CHECK((r.result.model.D - P.D).norm() < 1e-6 * P.D.norm());
+  }
+  SECTION("the flag off: D = 0, with and without the refit of B and D") {
+    options.estimate_feedthrough = false;
+    for (bool refit : {true, false}) {
+      loopid::FrequencyOptions f = fo;
+      f.refit_input_matrices = refit;
+      const loopid::FrequencyIdentifyResult r = loopid::identify_frequency_frf(d, nullptr, options, f);
+      REQUIRE(r.result.status == Status::kSuccess);
+      CHECK(r.result.model.D.rows() == 2);
+      CHECK(r.result.model.D.cols() == 2);
+      CHECK(r.result.model.D.isZero(0.0));
+      CHECK(r.frequency.model.D.isZero(0.0));
+    }
+  }
+}
+
+TEST_CASE("Frequency and Welch options name the field and its value", "[frequency]") {
+  std::string why;
+  loopid::WelchOptions w;
+  w.segment_length = 3;
+  CHECK_FALSE(w.is_valid(&why));
+  CHECK(why.find("segment_length = 3") != std::string::npos);
+  w = loopid::WelchOptions{};
+  w.overlap = 1.5;
+  CHECK_FALSE(w.is_valid(&why));
+  CHECK(why.find("overlap = 1.5") != std::string::npos);
+  loopid::FrequencyOptions f;
+  f.degree = -2;
+  CHECK_FALSE(f.is_valid(&why));
+  CHECK(why.find("degree = -2") != std::string::npos);
+  // The pipelines check every options object before any work: the message is the result's.
+  const StateSpace P = plant_with_feedthrough(2, 1, 1, 32);
+  const loopid::FrequencyIdentifyResult r =
+      loopid::identify_frequency_frf(exact_frf(P, 64), nullptr, loopid::IdentifyOptions{}, f);
+  CHECK(r.result.status == Status::kInvalidInput);
+  CHECK(r.result.message.find("degree = -2") != std::string::npos);
+  // A given degree with more unknowns than equations is refused, not solved.
+  f.degree = 40;  // LMFD: 40 + 41 = 81 unknowns per column, 2 x 20 equations
+  f.both = false;
+  const loopid::FrequencyResult big = loopid::identify_frequency(exact_frf(P, 20), f, true);
+  CHECK(big.status == Status::kRankDeficient);
+  CHECK(big.message.find("degree p = 40") != std::string::npos);
 }

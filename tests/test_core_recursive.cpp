@@ -269,3 +269,27 @@ TEST_CASE("Recursive options and data errors are statuses with messages", "[recu
   CHECK(big.status == Status::kNotEnoughData);
 }
 
+
+TEST_CASE("Recursive options name the field and its value; identify_recursive checks them first", "[recursive]") {
+  std::string why;
+  loopid::RecursiveOptions o;
+  CHECK(o.is_valid(&why));  // order 0 without indices: the pipeline takes the order from the data
+  o.observability_indices = {2, 0};
+  CHECK_FALSE(o.is_valid(&why));
+  CHECK(why.find("observability_indices[1] = 0") != std::string::npos);
+  o = loopid::RecursiveOptions{};
+  o.memory = -1.0;
+  o.initial_covariance = 0.0;
+  CHECK_FALSE(o.is_valid(&why));
+  CHECK(why.find("memory = -1") != std::string::npos);
+  CHECK(why.find("initial_covariance = 0") != std::string::npos);
+  o = loopid::RecursiveOptions{};
+  o.alpha_poles = {1.5, 0.0};
+  CHECK_FALSE(o.is_valid(&why));
+  CHECK(why.find("alpha_poles[0] = 1.5") != std::string::npos);
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(2), noise_free(500), 142);
+  const loopid::RecursiveIdentifyResult r = loopid::identify_recursive(ex.data, nullptr, loopid::IdentifyOptions{}, o);
+  CHECK(r.result.status == Status::kInvalidInput);
+  CHECK(r.result.message.find("alpha_poles[0] = 1.5") != std::string::npos);
+  CHECK(r.result.timings_ms.count("order_run") == 0);  // refused before the OKID/OCID run
+}

@@ -30,6 +30,10 @@
 /// Ĝ = S_yu S_uu⁻¹ (H1). With a reference r (closed loop) the H1 estimate
 /// against u is biased by the feedback, so Ĝ = S_yr S_ur⁻¹ (r is independent
 /// of the noise). Resolution 1/(L dt).
+///
+/// Sources (core/methods/frequency/): frf.cpp (FRF data, Welch, FRF errors),
+/// mfd_fit.cpp (the matrix-fraction fits), identify.cpp (`identify_frequency`),
+/// pipeline.cpp (`identify_frequency_frf`, `identify_frequency_data`).
 
 #include <Eigen/Dense>
 #include <complex>
@@ -38,14 +42,16 @@
 
 #include "core/model/controller.hpp"
 #include "core/model/dataset.hpp"
-#include "core/okid/identify.hpp"
-#include "core/okid/era.hpp"
 #include "core/model/state_space.hpp"
 #include "core/model/status.hpp"
+#include "core/okid/era.hpp"
+#include "core/okid/identify.hpp"
 
 namespace loopid {
 
 /// FRF samples: f [Hz] increasing in [0, Nyquist), G[k] q × m, weights (empty = ones).
+/// The one type of frequency-response data: the FRF CSV parser of the API
+/// (api/csv.hpp `parse_frf_csv`) and the Welch estimate both produce it.
 struct FrequencyData {
   double dt = 1.0;
   Eigen::VectorXd f;
@@ -68,6 +74,7 @@ struct WelchOptions {
   /// With a reference in the data, estimate G = S_yr S_ur⁻¹ (closed loop);
   /// false = H1 against u always.
   bool use_reference = true;
+  /// Messages print field and value ("segment_length = 3, must be 0 (auto) or >= 8").
   bool is_valid(std::string* why) const;
 };
 
@@ -84,7 +91,17 @@ struct WelchResult {
   Eigen::MatrixXd coherence;
 };
 
-/// FRF estimate from time-domain data (means removed per segment).
+/// FRF estimate from time-domain data (means removed per segment): H1 against
+/// u, or S_yr S_ur⁻¹ with the reference (or feedback) signal of `data` when
+/// `options.use_reference`.
+/// \param data     time-domain data, N ≥ the segment length.
+/// \param options  segment length, overlap, whether to use the reference.
+/// \return the FRF at bins 1 … L/2 − 1 with the coherence and the settings
+///         used. `status`: kSuccess; kInvalidInput (`options.is_valid` fails);
+///         kNotEnoughData (fewer samples than the segment length, or an
+///         automatic length below 8); kNoExcitation (the cross-spectrum of u
+///         with the excitation is singular at some bin).
+/// \throws std::invalid_argument when `data` is inconsistent.
 WelchResult estimate_frf(const Dataset& data, const WelchOptions& options);
 
 /// Welch auto-spectrum (Hann, 50 % overlap) of every row of `x`, summed over
@@ -101,7 +118,8 @@ struct MfdFit {
   std::vector<Eigen::MatrixXd> Q;     ///< Q_1 … Q_p (index i−1)
   std::vector<Eigen::MatrixXd> R;     ///< R_0 … R_p
   double weighted_residual = 0.0;     ///< ‖w (Q̄G − R̄)‖ of the linear equations, relative to ‖w G‖
-  int rank = 0, unknowns = 0;
+  int rank = 0, unknowns = 0;         ///< numerical rank of the scaled regressor; real unknowns (all columns)
+  Eigen::Index rows = 0;              ///< real equations (2 × frequencies × m for the LMFD, × q for the RMFD)
 };
 
 /// LMFD (§9.3) or RMFD (§9.4) linear least-squares fit of degree p ≥ 1.
@@ -121,22 +139,21 @@ double frf_relative_error(const FrequencyData& data, const std::vector<Eigen::Ma
 Eigen::VectorXd frf_fit_percent(const FrequencyData& data, const std::vector<Eigen::MatrixXcd>& fitted);
 
 struct FrequencyOptions {
-  /// Model order (0 = automatic from the Hankel singular values, at most era.max_order).
-  int order = 0;
   /// Matrix-fraction degree p (0 = automatic: for each form, the p in
   /// 1 … p_max minimising K' log(RSS_p / K') + 2 · unknowns, K' = 2 · frequencies · channels;
   /// p_max = ceil(max_order / q) for the LMFD, ceil(max_order / m) for the RMFD,
-  /// bounded by the equations available).
+  /// bounded by the equations available). A given p must not have more
+  /// unknowns per column than real equations.
   int degree = 0;
   /// Both forms are fitted and realised; the one whose ERA model has the smaller
   /// weighted FRF error is kept (`both = false` with `form` fixes one).
   bool both = true;
   MatrixFraction form = MatrixFraction::kLeft;
-  EraOptions era;  ///< order, max_order (default 30), Hankel sizes
+  EraOptions era;  ///< model order (0 = from the Hankel singular values), max_order (default 30), Hankel sizes
   /// After ERA, refit B and D by weighted linear least squares on the FRF with
   /// A and C fixed (Ĝ is linear in B, D).
   bool refit_input_matrices = true;
-  bool estimate_feedthrough = true;
+  /// Messages print field and value ("degree = -1, must be >= 0 (0 = auto)").
   bool is_valid(std::string* why) const;
 };
 
@@ -165,11 +182,29 @@ struct FrequencyResult {
   std::vector<Eigen::MatrixXcd> fitted;  ///< model FRF at the data frequencies
   Eigen::VectorXd fit_percent;           ///< per channel
   double relative_error = 0.0;
+  std::string solver;  ///< how the chosen fit's linear equations were solved
 };
 
-/// SSFD identification from FRF data.
+/// SSFD identification from FRF data: per form (both, or `options.form`)
+/// the degree, the linear fit, ERA on its Markov parameters and the optional
+/// refit of B and D; the form whose model has the smaller weighted FRF error
+/// is kept.
+/// \param data                  the FRF (f, G, optional weights; dt of the model).
+/// \param options               degree, forms, ERA settings, refit.
+/// \param estimate_feedthrough  estimate D (= Y_0, and in the refit); false:
+///                              D = 0 (the pipelines pass
+///                              `IdentifyOptions::estimate_feedthrough`).
+/// \param cancel                polled between the degree candidates (may be null).
+/// \return the model, its ERA, the Markov parameters of the chosen fit, both
+///         forms' summaries and the model FRF with its fit. `status`:
+///         kSuccess; kInvalidInput (`options.is_valid` fails); kRankDeficient
+///         (no form could be realised: ERA failed, the realisation is not
+///         finite, or a given degree has more unknowns than equations; the
+///         message joins the forms' reasons).
+/// \throws std::invalid_argument when `data` is inconsistent;
+///         loopid::Cancelled when `cancel` fires.
 FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOptions& options,
-                                   const CancelToken* cancel = nullptr);
+                                   bool estimate_feedthrough, const CancelToken* cancel = nullptr);
 
 /// The job-level pipeline of `method: frequency`. `frf` holds the data FRF the
 /// model was fitted to; `welch` is set when it was estimated from time data.
@@ -181,17 +216,52 @@ struct FrequencyIdentifyResult {
   WelchResult welch;
 };
 
-/// From FRF data: `options.era.order` and `options.arx.markov_order` (the
-/// matrix-fraction degree p) as given; no validation data (unit step
-/// responses of the model and of the prior are reported instead).
-FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const IdentifyOptions& options,
-                                               const FrequencyOptions& frequency, const StateSpace* prior = nullptr,
+/// From FRF data, on the skeleton of core/okid/pipeline.hpp: the FRF fitted
+/// by `identify_frequency` with `frequency` (`options.era.order` used when
+/// `frequency.era.order` is 0; D estimated when
+/// `options.estimate_feedthrough`). With a time-domain `validation` dataset
+/// the model (and the prior) are validated on it about its own means; without,
+/// their unit step responses are reported.
+/// \param frf               the FRF data (its dt is the model's).
+/// \param validation        time-domain validation data (may be null).
+/// \param options           `era.order`, `estimate_feedthrough`, `validation`
+///                          (the ARX settings are not used).
+/// \param frequency         the fit's settings (degree, forms, ERA, refit).
+/// \param prior             analytical model validated the same way (may be null).
+/// \param prior_controller  closes the loop in closed-loop validation (may be null).
+/// \param cancel            cancellation token (may be null).
+/// \return `result.status`: kSuccess; kInvalidInput (`options` or `frequency`
+///         invalid; the messages print field and value); kRankDeficient (of
+///         `identify_frequency`); kCancelled.
+/// \throws std::invalid_argument when `frf` is inconsistent, the prior's
+///         channels or dt differ from the FRF's, or the validation data's
+///         channels differ from the model's.
+FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const Dataset* validation,
+                                               const IdentifyOptions& options, const FrequencyOptions& frequency,
+                                               const StateSpace* prior = nullptr,
+                                               const Controller* prior_controller = nullptr,
                                                const CancelToken* cancel = nullptr);
 
-/// From time data: means removed, FRF estimated by Welch (with the reference
-/// when there is one), fitted, and the model validated like `identify` (a
+/// From time data, on the skeleton of core/okid/pipeline.hpp: means removed,
+/// FRF estimated by Welch (with the reference when there is one), fitted like
+/// `identify_frequency_frf`, and the model validated like `identify` (a
 /// closed-loop validation uses the given controller, else the one OCID
-/// identifies on the same data).
+/// identifies on the same data with `options`).
+/// \param identification    time-domain identification data.
+/// \param validation        validation data (null = unit step responses instead).
+/// \param options           `era.order`, `estimate_feedthrough`, `validation`,
+///                          and the OKID/OCID settings of the controller run.
+/// \param frequency         the fit's settings.
+/// \param welch             the FRF estimate's settings.
+/// \param prior, prior_controller, cancel  as for `identify_frequency_frf`.
+/// \return `result.status`: kSuccess; kInvalidInput (`options`, `frequency`
+///         or `welch` invalid); the failure statuses of `estimate_frf`
+///         (kNotEnoughData, kNoExcitation) and of `identify_frequency`
+///         (kRankDeficient); kCancelled. A failed controller run is not a
+///         failure (the validation then runs without that controller).
+/// \throws std::invalid_argument when the data are inconsistent, the prior's
+///         channels or dt differ from the data's, or the validation data's
+///         channels differ.
 FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, const Dataset* validation,
                                                 const IdentifyOptions& options, const FrequencyOptions& frequency,
                                                 const WelchOptions& welch, const StateSpace* prior = nullptr,

@@ -49,6 +49,10 @@
 /// slowest eigenvalues of the Kalman predictor A − KC of an OKID/OCID model of
 /// the same data (the structure's predictor then nearly matches the optimal
 /// one); `recursive_estimate` alone falls back to the bandwidth rule below.
+///
+/// Sources (core/methods/recursive/): structure.cpp (indices, α, the pair
+/// (C, A), the model from θ, the regressors), estimate.cpp (`recursive_estimate`),
+/// change_point.cpp (`detect_parameter_change`), pipeline.cpp (`identify_recursive`).
 
 #include <Eigen/Dense>
 #include <limits>
@@ -57,10 +61,9 @@
 
 #include "core/model/controller.hpp"
 #include "core/model/dataset.hpp"
-#include "core/okid/identify.hpp"
-#include "core/okid/pipeline.hpp"
 #include "core/model/state_space.hpp"
 #include "core/model/status.hpp"
+#include "core/okid/identify.hpp"
 
 namespace loopid {
 
@@ -68,7 +71,8 @@ struct RecursiveOptions {
   /// Observability indices n_1 … n_q (Σ = model order); empty = the generic
   /// indices of `order`: n_i = ⌊n/q⌋, plus one for the first n mod q outputs.
   std::vector<int> observability_indices;
-  /// Model order used when no indices are given (must then be ≥ 1).
+  /// Model order used when no indices are given (`recursive_estimate` needs
+  /// it ≥ the number of outputs then; 0 in `identify_recursive` = from the data).
   int order = 0;
   /// Real roots of α (n̄ = max n_i of them, each in (−1, 1)); empty = automatic:
   /// all n̄ roots at ρ = clamp(exp(−2π f_b dt), 0, 0.9), f_b the frequency below
@@ -98,6 +102,9 @@ struct RecursiveOptions {
   /// Which estimate gives the model: the batch least squares (true) or the
   /// final Kalman-filter estimate (false).
   bool model_from_batch = true;
+  /// Checks the fields on their own (messages print field and value,
+  /// "alpha_poles[0] = 1.5, must lie in (-1, 1)"); the data-dependent checks
+  /// (order vs outputs, counts per output) are `recursive_estimate`'s.
   bool is_valid(std::string* why) const;
 };
 
@@ -120,6 +127,10 @@ struct RecursiveResult {
   /// Numerical rank of each output's regressor (below the parameter count:
   /// θ_i not unique, the minimum-norm batch solution is reported).
   std::vector<int> batch_rank;
+  /// How θ is estimated (the solver of the batch least squares and the filter).
+  std::string solver;
+  /// Samples in the batch least squares and the filter: N − transient.
+  Eigen::Index rows = 0;
   Eigen::VectorXd measurement_noise;     ///< R_i
   Eigen::VectorXd innovation_variance;   ///< mean (y_i − φᵀθ̂(k−1))² over the processed samples, per output
   Eigen::VectorXd batch_residual_variance;
@@ -159,7 +170,23 @@ std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::Matrix
                                                              const std::vector<int>& indices,
                                                              const std::vector<double>& alpha_poles, bool offset);
 
-/// Runs the estimator on `data` (order or indices in `options`).
+/// Runs the estimator (batch least squares and the Kalman filter (7)–(11)) on
+/// `data`.
+/// \param data     identification data (u, y; references and feedback are not
+///                 used); detrended first when `options.detrend`.
+/// \param options  indices or order, α, Q, R, P(0), transient, which θ gives the model.
+/// \param cancel   polled between the stages and every 1024 filter steps (may be null).
+/// \return the structure actually used with the rule behind each default, θ
+///         batch and final, the θ trajectory, innovation variances and the
+///         model. `status`: kSuccess; kInvalidInput (`options.is_valid` fails,
+///         or no indices and `order` below the number of outputs);
+///         kNotEnoughData (an output has fewer than twice as many samples after
+///         the transient as free parameters); kNoExcitation (the regressors of
+///         an output are all zero). Any other field is unset on failure.
+/// \throws std::invalid_argument when `data` is inconsistent, or the counts
+///         of `observability_indices` or `process_noise` differ from the
+///         outputs, or of `alpha_poles` from the largest index;
+///         loopid::Cancelled when `cancel` fires.
 RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& options,
                                    const CancelToken* cancel = nullptr);
 
@@ -170,8 +197,9 @@ RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& 
 /// number of free parameters, τ the integrated autocorrelation time of the
 /// single-fit residual: the fixed-α predictor leaves coloured residuals) and a
 /// Bonferroni factor for the candidates.
-/// For the diagnosis' `time_variation` (a parameter jump is also visible in
-/// the θ trajectory).
+/// Reported as `recursive.parameter_change` of the result (a parameter jump is
+/// also visible in the θ trajectory; the diagnosis' `time_variation` is a
+/// separate test of core/diagnosis).
 struct ParameterChange {
   bool detected = false;
   Eigen::Index change_sample = -1;  ///< first sample of the second segment (data index)
@@ -186,33 +214,63 @@ struct ParameterChange {
   Eigen::MatrixXd gain_ratio;
 };
 
-/// Searches change points on a grid of `candidates` samples, each segment at
-/// least `min_segment` samples (0 = max(10 × parameters, N/10)). Uses the
-/// indices, α and transient of `fitted` (a successful `recursive_estimate` on
-/// the same data and options). `significance`: the detection level of the
-/// Bonferroni-corrected p-value.
+/// Searches change points on a grid of candidate samples.
+/// \param data          the data `fitted` was estimated on.
+/// \param options       the options of that estimate (detrend, R, P(0); the
+///                      segment models use them with Q = 0).
+/// \param fitted        a successful `recursive_estimate` of `data` with
+///                      `options`: its indices, α and transient are used.
+/// \param candidates    grid size (evenly spaced split samples; duplicates dropped).
+/// \param min_segment   shortest segment in samples; 0 = max(10 × parameters, N'/10),
+///                      N' = N − transient.
+/// \param significance  detection level of the Bonferroni-corrected p-value.
+/// \return the best split with its statistic and p-value, and the models and
+///         DC-gain ratio of the two segments. No status: `detected` = false
+///         with `candidates` = 0 when the record is shorter than two minimum
+///         segments; `before`, `after` and `gain_ratio` are empty when a
+///         segment fit fails, `gain_ratio` also when I − A of a segment model
+///         is singular.
+/// \throws std::invalid_argument when `fitted.status` is not kSuccess or its
+///         structure does not fit `data`.
 ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOptions& options,
                                         const RecursiveResult& fitted, int candidates = 200,
                                         Eigen::Index min_segment = 0, double significance = 1e-3);
 
-/// The job-level pipeline of `method: recursive`: the order (when neither
-/// `recursive.order` nor indices are given) comes from the Hankel singular
-/// values of an OKID/OCID run on the same data (`identification.era.order`
-/// given is used as is); that run's identified controller closes the loop in
-/// closed-loop validation when no controller is given. The result carries the
-/// model, its Markov parameters (system and Kalman, K = D(θ)), modes and the
-/// validation like `identify`, with `method = kRecursive`, and the change-point
-/// test of the parameters.
+/// The result of `identify_recursive`.
 struct RecursiveIdentifyResult {
-  IdentifyResult result;
+  IdentifyResult result;   ///< model, Markov parameters, modes, validation; `method = kRecursive`
   RecursiveResult recursive;
   ParameterChange change;  ///< `detect_parameter_change` on the identification data
 };
+
+/// The job-level pipeline of `method: recursive` (the skeleton of
+/// core/okid/pipeline.hpp): the order (when neither `recursive.order` nor
+/// indices are given) comes from the Hankel singular values of an OKID/OCID
+/// run on the same data (`options.era.order` given is used as is); α (when not
+/// given) from that run's Kalman predictor; that run's identified controller
+/// closes the loop in closed-loop validation when no controller is given. The
+/// OKID/OCID run is made when the order or α is wanted from it or the data
+/// are closed loop.
+/// \param identification  identification data (time domain).
+/// \param validation      validation data (null = unit step responses instead).
+/// \param options         OKID/OCID settings of the order run (its `method` is
+///                        replaced by auto), `era.order`, `era` of the Hankel
+///                        singular values, `validation`.
+/// \param recursive       the estimator's settings (`recursive_estimate`).
+/// \param prior           analytical model validated the same way (may be null).
+/// \param prior_controller the controller that ran (may be null).
+/// \param cancel          cancellation token (may be null).
+/// \return `result.status`: kSuccess; kInvalidInput (`options` or `recursive`
+///         invalid; the messages print field and value); the failure status of
+///         the OKID/OCID run when the order was to come from it (its message
+///         prefixed); the failure statuses of `recursive_estimate`; kCancelled.
+///         `recursive` and `change` are set on success.
+/// \throws std::invalid_argument when the data are inconsistent, the prior's
+///         channels or dt differ from the data's, the validation data's
+///         channels differ, or `recursive_estimate` throws.
 RecursiveIdentifyResult identify_recursive(const Dataset& identification, const Dataset* validation,
                                            const IdentifyOptions& options, const RecursiveOptions& recursive,
                                            const StateSpace* prior = nullptr, const Controller* prior_controller = nullptr,
                                            const CancelToken* cancel = nullptr);
-
-
 
 }  // namespace loopid

@@ -1,0 +1,110 @@
+// identify_frequency_frf and identify_frequency_data of
+// core/methods/frequency.hpp: the job-level pipelines of `method: frequency`
+// on the skeleton of core/okid/pipeline.hpp.
+#include "core/methods/frequency.hpp"
+#include "core/methods/option_checks.hpp"
+#include "core/okid/pipeline.hpp"
+
+namespace loopid {
+
+namespace {
+
+/// Fills the IdentifyResult part from a successful SSFD fit: model, ERA (the
+/// Hankel singular values of the chosen fit's Markov parameters), system
+/// Markov parameters, modes. The fit's own facts stay in FrequencyResult.
+void fill_result(const FrequencyResult& fr, IdentifyResult* res) {
+  res->model = fr.model;
+  res->era_system = fr.era;
+  res->era = fr.era;
+  res->era_system.order_rule = (fr.era.order_rule.empty() ? std::string("given") : fr.era.order_rule) +
+                               " (Hankel singular values of the " + to_string(fr.chosen) + " Markov parameters)";
+  res->era.order_rule = res->era_system.order_rule;
+  res->markov.system = fr.markov;
+  res->modes = modes(res->model);
+}
+
+/// The "ssfd" stage of both pipelines: `identify_frequency` on `out->frf`
+/// (the job's order when the frequency options leave it open; D as
+/// `options.estimate_feedthrough` says), then the IdentifyResult part.
+Status fit_frf(const IdentifyOptions& options, const FrequencyOptions& frequency, const CancelToken* cancel,
+               PipelineClock& clock, FrequencyIdentifyResult* out) {
+  FrequencyOptions fo = frequency;
+  if (fo.era.order == 0) fo.era.order = options.era.order;
+  clock.start("ssfd");
+  out->frequency = identify_frequency(out->frf, fo, options.estimate_feedthrough, cancel);
+  clock.stop();
+  if (out->frequency.status != Status::kSuccess) return fail(&out->result, out->frequency.status, out->frequency.message);
+  fill_result(out->frequency, &out->result);
+  return Status::kSuccess;
+}
+
+}  // namespace
+
+FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const Dataset* validation,
+                                               const IdentifyOptions& options, const FrequencyOptions& frequency,
+                                               const StateSpace* prior, const Controller* prior_controller,
+                                               const CancelToken* cancel) {
+  FrequencyIdentifyResult out;
+  IdentifyResult& res = out.result;
+  res.method = Method::kFrequency;
+  res.method_reason = "given (frequency-response data)";
+  out.frf = frf;
+  run_pipeline(&res, options_view(options, frequency), [&](PipelineClock& clock) {
+    frf.check_consistent();
+    const int q = frf.num_outputs(), m = frf.num_inputs();
+    check_prior(prior, m, q, frf.dt, "the FRF");
+    res.detrend.u_mean = Eigen::VectorXd::Zero(m);
+    res.detrend.y_mean = Eigen::VectorXd::Zero(q);
+    res.operating_point = res.detrend;
+    if (fit_frf(options, frequency, cancel, clock, &out) != Status::kSuccess) return res.status;
+    if (validation != nullptr) {
+      // A model fitted to an FRF is linear about the validation data's means.
+      DetrendInfo means;
+      detrend(*validation, &means);
+      res.operating_point = means;
+      res.detrend = means;
+    }
+    validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    return Status::kSuccess;
+  });
+  return out;
+}
+
+FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, const Dataset* validation,
+                                                const IdentifyOptions& options, const FrequencyOptions& frequency,
+                                                const WelchOptions& welch, const StateSpace* prior,
+                                                const Controller* prior_controller, const CancelToken* cancel) {
+  FrequencyIdentifyResult out;
+  IdentifyResult& res = out.result;
+  res.method = Method::kFrequency;
+  run_pipeline(&res, options_view(options, frequency, welch), [&](PipelineClock& clock) {
+    identification.check_consistent();
+    check_prior(prior, identification.num_inputs(), identification.num_outputs(), identification.dt, "the data");
+    const Dataset id = detrend(identification, &res.detrend);
+    res.operating_point = res.detrend;
+    clock.start("welch");
+    out.welch = estimate_frf(id, welch);
+    clock.stop();
+    if (out.welch.status != Status::kSuccess) return fail(&res, out.welch.status, out.welch.message);
+    out.estimated = true;
+    out.frf = out.welch.frf;
+    res.method_reason = "given (FRF estimated from the time data: " + out.welch.estimator + ")";
+    if (fit_frf(options, frequency, cancel, clock, &out) != Status::kSuccess) return res.status;
+    if ((identification.has_reference() || identification.has_feedback()) &&
+        (prior_controller == nullptr || prior_controller->empty())) {
+      // The controller that closes the loop in validation: OCID's feedback regression.
+      IdentifyOptions pre = options;
+      pre.method = Method::kOcid;
+      clock.start("controller_run");
+      const IdentifyResult p = identify(identification, nullptr, pre, nullptr, nullptr, cancel);
+      clock.stop();
+      if (p.status == Status::kCancelled) throw Cancelled();
+      if (p.status == Status::kSuccess) res.identified_controller = p.identified_controller;
+    }
+    validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    return Status::kSuccess;
+  });
+  return out;
+}
+
+}  // namespace loopid
