@@ -1030,7 +1030,7 @@ Dataset parse_dataset_text(std::string_view text, const std::string& content_typ
   return parse_csv_dataset(text, options);
 }
 
-FrequencyResponseData parse_frf_csv(std::string_view text, double dt, const std::string& source) {
+FrequencyData parse_frf_csv(std::string_view text, double dt, const std::string& source) {
   if (!(dt > 0.0)) fail(plain("dt", "frequency-response data need dt > 0 (the fitted model is discrete)", source));
   const Table table = read_csv_table(text, source);
   int fcol = -1, wcol = -1;
@@ -1102,9 +1102,8 @@ FrequencyResponseData parse_frf_csv(std::string_view text, double dt, const std:
   const Eigen::Index K = table.rows;
   if (K < 2) fail(table.whole("too few frequencies: " + std::to_string(K)));
   const double nyquist = 0.5 / dt;
-  FrequencyResponseData frf;
-  frf.num_outputs = q;
-  frf.num_inputs = m;
+  FrequencyData frf;
+  frf.dt = dt;
   frf.f.resize(K);
   if (wcol >= 0) frf.w.resize(K);
   frf.G.assign(static_cast<std::size_t>(K), Eigen::MatrixXcd::Zero(q, m));

@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "api/errors.hpp"
+#include "core/methods/frequency.hpp"
 #include "core/model/dataset.hpp"
 
 namespace loopid::api {
@@ -72,19 +73,11 @@ Dataset parse_dataset_text(std::string_view text, const std::string& content_typ
 /// Parses JSON text, turning syntax errors into InputError with line/column.
 nlohmann::json parse_json_text(std::string_view text, const std::string& source = "");
 
-/// Frequency-response data: f [Hz] increasing, G[k] the q×m response at f[k],
-/// optional weights w (empty = all ones).
-struct FrequencyResponseData {
-  Eigen::VectorXd f;
-  Eigen::VectorXd w;
-  std::vector<Eigen::MatrixXcd> G;
-  int num_outputs = 0, num_inputs = 0;
-};
-
 /// FRF CSV: `f`, optional `w`, and for every output i and input j (1-based)
-/// `G{i}{j}_re` + `G{i}{j}_im`, or `G{i}{j}_mag_db` + `G{i}{j}_phase_deg`.
-/// `dt` (> 0) bounds f below the Nyquist frequency. Throws InputError.
-FrequencyResponseData parse_frf_csv(std::string_view text, double dt, const std::string& source = "");
+/// `G{i}{j}_re` + `G{i}{j}_im`, or `G{i}{j}_mag_db` + `G{i}{j}_phase_deg`
+/// (converted here: G = 10^(mag_db/20) exp(j phase_deg π/180)). `dt` (> 0)
+/// bounds f below the Nyquist frequency and is the data's dt. Throws InputError.
+FrequencyData parse_frf_csv(std::string_view text, double dt, const std::string& source = "");
 
 /// The dataset summary echoed in results: samples, dt, t0, channel names.
 nlohmann::json dataset_summary(const Dataset& data);

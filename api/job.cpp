@@ -144,10 +144,11 @@ RecursiveOptions parse_recursive(const json& j, const std::string& field, json* 
   return o;
 }
 
-/// The spec's "frequency" object: form (auto|lmfd|rmfd), segment_length,
-/// overlap, use_reference, refit.
+/// The spec's "frequency" object: degree ("auto" or p >= 1), form
+/// (auto|lmfd|rmfd), segment_length, overlap, use_reference, refit.
 void parse_frequency(const json& j, const std::string& field, FrequencyOptions* fo, WelchOptions* wo, json* normalized) {
-  reject_unknown(j, field, {"form", "segment_length", "overlap", "use_reference", "refit"});
+  reject_unknown(j, field, {"degree", "form", "segment_length", "overlap", "use_reference", "refit"});
+  if (j.contains("degree")) fo->degree = auto_or_int(j["degree"], field + ".degree", 1);
   if (j.contains("form")) {
     if (!j["form"].is_string()) fail(field + ".form", "must be auto, lmfd or rmfd");
     const std::string f = j["form"].get<std::string>();
@@ -176,15 +177,6 @@ void parse_frequency(const json& j, const std::string& field, FrequencyOptions* 
   *normalized = j;
 }
 
-FrequencyData to_frequency_data(const FrequencyResponseData& d, double dt) {
-  FrequencyData out;
-  out.dt = dt;
-  out.f = d.f;
-  out.w = d.w;
-  out.G = d.G;
-  return out;
-}
-
 /// True when the CSV header names an FRF (a column `f` and G{i}{j}_* columns).
 bool is_frf_csv(std::string_view text) {
   std::size_t pos = 0;
@@ -211,6 +203,29 @@ bool is_frf_csv(std::string_view text) {
     return has_f && has_g;
   }
   return false;
+}
+
+std::string auto_or_value(int v) { return v > 0 ? std::to_string(v) : std::string("\"auto\""); }
+
+/// Method frequency: the matrix-fraction degree is `frequency.degree`; the
+/// top-level `markov_order` is its older spelling (moved into
+/// `job->frequency.degree`; both given and different is an error). The
+/// normalized spec carries it as frequency.degree and markov_order = null.
+void frequency_degree(const json& spec, JobSpec* job, json* normalized) {
+  const bool has_degree = spec.contains("frequency") && spec["frequency"].is_object() && spec["frequency"].contains("degree");
+  if (spec.contains("markov_order")) {
+    const int p = job->options.arx.markov_order;
+    if (has_degree && p != job->frequency.degree)
+      fail("frequency.degree", "frequency.degree = " + auto_or_value(job->frequency.degree) + " and markov_order = " +
+                                   auto_or_value(p) +
+                                   " differ: with method frequency markov_order is the older spelling of "
+                                   "frequency.degree; give one of them");
+    job->frequency.degree = p;
+    job->options.arx.markov_order = 0;
+  }
+  json& f = (*normalized)["frequency"];
+  if (!f.is_object()) f = json::object();
+  f["degree"] = job->frequency.degree > 0 ? json(job->frequency.degree) : json("auto");
 }
 
 SimulationMode parse_simulation(const std::string& s, const std::string& field) {
@@ -312,6 +327,7 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
     if (job.options.method != Method::kFrequency) fail("frequency", "only with method frequency");
     parse_frequency(spec["frequency"], "frequency", &job.frequency, &job.welch, &normalized["frequency"]);
   }
+  if (job.options.method == Method::kFrequency) frequency_degree(spec, &job, &normalized);
 
   // Datasets.
   if (!spec.contains("dataset") || spec["dataset"].is_null()) fail("dataset", "required");
@@ -336,7 +352,7 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
     }
     if (csv_text && is_frf_csv(text)) {
       if (!dopt.dt) fail("dt", "required for frequency-response data: the fitted model is discrete at dt", 400);
-      job.frf = to_frequency_data(parse_frf_csv(text, *dopt.dt, source), *dopt.dt);
+      job.frf = parse_frf_csv(text, *dopt.dt, source);
     }
   }
   if (!job.frf) {
@@ -408,7 +424,10 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
   normalized["dt"] = job.data.dt;
   normalized["method"] = job.method;
   normalized["order"] = job.options.era.order > 0 ? json(job.options.era.order) : json("auto");
-  normalized["markov_order"] = job.options.arx.markov_order > 0 ? json(job.options.arx.markov_order) : json("auto");
+  // Method frequency runs no ARX: its degree is frequency.degree.
+  normalized["markov_order"] = job.options.method == Method::kFrequency ? json(nullptr)
+                               : job.options.arx.markov_order > 0     ? json(job.options.arx.markov_order)
+                                                                      : json("auto");
   normalized["validation"] = vnorm;
   normalized["prior_model"] = prior_norm;
   normalized["diagnose"] = job.diagnose ? json(*job.diagnose) : json("default");
@@ -453,13 +472,15 @@ json spec_from_query(const std::string& csv, const std::map<std::string, std::st
     if (key.rfind("columns.", 0) == 0) key = key.substr(8);
     if (key == "method" || key == "simulation" || key == "refine") {
       spec[key] = value;
-    } else if (key == "order" || key == "markov_order") {
-      if (value == "auto") spec[key] = "auto";
-      else {
-        const double v = number(raw_key, value);
-        if (v != std::floor(v)) fail(raw_key, "must be \"auto\" or an integer");
-        spec[key] = static_cast<long>(v);
+    } else if (key == "order" || key == "markov_order" || key == "degree") {
+      json v = "auto";
+      if (value != "auto") {
+        const double x = number(raw_key, value);
+        if (x != std::floor(x)) fail(raw_key, "must be \"auto\" or an integer");
+        v = static_cast<long>(x);
       }
+      if (key == "degree") spec["frequency"]["degree"] = v;  // the matrix-fraction degree of method frequency
+      else spec[key] = v;
     } else if (key == "dt" || key == "timeout_s") {
       spec[key] = number(raw_key, value);
     } else if (key == "holdout") {
@@ -476,7 +497,7 @@ json spec_from_query(const std::string& csv, const std::map<std::string, std::st
       ErrorDetail d;
       d.field = raw_key;
       d.message = "unknown query parameter '" + raw_key +
-                  "' (expected method, order, markov_order, refine, dt, holdout, simulation, diagnose, timeout_s, time, "
+                  "' (expected method, order, markov_order, degree, refine, dt, holdout, simulation, diagnose, timeout_s, time, "
                   "inputs, outputs, references, feedback)";
       unknown.push_back(d);
     }
@@ -547,18 +568,10 @@ json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, 
       method_key = "recursive";
     } else if (spec.options.method == Method::kFrequency) {
       FrequencyIdentifyResult fr =
-          spec.frf ? identify_frequency_frf(*spec.frf, spec.options, spec.frequency, prior, cancel)
+          spec.frf ? identify_frequency_frf(*spec.frf, spec.validation ? &validation : nullptr, spec.options,
+                                            spec.frequency, prior, controller, cancel)
                    : identify_frequency_data(identification, &validation, spec.options, spec.frequency, spec.welch, prior,
                                              controller, cancel);
-      if (spec.frf && spec.validation) {
-        // A time-domain validation dataset for a model fitted to an FRF: the
-        // model is linear about the validation data's means.
-        DetrendInfo means;
-        detrend(validation, &means);
-        fr.result.operating_point = means;
-        fr.result.detrend = means;
-        validate_identified(&fr.result, &validation, spec.options.validation, prior, controller, cancel);
-      }
       res = std::move(fr.result);
       if (res.status == Status::kSuccess) method_field = frequency_json(fr);
       method_key = "frequency";

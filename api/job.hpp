@@ -16,12 +16,12 @@
 
 #include "api/csv.hpp"
 #include "api/errors.hpp"
+#include "core/methods/frequency.hpp"
+#include "core/methods/recursive.hpp"
 #include "core/model/controller.hpp"
 #include "core/model/dataset.hpp"
-#include "core/methods/frequency.hpp"
-#include "core/okid/identify.hpp"
-#include "core/methods/recursive.hpp"
 #include "core/model/status.hpp"
+#include "core/okid/identify.hpp"
 
 namespace loopid::api {
 
@@ -30,7 +30,7 @@ struct JobSpec {
   Dataset data;                        ///< identification (or whole) dataset
   std::optional<Dataset> validation;   ///< given validation dataset
   double holdout = 0.3;                ///< used when `validation` is empty
-  IdentifyOptions options;             ///< method, order, markov_order, simulation
+  IdentifyOptions options;             ///< method, order, markov_order (not with method frequency), simulation
   std::string method = "auto";         ///< as written in the spec
   std::optional<StateSpace> prior;     ///< prior (analytical) model
   std::optional<Controller> prior_controller;
@@ -38,7 +38,8 @@ struct JobSpec {
   double timeout_s = 600;
   /// `method: recursive` settings (the spec's "recursive" object).
   RecursiveOptions recursive;
-  /// `method: frequency` settings (the spec's "frequency" object).
+  /// `method: frequency` settings (the spec's "frequency" object; `degree`
+  /// from frequency.degree or the older top-level markov_order).
   FrequencyOptions frequency;
   WelchOptions welch;
   /// FRF data (an FRF CSV as the dataset, `method: frequency`); `data` is then empty.

@@ -37,7 +37,7 @@ paths:
         Three forms of body:
         * `application/json`: a job spec.
         * `text/csv`: the dataset itself; the spec's scalar fields as query
-          parameters (`method`, `order`, `markov_order`, `refine`, `dt`, `holdout`,
+          parameters (`method`, `order`, `markov_order`, `degree`, `refine`, `dt`, `holdout`,
           `simulation`, `diagnose`, `timeout_s`, and column roles `time`,
           `inputs`, `outputs`, `references`, `feedback` as comma lists), so a
           rig can `curl --data-binary @run.csv -H 'Content-Type: text/csv'`.
@@ -60,7 +60,8 @@ paths:
         - $ref: '#/components/parameters/RequestId'
         - {name: method, in: query, schema: {type: string, enum: [auto, ocid, okid, frequency, recursive]}}
         - {name: order, in: query, schema: {type: string}, description: '"auto" or an integer'}
-        - {name: markov_order, in: query, schema: {type: string}, description: '"auto" or an integer'}
+        - {name: markov_order, in: query, schema: {type: string}, description: '"auto" or an integer: the ARX order p; with method frequency the older spelling of degree'}
+        - {name: degree, in: query, schema: {type: string}, description: 'method frequency: "auto" or an integer >= 1, sets frequency.degree (the matrix-fraction degree p)'}
         - {name: refine, in: query, schema: {type: string, enum: [auto, "on", "off"]}}
         - {name: dt, in: query, schema: {type: number}}
         - {name: holdout, in: query, schema: {type: number}}
@@ -391,7 +392,14 @@ components:
         dt: {type: number}
         method: {type: string, enum: [auto, ocid, okid, frequency, recursive]}
         order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
-        markov_order: {oneOf: [{type: string, enum: [auto]}, {type: integer}]}
+        markov_order:
+          oneOf: [{type: string, enum: [auto]}, {type: integer, minimum: 1}]
+          description: |
+            ARX (observer) order p of OKID/OCID (and of the OKID/OCID runs inside
+            methods recursive and frequency). With `method: frequency` it is the
+            older spelling of `frequency.degree`: accepted for it; both given and
+            different is 400 naming both fields. Echoed in `result.spec` as null
+            for method frequency.
         refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model (auto: kept when it lowers the one-step cost, and for OKID also the simulation error on the identification data)'}
         validation:
           type: object
@@ -422,8 +430,8 @@ components:
           additionalProperties: false
           description: |
             Only with `method: frequency` (LMFD/RMFD curve fit, Markov parameters, ERA).
-            `markov_order` is the matrix-fraction degree p (auto: information criterion).
           properties:
+            degree: {oneOf: [{type: string, enum: [auto]}, {type: integer, minimum: 1}], description: 'matrix-fraction degree p (default auto: information criterion per form); the top-level markov_order is its older spelling'}
             form: {type: string, enum: [auto, lmfd, rmfd], description: 'auto: both, the better realisation kept'}
             segment_length: {oneOf: [{type: string, enum: [auto]}, {type: integer}], description: 'Welch segment (time data); auto: largest power of two <= N/8'}
             overlap: {type: number, description: 'Welch overlap fraction, default 0.5'}
@@ -444,6 +452,20 @@ components:
           nullable: true
           allOf: [{$ref: '#/components/schemas/Diagnosis'}]
         timings_ms: {type: object}
+        markov_order:
+          type: object
+          nullable: true
+          description: 'ARX order p with rule and candidates; null for methods recursive and frequency (they run no ARX; see recursive / frequency)'
+        arx:
+          type: object
+          nullable: true
+          description: |
+            The ARX regression of OKID/OCID: solver, rank, regressors, rows, rcond,
+            residual_covariance, feedback_regression, rank_limited, offset. null for
+            methods recursive and frequency, which run no ARX: their regression facts
+            are in `recursive` (solver, regressors, rows, batch_rank, offset,
+            batch_residual_variance) and `frequency` (degree, degree_rule,
+            degree_candidates, solver, rank, unknowns, rows).
         recursive:
           type: object
           description: |
@@ -451,9 +473,12 @@ components:
             points), innovation_variance (per output), predicted_innovation_variance,
             observability_indices, alpha (monic, highest power first), alpha_poles,
             alpha_rule, Q_diagonal, Q_rule, memory_samples, R, R_rule, theta_batch,
-            theta_final, batch_rank, transient_samples, model_from, A_fixed, C_fixed, and
+            theta_final, batch_rank, transient_samples, model_from, A_fixed, C_fixed,
             parameter_change (least-squares change point: detected, change_sample,
-            change_time_s, p_value, gain_ratio).
+            change_time_s, p_value, gain_ratio), and the regression's facts: solver,
+            regressors (free parameters per output, next to batch_rank), rows (samples
+            after the filter transient), offset (c_i of the chosen theta),
+            batch_residual_variance (per output).
         frequency:
           type: object
           description: |
@@ -461,7 +486,11 @@ components:
             row per channel), fit_percent (per channel, 100 (1 - ||w (G - G_model)|| /
             ||w G||)), relative_error, weights, source, welch (window, segment_length,
             segments, overlap, resolution_hz, estimator, coherence; null for FRF data),
-            form, form_rule, lmfd, rmfd (degree, degree_rule, residuals, canonical check).
+            form, form_rule, lmfd, rmfd (degree, degree_rule, residuals, canonical check),
+            and the chosen fit's facts: degree (p), degree_rule, degree_candidates
+            ([{p, score}], empty when the degree was given), solver, rank, unknowns (real
+            unknowns over all columns), rows (real equations: 2 x frequencies x inputs
+            for the LMFD, x outputs for the RMFD).
     Diagnosis:
       type: object
       description: |

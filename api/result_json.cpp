@@ -121,6 +121,23 @@ json step_response_json(const IdentifyResult& res, const ResultJsonOptions& opti
   return s;
 }
 
+/// The `arx` field of the OKID/OCID chain.
+json arx_json(const ArxResult& a) {
+  json arx;
+  arx["solver"] = a.solver;
+  arx["rank"] = a.rank;
+  arx["regressors"] = a.regressors;
+  arx["rows"] = a.rows;
+  arx["rcond"] = number_json(a.rcond);
+  arx["residual_covariance"] = matrix_json(a.residual_covariance);
+  arx["feedback_regression"] = a.has_feedback;
+  arx["rank_limited"] = a.rank_limited;
+  arx["offset"] = vector_json(a.offset);
+  if (!a.message.empty()) arx["message"] = a.message;
+  if (a.has_feedback) arx["feedback_residual_covariance"] = matrix_json(a.feedback_residual_covariance);
+  return arx;
+}
+
 }  // namespace
 
 json modes_json(const std::vector<Mode>& modes) {
@@ -176,10 +193,17 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   j["order_selection"] = {
       {"order", res.model.order()}, {"rule", chooser.order_rule}, {"candidates", candidates}};
 
-  json p_candidates = json::array();
-  for (const auto& [p, crit] : res.arx.markov_order_candidates)
-    p_candidates.push_back({{"p", p}, {"score", number_json(crit)}});
-  j["markov_order"] = {{"p", res.arx.markov_order}, {"rule", res.arx.markov_order_rule}, {"candidates", p_candidates}};
+  // The methods recursive and frequency run no ARX: `markov_order` and `arx`
+  // are null for them, their own facts are in `recursive` / `frequency`.
+  const bool ran_arx = res.method != Method::kRecursive && res.method != Method::kFrequency;
+  if (ran_arx) {
+    json p_candidates = json::array();
+    for (const auto& [p, crit] : res.arx.markov_order_candidates)
+      p_candidates.push_back({{"p", p}, {"score", number_json(crit)}});
+    j["markov_order"] = {{"p", res.arx.markov_order}, {"rule", res.arx.markov_order_rule}, {"candidates", p_candidates}};
+  } else {
+    j["markov_order"] = nullptr;
+  }
 
   j["modes"] = modes_json(res.modes);
 
@@ -249,19 +273,7 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
           ? json(nullptr)
           : json{{"origin", res.identified_controller.origin}, {"order", res.identified_controller.order()}};
 
-  json arx;
-  arx["solver"] = res.arx.solver;
-  arx["rank"] = res.arx.rank;
-  arx["regressors"] = res.arx.regressors;
-  arx["rows"] = res.arx.rows;
-  arx["rcond"] = number_json(res.arx.rcond);
-  arx["residual_covariance"] = matrix_json(res.arx.residual_covariance);
-  arx["feedback_regression"] = res.arx.has_feedback;
-  arx["rank_limited"] = res.arx.rank_limited;
-  arx["offset"] = vector_json(res.arx.offset);
-  if (!res.arx.message.empty()) arx["message"] = res.arx.message;
-  if (res.arx.has_feedback) arx["feedback_residual_covariance"] = matrix_json(res.arx.feedback_residual_covariance);
-  j["arx"] = std::move(arx);
+  j["arx"] = ran_arx ? arx_json(res.arx) : json(nullptr);
 
   j["diagnosis"] = nullptr;
   json timings = json::object();
@@ -270,6 +282,7 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   if (!options.spec.is_null()) j["spec"] = options.spec;
   return j;
 }
+
 
 }  // namespace loopid::api
 
@@ -355,6 +368,14 @@ json recursive_json(const RecursiveResult& r, double t0, double dt, int max_poin
   j["theta_final"] = std::move(tf);
   j["batch_residual_variance"] = vector_json(r.batch_residual_variance);
   j["batch_rank"] = r.batch_rank;
+  // The regression's facts (the ARX section's counterparts): per output the
+  // free parameters (regressors) next to batch_rank and batch_residual_variance.
+  j["solver"] = r.solver;
+  json regressors = json::array();
+  for (const auto& per_output : r.parameter_names) regressors.push_back(per_output.size());
+  j["regressors"] = std::move(regressors);
+  j["rows"] = r.rows;
+  j["offset"] = vector_json(r.offset);
   j["model_from"] = r.model_from;
   j["A_fixed"] = matrix_json(r.A_fixed);
   j["C_fixed"] = matrix_json(r.C_fixed);
@@ -417,6 +438,18 @@ json frequency_json(const FrequencyIdentifyResult& r, int max_points) {
   }
   j["form"] = to_string(r.frequency.chosen);
   j["form_rule"] = r.frequency.chosen_rule;
+  // The chosen fit's facts (the ARX section's counterparts for this method).
+  const FrequencyFitSummary& chosen = r.frequency.chosen == MatrixFraction::kLeft ? r.frequency.lmfd : r.frequency.rmfd;
+  j["degree"] = chosen.fit.degree;
+  j["degree_rule"] = std::string("matrix-fraction degree p of the ") + to_string(r.frequency.chosen) + ": " +
+                     chosen.degree_rule;
+  json cand = json::array();
+  for (const auto& [p, c] : chosen.degree_candidates) cand.push_back({{"p", p}, {"score", number_json(c)}});
+  j["degree_candidates"] = std::move(cand);
+  j["solver"] = r.frequency.solver;
+  j["rank"] = chosen.fit.rank;
+  j["unknowns"] = chosen.fit.unknowns;
+  j["rows"] = chosen.fit.rows;
   j["lmfd"] = mfd_summary_json(r.frequency.lmfd);
   j["rmfd"] = mfd_summary_json(r.frequency.rmfd);
   j["input_matrices_refit"] = r.frequency.input_matrices_refit;

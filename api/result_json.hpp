@@ -6,10 +6,10 @@
 
 #include <nlohmann/json.hpp>
 
-#include "core/model/dataset.hpp"
 #include "core/methods/frequency.hpp"
-#include "core/okid/identify.hpp"
 #include "core/methods/recursive.hpp"
+#include "core/model/dataset.hpp"
+#include "core/okid/identify.hpp"
 
 namespace loopid::api {
 
@@ -27,13 +27,17 @@ struct ResultJsonOptions {
   nlohmann::json spec;
 };
 
-/// Converts a successful identification into the result JSON.
+/// Converts a successful identification into the result JSON. `arx` and
+/// `markov_order` are null for the methods that run no ARX (recursive,
+/// frequency): their facts are in the `recursive` / `frequency` fields.
 nlohmann::json result_json(const IdentifyResult& result, const ResultJsonOptions& options = {});
 
 /// The `recursive` field (API.md): θ trajectory (one row per parameter,
 /// decimated to at most `max_points` samples, times from `t0` and `dt` of the
 /// identification data), innovation variances, observability indices, α and
-/// every default that was applied (Q, R, memory, transient).
+/// every default that was applied (Q, R, memory, transient), and the
+/// regression's facts (solver, regressors and batch_rank per output, rows,
+/// offset, batch_residual_variance).
 nlohmann::json recursive_json(const RecursiveResult& r, double t0, double dt, int max_points = 2000);
 
 /// The change-point test of the recursive parameters (`recursive.parameter_change`).
@@ -41,7 +45,9 @@ nlohmann::json parameter_change_json(const ParameterChange& c);
 
 /// The `frequency` field (API.md): data FRF and model FRF per channel
 /// ("G{i}{j}", row-major), fit per channel, the Welch settings when the FRF
-/// was estimated from time data, and the matrix-fraction fits.
+/// was estimated from time data, the matrix-fraction fits, and the chosen
+/// fit's facts (degree, degree_rule, degree_candidates, solver, rank,
+/// unknowns, rows).
 nlohmann::json frequency_json(const FrequencyIdentifyResult& r, int max_points = 2000);
 
 /// Modes as [{eigenvalue: [re, im], frequency_hz, damping_ratio, stable}].

@@ -397,10 +397,11 @@ TEST_CASE("frequency-response CSV", "[api][csv]") {
       "0.5,1.0,-0.5,0,90,1\n"
       "1.0,0.8,-0.7,-20,180,2\n"
       "2.0,0.1,-0.9,20,-90,1\n";
-  const loopid::api::FrequencyResponseData frf = loopid::api::parse_frf_csv(text, 0.1);
+  const loopid::FrequencyData frf = loopid::api::parse_frf_csv(text, 0.1);
   REQUIRE(frf.G.size() == 3);
-  CHECK(frf.num_outputs == 1);
-  CHECK(frf.num_inputs == 2);
+  CHECK(frf.dt == 0.1);
+  CHECK(frf.num_outputs() == 1);
+  CHECK(frf.num_inputs() == 2);
   CHECK(frf.f(2) == 2.0);
   CHECK(frf.w(1) == 2.0);
   CHECK(frf.G[0](0, 0).real() == 1.0);

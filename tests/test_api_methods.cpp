@@ -113,6 +113,22 @@ TEST_CASE("A recursive job returns the model and the decimated theta trajectory"
   CHECK(lt::markov_relative_error(est, truth, 0, 40) < 0.05);
 }
 
+TEST_CASE("A recursive result carries its own regression facts and no ARX section", "[api][recursive]") {
+  const lt::Experiment ex = lt::make_experiment(lt::siso_stable(2), lt::ExperimentOptions{}, 203);
+  const json spec = {{"dataset", signals_json(ex.data)}, {"method", "recursive"}, {"order", 2}};
+  const json r = loopid::api::run_job(loopid::api::parse_job_spec(spec));
+  CHECK(r["arx"].is_null());
+  CHECK(r["markov_order"].is_null());
+  const json& x = r["recursive"];
+  CHECK(x["solver"].get<std::string>().find("Kalman filter") != std::string::npos);
+  // SISO, n = 2 with the offset: D1[0..1], B1[0..1], c1.
+  CHECK(x["regressors"] == json::array({5}));
+  CHECK(x["batch_rank"] == json::array({5}));
+  CHECK(x["rows"].get<long>() + x["transient_samples"].get<long>() == r["data"]["identification"]["samples"].get<long>());
+  CHECK(x["offset"].size() == 1);
+  CHECK(x["batch_residual_variance"].size() == 1);
+}
+
 TEST_CASE("Recursive spec errors name the field", "[api][recursive]") {
   const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), lt::ExperimentOptions{}, 202);
   const json ds = signals_json(ex.data);
@@ -162,6 +178,68 @@ TEST_CASE("A frequency job on an FRF CSV fits the exact response of a 2x2 plant"
   for (int i = 0; i < 4; ++i)
     poles(i) = {r["modes"][i]["eigenvalue"][0].get<double>(), r["modes"][i]["eigenvalue"][1].get<double>()};
   CHECK(lt::spectrum_distance(poles, P.poles()) < 1e-8);
+}
+
+TEST_CASE("A frequency result carries the fit's facts in `frequency`, no ARX section", "[api][frequency]") {
+  const StateSpace P = plant_2x2(213);
+  const std::string csv = frf_csv(P, 100);
+  auto run = [&](json extra) {
+    json spec = {{"dataset", {{"csv", csv}}}, {"method", "frequency"}, {"dt", 0.01}, {"order", 4}};
+    for (auto it = extra.begin(); it != extra.end(); ++it) spec[it.key()] = it.value();
+    return loopid::api::run_job(loopid::api::parse_job_spec(spec));
+  };
+  const json r = run({{"frequency", {{"degree", 2}, {"form", "lmfd"}}}});
+  CHECK(r["arx"].is_null());
+  CHECK(r["markov_order"].is_null());
+  CHECK(r["spec"]["markov_order"].is_null());
+  CHECK(r["spec"]["frequency"]["degree"] == 2);
+  const json& x = r["frequency"];
+  CHECK(x["degree"] == 2);
+  CHECK(x["degree_rule"] == "matrix-fraction degree p of the lmfd: given");
+  CHECK(x["degree_candidates"].empty());
+  CHECK(x["solver"].get<std::string>().find("lmfd") != std::string::npos);
+  // LMFD, p = 2, q = m = 2: 2 x 2 + 3 x 2 = 10 unknowns per column, 2 columns;
+  // 2 x 100 frequencies x 2 inputs real equations.
+  CHECK(x["unknowns"] == 20);
+  CHECK(x["rows"] == 400);
+  CHECK(x["rank"] == 10);
+  // The older spelling: top-level markov_order is the degree with method frequency.
+  const json old = run({{"markov_order", 2}, {"frequency", {{"form", "lmfd"}}}});
+  CHECK(old["frequency"]["degree"] == 2);
+  CHECK(old["spec"]["frequency"]["degree"] == 2);
+  CHECK(old["model"] == r["model"]);
+  CHECK(run({{"markov_order", 2}, {"frequency", {{"degree", 2}, {"form", "lmfd"}}}})["frequency"]["degree"] == 2);
+  // Automatic degree: the candidates and the rule are reported.
+  const json a = run(json::object());
+  CHECK(a["spec"]["frequency"]["degree"] == "auto");
+  CHECK_FALSE(a["frequency"]["degree_candidates"].empty());
+  CHECK(a["frequency"]["degree"] == a["frequency"][a["frequency"]["form"].get<std::string>()]["degree"]);
+}
+
+TEST_CASE("frequency.degree: its errors, the conflict with markov_order, the query parameter", "[api][frequency]") {
+  const StateSpace P = plant_2x2(214);
+  const std::string csv = frf_csv(P, 60);
+  const json base = {{"dataset", {{"csv", csv}}}, {"method", "frequency"}, {"dt", 0.01}};
+  auto error_of = [&](json extra) {
+    json spec = base;
+    for (auto it = extra.begin(); it != extra.end(); ++it) spec[it.key()] = it.value();
+    return expect_input_error([&] { loopid::api::parse_job_spec(spec); });
+  };
+  const InputError e = error_of({{"markov_order", 3}, {"frequency", {{"degree", 2}}}});
+  CHECK(e.http_status() == 400);
+  CHECK(e.details()[0].field == "frequency.degree");
+  CHECK(e.details()[0].message.find("frequency.degree = 2") != std::string::npos);
+  CHECK(e.details()[0].message.find("markov_order = 3") != std::string::npos);
+  const InputError e_auto = error_of({{"markov_order", "auto"}, {"frequency", {{"degree", 2}}}});
+  CHECK(e_auto.details()[0].message.find("markov_order = \"auto\"") != std::string::npos);
+  CHECK(error_of({{"frequency", {{"degree", 0}}}}).details()[0].field == "frequency.degree");
+  CHECK(error_of({{"frequency", {{"degree", 1.5}}}}).details()[0].field == "frequency.degree");
+  CHECK(error_of({{"method", "okid"}, {"frequency", {{"degree", 2}}}}).details()[0].field == "frequency");
+  // The raw-CSV path: ?degree=P (or auto) sets frequency.degree.
+  const json spec = loopid::api::spec_from_query(csv, {{"method", "frequency"}, {"dt", "0.01"}, {"degree", "2"}});
+  CHECK(spec["frequency"]["degree"] == 2);
+  CHECK(loopid::api::parse_job_spec(spec).frequency.degree == 2);
+  CHECK(loopid::api::spec_from_query(csv, {{"degree", "auto"}})["frequency"]["degree"] == "auto");
 }
 
 TEST_CASE("The raw-CSV path (query parameters) takes an FRF too", "[api][frequency]") {

@@ -53,7 +53,8 @@ const char* kUsage =
     "  --method ocid|okid|auto|recursive|frequency\n"
     "                                 identification method (auto: OCID when r* or uf* columns exist)\n"
     "  --order N|auto                 model order (auto: from the Hankel singular values)\n"
-    "  --markov-order P|auto          observer (ARX) order p (auto: information criterion)\n"
+    "  --markov-order P|auto          observer (ARX) order p (auto: information criterion); with\n"
+    "                                 --method frequency the older spelling of --degree\n"
     "  --refine auto|on|off           prediction-error refinement of the ERA model (auto: for OKID kept\n"
     "                                 only if it also simulates the identification data better)\n"
     "  --prior PRIOR.json             prior model {\"model\": MODEL, \"controller\": ..} or a bare MODEL\n"
@@ -67,6 +68,7 @@ const char* kUsage =
     "  --alpha-poles 0.5,0.5          recursive: real roots of alpha (default: from the output bandwidth)\n"
     "  --memory T|inf                 recursive: effective memory of the Kalman filter in samples (default N/20)\n"
     "  --model-from batch|recursive   recursive: model from the batch LS (default) or the final filter estimate\n"
+    "  --degree P|auto                frequency: matrix-fraction degree p (auto: information criterion)\n"
     "  --form auto|lmfd|rmfd          frequency: matrix-fraction form (default: both, the better one kept)\n"
     "  --segment-length L             frequency on time data: Welch segment length (default: 2^k <= N/8)\n"
     "  --out RESULT.json              write the result JSON (the same as the service's; '-' = stdout)\n"
@@ -219,6 +221,27 @@ std::string per_channel(const json& values, const json& channel_names, const cha
   return s;
 }
 
+/// The regression behind the model: the ARX of OKID/OCID, the matrix-fraction
+/// fit of method frequency, the batch least squares of method recursive.
+void print_regression(const json& r, std::ostream& os) {
+  if (r["arx"].is_object()) {
+    const json& mo = r["markov_order"];
+    os << "  markov p    " << mo["p"] << " (" << mo["rule"].get<std::string>() << ")\n";
+    os << "  ARX         " << r["arx"]["rows"] << " rows x " << r["arx"]["regressors"] << " regressors, solver "
+       << r["arx"]["solver"].get<std::string>() << ", rank " << r["arx"]["rank"] << ", rcond " << fmt(r["arx"]["rcond"], 3)
+       << "\n";
+  } else if (r.contains("frequency") && r["frequency"].is_object()) {
+    const json& x = r["frequency"];
+    os << "  degree p    " << x["degree"] << " (" << x["degree_rule"].get<std::string>() << ")\n";
+    os << "  MFD fit     " << x["rows"] << " rows x " << x["unknowns"] << " unknowns, solver "
+       << x["solver"].get<std::string>() << ", rank " << x["rank"] << "\n";
+  } else if (r.contains("recursive") && r["recursive"].is_object()) {
+    const json& x = r["recursive"];
+    os << "  regression  " << x["rows"] << " rows x " << x["regressors"].dump() << " regressors per output, solver "
+       << x["solver"].get<std::string>() << ", rank " << x["batch_rank"].dump() << "\n";
+  }
+}
+
 void print_summary(const json& r, const std::string& data_path, std::ostream& os) {
   const json& data = r["data"];
   const json& id = data["identification"];
@@ -232,11 +255,7 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
   if (!id["feedback"].empty()) os << ", feedback [" << names(id["feedback"]) << "]";
   os << "\n";
   os << "  method      " << r["method"].get<std::string>() << " (" << r["method_reason"].get<std::string>() << ")\n";
-  const json& mo = r["markov_order"];
-  os << "  markov p    " << mo["p"] << " (" << mo["rule"].get<std::string>() << ")\n";
-  os << "  ARX         " << r["arx"]["rows"] << " rows x " << r["arx"]["regressors"] << " regressors, solver "
-     << r["arx"]["solver"].get<std::string>() << ", rank " << r["arx"]["rank"] << ", rcond " << fmt(r["arx"]["rcond"], 3)
-     << "\n";
+  print_regression(r, os);
   os << "  Hankel      " << r["hankel"]["block_rows"] << " block rows x " << r["hankel"]["block_columns"]
      << " block columns\n";
   const json& os_ = r["order_selection"];
@@ -396,7 +415,7 @@ void write_text(const std::string& path, const std::string& text) {
 
 int cmd_identify(int argc, char** argv, bool diagnose) {
   const Args args = parse_args(argc, argv, 2,
-                               {"method", "order", "markov-order", "refine", "prior", "validate", "holdout", "dt", "simulation",
+                               {"method", "order", "markov-order", "degree", "refine", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
                                 "alpha-poles", "memory", "model-from", "form", "segment-length"},
                                {"quiet", "no-diagnose"});
@@ -444,6 +463,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
       rec["memory"] = args.get("memory") == "inf" || args.get("memory") == "auto" ? json(args.get("memory"))
                                                                                  : json(number_arg("memory", args.get("memory")));
     if (args.has("model-from")) rec["model_from"] = args.get("model-from");
+    if (args.has("degree")) freq["degree"] = auto_or_int_arg("degree", args.get("degree"));
     if (args.has("form")) freq["form"] = args.get("form");
     if (args.has("segment-length")) freq["segment_length"] = auto_or_int_arg("segment-length", args.get("segment-length"));
     if (!rec.empty()) spec["recursive"] = rec;

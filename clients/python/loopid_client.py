@@ -299,7 +299,8 @@ def main(argv=None):
     p.add_argument("data", help="CSV file")
     p.add_argument("--method")
     p.add_argument("--order")
-    p.add_argument("--markov-order")
+    p.add_argument("--markov-order", help="ARX order p (with --method frequency: the older spelling of --degree)")
+    p.add_argument("--degree", help="method frequency: matrix-fraction degree p or auto")
     p.add_argument("--dt")
     p.add_argument("--timeout-s")
     p.add_argument("--spec", help="JSON file with more spec fields (sent as multipart)")
@@ -332,7 +333,7 @@ def main(argv=None):
     try:
         if args.command == "submit":
             params = {"method": args.method, "order": args.order, "markov_order": args.markov_order,
-                      "dt": args.dt, "timeout_s": args.timeout_s}
+                      "degree": args.degree, "dt": args.dt, "timeout_s": args.timeout_s}
             params = {k: v for k, v in params.items() if v is not None}
             with open(args.data, "rb") as f:
                 data = f.read()

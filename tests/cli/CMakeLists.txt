@@ -20,7 +20,7 @@ endforeach()
 
 # `--method recursive` and `--method frequency` (run_method_cli_test.py).
 set(LOOPID_CLI_METHOD_CASES
-  recursive_good recursive_options recursive_bad frequency_frf frequency_time frequency_bad)
+  recursive_good recursive_options recursive_bad frequency_frf frequency_time frequency_bad frequency_degree)
 foreach(case IN LISTS LOOPID_CLI_METHOD_CASES)
   add_test(NAME cli_${case}
     COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_method_cli_test.py

@@ -71,10 +71,14 @@ def main():
     if case == "recursive_good":
         expect(loopid, 0, "identify", "good.csv", "--method", "recursive", "--out", "rec.json",
                stdout_has=("recursive", "observability indices [2]", "alpha poles", "innovation variance",
-                          "parameter change: none"))
+                          "parameter change: none", "regression  ", "regressors per output"))
         r = load("rec.json")
         check(r["method"] == "recursive", "method %r" % r["method"])
+        check(r["arx"] is None and r["markov_order"] is None, "no ARX facts for method recursive")
         x = r["recursive"]
+        check(x["regressors"] == [5] and x["batch_rank"] == [5], "regressors %r, rank %r" % (x["regressors"], x["batch_rank"]))
+        check(x["rows"] + x["transient_samples"] == r["data"]["identification"]["samples"], "rows %r" % x["rows"])
+        check("Kalman filter" in x["solver"] and len(x["offset"]) == 1, "solver %r, offset %r" % (x["solver"], x["offset"]))
         check(x["observability_indices"] == [2], "indices %r" % x["observability_indices"])
         check(len(x["alpha"]) == 3 and x["alpha"][0] == 1.0, "alpha %r (monic, degree 2)" % x["alpha"])
         check(0 < len(x["t"]) <= 2000, "trajectory has %d points" % len(x["t"]))
@@ -107,10 +111,13 @@ def main():
     elif case == "frequency_frf":
         write_frf("frf.csv")
         expect(loopid, 0, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--order", "2",
-               "--out", "f.json", stdout_has=("frequency-response data", "FRF fit", "G11"))
+               "--out", "f.json", stdout_has=("frequency-response data", "FRF fit", "G11", "degree p", "MFD fit"))
         r = load("f.json")
         check(r["method"] == "frequency", "method")
+        check(r["arx"] is None and r["markov_order"] is None, "no ARX facts for method frequency")
         x = r["frequency"]
+        check(x["degree"] >= 1 and x["degree_rule"].startswith("matrix-fraction degree p of the "), "degree %r" % x)
+        check(x["unknowns"] >= 1 and x["rows"] >= 400 and 1 <= x["rank"], "fit facts")
         check(len(x["f"]) == 200 and x["welch"] is None, "200 data frequencies, no Welch")
         check(x["fit_percent"][0] > 99.999, "FRF fit %r" % x["fit_percent"])
         check(len(x["measured"]["re"]) == 1 and len(x["fitted"]["im"][0]) == 200, "FRF traces")
@@ -148,6 +155,30 @@ def main():
                stderr_has=("frf_bad.csv:8:2",))
         expect(loopid, 2, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--holdout", "0.3",
                stderr_has=("holdout",))
+    elif case == "frequency_degree":
+        write_frf("frf.csv")
+        out, _ = expect(loopid, 0, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--degree", "2",
+                        "--form", "lmfd", "--out", "d.json", stdout_has=("degree p    2 (matrix-fraction degree p of the lmfd: given)",))
+        check("ARX" not in out and "markov p" not in out, "ARX lines printed for method frequency:\n" + out)
+        r = load("d.json")
+        # SISO LMFD, p = 2: 2 + 3 unknowns, 2 x 200 real equations.
+        check(r["frequency"]["degree"] == 2 and r["frequency"]["unknowns"] == 5 and r["frequency"]["rows"] == 400,
+              "frequency facts %r" % {k: r["frequency"][k] for k in ("degree", "unknowns", "rows")})
+        check(r["spec"]["frequency"]["degree"] == 2 and r["spec"]["markov_order"] is None, "spec %r" % r["spec"])
+        check_poles(r, 1e-6)
+        # The older spelling gives the same model.
+        expect(loopid, 0, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--markov-order", "2",
+               "--form", "lmfd", "--quiet", "--out", "m.json")
+        check(load("m.json")["model"] == r["model"], "--markov-order 2 differs from --degree 2")
+        expect(loopid, 0, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--markov-order", "2",
+               "--degree", "2", "--form", "lmfd", "--quiet", "--out", "b.json")
+        # Both given and different: exit 2 naming both.
+        expect(loopid, 2, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--markov-order", "3",
+               "--degree", "2", stderr_has=("frequency.degree = 2", "markov_order = 3"))
+        expect(loopid, 2, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--degree", "0",
+               stderr_has=("degree",))
+        expect(loopid, 2, "identify", "good.csv", "--method", "okid", "--degree", "2",
+               stderr_has=("only with method frequency",))
     else:
         raise Failure("unknown case %s" % case)
 

@@ -40,6 +40,10 @@ class Methods(ServiceTest):
         self.assertLessEqual(len(x["t"]), 2000)
         self.assertEqual(len(x["theta"]), len(x["parameter_names"]))
         self.assertEqual(sum(x["observability_indices"]), r["model"]["order"])
+        self.assertIsNone(r["arx"])
+        self.assertIsNone(r["markov_order"])
+        for key in ("solver", "regressors", "rows", "batch_rank", "offset", "batch_residual_variance"):
+            self.assertIn(key, x)
 
     def test_recursive_spec_options(self):
         spec = {"dataset": {"csv": small_csv(2000)}, "method": "recursive", "order": 2,
@@ -58,6 +62,22 @@ class Methods(ServiceTest):
         self.assertGreater(x["fit_percent"][0], 99.999)
         poles = sorted(complex(*m["eigenvalue"]).imag for m in r["modes"])
         self.assertAlmostEqual(poles[1], 0.2, places=6)
+        self.assertIsNone(r["arx"])
+        self.assertIsNone(r["markov_order"])
+        for key in ("degree", "degree_rule", "degree_candidates", "solver", "rank", "unknowns", "rows"):
+            self.assertIn(key, x)
+
+    def test_frequency_degree(self):
+        r = self.finished(self.server.submit_csv(frf_csv(), "method=frequency&dt=0.01&degree=2"))
+        self.assertEqual(r["frequency"]["degree"], 2)
+        self.assertEqual(r["spec"]["frequency"]["degree"], 2)
+        r = self.finished(self.server.submit_spec({"dataset": {"csv": frf_csv()}, "method": "frequency", "dt": 0.01,
+                                                   "markov_order": 2}))
+        self.assertEqual(r["frequency"]["degree"], 2)
+        doc = self.assertProblem(self.server.submit_spec({"dataset": {"csv": frf_csv()}, "method": "frequency",
+                                                          "dt": 0.01, "markov_order": 3, "frequency": {"degree": 2}}),
+                                 400, "markov_order")
+        self.assertEqual(doc["errors"][0]["field"], "frequency.degree")
 
     def test_frequency_time_data(self):
         r = self.finished(self.server.submit_csv(small_csv(4000), "method=frequency&order=2"))
