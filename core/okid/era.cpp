@@ -4,17 +4,20 @@
 #include <cmath>
 #include <sstream>
 
+#include "core/model/checks.hpp"
+
 namespace loopid {
 
 bool EraOptions::is_valid(std::string* why) const {
-  std::ostringstream s;
-  if (order < 0) s << "order must be >= 0 (0 = auto); ";
-  if (max_order < 1) s << "max_order must be >= 1; ";
-  if (block_rows < 0 || block_columns < 0) s << "block sizes must be >= 0; ";
-  if (!(rank_tolerance > 0 && rank_tolerance < 1)) s << "rank_tolerance must be in (0, 1); ";
-  if (!(discount == 0.0 || discount >= 1.0)) s << "discount must be 0 (auto) or >= 1; ";
-  if (why) *why = s.str();
-  return s.str().empty();
+  OptionCheck check;
+  check.at_least("order", order, 0);
+  check.at_least("max_order", max_order, 1);
+  check.at_least("block_rows", block_rows, 0);
+  check.at_least("block_columns", block_columns, 0);
+  check.that(std::isfinite(discount) && (discount == 0.0 || discount >= 1.0), "discount", discount,
+             "0 (automatic) or finite and >= 1");
+  check.that(rank_tolerance > 0.0 && rank_tolerance < 1.0, "rank_tolerance", rank_tolerance, "in (0, 1)");
+  return check.result(why);
 }
 
 int select_order(const Eigen::VectorXd& sv, int max_order, double rank_tolerance,
@@ -121,19 +124,18 @@ EraResult era_discounted(const std::vector<Eigen::MatrixXd>& markov, const EraOp
 
 EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& options) {
   EraResult res;
-  std::string why;
-  if (!options.is_valid(&why)) {
-    res.status = Status::kInvalidInput;
-    res.message = why;
-    return res;
-  }
+  if (!check_options(options, &res)) return res;
   const int available = static_cast<int>(markov.size()) - 1;  // blocks 1..available
   if (available < 3) {
-    res.status = Status::kNotEnoughData;
-    res.message = "ERA needs at least 3 Markov parameters";
+    fail(&res, Status::kNotEnoughData, "ERA needs at least 3 Markov parameters");
     return res;
   }
   const Eigen::Index q = markov[1].rows(), w = markov[1].cols();
+  for (int k = 2; k <= available; ++k)
+    LOOPID_THROW_UNLESS(markov[k].rows() == q && markov[k].cols() == w,
+                        "Markov parameter " + std::to_string(k) + " is " + std::to_string(markov[k].rows()) + "x" +
+                            std::to_string(markov[k].cols()) + ", the first " + std::to_string(q) + "x" +
+                            std::to_string(w));
   int alpha = options.block_rows, beta = options.block_columns;
   if (alpha == 0 && beta == 0) {
     // Square-ish in blocks, using all trusted blocks (α + β + 1 ≤ available),

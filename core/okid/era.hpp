@@ -13,9 +13,12 @@
 /// sample: nothing is divided by dt. A growing sequence is discounted first
 /// (`EraOptions::discount`), so the singular values reflect every mode.
 ///
-/// Order selection from the Hankel singular values σ_1 ≥ σ_2 ≥ …: candidates
-/// n = 1..n_max scored by the log gap log(σ_n / σ_{n+1}) over a noise floor
-/// (see `OrderSelection`); the rule and all candidates are reported.
+/// Order selection from the Hankel singular values σ_1 ≥ σ_2 ≥ …
+/// (`select_order`): candidates n = 1..n_max scored by the log gap
+/// log(σ_n / σ_{n+1}), singular values below rank_tolerance·σ_1 floored
+/// there; the largest n whose gap is at least max(½ largest gap, log 2) is
+/// chosen (the largest gap when none reaches log 2). The rule and all
+/// candidates are reported.
 
 #include <Eigen/Dense>
 #include <string>
@@ -27,21 +30,25 @@
 namespace loopid {
 
 struct EraOptions {
-  /// Model order; 0 = automatic from the Hankel singular values.
+  /// Model order; 0 = automatic from the Hankel singular values. >= 0.
   int order = 0;
-  /// Largest order considered by the automatic choice.
+  /// Largest order considered by the automatic choice (and the number of
+  /// singular vectors kept for `era_realize`). >= 1.
   int max_order = 30;
-  /// Block rows α and block columns β; 0 = automatic (see `era`).
+  /// Block rows α; 0 = automatic (see `era`). >= 0.
   int block_rows = 0;
+  /// Block columns β; 0 = automatic (see `era`). >= 0.
   int block_columns = 0;
   /// Discount ρ: the Hankel matrix is built from ρ^{−k} G_k (the sequence of
   /// A/ρ) and the realisation scaled back. 0 = automatic: realise with ρ = 1;
   /// when that realisation's spectral radius r grows more than 10× across the
   /// Hankel span (r^(α+β) > 10: open-loop-unstable plants), realise again with
-  /// ρ = 1.02 r. 1 = none.
+  /// ρ = 1.02 r. 1 = none. 0 or finite and >= 1.
   double discount = 0.0;
-  /// Singular values below rank_tolerance·σ_1 are numerically zero.
+  /// Singular values below rank_tolerance·σ_1 are numerically zero. In (0, 1).
   double rank_tolerance = 1e-10;
+  /// True when every field is in its range; otherwise `why` (may be null)
+  /// gets one message per violation ("order = -1, must be >= 0"), joined by "; ".
   bool is_valid(std::string* why) const;
 };
 
@@ -71,8 +78,25 @@ struct EraResult {
 /// Realises order n from the SVD kept in `result` (1 ≤ n ≤ rank); sets A, Bw, C, order.
 void era_realize(EraResult* result, int n);
 
-/// Runs ERA on blocks `markov[1..]` (markov[0] is ignored: D is added by the
-/// caller). Needs at least α + β + 1 blocks after index 0.
+/// Runs ERA on the Markov blocks.
+///
+/// \param markov   G_0, G_1, …, G_K, all q × w; G_0 is ignored (D is added by
+///                 the caller). α + β + 1 ≤ K is needed; with block_rows and
+///                 block_columns both 0, α ≈ β ≈ (K − 1)/2, each block
+///                 dimension capped at 400 rows (columns); with one of them
+///                 given, the other takes the remaining K − 1 blocks.
+/// \param options  order (given or automatic), Hankel sizes, discount.
+/// \return A, [B K] (`Bw`), C of the chosen order, the Hankel singular
+///         values, the order rule and candidates, and the SVD kept for
+///         `era_realize`. status:
+///  - kSuccess;
+///  - kInvalidInput: `options` invalid (the message of `is_valid`), or the
+///    given order is not possible with the Hankel matrix's size;
+///  - kNotEnoughData: fewer than 3 blocks after G_0, or too few for α, β;
+///  - kUnstable: the (discounted) Markov parameters are not finite;
+///  - kRankDeficient: the order exceeds the numerical rank of H(0)
+///    (σ_n ≤ rank_tolerance·σ_1).
+/// \throws std::invalid_argument when the blocks G_1 … G_K differ in size.
 EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& options);
 
 /// Picks an order from singular values. Exposed for tests and for the

@@ -5,8 +5,9 @@
 namespace loopid {
 
 MarkovParameters recover_markov(const ArxResult& arx, int count) {
-  LOOPID_THROW_UNLESS(arx.status == Status::kSuccess, "ARX fit did not succeed");
-  LOOPID_THROW_UNLESS(count >= 1, "count must be >= 1");
+  LOOPID_THROW_UNLESS(arx.status == Status::kSuccess,
+                      std::string("the ARX fit has status ") + to_string(arx.status) + ", not success");
+  LOOPID_THROW_UNLESS(count >= 1, "count = " + std::to_string(count) + ", must be >= 1");
   const int p = arx.markov_order, m = arx.num_inputs, q = arx.num_outputs;
   MarkovParameters mp;
   mp.system.assign(count + 1, Eigen::MatrixXd::Zero(q, m));

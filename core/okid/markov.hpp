@@ -29,7 +29,17 @@ struct MarkovParameters {
   int count() const { return static_cast<int>(system.size()) - 1; }
 };
 
-/// Markov parameters up to index `count` (≥ 1) from an ARX fit.
+/// Markov parameters from an ARX fit by the recursions above.
+///
+/// \param arx    a successful `fit_arx` result (its α, β, D and, with the
+///               feedback regression, d, c).
+/// \param count  the last index k computed (≥ 1); beyond p the recursions
+///               extrapolate the ARX (α_k = β_k = d_k = c_k = 0 for k > p).
+/// \return Y_0 … Y_count and Z_0 … Z_count (Z_0 = 0), and W, X when the fit
+///         has the feedback regression (empty otherwise). No status: the
+///         recursion cannot fail, though with an unstable plant the terms
+///         beyond p may grow without bound.
+/// \throws std::invalid_argument when `arx.status` is not kSuccess or count < 1.
 MarkovParameters recover_markov(const ArxResult& arx, int count);
 
 }  // namespace loopid

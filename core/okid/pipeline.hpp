@@ -24,6 +24,7 @@
 #include <string>
 #include <utility>
 
+#include "core/model/checks.hpp"
 #include "core/model/controller.hpp"
 #include "core/model/dataset.hpp"
 #include "core/model/state_space.hpp"
@@ -57,12 +58,8 @@ class PipelineClock {
   Clock::time_point stage_start_;
 };
 
-/// Sets `res` to a failure and returns its status (for `return fail(...)` in a body).
-inline Status fail(IdentifyResult* res, Status status, std::string message) {
-  res->status = status;
-  res->message = std::move(message);
-  return status;
-}
+// `fail(&res, status, message)` (set a failure, return its status) and
+// `check_options` come from core/model/checks.hpp.
 
 /// Contract checks of a prior model against the data it is compared with:
 /// consistent matrices, `inputs` × `outputs` channels, and (when dt > 0) the
@@ -90,10 +87,7 @@ template <class Options, class Body>
 void run_pipeline(IdentifyResult* res, const Options& options, Body&& body) {
   const auto t0 = PipelineClock::Clock::now();
   PipelineClock clock(&res->timings_ms);
-  std::string why;
-  if (!options.is_valid(&why)) {
-    fail(res, Status::kInvalidInput, why);
-  } else {
+  if (check_options(options, res)) {
     try {
       res->status = body(clock);
     } catch (const Cancelled&) {
