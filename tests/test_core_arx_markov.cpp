@@ -134,8 +134,7 @@ TEST_CASE("OKID with a fast Kalman predictor recovers Y_k and Z_k = C A^(k-1) K"
       // p from the true predictor radius ρ so that ρ^p ≤ 1e-5 (capped for N).
       opt.markov_order = std::min(80, std::max(10, static_cast<int>(std::ceil(std::log(1e-5) / std::log(ex.truth.predictor_radius)))));
       opt.feedback_regression = true;
-      opt.estimate_feedthrough = false;
-      const loopid::ArxResult arx = loopid::fit_arx(ex.data, opt);
+      const loopid::ArxResult arx = loopid::fit_arx(ex.data, opt, nullptr, nullptr, /*estimate_feedthrough=*/false);
       INFO((mimo ? "2x2" : "SISO") << " seed " << seed << " predictor radius " << ex.truth.predictor_radius << " "
                                    << arx.message);
       REQUIRE(arx.status == Status::kSuccess);
@@ -197,34 +196,54 @@ TEST_CASE("OKID/OCID on standard-form noisy closed-loop data", "[core][arx][mark
   }
 }
 
-TEST_CASE("automatic Markov order by BIC is reported and consistent", "[core][arx]") {
+TEST_CASE("automatic Markov order by AIC (the default) and BIC is reported and consistent", "[core][arx]") {
   lt::ExperimentOptions o;
   o.samples = 4000;
   o.noise = lt::NoiseForm::kInnovations;
   o.process_noise = 0.3;
   o.measurement_noise = 0.05;
   const lt::Experiment ex = lt::make_experiment(lt::siso_stable(4), o, 401);
-  loopid::ArxOptions opt;  // markov_order = 0: BIC over [2, 60]
-  const loopid::ArxResult arx = loopid::fit_arx(ex.data, opt);
-  REQUIRE(arx.status == Status::kSuccess);
-  INFO("chosen p = " << arx.markov_order << ": " << arx.markov_order_rule);
-  REQUIRE_FALSE(arx.markov_order_candidates.empty());
-  CHECK(arx.markov_order >= opt.min_markov_order);
-  CHECK(arx.markov_order <= opt.max_markov_order);
-  // The chosen p is the minimiser of the reported criterion.
-  double best = arx.markov_order_candidates.front().second;
-  int best_p = arx.markov_order_candidates.front().first;
-  for (const auto& cand : arx.markov_order_candidates)
-    if (cand.second < best) {
-      best = cand.second;
-      best_p = cand.first;
-    }
-  CHECK(best_p == arx.markov_order);
-  // A 4th-order plant with a predictor of radius ≤ 0.6 needs p ≥ n = 4 to whiten
-  // the residual, and BIC's log N penalty keeps it far below the cap.
-  CHECK(arx.markov_order >= 4);
-  CHECK(arx.markov_order <= 30);
-  CHECK_FALSE(arx.markov_order_rule.empty());
+  CHECK(loopid::ArxOptions().criterion == loopid::InformationCriterion::kAic);
+  int p_of[2] = {0, 0};
+  for (const auto criterion : {loopid::InformationCriterion::kAic, loopid::InformationCriterion::kBic}) {
+    loopid::ArxOptions opt;  // markov_order = 0: the criterion over [10, 60]
+    opt.criterion = criterion;
+    const loopid::ArxResult arx = loopid::fit_arx(ex.data, opt);
+    REQUIRE(arx.status == Status::kSuccess);
+    INFO(loopid::to_string(criterion) << ": chosen p = " << arx.markov_order << ": " << arx.markov_order_rule);
+    REQUIRE_FALSE(arx.markov_order_candidates.empty());
+    CHECK(arx.markov_order >= opt.min_markov_order);
+    CHECK(arx.markov_order <= opt.max_markov_order);
+    // The chosen p is the minimiser of the reported criterion.
+    double best = arx.markov_order_candidates.front().second;
+    int best_p = arx.markov_order_candidates.front().first;
+    for (const auto& cand : arx.markov_order_candidates)
+      if (cand.second < best) {
+        best = cand.second;
+        best_p = cand.first;
+      }
+    CHECK(best_p == arx.markov_order);
+    // A 4th-order plant with a predictor of radius ≤ 0.6 needs p ≥ n = 4 to
+    // whiten the residual, and either penalty keeps it far below the cap.
+    CHECK(arx.markov_order >= 4);
+    CHECK(arx.markov_order <= 30);
+    CHECK(arx.markov_order_rule.find(criterion == loopid::InformationCriterion::kAic ? "AIC" : "BIC") !=
+          std::string::npos);
+    p_of[criterion == loopid::InformationCriterion::kBic] = arx.markov_order;
+  }
+  // BIC's log N penalty is the larger one (log 4000 > 2): it never picks a larger p.
+  CHECK(p_of[1] <= p_of[0]);
+}
+
+TEST_CASE("information criterion names", "[core][arx]") {
+  loopid::InformationCriterion c = loopid::InformationCriterion::kAic;
+  REQUIRE(loopid::parse_information_criterion("bic", &c));
+  CHECK(c == loopid::InformationCriterion::kBic);
+  CHECK(std::string(loopid::to_string(c)) == "bic");
+  REQUIRE(loopid::parse_information_criterion("aic", &c));
+  CHECK(c == loopid::InformationCriterion::kAic);
+  CHECK_FALSE(loopid::parse_information_criterion("mdl", &c));
+  CHECK(c == loopid::InformationCriterion::kAic);
 }
 
 TEST_CASE("fit_arx reports bad inputs with statuses", "[core][arx]") {
@@ -265,12 +284,20 @@ TEST_CASE("fit_arx reports bad inputs with statuses", "[core][arx]") {
     opt.feedback_regression = true;
     CHECK(loopid::fit_arx(d, opt).status == Status::kInvalidInput);
   }
-  SECTION("invalid options: kInvalidInput") {
+  SECTION("invalid options: kInvalidInput naming the field and its value") {
     loopid::ArxOptions opt;
-    opt.criterion = "mdl";
+    opt.markov_order = -3;
     std::string why;
     CHECK_FALSE(opt.is_valid(&why));
-    CHECK_FALSE(why.empty());
+    CHECK(why == "markov_order = -3, must be >= 0");
+    const auto arx = loopid::fit_arx(ex.data, opt);
+    CHECK(arx.status == Status::kInvalidInput);
+    CHECK(arx.message == why);
+    opt = loopid::ArxOptions();
+    opt.criterion = static_cast<loopid::InformationCriterion>(7);
+    opt.ridge = -0.5;
+    CHECK_FALSE(opt.is_valid(&why));
+    CHECK(why == "ridge = -0.5, must be finite and >= 0; criterion = 7, must be aic or bic");
     CHECK(loopid::fit_arx(ex.data, opt).status == Status::kInvalidInput);
   }
   SECTION("mismatched channel lengths throw std::invalid_argument") {

@@ -7,10 +7,12 @@
 #include <cmath>
 #include <cstdlib>
 #include <iostream>
+#include <random>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
+#include "core/model/simulate.hpp"
 #include "core/okid/identify.hpp"
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
@@ -377,3 +379,91 @@ TEST_CASE("identify reports bad inputs with statuses", "[core][identify]") {
 }
 
 
+
+namespace {
+/// Open-loop data of a plant with D ≠ 0: white input, output noise.
+loopid::Dataset open_loop_data(const loopid::StateSpace& P, Eigen::Index N, std::mt19937_64& rng) {
+  loopid::Dataset d;
+  d.dt = P.dt;
+  d.u = lt::gaussian(P.num_inputs(), N, rng);
+  d.y = loopid::simulate(P, d.u) + lt::gaussian(P.num_outputs(), N, rng, 0.02);
+  return d;
+}
+}  // namespace
+
+TEST_CASE("estimate_feedthrough is the one switch of D for every stage", "[core][identify]") {
+  lt::PlantOptions po = lt::siso_stable(4);
+  po.feedthrough = true;
+  std::mt19937_64 rng(4242);
+  const loopid::StateSpace P = lt::random_plant(po, rng);
+  REQUIRE(P.D.norm() > 0.05);
+  const loopid::Dataset open_loop = open_loop_data(P, 4000, rng);
+  lt::ExperimentOptions o = noisy_options(4000);
+  const lt::Experiment closed = lt::run_closed_loop(P, o, 4243);
+  struct Run {
+    const char* name;
+    const loopid::Dataset* data;
+    loopid::Method method;
+  };
+  for (const Run& run : {Run{"open loop, OKID", &open_loop, loopid::Method::kOkid},
+                         Run{"closed loop, OCID", &closed.data, loopid::Method::kOcid}}) {
+    for (const bool estimate : {false, true}) {
+      loopid::IdentifyOptions opt;
+      opt.method = run.method;
+      opt.era.order = P.order();
+      opt.refit_input_matrices = true;
+      opt.refine = loopid::Refinement::kOn;
+      opt.estimate_feedthrough = estimate;
+      const auto res = loopid::identify(*run.data, nullptr, opt);
+      INFO(run.name << ", estimate_feedthrough = " << estimate << ": " << res.message << "; "
+                    << res.refinement.message);
+      REQUIRE(res.status == Status::kSuccess);
+      REQUIRE(res.method == run.method);
+      CHECK(res.refinement.status == Status::kSuccess);
+      // The B/D refit ran on the ERA model or on the refined one (an ERA pole
+      // outside the unit circle can leave the first one out).
+      if (run.method == loopid::Method::kOkid)
+        CHECK((res.input_matrices_refit ||
+               res.refinement.message.find("B, D then refitted") != std::string::npos));
+      const loopid::StateSpace& M = res.model;
+      INFO("D true " << P.D << ", ARX " << res.arx.D << ", model " << M.D);
+      if (!estimate) {
+        // ARX, Markov (Y_0), ERA model, B/D refit, refinement: D = 0 exactly.
+        CHECK(res.arx.D.isZero(0.0));
+        CHECK(res.markov.system[0].isZero(0.0));
+        CHECK(M.D.isZero(0.0));
+      } else {
+        CHECK((res.arx.D - P.D).norm() < 0.1 * P.D.norm());
+        CHECK((M.D - P.D).norm() < 0.1 * P.D.norm());
+      }
+    }
+  }
+}
+
+TEST_CASE("option checks print the field and its value and nested ones under their prefix", "[core][identify]") {
+  std::string why;
+  loopid::IdentifyOptions opt;
+  CHECK(opt.is_valid(&why));
+  CHECK(why.empty());
+  opt.arx.markov_order = -3;
+  opt.era.rank_tolerance = 2.0;
+  opt.pem.max_samples = 0;
+  opt.controller_horizon = -1;
+  opt.validation.max_lag = 0;
+  CHECK_FALSE(opt.is_valid(&why));
+  CHECK(why ==
+        "arx.markov_order = -3, must be >= 0; era.rank_tolerance = 2, must be in (0, 1); controller_horizon = -1, "
+        "must be >= 0; pem.max_samples = 0, must be >= 1; validation.max_lag = 0, must be >= 1");
+  const auto res = loopid::identify(loopid::Dataset(), nullptr, opt);
+  CHECK(res.status == Status::kInvalidInput);
+  CHECK(res.message == why);
+  loopid::EraOptions eo;
+  eo.discount = 0.5;
+  CHECK_FALSE(eo.is_valid(&why));
+  CHECK(why == "discount = 0.5, must be 0 (automatic) or finite and >= 1");
+  loopid::PemOptions pe;
+  pe.relative_tolerance = -1e-3;
+  pe.threads = -2;
+  CHECK_FALSE(pe.is_valid(&why));
+  CHECK(why == "relative_tolerance = -0.001, must be >= 0; threads = -2, must be >= 0");
+}

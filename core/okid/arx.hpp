@@ -16,8 +16,8 @@
 /// considered (Gram matrix of the column-scaled regressor) and factored by
 /// Cholesky; because the regressor is nested in p, the residual covariance of
 /// every p ≤ p_max follows from the same factor, which is how `markov_order`
-/// auto is chosen (AIC by default, or BIC). The factorization stops at the first regressor
-/// column whose pivot falls below `min_rcond` (a column that is numerically a
+/// auto is chosen (AIC by default, or BIC: `ArxOptions::criterion`). The
+/// factorization stops at the first regressor column whose pivot falls below `min_rcond` (a column that is numerically a
 /// combination of the previous ones, as on noise-free data for p above the
 /// observability index); the automatic choice then stays below that p. A
 /// given p beyond it is solved by column-pivoted QR on the explicit
@@ -32,45 +32,66 @@
 
 namespace loopid {
 
+/// Information criterion of the automatic Markov order: with M regression
+/// rows, k = q·len parameters and Σ̂ the residual covariance,
+/// AIC = M log det Σ̂ + 2k, BIC = M log det Σ̂ + k log M.
+enum class InformationCriterion { kAic, kBic };
+/// "aic", "bic".
+const char* to_string(InformationCriterion criterion);
+/// "aic" or "bic" → the criterion; false for anything else.
+bool parse_information_criterion(const std::string& name, InformationCriterion* criterion);
+
 struct ArxOptions {
-  /// Observer (Markov) order p; 0 = choose by BIC in [min_markov_order, max_markov_order].
+  /// Observer (Markov) order p; 0 = choose by `criterion` (AIC by default) in
+  /// [min_markov_order, max_markov_order]. >= 0.
   int markov_order = 0;
-  /// Smallest p considered by the automatic choice; 0 = ceil(20 / q) (at least
-  /// 10), so that the ARX-implied order p·q leaves room above the plant order
-  /// for the Hankel singular values to show a noise floor. Noise-free data
-  /// lower it to where the regressor loses rank.
+  /// Smallest p considered by the automatic choice; 0 = max(10, ceil(20 / q)),
+  /// so that the ARX-implied order p·q leaves room above the plant order for
+  /// the Hankel singular values to show a noise floor. Noise-free data lower
+  /// it to where the regressor loses rank. >= 0.
   int min_markov_order = 0;
   /// Largest p considered by the automatic choice; further capped so that the
   /// number of regression rows is at least `samples_per_parameter` times the
-  /// number of regressors.
+  /// number of regressors (`arx_markov_order_limit`). >= max(1, min_markov_order).
   int max_markov_order = 60;
-  /// Required ratio of rows (N − p) to regressors m + p(m+q).
+  /// Required ratio of rows N − p to regressors hd + p(m+q) of the automatic
+  /// choice (hd: m for the u(k) term with feedthrough, 1 for the offset). A
+  /// given p needs only N − p >= 2 (hd + p(m+q)). Finite, >= 1.
   double samples_per_parameter = 5.0;
   /// Also fit the feedback-signal regression (OCID). Needs u_f (or r and u).
   bool feedback_regression = false;
-  /// Estimate the feedthrough D (the u(k) term). false forces D = 0.
-  bool estimate_feedthrough = true;
   /// Add a constant regressor (affine ARX) so operating-point offsets that
   /// remain after mean removal (a finite record's means are not the
   /// equilibrium) do not bias the Markov parameters.
   bool estimate_offset = true;
-  /// Relative ridge on the scaled Gram matrix (λ·I added, unit diagonal scale).
+  /// Relative ridge on the scaled Gram matrix (λ·I added, unit diagonal
+  /// scale). Finite, >= 0.
   double ridge = 0.0;
   /// Relative pivot threshold of the Cholesky factorization of the scaled Gram
   /// matrix (squared sine of the angle between a column and the span of the
-  /// previous ones); below it the column counts as dependent.
+  /// previous ones); below it the column counts as dependent. In [0, 1).
   double min_rcond = 1e-10;
-  /// Criterion for automatic p: "aic" (default: the truncation bias C Ā^p x
-  /// matters more for the Markov parameters than BIC's parsimony admits) or "bic".
-  std::string criterion = "aic";
+  /// Criterion for automatic p: AIC (default: the truncation bias C Ā^p x
+  /// matters more for the Markov parameters than BIC's parsimony admits) or BIC.
+  InformationCriterion criterion = InformationCriterion::kAic;
   /// Threads for the Gram-matrix accumulation: 0 = automatic (the hardware
   /// threads, when the data span more than one 32768-sample chunk), 1 = the
   /// calling thread only (what a busy worker pool wants). The result does not
-  /// depend on it: the chunks and the order of their reduction are fixed.
+  /// depend on it: the chunks and the order of their reduction are fixed. >= 0.
   int threads = 0;
 
+  /// True when every field is in its range; otherwise `why` (may be null)
+  /// gets one message per violation, "markov_order = -3, must be >= 0",
+  /// joined by "; ".
   bool is_valid(std::string* why) const;
 };
+
+/// Largest Markov order the automatic choice considers for `samples` samples
+/// of `inputs` inputs and `outputs` outputs: the largest p with
+/// N − p >= samples_per_parameter · (hd + p(m+q)), hd = m·estimate_feedthrough
+/// + estimate_offset (may be below 1 for a short record).
+int arx_markov_order_limit(Eigen::Index samples, int inputs, int outputs, const ArxOptions& options,
+                           bool estimate_feedthrough = true);
 
 struct ArxResult {
   Status status = Status::kNotRun;
@@ -126,13 +147,37 @@ ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::M
                                         const CancelToken* cancel = nullptr,
                                         const Eigen::VectorXd& center = Eigen::VectorXd());
 
-/// Fits the OKID (and optionally OCID) ARX model to `data`. Means are not
-/// removed here unless `center` is given: then its channel means are
-/// subtracted on the fly (the same model as on the detrended copy, without
-/// making one). Checks excitation: an input or output channel that is
-/// constant gives kNoExcitation naming the channel; N too small for p gives
-/// kNotEnoughData with the numbers.
+/// Fits the OKID (and, with `options.feedback_regression`, OCID) ARX model
+/// to `data` by least squares over the rows k = P … N−1.
+///
+/// \param data     u (m × N), y (q × N) and, for the feedback regression, u_f
+///                 or r (u_f = u − r). Means are not removed here unless
+///                 `center` is given.
+/// \param options  Markov order (given or automatic), criterion, ridge, …
+/// \param cancel   polled during the Gram accumulation and the factorization
+///                 (may be null).
+/// \param center   channel means (u_mean, y_mean, r_mean, uf_mean; may be
+///                 null) subtracted from the signals on the fly: the same
+///                 model as on the detrended copy, without making one.
+/// \param estimate_feedthrough  estimate D (the u(k) term of the y
+///                 equation); false: D = 0 exactly and no u(k) regressor.
+/// \return the coefficients α_i, β_i (and d_i, c_i), D, the offsets, the p
+///         used and how it was chosen, and the residual covariances. status:
+///  - kSuccess;
+///  - kInvalidInput: `options` invalid (the message of `is_valid`), no input
+///    or no output channel, or the feedback regression without u_f (or r and u);
+///  - kNoExcitation: an input or output channel is constant (named in the
+///    message), or, for the feedback regression, every reference channel is;
+///  - kNotEnoughData: N too small for the given p, or for any p (the numbers
+///    in the message);
+///  - kRankDeficient: a regressor column of the smallest model considered is
+///    a combination of the previous ones (collinear or unexcited channels,
+///    named in the message), or the solution is not finite.
+/// A given p beyond the regressor's rank is solved by QR and still succeeds
+/// (`rank`, `message` say so).
+/// \throws std::invalid_argument when `data` is inconsistent
+///         (Dataset::check_consistent); Cancelled when `cancel` is set.
 ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel = nullptr,
-                  const DetrendInfo* center = nullptr);
+                  const DetrendInfo* center = nullptr, bool estimate_feedthrough = true);
 
 }  // namespace loopid

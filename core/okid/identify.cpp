@@ -1,12 +1,13 @@
 #include "core/okid/identify.hpp"
 
-#include <chrono>
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <sstream>
 
-#include "core/okid/pem.hpp"
+#include "core/model/checks.hpp"
 #include "core/model/simulate.hpp"
+#include "core/okid/pipeline.hpp"
 
 namespace loopid {
 
@@ -49,23 +50,282 @@ bool parse_refinement(const std::string& name, Refinement* r) {
 }
 
 bool IdentifyOptions::is_valid(std::string* why) const {
-  std::string a, e;
-  const bool ok_a = arx.is_valid(&a), ok_e = era.is_valid(&e);
-  std::ostringstream s;
-  s << a << e;
-  if (controller_horizon < 0) s << "controller_horizon must be >= 0; ";
-  if (validation.max_lag < 1) s << "validation.max_lag must be >= 1; ";
-  std::string pw;
-  if (!pem.is_valid(&pw)) s << "pem: " << pw;
-  if (why) *why = s.str();
-  return ok_a && ok_e && s.str().empty();
+  OptionCheck check;
+  check.that(method == Method::kAuto || method == Method::kOkid || method == Method::kOcid ||
+                 method == Method::kRecursive || method == Method::kFrequency,
+             "method", static_cast<int>(method), "a Method");
+  check.nested("arx", arx);
+  check.nested("era", era);
+  check.at_least("controller_horizon", controller_horizon, 0);
+  check.that(refine == Refinement::kAuto || refine == Refinement::kOn || refine == Refinement::kOff, "refine",
+             static_cast<int>(refine), "auto, on or off");
+  check.nested("pem", pem);
+  check.at_least("validation.max_lag", validation.max_lag, 1);
+  return check.result(why);
 }
 
 namespace {
 
-using Clock = std::chrono::steady_clock;
-double ms_since(Clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+/// The method of the chain (auto: OCID when r or u_f is present, else OKID)
+/// and why; kInvalidInput for OCID without them.
+Status choose_method(const Dataset& data, Method requested, IdentifyResult* res) {
+  const bool closed_loop_signals = data.has_reference() || data.has_feedback();
+  Method method = requested;
+  if (method == Method::kAuto) {
+    method = closed_loop_signals ? Method::kOcid : Method::kOkid;
+    res->method_reason = closed_loop_signals
+                             ? "auto: a reference or feedback signal is present, so the controller is identified too (OCID)"
+                             : "auto: no reference or feedback signal, so OKID";
+  } else {
+    res->method_reason = "given";
+  }
+  if (method == Method::kOcid && !closed_loop_signals)
+    return fail(res, Status::kInvalidInput, "method ocid needs a reference r (with u) or a measured feedback signal u_f");
+  res->method = method;
+  return Status::kSuccess;
+}
+
+/// The equilibrium of the affine ARX in physical units (IdentifyResult::operating_point).
+DetrendInfo affine_operating_point(const ArxResult& arx, const DetrendInfo& means) {
+  const int m = arx.num_inputs, q = arx.num_outputs;
+  Eigen::MatrixXd sum_beta = Eigen::MatrixXd::Zero(q, q);
+  for (const auto& b : arx.beta) sum_beta += b;
+  Eigen::VectorXd yc = Eigen::VectorXd::Zero(q);
+  Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(q, q) - sum_beta);
+  if (lu.isInvertible() && arx.offset.size() == q) yc = lu.solve(arx.offset);
+  if (!yc.allFinite()) yc.setZero();
+  DetrendInfo op = means;
+  op.y_mean = means.y_mean + yc;
+  if (arx.has_feedback && arx.feedback_offset.size() == m) {
+    Eigen::MatrixXd sum_c = Eigen::MatrixXd::Zero(m, q);
+    for (const auto& c : arx.c) sum_c += c;
+    const Eigen::VectorXd uf0 = sum_c * yc + arx.feedback_offset;
+    if (op.r_mean.size() == m) op.r_mean = means.r_mean - uf0;
+    if (op.uf_mean.size() == m) op.uf_mean = means.uf_mean + uf0;
+  }
+  return op;
+}
+
+/// How many Markov parameters the ERA uses. They are estimated up to k = p;
+/// beyond p the recursion only extrapolates the ARX (and grows with an
+/// unstable plant), so the Hankel matrix uses k ≤ p unless the candidate
+/// orders need more blocks (α q > n_max, β (m+q) > n_max), as with a minimal
+/// p on noise-free data.
+int markov_count(int p, int m, int q, const EraOptions& era_options) {
+  const int w_in = m + q;
+  const int n_cap = std::min(era_options.order > 0 ? era_options.order : era_options.max_order, p * q);
+  const int blocks_needed = std::max((n_cap + q) / q, (n_cap + w_in) / w_in);
+  return std::max({2 * p + 1, 2 * blocks_needed + 1, 2 * era_options.max_order + 4});
+}
+
+/// ERA on [Y_k Z_k] at the order chosen from the system Markov parameters Y_k
+/// alone, and the model (A, B, K, C from ERA, D from the ARX).
+Status realize(const IdentifyOptions& options, double dt, int count, IdentifyResult* res) {
+  const int m = res->arx.num_inputs, q = res->arx.num_outputs, p = res->arx.markov_order;
+  std::vector<Eigen::MatrixXd> stacked(count + 1);
+  for (int k = 0; k <= count; ++k) {
+    stacked[k].resize(q, m + q);
+    stacked[k] << res->markov.system[k], res->markov.kalman[k];
+  }
+  EraOptions eo = options.era;
+  // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
+  // Hankel gap is structural, not the plant's, unless p was limited by the
+  // regressor's rank (noise-free data, minimal deadbeat observer).
+  // Keep the candidates to at most half of it, so the plant order sits well
+  // inside the ARX-implied one.
+  if (!res->arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (p * q) / 2));
+  // Order from the Hankel singular values of the system Markov parameters
+  // alone (the deterministic part: the Kalman part's HSV carry the noise
+  // model and blur the gap); realisation of that order from [Y Z].
+  std::vector<Eigen::MatrixXd> system_blocks(res->markov.system.begin(), res->markov.system.end());
+  res->era_system = era(system_blocks, eo);
+  if (res->era_system.status != Status::kSuccess) return fail(res, res->era_system.status, res->era_system.message);
+  EraOptions es = eo;
+  es.order = res->era_system.order;
+  res->era = era(stacked, es);
+  if (res->era.status != Status::kSuccess) return fail(res, res->era.status, res->era.message);
+  res->era.order_rule = options.era.order > 0
+                            ? std::string("given")
+                            : "Hankel singular values of the system Markov parameters: " + res->era_system.order_rule;
+  res->era.candidates = res->era_system.candidates;
+  StateSpace& model = res->model;
+  model.dt = dt;
+  model.A = res->era.A;
+  model.B = res->era.Bw.leftCols(m);
+  model.K = res->era.Bw.rightCols(q);
+  model.C = res->era.C;
+  model.D = res->arx.D;
+  return Status::kSuccess;
+}
+
+/// MATH.md: p must make the Kalman predictor's transient Ā^p negligible. A
+/// prediction-error criterion does not see that truncation when the
+/// predictor is slow (little process noise, lightly damped or unstable
+/// plants), so with an automatic p the predictor A − KC of the model just
+/// found sets a floor p ≥ log(1e-2)/log ρ(A − KC) (capped by the data
+/// length). Returns that floor when it is above the p used (and appends why
+/// to `note`), else 0.
+int predictor_order_floor(const StateSpace& model, int p, int p_data, std::string* note) {
+  const double rho = (model.A - model.K * model.C).eigenvalues().cwiseAbs().maxCoeff();
+  if (!(rho < 1.0) || rho <= 0.0) return 0;
+  const int p_needed = std::min(p_data, static_cast<int>(std::ceil(std::log(1e-2) / std::log(rho))));
+  if (p_needed <= p) return 0;
+  std::ostringstream why;
+  why << "; raised from p = " << p << " because the predictor radius rho(A - KC) = " << rho << " needs p >= "
+      << p_needed << " for rho^p <= 1e-2";
+  if (p_needed == p_data) why << " (capped by the data length)";
+  *note += why.str();
+  return p_needed;
+}
+
+/// ARX (OKID, or OCID with the feedback regression) → operating point →
+/// Markov parameters → ERA; with an automatic p run again (at most twice)
+/// with p raised to the predictor's floor. Sets `count` to the Markov
+/// parameters used.
+Status arx_markov_era(const Dataset& id, const IdentifyOptions& options, const CancelToken* cancel,
+                      PipelineClock& clock, IdentifyResult* res, int* count) {
+  ArxOptions ao = options.arx;
+  ao.feedback_regression = res->method == Method::kOcid;
+  const int m = id.num_inputs(), q = id.num_outputs();
+  std::string p_refinement;
+  for (int pass = 0;; ++pass) {
+    clock.start("arx");
+    res->arx = fit_arx(id, ao, cancel, &res->detrend, options.estimate_feedthrough);
+    clock.stop();
+    if (res->arx.status != Status::kSuccess) return fail(res, res->arx.status, res->arx.message);
+    check_cancel(cancel);
+    res->operating_point = affine_operating_point(res->arx, res->detrend);
+
+    clock.start("markov");
+    const int p = res->arx.markov_order;
+    *count = markov_count(p, m, q, options.era);
+    res->markov = recover_markov(res->arx, *count);
+    clock.stop();
+
+    clock.start("era");
+    if (realize(options, id.dt, *count, res) != Status::kSuccess) return res->status;
+    clock.stop();
+    check_cancel(cancel);
+    if (options.arx.markov_order > 0 || res->arx.rank_limited || pass >= 2) break;
+    const int p_data = arx_markov_order_limit(id.samples(), m, q, ao, options.estimate_feedthrough);
+    const int p_needed = predictor_order_floor(res->model, p, p_data, &p_refinement);
+    if (p_needed == 0) break;
+    ao.min_markov_order = p_needed;
+    ao.max_markov_order = std::max(ao.max_markov_order, p_needed);
+  }
+  res->arx.markov_order_rule += p_refinement;
+  return Status::kSuccess;
+}
+
+/// Open-loop data (OKID): refits B and D (and x0) of `fit` to the simulation
+/// error on the identification data with A and C fixed. The output is linear
+/// in them, the fit is consistent when u is independent of the noise (no
+/// feedback), and it puts the model's free-run error, not only its Markov
+/// parameters, at the least-squares optimum. Under feedback this would be
+/// biased, so OCID keeps the ERA B, D. Without `estimate_feedthrough` D is
+/// left as it is. Returns false (leaving `fit` alone) when the least squares
+/// is not finite or the free response unbounded over the record.
+bool refit_input_matrices(const Dataset& identification, const DetrendInfo& operating_point,
+                          bool estimate_feedthrough, StateSpace* fit) {
+  const Dataset idop = remove_means(identification, operating_point);
+  const Eigen::Index N = idop.samples();
+  const int nx = fit->order(), m = fit->num_inputs(), q = fit->num_outputs();
+  std::vector<Eigen::MatrixXd> cols;
+  StateSpace unit = *fit;
+  unit.D.setZero();
+  for (int j = 0; j < m; ++j) {
+    for (int i = 0; i < nx; ++i) {
+      unit.B.setZero();
+      unit.B(i, j) = 1.0;
+      cols.push_back(simulate(unit, idop.u));
+    }
+  }
+  if (estimate_feedthrough) {
+    for (int j = 0; j < m; ++j)
+      for (int i = 0; i < q; ++i) {
+        Eigen::MatrixXd c = Eigen::MatrixXd::Zero(q, N);
+        c.row(i) = idop.u.row(j);
+        cols.push_back(c);
+      }
+  }
+  // Free response from x0.
+  for (auto& c : free_responses(fit->A, fit->C, N)) cols.push_back(std::move(c));
+  Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
+  for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
+  Eigen::VectorXd target = idop.y.reshaped();
+  // Each output's error relative to its own size (the criterion the
+  // refined/ERA choice uses, and the one a fit percentage per output scores).
+  Eigen::VectorXd rel = Eigen::VectorXd::Ones(q);
+  for (int i = 0; i < q; ++i) {
+    const double norm = idop.y.row(i).norm();
+    if (norm > 0 && std::isfinite(norm)) rel(i) = 1.0 / norm;
+  }
+  for (Eigen::Index k = 0; k < N; ++k) {
+    Phi.middleRows(k * q, q) = rel.asDiagonal() * Phi.middleRows(k * q, q);
+    target.segment(k * q, q) = rel.asDiagonal() * target.segment(k * q, q);
+  }
+  // A slightly unstable ERA pole (a lightly damped mode estimated at
+  // |z| > 1) is still fine for a least-squares fit over this record as long
+  // as the free response stays bounded.
+  const double radius = fit->poles().cwiseAbs().maxCoeff();
+  const bool bounded = std::log(std::max(radius, 1e-300)) * static_cast<double>(N) < std::log(1e6);
+  if (!Phi.allFinite() || !bounded) return false;
+  Eigen::VectorXd sc = Phi.colwise().norm().transpose();
+  for (Eigen::Index i = 0; i < sc.size(); ++i)
+    if (!(sc(i) > 0)) sc(i) = 1.0;
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * sc.cwiseInverse().asDiagonal());
+  qr.setThreshold(1e-10);
+  const Eigen::VectorXd theta = sc.cwiseInverse().asDiagonal() * qr.solve(target);
+  if (!theta.allFinite()) return false;
+  Eigen::Index at = 0;
+  for (int j = 0; j < m; ++j)
+    for (int i = 0; i < nx; ++i) fit->B(i, j) = theta(at++);
+  if (estimate_feedthrough)
+    for (int j = 0; j < m; ++j)
+      for (int i = 0; i < q; ++i) fit->D(i, j) = theta(at++);
+  return true;
+}
+
+/// Mean over outputs of the squared relative free-run error of `s` on
+/// `idop` (x0 estimated); +inf when the validation fails.
+double simulation_cost(const StateSpace& s, const Dataset& idop, const ValidationOptions& vo) {
+  const ValidationResult v = validate(s, idop, nullptr, vo);
+  if (v.status != Status::kSuccess || v.fit_percent.size() == 0) return std::numeric_limits<double>::infinity();
+  const double c = (1.0 - v.fit_percent.array() / 100.0).square().mean();
+  return std::isfinite(c) ? c : std::numeric_limits<double>::infinity();
+}
+
+/// Prediction-error refinement of (A, B, C, D, K) from the ERA model (B, D
+/// refitted to the simulation error after it when `refit`). For OKID with
+/// refine auto the refined model is kept only when it also simulates the
+/// identification data better.
+void refinement_stage(const Dataset& identification, const IdentifyOptions& options, bool refit,
+                      const CancelToken* cancel, IdentifyResult* res) {
+  StateSpace& model = res->model;
+  const StateSpace era_model = model;
+  res->refinement = refine_prediction_error(identification, &model, options.pem, cancel, &res->operating_point,
+                                            options.estimate_feedthrough);
+  // B and D of the refined model refitted to the simulation error as well.
+  if (res->refinement.applied && refit &&
+      refit_input_matrices(identification, res->operating_point, options.estimate_feedthrough, &model))
+    res->refinement.message += "; B, D then refitted to the simulation error";
+  if (!(res->refinement.applied && res->method == Method::kOkid && options.refine == Refinement::kAuto)) return;
+  // Open-loop data: the simulation error is a consistent criterion too,
+  // and the one the B, D refit above minimised; keep the refined model
+  // only when it also simulates the identification data better (mean
+  // over outputs of the squared relative error, x0 estimated).
+  const Dataset idop = remove_means(identification, res->operating_point);
+  ValidationOptions vo = options.validation;
+  vo.simulation = SimulationMode::kOpenLoop;
+  const double c0 = simulation_cost(era_model, idop, vo), c1 = simulation_cost(model, idop, vo);
+  std::ostringstream s;
+  s << "; simulation error on the identification data " << c0 << " -> " << c1;
+  if (!(c1 < c0)) {
+    model = era_model;
+    res->refinement.applied = false;
+    s << ": kept the initial model (open-loop data, auto)";
+  }
+  res->refinement.message += s.str();
 }
 
 // F = −[W_1 … W_L] [B, AB, …, A^{L−1}B]^+ (least squares); returns the relative residual.
@@ -86,349 +346,59 @@ double controller_gain_from_markov(const MarkovParameters& mp, const Eigen::Matr
   return wn > 0 ? (W + (*F) * ctrb).norm() / wn : 0.0;
 }
 
+/// OCID: F from the controller Markov parameters over the horizon L
+/// (controller_horizon, else min(p, 2n + 10); at least ceil(n/m), at most
+/// the `count` estimated), and the ARX feedback regression as a controller.
+void controller_stage(const IdentifyOptions& options, int count, IdentifyResult* res) {
+  StateSpace& model = res->model;
+  const int n = model.order(), m = model.num_inputs(), p = res->arx.markov_order;
+  int L = options.controller_horizon > 0 ? options.controller_horizon : std::min(p, 2 * n + 10);
+  L = std::max(L, (n + m - 1) / m);
+  L = std::min(L, count);
+  res->controller_fit_residual = controller_gain_from_markov(res->markov, model.A, model.B, L, &model.F);
+  std::ostringstream s;
+  s << "least squares F = -[W_1 .. W_" << L << "] [B, AB, .., A^" << L - 1
+    << " B]^+ from the controller Markov parameters (relative residual " << res->controller_fit_residual
+    << "); the joint realisation of [[Y Z],[W X]] was not used because it holds only when the rig's "
+       "estimator is the Kalman filter";
+  res->controller_route = s.str();
+  res->identified_controller = arx_controller(res->arx.d, res->arx.c);
+}
+
 }  // namespace
 
 IdentifyResult identify(const Dataset& identification, const Dataset* validation, const IdentifyOptions& options,
                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel) {
-  const auto t_start = Clock::now();
   IdentifyResult res;
-  std::string why;
-  if (!options.is_valid(&why)) {
-    res.status = Status::kInvalidInput;
-    res.message = why;
-    return res;
-  }
-  if (options.method == Method::kRecursive || options.method == Method::kFrequency) {
-    res.status = Status::kInvalidInput;
-    res.message = std::string("identify() runs the OKID/OCID chain; method ") + to_string(options.method) +
-                  " has its own entry point (core/methods/recursive.hpp, core/methods/frequency.hpp)";
-    return res;
-  }
-  try {
+  run_pipeline(&res, options, [&](PipelineClock& clock) {
+    if (options.method == Method::kRecursive || options.method == Method::kFrequency)
+      return fail(&res, Status::kInvalidInput,
+                  std::string("identify() runs the OKID/OCID chain; method ") + to_string(options.method) +
+                      " has its own entry point (core/methods/recursive.hpp, core/methods/frequency.hpp)");
     identification.check_consistent();
-    const bool closed_loop_signals = identification.has_reference() || identification.has_feedback();
-    Method method = options.method;
-    if (method == Method::kAuto) {
-      method = closed_loop_signals ? Method::kOcid : Method::kOkid;
-      res.method_reason = closed_loop_signals
-                              ? "auto: a reference or feedback signal is present, so the controller is identified too (OCID)"
-                              : "auto: no reference or feedback signal, so OKID";
-    } else {
-      res.method_reason = "given";
-    }
-    if (method == Method::kOcid && !closed_loop_signals) {
-      res.status = Status::kInvalidInput;
-      res.message = "method ocid needs a reference r (with u) or a measured feedback signal u_f";
-      return res;
-    }
-    res.method = method;
-    if (prior) {
-      prior->check_consistent();
-      LOOPID_THROW_UNLESS(prior->num_inputs() == identification.num_inputs() &&
-                              prior->num_outputs() == identification.num_outputs(),
-                          "prior model has " + std::to_string(prior->num_inputs()) + " inputs and " +
-                              std::to_string(prior->num_outputs()) + " outputs, the data " +
-                              std::to_string(identification.num_inputs()) + " and " +
-                              std::to_string(identification.num_outputs()));
-      LOOPID_THROW_UNLESS(std::abs(prior->dt - identification.dt) <= 1e-6 * identification.dt,
-                          "prior model dt = " + std::to_string(prior->dt) + " differs from the data dt = " +
-                              std::to_string(identification.dt));
-    }
+    if (choose_method(identification, options.method, &res) != Status::kSuccess) return res.status;
+    check_prior(prior, identification.num_inputs(), identification.num_outputs(), identification.dt, "the data");
 
-    // 1. Detrend: the channel means, which the ARX removes as it reads the
-    // record (no detrended copy).
-    auto t = Clock::now();
-    const Dataset& id = identification;
-    if (options.detrend) {
-      res.detrend = channel_means(id);
-    } else {
-      res.detrend.u_mean = Eigen::VectorXd::Zero(id.num_inputs());
-      res.detrend.y_mean = Eigen::VectorXd::Zero(id.num_outputs());
-      res.detrend.r_mean = Eigen::VectorXd::Zero(id.r.rows());
-      res.detrend.uf_mean = Eigen::VectorXd::Zero(id.uf.rows());
-    }
-    res.timings_ms["detrend"] = ms_since(t);
+    clock.start("detrend");
+    res.detrend = identification_means(identification, options.detrend);
+    clock.stop();
+    int count = 0;
+    if (arx_markov_era(identification, options, cancel, clock, &res, &count) != Status::kSuccess) return res.status;
 
-    ArxOptions ao = options.arx;
-    ao.feedback_regression = method == Method::kOcid;
-    ao.estimate_feedthrough = options.estimate_feedthrough && options.arx.estimate_feedthrough;
-    const int m = id.num_inputs(), q = id.num_outputs();
-    int p = 0, count = 0;
-    StateSpace& model = res.model;
-    std::string p_refinement;
-    for (int pass = 0;; ++pass) {
-      // 2. Observer (/controller) ARX.
-      t = Clock::now();
-      res.arx = fit_arx(id, ao, cancel, &res.detrend);
-      res.timings_ms["arx"] = ms_since(t);
-      if (res.arx.status != Status::kSuccess) {
-        res.status = res.arx.status;
-        res.message = res.arx.message;
-        return res;
-      }
-      check_cancel(cancel);
-
-      // Operating point (equilibrium of the affine ARX) in physical units.
-      {
-        const int mm = id.num_inputs(), qq = id.num_outputs();
-        Eigen::MatrixXd sum_beta = Eigen::MatrixXd::Zero(qq, qq);
-        for (const auto& b : res.arx.beta) sum_beta += b;
-        Eigen::VectorXd yc = Eigen::VectorXd::Zero(qq);
-        Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(qq, qq) - sum_beta);
-        if (lu.isInvertible() && res.arx.offset.size() == qq) yc = lu.solve(res.arx.offset);
-        if (!yc.allFinite()) yc.setZero();
-        res.operating_point = res.detrend;
-        res.operating_point.y_mean = res.detrend.y_mean + yc;
-        if (res.arx.has_feedback && res.arx.feedback_offset.size() == mm) {
-          Eigen::MatrixXd sum_c = Eigen::MatrixXd::Zero(mm, qq);
-          for (const auto& c : res.arx.c) sum_c += c;
-          const Eigen::VectorXd uf0 = sum_c * yc + res.arx.feedback_offset;
-          if (res.operating_point.r_mean.size() == mm) res.operating_point.r_mean = res.detrend.r_mean - uf0;
-          if (res.operating_point.uf_mean.size() == mm) res.operating_point.uf_mean = res.detrend.uf_mean + uf0;
-        }
-      }
-
-      // 3. Markov parameters.
-      t = Clock::now();
-      p = res.arx.markov_order;
-      // Markov parameters up to k = p are estimated; beyond p the recursion only
-      // extrapolates the ARX (and grows with an unstable plant), so the Hankel
-      // matrix uses k ≤ p unless the candidate orders need more blocks
-      // (α q > n_max, β (m+q) > n_max), as with a minimal p on noise-free data.
-      const int q_out = identification.num_outputs(), w_in = identification.num_inputs() + q_out;
-      const int n_cap = std::min(options.era.order > 0 ? options.era.order : options.era.max_order, p * q_out);
-      const int blocks_needed = std::max((n_cap + q_out) / q_out, (n_cap + w_in) / w_in);
-      count = std::max({2 * p + 1, 2 * blocks_needed + 1, 2 * options.era.max_order + 4});
-      res.markov = recover_markov(res.arx, count);
-      res.timings_ms["markov"] = ms_since(t);
-
-      // 4. ERA on [Y_k Z_k].
-      t = Clock::now();
-      std::vector<Eigen::MatrixXd> stacked(count + 1);
-      for (int k = 0; k <= count; ++k) {
-        stacked[k].resize(q, m + q);
-        stacked[k] << res.markov.system[k], res.markov.kalman[k];
-      }
-      EraOptions eo = options.era;
-      // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
-      // Hankel gap is structural, not the plant's, unless p was limited by the
-      // regressor's rank (noise-free data, minimal deadbeat observer).
-      // Keep the candidates to at most half of it, so the plant order sits well
-      // inside the ARX-implied one.
-      if (!res.arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (p * q) / 2));
-      // Order from the Hankel singular values of the system Markov parameters
-      // alone (the deterministic part: the Kalman part's HSV carry the noise
-      // model and blur the gap); realisation of that order from [Y Z].
-      std::vector<Eigen::MatrixXd> system_blocks(res.markov.system.begin(), res.markov.system.end());
-      res.era_system = era(system_blocks, eo);
-      if (res.era_system.status != Status::kSuccess) {
-        res.status = res.era_system.status;
-        res.message = res.era_system.message;
-        return res;
-      }
-      EraOptions es = eo;
-      es.order = res.era_system.order;
-      res.era = era(stacked, es);
-      if (res.era.status != Status::kSuccess) {
-        res.status = res.era.status;
-        res.message = res.era.message;
-        return res;
-      }
-      res.era.order_rule = options.era.order > 0
-                               ? std::string("given")
-                               : "Hankel singular values of the system Markov parameters: " + res.era_system.order_rule;
-      res.era.candidates = res.era_system.candidates;
-      res.timings_ms["era"] = ms_since(t);
-      check_cancel(cancel);
-      model.dt = id.dt;
-      model.A = res.era.A;
-      model.B = res.era.Bw.leftCols(m);
-      model.K = res.era.Bw.rightCols(q);
-      model.C = res.era.C;
-      model.D = res.arx.D;
-      // MATH.md: p must make the Kalman predictor's transient Ā^p negligible.
-      // A prediction-error criterion does not see that truncation when the
-      // predictor is slow (little process noise, lightly damped or unstable
-      // plants), so with an automatic p the predictor A − KC of the model just
-      // found sets a floor p ≥ log(1e-2)/log ρ(A − KC), and the chain runs
-      // again (at most twice).
-      if (options.arx.markov_order > 0 || res.arx.rank_limited || pass >= 2) break;
-      const double rho = (model.A - model.K * model.C).eigenvalues().cwiseAbs().maxCoeff();
-      const double spp = ao.samples_per_parameter;
-      const int p_data = static_cast<int>(std::floor((static_cast<double>(id.samples()) - spp * (m + 1)) /
-                                                     (1.0 + spp * (m + q))));
-      if (!(rho < 1.0) || rho <= 0.0) break;
-      const int p_needed = std::min(p_data, static_cast<int>(std::ceil(std::log(1e-2) / std::log(rho))));
-      if (p_needed <= p) break;
-      std::ostringstream why;
-      why << "; raised from p = " << p << " because the predictor radius rho(A - KC) = " << rho
-          << " needs p >= " << p_needed << " for rho^p <= 1e-2";
-      if (p_needed == p_data) why << " (capped by the data length)";
-      p_refinement += why.str();
-      ao.min_markov_order = p_needed;
-      ao.max_markov_order = std::max(ao.max_markov_order, p_needed);
-    }
-    res.arx.markov_order_rule += p_refinement;
-    const int n = model.order();
-
-    // 4b. Open-loop data (OKID): refit B and D (and x0) to the simulation error
-    // with A and C fixed. The output is linear in them, the fit is consistent
-    // when u is independent of the noise (no feedback), and it puts the model's
-    // free-run error, not only its Markov parameters, at the least-squares
-    // optimum. Under feedback this would be biased, so OCID keeps the ERA B, D.
-    // The refit as a function of the model (it also follows the refinement below).
-    auto refit_input_matrices = [&](StateSpace* fit) {
-      const Dataset idop = remove_means(identification, res.operating_point);
-      const Eigen::Index N = idop.samples();
-      const int nx = fit->order();
-      std::vector<Eigen::MatrixXd> cols;
-      StateSpace unit = *fit;
-      unit.D.setZero();
-      for (int j = 0; j < m; ++j) {
-        for (int i = 0; i < nx; ++i) {
-          unit.B.setZero();
-          unit.B(i, j) = 1.0;
-          cols.push_back(simulate(unit, idop.u));
-        }
-      }
-      if (options.estimate_feedthrough) {
-        for (int j = 0; j < m; ++j)
-          for (int i = 0; i < q; ++i) {
-            Eigen::MatrixXd c = Eigen::MatrixXd::Zero(q, N);
-            c.row(i) = idop.u.row(j);
-            cols.push_back(c);
-          }
-      }
-      // Free response from x0.
-      for (auto& c : free_responses(fit->A, fit->C, N)) cols.push_back(std::move(c));
-      Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
-      for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
-      Eigen::VectorXd target = idop.y.reshaped();
-      // Each output's error relative to its own size (the criterion the
-      // choice below uses, and the one a fit percentage per output scores).
-      Eigen::VectorXd rel = Eigen::VectorXd::Ones(q);
-      for (int i = 0; i < q; ++i) {
-        const double norm = idop.y.row(i).norm();
-        if (norm > 0 && std::isfinite(norm)) rel(i) = 1.0 / norm;
-      }
-      for (Eigen::Index k = 0; k < N; ++k) {
-        Phi.middleRows(k * q, q) = rel.asDiagonal() * Phi.middleRows(k * q, q);
-        target.segment(k * q, q) = rel.asDiagonal() * target.segment(k * q, q);
-      }
-      // A slightly unstable ERA pole (a lightly damped mode estimated at
-      // |z| > 1) is still fine for a least-squares fit over this record as long
-      // as the free response stays bounded.
-      const double radius = fit->poles().cwiseAbs().maxCoeff();
-      const bool bounded = std::log(std::max(radius, 1e-300)) * static_cast<double>(N) < std::log(1e6);
-      if (!Phi.allFinite() || !bounded) return false;
-      Eigen::VectorXd sc = Phi.colwise().norm().transpose();
-      for (Eigen::Index i = 0; i < sc.size(); ++i)
-        if (!(sc(i) > 0)) sc(i) = 1.0;
-      Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * sc.cwiseInverse().asDiagonal());
-      qr.setThreshold(1e-10);
-      const Eigen::VectorXd theta = sc.cwiseInverse().asDiagonal() * qr.solve(target);
-      if (!theta.allFinite()) return false;
-      Eigen::Index at = 0;
-      for (int j = 0; j < m; ++j)
-        for (int i = 0; i < nx; ++i) fit->B(i, j) = theta(at++);
-      if (options.estimate_feedthrough)
-        for (int j = 0; j < m; ++j)
-          for (int i = 0; i < q; ++i) fit->D(i, j) = theta(at++);
-      return true;
-    };
-    const bool refit = method == Method::kOkid && options.refit_input_matrices;
-    if (refit) res.input_matrices_refit = refit_input_matrices(&model);
-
-    // 4b. Prediction-error refinement of (A, B, C, D, K) from the ERA model.
+    const bool refit = res.method == Method::kOkid && options.refit_input_matrices;
+    if (refit)
+      res.input_matrices_refit =
+          refit_input_matrices(identification, res.operating_point, options.estimate_feedthrough, &res.model);
     if (options.refine != Refinement::kOff) {
-      t = Clock::now();
-      PemOptions po = options.pem;
-      po.estimate_feedthrough = po.estimate_feedthrough && ao.estimate_feedthrough;
-      const StateSpace era_model = model;
-      res.refinement = refine_prediction_error(identification, &model, po, cancel, &res.operating_point);
-      // B and D of the refined model refitted to the simulation error as well.
-      if (res.refinement.applied && refit && refit_input_matrices(&model))
-        res.refinement.message += "; B, D then refitted to the simulation error";
-      if (res.refinement.applied && method == Method::kOkid && options.refine == Refinement::kAuto) {
-        // Open-loop data: the simulation error is a consistent criterion too,
-        // and the one the B, D refit above minimised; keep the refined model
-        // only when it also simulates the identification data better (mean
-        // over outputs of the squared relative error, x0 estimated).
-        const Dataset idop = remove_means(identification, res.operating_point);
-        ValidationOptions vo = options.validation;
-        vo.simulation = SimulationMode::kOpenLoop;
-        auto simulation_cost = [&](const StateSpace& s) {
-          const ValidationResult v = validate(s, idop, nullptr, vo);
-          if (v.status != Status::kSuccess || v.fit_percent.size() == 0) return std::numeric_limits<double>::infinity();
-          const double c = (1.0 - v.fit_percent.array() / 100.0).square().mean();
-          return std::isfinite(c) ? c : std::numeric_limits<double>::infinity();
-        };
-        const double c0 = simulation_cost(era_model), c1 = simulation_cost(model);
-        std::ostringstream s;
-        s << "; simulation error on the identification data " << c0 << " -> " << c1;
-        if (!(c1 < c0)) {
-          model = era_model;
-          res.refinement.applied = false;
-          s << ": kept the initial model (open-loop data, auto)";
-        }
-        res.refinement.message += s.str();
-      }
-      res.timings_ms["refine"] = ms_since(t);
+      clock.start("refine");
+      refinement_stage(identification, options, refit, cancel, &res);
+      clock.stop();
     }
-
-    // 5. Controller gain from the controller Markov parameters.
-    if (method == Method::kOcid) {
-      int L = options.controller_horizon > 0 ? options.controller_horizon : std::min(p, 2 * n + 10);
-      L = std::max(L, (n + m - 1) / m);
-      L = std::min(L, count);
-      res.controller_fit_residual = controller_gain_from_markov(res.markov, model.A, model.B, L, &model.F);
-      std::ostringstream s;
-      s << "least squares F = -[W_1 .. W_" << L << "] [B, AB, .., A^" << L - 1
-        << " B]^+ from the controller Markov parameters (relative residual " << res.controller_fit_residual
-        << "); the joint realisation of [[Y Z],[W X]] was not used because it holds only when the rig's "
-           "estimator is the Kalman filter";
-      res.controller_route = s.str();
-      res.identified_controller = arx_controller(res.arx.d, res.arx.c);
-    }
-    res.modes = modes(model);
-
-    // 6. Validation of the identified model and of the prior, the same way.
-    t = Clock::now();
-    const Controller* loop_controller = nullptr;
-    if (prior_controller != nullptr && !prior_controller->empty()) loop_controller = prior_controller;
-    else if (!res.identified_controller.empty()) loop_controller = &res.identified_controller;
-    res.has_prior = prior != nullptr;
-    if (validation != nullptr) {
-      validation->check_consistent();
-      LOOPID_THROW_UNLESS(validation->num_inputs() == m && validation->num_outputs() == q,
-                          "validation data has " + std::to_string(validation->num_inputs()) + " inputs and " +
-                              std::to_string(validation->num_outputs()) + " outputs, the identification data " +
-                              std::to_string(m) + " and " + std::to_string(q));
-      const Dataset val = remove_means(*validation, res.operating_point);
-      res.has_validation = true;
-      res.validation = validate(model, val, loop_controller, options.validation);
-      check_cancel(cancel);
-      if (prior) {
-        ValidationOptions vo = options.validation;
-        // The prior is simulated the same way as the identified model.
-        if (vo.simulation == SimulationMode::kAuto) vo.simulation = res.validation.simulation;
-        if (vo.simulation == SimulationMode::kClosedLoop && loop_controller == nullptr) vo.simulation = SimulationMode::kOpenLoop;
-        res.prior_validation = validate(*prior, val, loop_controller, vo);
-      }
-    } else {
-      const int steps = 200;
-      const bool closed = !model.is_stable(1e-6) && loop_controller != nullptr;
-      res.step_closed_loop = closed;
-      res.step_identified = closed ? closed_loop_step_response(model, *loop_controller, steps) : step_response(model, steps);
-      if (prior) res.step_prior = closed ? closed_loop_step_response(*prior, *loop_controller, steps) : step_response(*prior, steps);
-    }
-    res.timings_ms["validation"] = ms_since(t);
-    res.status = Status::kSuccess;
-  } catch (const Cancelled&) {
-    res.status = Status::kCancelled;
-    res.message = "cancelled";
-  }
-  res.timings_ms["total"] = ms_since(t_start);
+    if (res.method == Method::kOcid) controller_stage(options, count, &res);
+    res.modes = modes(res.model);
+    validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    return Status::kSuccess;
+  });
   return res;
 }
 

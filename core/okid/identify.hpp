@@ -1,9 +1,11 @@
 #pragma once
 /// \file identify.hpp
 /// The identification pipeline (DESIGN.md): detrend → ARX (OKID or OCID) →
-/// Markov recovery → ERA on the stacked [system, Kalman] sequence → F from the
-/// controller Markov parameters → validation (and the prior model simulated
-/// the same way).
+/// Markov recovery → ERA on the stacked [system, Kalman] sequence → (OKID) B,
+/// D refitted to the simulation error → prediction-error refinement → F from
+/// the controller Markov parameters → validation (and the prior model
+/// simulated the same way). The stages run in the skeleton of
+/// core/okid/pipeline.hpp.
 ///
 /// Controller gain route (MATH.md "OCID"): F = −[W_1 … W_L][B, AB, …, A^{L−1}B]^+
 /// by least squares with the realised A, B ("controller Markov least squares");
@@ -39,15 +41,22 @@ const char* to_string(Refinement r);
 bool parse_refinement(const std::string& name, Refinement* r);
 
 struct IdentifyOptions {
-  Method method = Method::kAuto;  ///< auto: OCID when r or u_f is present, else OKID
-  ArxOptions arx;                 ///< observer order p and least-squares settings
+  /// auto: OCID when r or u_f is present, else OKID. identify() runs auto,
+  /// okid and ocid (recursive and frequency have their own entry points).
+  Method method = Method::kAuto;
+  /// Observer order p and least-squares settings (`feedback_regression` is
+  /// set by the method).
+  ArxOptions arx;
   EraOptions era;                 ///< model order and Hankel sizes
   bool detrend = true;            ///< remove channel means of the identification data
-  bool estimate_feedthrough = true;  ///< estimate D (false: D = 0)
+  /// Estimate the feedthrough D. The one switch for every stage: the ARX u(k)
+  /// term, the B/D refit and the refinement. false: D = 0 exactly throughout.
+  bool estimate_feedthrough = true;
   /// OKID (open-loop data): refit B and D by least squares on the free-run
   /// simulation error with A and C from ERA (consistent without feedback).
   bool refit_input_matrices = true;
-  /// Horizon L of controller Markov parameters used for F (0 = min(p, 2n+10)).
+  /// Horizon L of controller Markov parameters used for F (0 = min(p, 2n+10));
+  /// at least ceil(n/m), at most the Markov parameters estimated. >= 0.
   int controller_horizon = 0;
   /// Refine (A, B, C, D, K) by minimising the one-step prediction error
   /// (core/okid/pem.hpp), starting from the ERA model; kept only when it lowers the
@@ -57,8 +66,12 @@ struct IdentifyOptions {
   /// refitted to the simulation error) the refined model is kept only when it
   /// also lowers the simulation error on the identification data.
   Refinement refine = Refinement::kAuto;
-  PemOptions pem;
-  ValidationOptions validation;
+  PemOptions pem;                 ///< settings of the refinement
+  ValidationOptions validation;   ///< validation of the identified and the prior model
+  /// True when every field is in its range, the nested options included;
+  /// otherwise `why` (may be null) gets one message per violation, nested
+  /// ones under their field's name ("arx.markov_order = -3, must be >= 0"),
+  /// joined by "; ".
   bool is_valid(std::string* why) const;
 };
 
@@ -97,12 +110,38 @@ struct IdentifyResult {
   std::map<std::string, double> timings_ms;
 };
 
-/// Identifies a model from `identification`; validates it on `validation`
-/// when given (the operating point of the identification data is removed from
-/// it first: the models are linear about that point). `prior` and
-/// `prior_controller` (either may be null) describe the analytical model and
-/// the controller that ran; the given controller closes the loop in
-/// closed-loop validation, else the identified one.
+/// Identifies a model from `identification` by the OKID/OCID chain: channel
+/// means → ARX (with the feedback regression for OCID) → operating point →
+/// Markov parameters → ERA (with an automatic p, run again with p raised to
+/// the floor the predictor A − KC sets, at most twice) → OKID: B, D refitted
+/// to the simulation error → prediction-error refinement → OCID: F from the
+/// controller Markov parameters → validation.
+///
+/// \param identification  u, y (and r or u_f for OCID), physical signals.
+/// \param validation      validated on when given (may be null): the
+///                        operating point of the identification data is
+///                        removed from it first (the models are linear about
+///                        that point). Without it, the step responses.
+/// \param options         the method and the settings of every stage.
+/// \param prior           the analytical model, validated the same way (may be null).
+/// \param prior_controller the controller that ran (may be null): it closes
+///                        the loop in closed-loop validation, else the
+///                        identified one.
+/// \param cancel          polled between and inside the stages (may be null).
+/// \return the model and the record of every stage (`arx`, `markov`, `era`,
+///         `refinement`, `validation`, `timings_ms`). status:
+///  - kSuccess;
+///  - kInvalidInput: `options` invalid (the message of `is_valid`), method
+///    recursive or frequency, ocid without r or u_f, or the ARX's or ERA's
+///    kInvalidInput;
+///  - kNoExcitation, kNotEnoughData, kRankDeficient: from the ARX (`fit_arx`);
+///  - kNotEnoughData, kUnstable, kRankDeficient: from the ERA (`era`);
+///  - kCancelled: `cancel` was set.
+/// The refinement's own outcome is in `refinement.status` (never the
+/// result's); validation failures are in `validation.status`.
+/// \throws std::invalid_argument when a dataset is inconsistent, or the
+///         prior or the validation data do not match the identification data
+///         in channels (or the prior in dt).
 IdentifyResult identify(const Dataset& identification, const Dataset* validation, const IdentifyOptions& options,
                         const StateSpace* prior = nullptr, const Controller* prior_controller = nullptr,
                         const CancelToken* cancel = nullptr);

@@ -30,25 +30,27 @@
 namespace loopid {
 
 struct PemOptions {
-  int max_iterations = 12;           ///< Levenberg–Marquardt iterations
+  int max_iterations = 12;           ///< Levenberg–Marquardt iterations (>= 0)
   /// Samples the iterations use (the first ones of the record): the cost of
   /// one iteration is O(samples · n · parameters). On a longer record the
-  /// result is kept only if it also lowers the cost over the whole record.
+  /// result is kept only if it also lowers the cost over the whole record. >= 1.
   Eigen::Index max_samples = 10000;
   /// Larger models are not refined (status kNotRun): the parameter count
   /// n² + n(m + 2q) + qm + n grows as n², one iteration as n⁴ (about 300
-  /// parameters: n = 15 SISO, n = 12 for 2×2).
+  /// parameters: n = 15 SISO, n = 12 for 2×2). >= 1.
   Eigen::Index max_parameters = 300;
   /// On a record longer than max_samples: Gauss–Newton steps on the whole
   /// record after the iterations (gradient by the adjoint recursion, about
-  /// three passes over the record each; curvature from the window). 0: none.
+  /// three passes over the record each; curvature from the window). 0: none. >= 0.
   int whole_record_steps = 1;
-  bool estimate_feedthrough = true;  ///< refine D too (false: D kept)
-  double relative_tolerance = 1e-5;  ///< stop when the cost falls by less
+  double relative_tolerance = 1e-5;  ///< stop when the cost falls by less (>= 0)
   /// 0: on a long record the start model's whole-record cost pass runs on a
   /// second thread beside the iterations; 1: everything on this thread (a
-  /// busy service). The result is the same.
+  /// busy service). The result is the same. >= 0.
   int threads = 0;
+  /// True when every field is in its range; otherwise `why` (may be null)
+  /// gets one message per violation ("max_samples = 0, must be >= 1"),
+  /// joined by "; ".
   bool is_valid(std::string* why) const;
 };
 
@@ -81,10 +83,37 @@ struct PredictionGradient {
 double prediction_cost_gradient(const StateSpace& model, const Dataset& data, const Eigen::VectorXd& weights,
                                 PredictionGradient* gradient, const DetrendInfo* operating_point = nullptr);
 
-/// Refines A, B, C, K (and D) of `model` in place. `data` are deviation
-/// signals, or physical signals with their `operating_point` (its u and y
-/// means are removed on the fly, without a copy of the record). Needs model.K.
+/// Refines A, B, C, K (and D) of `model` in place by Levenberg–Marquardt on
+/// the weighted one-step prediction error of the first `options.max_samples`
+/// samples (x̂(0) estimated with the rest; output weights: the inverse RMS of
+/// the initial error per output), then, on a longer record, Gauss–Newton
+/// steps on the whole record. The result replaces `model` (its F kept) only
+/// when it lowers the cost: on the window, and on a longer record over the
+/// whole record too (`applied`).
+///
+/// \param data     deviation signals, or physical signals with their
+///                 `operating_point`.
+/// \param model    the start (needs K); refined in place when `applied`.
+///                 A start with an unstable predictor A − K C begins from
+///                 K = 0 (stable A) or a stabilising Kalman gain of (A, C).
+/// \param options  iterations, window, parameter cap, threads.
+/// \param cancel   polled in every pass (may be null).
+/// \param operating_point  its u and y means are removed on the fly, without
+///                 a copy of the record (may be null).
+/// \param estimate_feedthrough  refine D too; false: D is not a parameter and
+///                 keeps the model's value (identify passes D = 0 then).
+/// \return the costs before and after, the iterations, the samples used.
+///         status:
+///  - kSuccess: the iterations ran (`applied` says whether the model changed);
+///  - kInvalidInput: `options` invalid (the message of `is_valid`);
+///  - kNotRun: more parameters than `options.max_parameters`;
+///  - kNotEnoughData: fewer than 4 samples per parameter in the window;
+///  - kUnstable: A and A − K C unstable and no stabilising Kalman gain, or
+///    the initial cost not finite.
+/// \throws std::invalid_argument when `model` is inconsistent, has no K, or
+///         its sizes differ from the data's; Cancelled when `cancel` is set.
 PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const PemOptions& options,
-                                  const CancelToken* cancel = nullptr, const DetrendInfo* operating_point = nullptr);
+                                  const CancelToken* cancel = nullptr, const DetrendInfo* operating_point = nullptr,
+                                  bool estimate_feedthrough = true);
 
 }  // namespace loopid

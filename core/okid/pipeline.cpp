@@ -6,6 +6,16 @@
 
 namespace loopid {
 
+DetrendInfo identification_means(const Dataset& data, bool detrend) {
+  if (detrend) return channel_means(data);
+  DetrendInfo means;
+  means.u_mean = Eigen::VectorXd::Zero(data.num_inputs());
+  means.y_mean = Eigen::VectorXd::Zero(data.num_outputs());
+  means.r_mean = Eigen::VectorXd::Zero(data.r.rows());
+  means.uf_mean = Eigen::VectorXd::Zero(data.uf.rows());
+  return means;
+}
+
 void check_prior(const StateSpace* prior, int inputs, int outputs, double dt, const std::string& data_name) {
   if (prior == nullptr) return;
   prior->check_consistent();

@@ -12,6 +12,7 @@
 ///     IdentifyResult res;
 ///     run_pipeline(&res, options, [&](PipelineClock& clock) {
 ///       check_prior(prior, data.num_inputs(), data.num_outputs(), data.dt, "the data");
+///       res.detrend = identification_means(data, options.detrend);
 ///       clock.start("arx"); ...; clock.stop();
 ///       if (failed) return fail(&res, status, message);
 ///       ...
@@ -60,6 +61,11 @@ class PipelineClock {
 
 // `fail(&res, status, message)` (set a failure, return its status) and
 // `check_options` come from core/model/checks.hpp.
+
+/// The channel means of the identification data (`IdentifyResult::detrend`):
+/// `channel_means(data)` when `detrend`, else zero vectors of the channels'
+/// sizes (u, y, r, u_f).
+DetrendInfo identification_means(const Dataset& data, bool detrend);
 
 /// Contract checks of a prior model against the data it is compared with:
 /// consistent matrices, `inputs` × `outputs` channels, and (when dt > 0) the
