@@ -17,9 +17,10 @@
 /// Cholesky; because the regressor is nested in p, the residual covariance of
 /// every p ≤ p_max follows from the same factor, which is how `markov_order`
 /// auto is chosen (AIC by default, or BIC: `ArxOptions::criterion`). The
-/// factorization stops at the first regressor column whose pivot falls below `min_rcond` (a column that is numerically a
-/// combination of the previous ones, as on noise-free data for p above the
-/// observability index); the automatic choice then stays below that p. A
+/// factorization stops at the first regressor column whose pivot falls below
+/// `min_rcond` (a column that is numerically a combination of the previous
+/// ones, as on noise-free data for p above the observability index); the
+/// automatic choice then stays below that p. A
 /// given p beyond it is solved by column-pivoted QR on the explicit
 /// regressor, and the result says so (`solver`, `rank`, `message`).
 
@@ -112,8 +113,11 @@ struct ArxResult {
   Eigen::MatrixXd feedback_residual_covariance; ///< of η, m×m
   int rank = 0;                   ///< numerical rank of the regressor
   int regressors = 0;             ///< columns of the regressor (y equation)
-  Eigen::Index rows = 0;          ///< regression rows N − p
-  double rcond = 0.0;             ///< reciprocal condition estimate of the scaled Gram matrix
+  /// Regression rows N − P, P the lags factored (p, or p + 1 with `rank_probe`).
+  Eigen::Index rows = 0;
+  /// Reciprocal condition estimate of the scaled Gram matrix at p, (min/max
+  /// Cholesky pivot)²; 0 when solved by QR.
+  double rcond = 0.0;
   std::string solver;             ///< "cholesky" or "qr"
   /// True when p was limited by the regressor losing rank (noise-free data):
   /// the observer is then deadbeat of minimal order.

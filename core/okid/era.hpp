@@ -32,8 +32,8 @@ namespace loopid {
 struct EraOptions {
   /// Model order; 0 = automatic from the Hankel singular values. >= 0.
   int order = 0;
-  /// Largest order considered by the automatic choice (and the number of
-  /// singular vectors kept for `era_realize`). >= 1.
+  /// Largest order considered by the automatic choice; the singular vectors
+  /// of max(order, max_order) + 1 are kept for `era_realize`. >= 1.
   int max_order = 30;
   /// Block rows α; 0 = automatic (see `era`). >= 0.
   int block_rows = 0;
@@ -54,7 +54,8 @@ struct EraOptions {
 
 struct OrderCandidate {
   int order = 0;
-  double hsv_gap = 0.0;  ///< log(σ_n/σ_{n+1}) (larger is a clearer gap)
+  /// log(σ_n/σ_{n+1}), σ_{n+1} floored at rank_tolerance·σ_1 (larger is a clearer gap).
+  double hsv_gap = 0.0;
   /// Score of the rule that chose the order (here the HSV gap, larger is better).
   double score = 0.0;
 };

@@ -52,8 +52,9 @@ struct IdentifyOptions {
   /// Estimate the feedthrough D. The one switch for every stage: the ARX u(k)
   /// term, the B/D refit and the refinement. false: D = 0 exactly throughout.
   bool estimate_feedthrough = true;
-  /// OKID (open-loop data): refit B and D by least squares on the free-run
-  /// simulation error with A and C from ERA (consistent without feedback).
+  /// OKID (open-loop data): refit B and D (D only with estimate_feedthrough)
+  /// by least squares on the free-run simulation error with A and C from ERA
+  /// (consistent without feedback); again after the refinement when it is applied.
   bool refit_input_matrices = true;
   /// Horizon L of controller Markov parameters used for F (0 = min(p, 2n+10));
   /// at least ceil(n/m), at most the Markov parameters estimated. >= 0.
@@ -94,7 +95,9 @@ struct IdentifyResult {
   /// ERA of the system Markov parameters Y_k alone: its Hankel singular values
   /// (`hankel_singular_values` of the result) choose the order.
   EraResult era_system;
-  bool input_matrices_refit = false;  ///< B, D refitted to the simulation error (OKID)
+  /// B (and D) of the ERA model refitted to the simulation error (OKID; the
+  /// refit after the refinement is noted in `refinement.message`).
+  bool input_matrices_refit = false;
   PemResult refinement;            ///< prediction-error refinement (status kNotRun when off)
   std::string controller_route;    ///< how F was obtained
   double controller_fit_residual = 0.0;  ///< relative LS residual of W_k = −F A^{k−1} B

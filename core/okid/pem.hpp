@@ -11,12 +11,15 @@
 /// is consistent under feedback (the direct prediction-error method) as long
 /// as the predictor A − K C is stable. The refinement starts from the ERA
 /// model, parameterises every entry (the similarity redundancy is damped by
-/// the Levenberg–Marquardt term), estimates x̂(0) with it, and keeps the result only when the cost on
-/// the same data falls; the controller gain is re-derived afterwards by the
-/// caller.
+/// the Levenberg–Marquardt term), estimates x̂(0) with it, and keeps the
+/// result only when the cost on the same data falls (on a record longer
+/// than the window, over the whole record too); the controller gain is
+/// re-derived afterwards by the caller.
 ///
 /// The Jacobian is built from the sensitivity recursion of the predictor
-/// (one pass over the data per parameter block, no finite differences):
+/// (one pass over the data for all parameters, no finite differences;
+/// pem_jacobian.cpp), the whole-record gradient by the adjoint recursion
+/// (pem_passes.cpp), the iterations in pem.cpp:
 ///   ∂x̂(k+1) = Ā ∂x̂(k) + ∂Ā x̂(k) + ∂B̄ u(k) + ∂K y(k),  ∂e(k) = −C ∂x̂(k) − ∂C x̂(k) − ∂D u(k),
 /// with Ā = A − K C, B̄ = B − K D.
 
@@ -61,7 +64,9 @@ struct PemResult {
   double cost_before = 0.0;      ///< mean weighted squared one-step error
   double cost_after = 0.0;
   int iterations = 0;
-  Eigen::Index samples = 0;      ///< samples the cost was evaluated on (x̂(0) estimated with the rest)
+  /// Samples of the window the iterations ran on (x̂(0) estimated with the
+  /// other parameters).
+  Eigen::Index samples = 0;
 };
 
 /// Mean weighted squared one-step prediction error of `model` on `data`
