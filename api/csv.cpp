@@ -730,7 +730,7 @@ Dataset build_dataset(Table& table, const Roles& roles, const DatasetOptions& op
                       std::optional<double> own_t0) {
   if (options.require_outputs && roles.outputs.empty())
     fail(table.whole("no output column (names starting with 'y', or columns.outputs)"));
-  // API.md: u = r + u_f, so r and u_f without u determine u.
+  // docs/api.md: u = r + u_f, so r and u_f without u determine u.
   const bool derive_u =
       roles.inputs.empty() && !roles.references.empty() && roles.references.size() == roles.feedback.size();
   if (options.require_inputs && roles.inputs.empty() && !derive_u)

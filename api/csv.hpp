@@ -1,6 +1,6 @@
 #pragma once
 /// \file csv.hpp
-/// Datasets on the wire (API.md "Datasets"): the CSV form, the JSON form
+/// Datasets on the wire (docs/api.md "Datasets"): the CSV form, the JSON form
 /// {"dt": .., "signals": {"u1": [..], ..}}, and frequency-response (FRF) CSV.
 ///
 /// CSV rules: one header row; `#` comment lines and blank lines are skipped
@@ -48,7 +48,7 @@ struct DatasetOptions {
   bool require_inputs = true;      ///< "no input column" is an error
   bool require_excitation = true;  ///< a constant input is an error
   long min_samples = 10;
-  /// Relative tolerance of time-step uniformity (API.md: 1e-6).
+  /// Relative tolerance of time-step uniformity (docs/api.md: 1e-6).
   double time_tolerance = 1e-6;
   /// Threads for a large CSV body (from 1 MiB): 0 = automatic (two halves on
   /// two threads when the machine has two or more), 1 = the calling thread.

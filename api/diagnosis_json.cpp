@@ -1,5 +1,5 @@
 /// \file diagnosis_json.cpp
-/// The `diagnosis` object of the result (API.md "Diagnosis"): which baseline,
+/// The `diagnosis` object of the result (docs/api.md "Diagnosis"): which baseline,
 /// on which data, and the findings of core::diagnose as JSON.
 ///
 /// Baseline and data: the prior model (when given) is an analytical model in

@@ -1,7 +1,7 @@
 #pragma once
 /// \file job.hpp
-/// A job: the JSON spec of API.md ("Job spec"), parsed and validated, and its
-/// execution into the result JSON of API.md ("Result"). The server and the
+/// A job: the JSON spec of docs/api.md ("Job spec"), parsed and validated, and its
+/// execution into the result JSON of docs/api.md ("Result"). The server and the
 /// CLI both go through these functions, so a job gives the same result in
 /// either.
 
@@ -34,7 +34,7 @@ struct JobSpec {
   std::string method = "auto";         ///< as written in the spec
   std::optional<StateSpace> prior;     ///< prior (analytical) model
   std::optional<Controller> prior_controller;
-  std::optional<bool> diagnose;        ///< unset = API.md default
+  std::optional<bool> diagnose;        ///< unset = docs/api.md default
   double timeout_s = 600;
   /// `method: recursive` settings (the spec's "recursive" object).
   RecursiveOptions recursive;
@@ -93,12 +93,12 @@ nlohmann::json run_job(JobSpec&& spec, const CancelToken* cancel = nullptr, cons
 Dataset parse_dataset_value(const nlohmann::json& value, const std::string& field, const DatasetOptions& options,
                             const DatasetResolver& resolve = {});
 
-/// Whether the diagnosis should run (API.md defaults): `spec.diagnose` when
+/// Whether the diagnosis should run (docs/api.md defaults): `spec.diagnose` when
 /// given, else when a prior model is given or the identified model fails its
 /// residual tests (whiteness or independence p-value below 0.05).
 bool diagnosis_wanted(const JobSpec& spec, const IdentifyResult& result);
 
-/// The diagnosis of API.md ("Diagnosis") for a finished identification
+/// The diagnosis of docs/api.md ("Diagnosis") for a finished identification
 /// (api/diagnosis_json.cpp: the prior on the raw data, else the identified
 /// model on the data about its operating point). Throws InputError (422) when
 /// the requested simulation is not possible, loopid::Cancelled on cancel.

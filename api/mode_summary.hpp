@@ -2,7 +2,7 @@
 /// \file mode_summary.hpp
 /// Modes as a person reads them: a complex-conjugate pair of eigenvalues is
 /// one mode (one frequency, one damping ratio), a real eigenvalue another.
-/// The result JSON keeps one `modes` entry per eigenvalue (API.md); the CLI
+/// The result JSON keeps one `modes` entry per eigenvalue (docs/api.md); the CLI
 /// summary and the report list the summary modes.
 
 #include <nlohmann/json.hpp>

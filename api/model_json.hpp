@@ -1,6 +1,6 @@
 #pragma once
 /// \file model_json.hpp
-/// MODEL and CONTROLLER JSON of API.md ("Model JSON"), and JSON of matrices
+/// MODEL and CONTROLLER JSON of docs/api.md ("Model JSON"), and JSON of matrices
 /// and models. Matrices are row-major nested arrays ([[a, b], [c, d]]); a bare
 /// number is accepted for a 1×1 matrix. Every error names its JSON path
 /// ("model.B: 3 rows, expected 4 (rows of A)").
@@ -39,7 +39,7 @@ StateSpace parse_model(const nlohmann::json& j, const std::string& field = "mode
 /// {"dt", "order", "A", "B", "C", "D", "K", "F"} (K, F null when absent).
 nlohmann::json model_json(const StateSpace& model);
 
-/// Parses CONTROLLER in either form of API.md for `plant` (whose A, B, C the
+/// Parses CONTROLLER in either form of docs/api.md for `plant` (whose A, B, C the
 /// observer_state_feedback form uses) on `data` (whose reference and output
 /// names resolve the state_space form's "inputs"; references default to
 /// r1..rm when the data have none). Throws InputError.

@@ -176,7 +176,7 @@ paths:
       summary: The result alone
       responses:
         '200':
-          description: The result JSON (API.md "Result").
+          description: The result JSON (docs/api.md "Result").
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Result'}
@@ -439,7 +439,7 @@ components:
             refit: {type: boolean, description: 'refit B, D to the FRF with A, C fixed (default true)'}
     Result:
       type: object
-      description: API.md "Result"; more fields may be present.
+      description: docs/api.md "Result"; more fields may be present.
       properties:
         method: {type: string}
         model: {type: object}
@@ -494,7 +494,7 @@ components:
     Diagnosis:
       type: object
       description: |
-        API.md "Diagnosis". The baseline (prior, else identified) simulated as in
+        docs/api.md "Diagnosis". The baseline (prior, else identified) simulated as in
         validation; each finding a cause fitted as an extension on the
         identification data, its gain measured on the validation data; best first.
       properties:

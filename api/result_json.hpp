@@ -1,6 +1,6 @@
 #pragma once
 /// \file result_json.hpp
-/// The result JSON of API.md ("Result") from core::IdentifyResult, plus the
+/// The result JSON of docs/api.md ("Result") from core::IdentifyResult, plus the
 /// decisions behind it (Markov order, Hankel size, detrend means, controller
 /// route, ARX solver). Non-finite numbers are written as null.
 
@@ -32,7 +32,7 @@ struct ResultJsonOptions {
 /// frequency): their facts are in the `recursive` / `frequency` fields.
 nlohmann::json result_json(const IdentifyResult& result, const ResultJsonOptions& options = {});
 
-/// The `recursive` field (API.md): θ trajectory (one row per parameter,
+/// The `recursive` field (docs/api.md): θ trajectory (one row per parameter,
 /// decimated to at most `max_points` samples, times from `t0` and `dt` of the
 /// identification data), innovation variances, observability indices, α and
 /// every default that was applied (Q, R, memory, transient), and the
@@ -43,7 +43,7 @@ nlohmann::json recursive_json(const RecursiveResult& r, double t0, double dt, in
 /// The change-point test of the recursive parameters (`recursive.parameter_change`).
 nlohmann::json parameter_change_json(const ParameterChange& c);
 
-/// The `frequency` field (API.md): data FRF and model FRF per channel
+/// The `frequency` field (docs/api.md): data FRF and model FRF per channel
 /// ("G{i}{j}", row-major), fit per channel, the Welch settings when the FRF
 /// was estimated from time data, the matrix-fraction fits, and the chosen
 /// fit's facts (degree, degree_rule, degree_candidates, solver, rank,

@@ -1,4 +1,4 @@
-# Benchmarks against peer tools (README "Benchmark").
+# Benchmarks against peer tools (bench/README.md).
 # Built only with -DLOOPID_BUILD_BENCH=ON; run by bench/run.sh, never by ctest.
 add_executable(bench_gen_closed_loop gen_closed_loop.cpp)
 target_link_libraries(bench_gen_closed_loop PRIVATE loopid_core)

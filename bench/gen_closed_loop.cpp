@@ -118,7 +118,7 @@ int main(int argc, char** argv) {
   std::fclose(f);
 
   // The Kalman predictor A − K C of this noise sets how large the observer
-  // order p must be (MATH.md: Ā^p ≈ 0); printed so the p = 20 of the benchmark
+  // order p must be (docs/math.md: Ā^p ≈ 0); printed so the p = 20 of the benchmark
   // can be checked against it.
   Eigen::MatrixXd K;
   if (loopid::kalman_gain(A, C, sigma_w * sigma_w * Eigen::MatrixXd::Identity(n, n),

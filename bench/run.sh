@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Benchmark: loopid against Octave's control package on the same files, in the
-# same run (README "Benchmark"). Not part of the test suite.
+# same run (bench/README.md). Not part of the test suite.
 #
 #   bash bench/run.sh            # N = 1e4, 1e5, 1e6; DaISy; service
 #   SIZES="10000 100000" bash bench/run.sh

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The main job: installs what is missing, builds, starts loopid-server on its
+# The main job: installs what is missing, builds (the flags of scripts/test.sh,
+# so the test command reuses these objects), starts loopid-server on its
 # embedded SQLite store (./loopid-data/loopid.db), submits the bundled
 # closed-loop example with the Python client and prints the result summary and
 # the job URL. The server keeps serving until Ctrl-C (or exits after the demo
@@ -8,7 +9,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install-deps.sh
-cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release -DLOOPID_BUILD_TESTS=OFF >/dev/null
+launcher=()
+if command -v ccache >/dev/null 2>&1; then
+  export CCACHE_BASEDIR="${CCACHE_BASEDIR:-$(cd .. && pwd)}"
+  launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+fi
+cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release -DLOOPID_WERROR=ON -DLOOPID_BUILD_TESTS=OFF "${launcher[@]}" >/dev/null
 cmake --build build -j "$(nproc)" --target loopid loopid-server
 
 listen="${LOOPID_LISTEN:-127.0.0.1:8080}"

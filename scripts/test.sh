@@ -21,11 +21,18 @@ if [ "${1:-}" = "--sanitize" ]; then
   export ASAN_OPTIONS=detect_leaks=0:abort_on_error=1
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 fi
+# ccache, when installed, keeps a rebuild of unchanged files short (paths are
+# rewritten relative to the folder above the checkout, so clones share it).
+launcher=()
+if command -v ccache >/dev/null 2>&1; then
+  export CCACHE_BASEDIR="${CCACHE_BASEDIR:-$(cd .. && pwd)}"
+  launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+fi
 stage "configure $build (tests on)"
 # Tests and the server are switched on explicitly: the run command builds the
 # same folder without tests, and the CMake cache would otherwise keep that.
 cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DLOOPID_WERROR=ON \
-  -DLOOPID_BUILD_TESTS=ON -DLOOPID_BUILD_SERVER=ON "${extra[@]}"
+  -DLOOPID_BUILD_TESTS=ON -DLOOPID_BUILD_SERVER=ON "${launcher[@]}" "${extra[@]}"
 stage "build"
 cmake --build "$build" -j "$(nproc)"
 cd "$build"

@@ -1,7 +1,7 @@
 #pragma once
 /// \file config.hpp
 /// Everything `loopid-server` can be told, from flags and environment
-/// variables (a flag wins over its variable; API.md "Programs").
+/// variables (a flag wins over its variable; docs/api.md "Programs").
 
 #include <string>
 #include <vector>

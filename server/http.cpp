@@ -183,7 +183,7 @@ json optional_time(const std::optional<std::int64_t>& ms) {
   return rfc3339(*ms);
 }
 
-/// Job status JSON of API.md ("Job status"), without the result.
+/// Job status JSON of docs/api.md ("Job status"), without the result.
 json job_status(const JobRecord& job) {
   json status = {{"id", job.id},
                  {"status", to_string(job.state)},

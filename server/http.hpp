@@ -1,7 +1,7 @@
 #pragma once
 /// \file http.hpp
-/// The HTTP side of loopid-server (API.md "HTTP API") on cpp-httplib 0.11.4,
-/// with the hardening that version needs (DESIGN.md "Known sharp edges"):
+/// The HTTP side of loopid-server (docs/api.md "HTTP API") on cpp-httplib 0.11.4,
+/// with the hardening that version needs (docs/architecture.md "Known sharp edges"):
 /// size and length checks before the body is read, socket timeouts,
 /// keep-alive limits, a bounded connection pool, an exception handler that
 /// never leaks internals, and a problem document for every error.

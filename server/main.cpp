@@ -1,4 +1,4 @@
-// loopid-server: the HTTP service (API.md "Programs").
+// loopid-server: the HTTP service (docs/api.md "Programs").
 
 #include <pthread.h>
 #include <sys/stat.h>

@@ -22,3 +22,11 @@ endif()
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/service/CMakeLists.txt)
   add_subdirectory(service)
 endif()
+
+# docs/options.md lists every options field with the default its header sets.
+find_package(Python3 COMPONENTS Interpreter REQUIRED)
+add_test(NAME docs.options COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/repo/check_options_doc.py)
+set_tests_properties(docs.options PROPERTIES LABELS docs)
+# The layering of docs/architecture.md and a repository that stands alone.
+add_test(NAME docs.layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/repo/check_layers.py)
+set_tests_properties(docs.layers PROPERTIES LABELS docs)

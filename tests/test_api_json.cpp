@@ -368,7 +368,7 @@ TEST_CASE("spec_from_query maps query parameters", "[api][job]") {
   CHECK(expect_input_error([&] { loopid::api::spec_from_query(csv, {{"order", "2.5"}}); }).details()[0].field == "order");
 }
 
-TEST_CASE("run_job: the result JSON has every field of API.md", "[api][job][result]") {
+TEST_CASE("run_job: the result JSON has every field of docs/api.md", "[api][job][result]") {
   // 4th-order SISO stable plant under observer-based state feedback, low
   // noise (std 0.01), 4000 samples: the ARX Markov parameters are accurate to
   // a few percent of their peak (noise-driven error ~ σ/√N per coefficient

@@ -53,7 +53,7 @@ TEST_CASE("OKID/OCID on exact closed-loop data recover system and controller Mar
   // regressor has full rank and the solution is unique. The Markov parameters
   // are then exact up to round-off amplified by the regressor's condition
   // (lightly damped, partly unstable plants): 1e-8 relative to the peak of each
-  // sequence is the budget of MATH.md (~1e-12 seen) with four decades of margin.
+  // sequence is the budget of docs/math.md (~1e-12 seen) with four decades of margin.
   for (const auto& c : exact_cases()) {
     const lt::Experiment ex = lt::make_experiment(c.plant, exact_options(), c.seed);
     const auto& P = ex.truth.plant;
@@ -169,7 +169,7 @@ TEST_CASE("OKID/OCID on standard-form noisy closed-loop data", "[core][arx][mark
   // Process and measurement noise of equal size: the Kalman predictor is slow
   // (|eig(A − KC)| close to the plant's 0.95), so Z_k is not compared; the system
   // and controller Markov parameters are far less sensitive to the truncation
-  // (MATH.md) and must be within a few percent with p = 40 and N = 8000.
+  // (docs/math.md) and must be within a few percent with p = 40 and N = 8000.
   for (std::uint64_t seed : {301u, 302u}) {
     lt::ExperimentOptions o;
     o.samples = 8000;

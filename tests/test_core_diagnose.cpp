@@ -155,7 +155,7 @@ double worst_relative(const Finding& f, const HiddenCase& hc, const std::string&
 struct Verdict {
   bool cause = false;  ///< the top finding names the hidden cause
   bool parameter = false;  ///< its parameters within the tolerance of the cause
-  bool gain = false;   ///< gain on held-out data >= the 1-point threshold of API.md
+  bool gain = false;   ///< gain on held-out data >= the 1-point threshold of docs/api.md
   bool fit = false;    ///< extended fit >= truth fit - 3 points on every output
   std::string top;     ///< the top finding's cause
 };
@@ -171,7 +171,7 @@ Verdict judge(const Run& r) {
     v.parameter = v.gain = v.fit = true;
     return v;
   }
-  // A gain on held-out data, at least the 1-point threshold of API.md.
+  // A gain on held-out data, at least the 1-point threshold of docs/api.md.
   v.gain = top.rank_gain >= 1.0;
   // The extended model fits the validation data about as well as a model of
   // the truth simulated the same way (3 points: noise and the fitted parameters).

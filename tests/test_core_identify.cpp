@@ -59,7 +59,7 @@ std::vector<Case> plant_cases() {
           {"2x2 unstable real pole", lt::mimo_2x2(4, lt::PlantKind::kUnstableReal), 4}};
 }
 
-/// Innovations-form noise with Q/R = 225: a fast Kalman predictor (MATH.md),
+/// Innovations-form noise with Q/R = 225: a fast Kalman predictor (docs/math.md),
 /// SNR of about 20 dB at the output for unit white excitation.
 lt::ExperimentOptions noisy_options(Eigen::Index samples) {
   lt::ExperimentOptions o;
@@ -95,7 +95,7 @@ double weakest_input_residue_ratio(const loopid::StateSpace& P) {
   return hi > 0 ? lo / hi : 0.0;
 }
 
-/// The noisy tests are about the fast-predictor regime of MATH.md with every
+/// The noisy tests are about the fast-predictor regime of docs/math.md with every
 /// mode excited by the input: draw the experiment again (seed + 1000 j) until
 /// max |eig(A − K C)| < 0.86, so that p ≤ 60 makes the truncation negligible,
 /// and every mode's input residue is at least 2 % of the largest. Unstable
@@ -116,7 +116,7 @@ TEST_CASE("identify on exact closed-loop data returns the true order, poles and 
           "[core][identify]") {
   // Noise-free, x = x̂ = 0 at the start, p = n/q (unique deadbeat ARX). Every
   // step is exact up to round-off, amplified by the conditioning of the
-  // lightly damped (and unstable) plants: 1e-8 relative (MATH.md reports ~1e-12).
+  // lightly damped (and unstable) plants: 1e-8 relative (docs/math.md reports ~1e-12).
   for (const auto& c : plant_cases()) {
     lt::ExperimentOptions o;
     o.noise_free = true;

@@ -25,7 +25,7 @@ struct Candidate {
   Cause cause;
   ExtendedModel model;
   double ident_cost;  ///< its cost J on the identification data (Fitted::cost)
-  /// Reported parameters (API.md), e.g. {"samples", {3}}.
+  /// Reported parameters (docs/api.md), e.g. {"samples", {3}}.
   std::map<std::string, std::vector<double>> parameters;
   std::string velocity_from;  ///< Finding::velocity_from (friction), else empty
   std::string evidence;       ///< why: the fitted values and the residual facts
@@ -87,7 +87,7 @@ using CauseFit = std::vector<Candidate> (*)(const DiagnosisContext&);
 
 struct CauseEntry {
   Cause cause;
-  const char* name;  ///< the API.md name, to_string(cause)
+  const char* name;  ///< the docs/api.md name, to_string(cause)
   CauseFit fit;
   /// The parameters the extension adds for m inputs and q outputs (integer
   /// and grid-searched ones count as one): the degrees of freedom of the

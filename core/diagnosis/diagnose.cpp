@@ -10,6 +10,7 @@
 
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/model/checks.hpp"
 
 namespace loopid {
 
@@ -19,19 +20,18 @@ const char* to_string(Cause cause) {
 }
 
 bool DiagnosisOptions::is_valid(std::string* why) const {
-  std::ostringstream s;
-  if (simulation != SimulationMode::kAuto && simulation != SimulationMode::kOpenLoop &&
-      simulation != SimulationMode::kClosedLoop)
-    s << "simulation = " << static_cast<int>(simulation) << ", must be auto, open_loop or closed_loop; ";
-  if (max_delay < 0) s << "max_delay = " << max_delay << ", must be >= 0; ";
-  if (change_grid < 1) s << "change_grid = " << change_grid << ", must be >= 1; ";
-  if (!(std::isfinite(min_gain_percent) && min_gain_percent >= 0))
-    s << "min_gain_percent = " << min_gain_percent << ", must be finite and >= 0; ";
-  if (!(max_p_value > 0 && max_p_value <= 1)) s << "max_p_value = " << max_p_value << ", must be in (0, 1]; ";
-  if (max_lag < 1) s << "max_lag = " << max_lag << ", must be >= 1; ";
-  if (max_iterations < 1) s << "max_iterations = " << max_iterations << ", must be >= 1; ";
-  if (why) *why = s.str();
-  return s.str().empty();
+  OptionCheck check;
+  check.that(simulation == SimulationMode::kAuto || simulation == SimulationMode::kOpenLoop ||
+                 simulation == SimulationMode::kClosedLoop,
+             "simulation", static_cast<int>(simulation), "auto, open_loop or closed_loop");
+  check.at_least("max_delay", max_delay, 0);
+  check.at_least("change_grid", change_grid, 1);
+  check.that(std::isfinite(min_gain_percent) && min_gain_percent >= 0, "min_gain_percent", min_gain_percent,
+             "finite and >= 0");
+  check.that(max_p_value > 0 && max_p_value <= 1, "max_p_value", max_p_value, "in (0, 1]");
+  check.at_least("max_lag", max_lag, 1);
+  check.at_least("max_iterations", max_iterations, 1);
+  return check.result(why);
 }
 
 namespace diagnosis {

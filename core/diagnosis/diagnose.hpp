@@ -1,6 +1,6 @@
 #pragma once
 /// \file diagnose.hpp
-/// Diagnosis (API.md "Diagnosis"): what the baseline model's simulation gets
+/// Diagnosis (docs/api.md "Diagnosis"): what the baseline model's simulation gets
 /// wrong, which effect explains it, the baseline extended by that effect, and
 /// the fit gained on validation data.
 ///
@@ -55,7 +55,7 @@ enum class Cause {
   kTimeVariation,
   kPeriodicDisturbance,
 };
-/// The API.md cause name ("missing_mode", ...).
+/// The docs/api.md cause name ("missing_mode", ...).
 const char* to_string(Cause cause);
 
 /// The baseline plant with the parts a cause adds. Empty vectors mean "absent".
@@ -144,7 +144,7 @@ struct DiagnosisOptions {
   int max_delay = 25;            ///< largest input delay tried [samples], >= 0 (at most N/4 − 1 are)
   /// Change-time candidates on the identification record, >= 1 (fewer than 4 act as 4).
   int change_grid = 24;
-  double min_gain_percent = 1.0; ///< a finding below this gain does not count (API.md); finite, >= 0
+  double min_gain_percent = 1.0; ///< a finding below this gain does not count (docs/api.md); finite, >= 0
   /// A finding counts only when its cost reduction on the identification data
   /// is significant: p-value of χ² = ΔJ·N/(τ·J) with the extension's
   /// parameter count as degrees of freedom (τ: the residual's correlation
@@ -172,7 +172,7 @@ struct Finding {
   std::string velocity_from;
   Eigen::VectorXd fit_percent_after, input_fit_percent_after;
   /// Per output: the output fit gain, or in closed loop the larger of it and
-  /// the input fit gain (API.md).
+  /// the input fit gain (docs/api.md).
   Eigen::VectorXd gain_percent;
   double rank_gain = 0.0;        ///< mean of gain_percent: the ranking key
   double identification_cost = 0.0;  ///< scaled SSE on the identification data

@@ -19,6 +19,7 @@
 
 #include <sstream>
 #include <string>
+#include <tuple>
 #include <utility>
 
 #include "core/model/status.hpp"
@@ -29,7 +30,7 @@ class OptionCheck {
  public:
   /// Records "field = value, must be <rule>" when `ok` is false.
   template <class T>
-  void that(bool ok, const char* field, const T& value, const std::string& rule) {
+  void that(bool ok, const std::string& field, const T& value, const std::string& rule) {
     if (ok) return;
     std::ostringstream s;
     s << field << " = " << value << ", must be " << rule;
@@ -37,12 +38,12 @@ class OptionCheck {
   }
   /// value >= bound (false for NaN).
   template <class T>
-  void at_least(const char* field, const T& value, const T& bound) {
+  void at_least(const std::string& field, const T& value, const T& bound) {
     that(value >= bound, field, value, ">= " + str(bound));
   }
   /// value > bound (false for NaN).
   template <class T>
-  void greater(const char* field, const T& value, const T& bound) {
+  void greater(const std::string& field, const T& value, const T& bound) {
     that(value > bound, field, value, "> " + str(bound));
   }
   /// The checks of a nested options struct, each message prefixed by
@@ -87,6 +88,36 @@ Status fail(Result* result, Status status, std::string message) {
   result->status = status;
   result->message = std::move(message);
   return status;
+}
+
+/// Several options objects checked as one: the options argument of
+/// `run_pipeline` (core/okid/pipeline.hpp) for a pipeline that takes more
+/// than one (`identify_recursive`, the frequency pipelines). Valid when every
+/// one is; the messages are joined by "; ". The objects must outlive the view.
+template <class... Options>
+class OptionsView {
+ public:
+  explicit OptionsView(const Options&... options) : options_(options...) {}
+  bool is_valid(std::string* why) const {
+    std::string all;
+    std::apply([&all](const auto&... o) { (append(o, &all), ...); }, options_);
+    if (why != nullptr) *why = all;
+    return all.empty();
+  }
+
+ private:
+  template <class O>
+  static void append(const O& o, std::string* all) {
+    std::string why;
+    if (o.is_valid(&why)) return;
+    *all += (all->empty() ? "" : "; ") + why;
+  }
+  std::tuple<const Options&...> options_;
+};
+
+template <class... Options>
+OptionsView<Options...> options_view(const Options&... options) {
+  return OptionsView<Options...>(options...);
 }
 
 /// False, with result->status = kInvalidInput and the messages of

@@ -3,7 +3,7 @@
 /// The feedback law that ran during an experiment, as one general mechanism:
 /// a discrete LTI system from [r; y] to the plant input u,
 ///   xc(k+1) = Ac xc(k) + Bc [r(k); y(k)],   u(k) = Cc xc(k) + Dc [r(k); y(k)].
-/// Both controller forms of API.md and the controller identified by OCID are
+/// Both controller forms of docs/api.md and the controller identified by OCID are
 /// converted to this form.
 
 #include <Eigen/Dense>
@@ -34,7 +34,7 @@ struct Controller {
   void check_consistent() const;
 };
 
-/// u = r − F x̂, x̂+ = A x̂ + B u + L (y − C x̂) with the plant's A, B, C (API.md).
+/// u = r − F x̂, x̂+ = A x̂ + B u + L (y − C x̂) with the plant's A, B, C (docs/api.md).
 Controller observer_state_feedback(const StateSpace& plant, const Eigen::MatrixXd& F,
                                    const Eigen::MatrixXd& L);
 

@@ -8,7 +8,7 @@
 /// (Eigen is column-major). Sizes: u is m × N, y is q × N, r is m × N or 0 × N,
 /// uf is m × N or 0 × N.
 ///
-/// Feedback convention (MATH.md): u(k) = r(k) + u_f(k). When r and u are given
+/// Feedback convention (docs/math.md): u(k) = r(k) + u_f(k). When r and u are given
 /// and u_f is not, `feedback()` returns u − r.
 
 #include <Eigen/Dense>

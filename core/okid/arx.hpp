@@ -9,7 +9,7 @@
 /// α_i = C Ā^{i−1}(B − K D), β_i = C Ā^{i−1} K, Ā = A − K C.
 ///
 /// OCID, seed eq. (19): the feedback signal as a second output with **no u(k)
-/// term** (notes §8.3, D̄ = [D 0; 0 0]; MATH.md):
+/// term** (notes §8.3, D̄ = [D 0; 0 0]; docs/math.md):
 ///   u_f(k) = Σ_{i=1..p} ( d_i u(k−i) + c_i y(k−i) ) + η(k).
 ///
 /// The normal equations are formed once for the largest Markov order

@@ -60,7 +60,7 @@ bool IdentifyOptions::is_valid(std::string* why) const {
   check.that(refine == Refinement::kAuto || refine == Refinement::kOn || refine == Refinement::kOff, "refine",
              static_cast<int>(refine), "auto, on or off");
   check.nested("pem", pem);
-  check.at_least("validation.max_lag", validation.max_lag, 1);
+  check.nested("validation", validation);
   return check.result(why);
 }
 
@@ -158,7 +158,7 @@ Status realize(const IdentifyOptions& options, double dt, int count, IdentifyRes
   return Status::kSuccess;
 }
 
-/// MATH.md: p must make the Kalman predictor's transient Ā^p negligible. A
+/// docs/math.md: p must make the Kalman predictor's transient Ā^p negligible. A
 /// prediction-error criterion does not see that truncation when the
 /// predictor is slow (little process noise, lightly damped or unstable
 /// plants), so with an automatic p the predictor A − KC of the model just

@@ -1,13 +1,13 @@
 #pragma once
 /// \file identify.hpp
-/// The identification pipeline (DESIGN.md): detrend → ARX (OKID or OCID) →
+/// The identification pipeline (docs/architecture.md): detrend → ARX (OKID or OCID) →
 /// Markov recovery → ERA on the stacked [system, Kalman] sequence → (OKID) B,
 /// D refitted to the simulation error → prediction-error refinement → F from
 /// the controller Markov parameters → validation (and the prior model
 /// simulated the same way). The stages run in the skeleton of
 /// core/okid/pipeline.hpp.
 ///
-/// Controller gain route (MATH.md "OCID"): F = −[W_1 … W_L][B, AB, …, A^{L−1}B]^+
+/// Controller gain route (docs/math.md "OCID"): F = −[W_1 … W_L][B, AB, …, A^{L−1}B]^+
 /// by least squares with the realised A, B ("controller Markov least squares");
 /// the joint realisation of [[Y Z],[W X]] (notes §8.3) is exact only when the
 /// rig's estimator is the Kalman filter, so it is not the default.

@@ -1,6 +1,6 @@
 #pragma once
 /// \file markov.hpp
-/// From observer ARX coefficients to Markov parameters (MATH.md "Recovery" and
+/// From observer ARX coefficients to Markov parameters (docs/math.md "Recovery" and
 /// "OCID"). With α_k = 0, β_k = 0, d_k = 0, c_k = 0 for k > p:
 ///  - system     Y_0 = D, Y_k = α_k + Σ_{i=1..min(k,p)} β_i Y_{k−i}
 ///               (recursion (20) of closed-loop-markov-recursions.txt; notes §7.2);

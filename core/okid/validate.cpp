@@ -1,5 +1,7 @@
 #include "core/okid/validate.hpp"
 
+#include "core/model/checks.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <exception>
@@ -228,16 +230,15 @@ ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::Matrix
 }
 
 bool ValidationOptions::is_valid(std::string* why) const {
-  std::ostringstream s;
-  if (simulation != SimulationMode::kAuto && simulation != SimulationMode::kOpenLoop &&
-      simulation != SimulationMode::kClosedLoop)
-    s << "simulation = " << static_cast<int>(simulation) << ", must be auto, open_loop or closed_loop; ";
-  if (max_lag < 1) s << "max_lag = " << max_lag << ", must be >= 1; ";
-  if (!(std::isfinite(closed_loop_input_weight) && closed_loop_input_weight >= 0))
-    s << "closed_loop_input_weight = " << closed_loop_input_weight << ", must be finite and >= 0; ";
-  if (threads < 0) s << "threads = " << threads << ", must be >= 0; ";
-  if (why) *why = s.str();
-  return s.str().empty();
+  OptionCheck check;
+  check.that(simulation == SimulationMode::kAuto || simulation == SimulationMode::kOpenLoop ||
+                 simulation == SimulationMode::kClosedLoop,
+             "simulation", static_cast<int>(simulation), "auto, open_loop or closed_loop");
+  check.at_least("max_lag", max_lag, 1);
+  check.that(std::isfinite(closed_loop_input_weight) && closed_loop_input_weight >= 0, "closed_loop_input_weight",
+             closed_loop_input_weight, "finite and >= 0");
+  check.at_least("threads", threads, 0);
+  return check.result(why);
 }
 
 SimulationChoice choose_simulation(SimulationMode requested, bool stable, const Controller* controller,

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Physical priors for the diagnosis on measured data (tests/test_real_diagnosis.cpp)
-and the CSV files (API.md format) to run them with the CLI:
+and the CSV files (docs/api.md format) to run them with the CLI:
 
     python3 tests/real/make_priors.py OUTDIR
     loopid diagnose OUTDIR/emps_id.csv --prior tests/real/emps_prior.json --validate OUTDIR/emps_val.csv

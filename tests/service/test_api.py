@@ -1,4 +1,4 @@
-"""The HTTP contract of API.md against a real loopid-server: every endpoint,
+"""The HTTP contract of docs/api.md against a real loopid-server: every endpoint,
 status codes, headers, problem documents, idempotency, datasets,
 pagination, request ids, metrics."""
 

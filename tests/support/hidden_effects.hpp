@@ -3,7 +3,7 @@
 /// Closed-loop experiments with exactly one effect hidden in them, for the
 /// diagnosis tests: a random nominal plant (stable SISO, open-loop-unstable
 /// SISO, stable 2×2), the observer-based controller designed on it, process
-/// and measurement noise, and one cause of API.md with a random parameter in
+/// and measurement noise, and one cause of docs/api.md with a random parameter in
 /// a realistic range. The rig starts at rest (x = 0 at the first sample).
 /// The prior handed to the diagnosis is the nominal model and the controller.
 /// `truth` is the nominal plant extended by the true effect, in the same

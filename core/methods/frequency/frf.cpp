@@ -8,7 +8,7 @@
 
 #include "core/methods/frequency.hpp"
 #include "core/methods/frequency/detail.hpp"
-#include "core/methods/option_checks.hpp"
+#include "core/model/checks.hpp"
 
 namespace loopid {
 
@@ -43,12 +43,10 @@ std::vector<Eigen::MatrixXcd> frequency_response(const StateSpace& model, const 
 // ---- Welch ------------------------------------------------------------------
 
 bool WelchOptions::is_valid(std::string* why) const {
-  std::ostringstream s;
-  if (segment_length != 0 && segment_length < 8)
-    s << "segment_length = " << segment_length << ", must be 0 (auto) or >= 8; ";
-  if (!(overlap >= 0.0 && overlap < 1.0)) s << "overlap = " << overlap << ", must be in [0, 1); ";
-  if (why) *why = s.str();
-  return s.str().empty();
+  OptionCheck check;
+  check.that(segment_length == 0 || segment_length >= 8, "segment_length", segment_length, "0 (auto) or >= 8");
+  check.that(overlap >= 0.0 && overlap < 1.0, "overlap", overlap, "in [0, 1)");
+  return check.result(why);
 }
 
 namespace {
@@ -102,7 +100,7 @@ Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_len
 
 WelchResult estimate_frf(const Dataset& data, const WelchOptions& options) {
   WelchResult res;
-  if (!options_checked(options, &res)) return res;
+  if (!check_options(options, &res)) return res;
   data.check_consistent();
   const Eigen::Index N = data.samples();
   const int m = data.num_inputs(), q = data.num_outputs();

@@ -7,7 +7,7 @@
 
 #include "core/methods/frequency.hpp"
 #include "core/methods/frequency/detail.hpp"
-#include "core/methods/option_checks.hpp"
+#include "core/model/checks.hpp"
 
 namespace loopid {
 
@@ -17,13 +17,10 @@ using frequency_detail::weight;
 // ---- SSFD pipeline ------------------------------------------------------------
 
 bool FrequencyOptions::is_valid(std::string* why) const {
-  std::string e;
-  const bool ok = era.is_valid(&e);
-  std::ostringstream s;
-  if (!ok) s << "era: " << e;
-  if (degree < 0) s << "degree = " << degree << ", must be >= 0 (0 = auto); ";
-  if (why) *why = s.str();
-  return s.str().empty();
+  OptionCheck check;
+  check.nested("era", era);
+  check.that(degree >= 0, "degree", degree, ">= 0 (0 = auto)");
+  return check.result(why);
 }
 
 namespace {
@@ -181,7 +178,7 @@ FrequencyFitSummary fit_form(const FrequencyData& data, MatrixFraction form, con
 FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOptions& options, bool estimate_feedthrough,
                                    const CancelToken* cancel) {
   FrequencyResult res;
-  if (!options_checked(options, &res)) return res;
+  if (!check_options(options, &res)) return res;
   data.check_consistent();
   const std::vector<MatrixFraction> forms =
       options.both ? std::vector<MatrixFraction>{MatrixFraction::kLeft, MatrixFraction::kRight}

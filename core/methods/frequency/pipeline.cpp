@@ -2,7 +2,7 @@
 // core/methods/frequency.hpp: the job-level pipelines of `method: frequency`
 // on the skeleton of core/okid/pipeline.hpp.
 #include "core/methods/frequency.hpp"
-#include "core/methods/option_checks.hpp"
+#include "core/model/checks.hpp"
 #include "core/okid/pipeline.hpp"
 
 namespace loopid {

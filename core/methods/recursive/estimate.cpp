@@ -9,7 +9,7 @@
 #include "core/methods/frequency.hpp"
 #include "core/methods/recursive.hpp"
 #include "core/methods/recursive/regressors.hpp"
-#include "core/methods/option_checks.hpp"
+#include "core/model/checks.hpp"
 
 namespace loopid {
 
@@ -19,23 +19,24 @@ using recursive_detail::FreeRegressors;
 }  // namespace
 
 bool RecursiveOptions::is_valid(std::string* why) const {
-  std::ostringstream s;
+  OptionCheck check;
   for (std::size_t i = 0; i < observability_indices.size(); ++i)
-    if (observability_indices[i] < 1)
-      s << "observability_indices[" << i << "] = " << observability_indices[i] << ", must be >= 1; ";
-  if (observability_indices.empty() && order < 0)
-    s << "order = " << order << ", must be >= 0 (0: no indices given, the order comes from the data); ";
+    check.at_least("observability_indices[" + std::to_string(i) + "]", observability_indices[i], 1);
+  if (observability_indices.empty())
+    check.that(order >= 0, "order", order, ">= 0 (0: no indices given, the order comes from the data)");
   for (std::size_t i = 0; i < alpha_poles.size(); ++i)
-    if (!(std::abs(alpha_poles[i]) < 1.0))
-      s << "alpha_poles[" << i << "] = " << alpha_poles[i] << ", must lie in (-1, 1) (a stable alpha); ";
+    check.that(std::abs(alpha_poles[i]) < 1.0, "alpha_poles[" + std::to_string(i) + "]", alpha_poles[i],
+               "in (-1, 1) (a stable alpha)");
   for (std::size_t i = 0; i < process_noise.size(); ++i)
-    if (!(process_noise[i] >= 0.0) || !std::isfinite(process_noise[i]))
-      s << "process_noise[" << i << "] = " << process_noise[i] << ", must be finite and >= 0; ";
-  if (!(memory >= 0.0)) s << "memory = " << memory << ", must be >= 0 (0 = auto, inf = time-invariant); ";
-  if (!(initial_covariance > 0.0)) s << "initial_covariance = " << initial_covariance << ", must be > 0; ";
-  if (transient < -1) s << "transient = " << transient << ", must be >= -1 (-1 = auto); ";
-  if (why) *why = s.str();
-  return s.str().empty();
+    check.that(process_noise[i] >= 0.0 && std::isfinite(process_noise[i]), "process_noise[" + std::to_string(i) + "]",
+               process_noise[i], "finite and >= 0");
+  for (std::size_t i = 0; i < measurement_noise.size(); ++i)
+    check.that(std::isfinite(measurement_noise[i]), "measurement_noise[" + std::to_string(i) + "]",
+               measurement_noise[i], "finite (<= 0: the batch residual variance)");
+  check.that(memory >= 0.0, "memory", memory, ">= 0 (0 = auto, inf = time-invariant)");
+  check.greater("initial_covariance", initial_covariance, 0.0);
+  check.that(transient >= -1, "transient", transient, ">= -1 (-1 = auto)");
+  return check.result(why);
 }
 
 namespace {
@@ -333,7 +334,7 @@ void model_from_theta(const RecursiveOptions& options, int m, double dt, Recursi
 
 RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& options, const CancelToken* cancel) {
   RecursiveResult res;
-  if (!options_checked(options, &res)) return res;
+  if (!check_options(options, &res)) return res;
   data.check_consistent();
   const int q = data.num_outputs(), m = data.num_inputs();
   const Eigen::Index N = data.samples();

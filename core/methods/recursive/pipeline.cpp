@@ -4,7 +4,7 @@
 #include <complex>
 #include <sstream>
 
-#include "core/methods/option_checks.hpp"
+#include "core/model/checks.hpp"
 #include "core/methods/recursive.hpp"
 #include "core/okid/pipeline.hpp"
 

@@ -2,7 +2,7 @@
 """docs/options.md lists every field of every `*Options` struct in core/ with
 the default its header initialises it to, and nothing else.
 
-    python3 tests/docs/check_options_doc.py [--write-skeleton]
+    python3 tests/repo/check_options_doc.py [--write-skeleton]
 
 Reads each header under core/, finds `struct NameOptions { ... };`, takes its
 data members (type, name, initializer; a member without one is `{}`), and
