@@ -1,10 +1,12 @@
 // The four package headers of core/ (docs/architecture.md) are
 // self-contained, and the names the packages give their enumerations are the
-// ones docs/api.md and docs/options.md use, each one parsed back to itself.
+// ones docs/api.md and docs/options.md use, each one parsed back to itself;
+// contract errors (LOOPID_THROW_UNLESS) say what, with which values, and where.
 
 #include <catch2/catch.hpp>
 
 #include <set>
+#include <stdexcept>
 #include <string>
 
 #include "core/diagnosis/diagnosis.hpp"
@@ -48,4 +50,37 @@ TEST_CASE("package headers: method, refinement and criterion names parse back", 
   CHECK(std::string(to_string(ArxOptions().criterion)) == "aic");
   CHECK(std::string(to_string(IdentifyOptions().refine)) == "auto");
   CHECK(std::string(to_string(IdentifyOptions().method)) == "auto");
+}
+
+TEST_CASE("contract errors name the function, the values, the condition and its file:line", "[packages][model]") {
+  // A prior with 2 inputs against data with 1 (check_prior, core/okid/pipeline.cpp).
+  loopid::StateSpace prior;
+  prior.dt = 0.1;
+  prior.A = Eigen::MatrixXd::Identity(2, 2) * 0.5;
+  prior.B = Eigen::MatrixXd::Ones(2, 2);
+  prior.C = Eigen::MatrixXd::Ones(1, 2);
+  prior.D = Eigen::MatrixXd::Zero(1, 2);
+  std::string message;
+  try {
+    loopid::check_prior(&prior, 1, 1, 0.1, "the data");
+  } catch (const std::invalid_argument& e) {
+    message = e.what();
+  }
+  INFO(message);
+  CHECK(message.rfind("check_prior: ", 0) == 0);
+  CHECK(message.find("prior model has 2 inputs and 1 outputs, the data 1 and 1") != std::string::npos);
+  CHECK(message.find("condition 'prior->num_inputs() == inputs && prior->num_outputs() == outputs' failed") !=
+        std::string::npos);
+  CHECK(message.find("at core/okid/pipeline.cpp:") != std::string::npos);
+  // A different sample time names both values.
+  prior.B = Eigen::MatrixXd::Ones(2, 1);
+  prior.D = Eigen::MatrixXd::Zero(1, 1);
+  message.clear();
+  try {
+    loopid::check_prior(&prior, 1, 1, 0.2, "the data");
+  } catch (const std::invalid_argument& e) {
+    message = e.what();
+  }
+  CHECK(message.find("prior model dt = 0.1") != std::string::npos);
+  CHECK(message.find("= 0.2") != std::string::npos);
 }
