@@ -355,7 +355,9 @@ components:
           nullable: true
           description: |
             For failed and cancelled jobs. Kinds: invalid-input (400),
-            identification-failed (422, with core_status), timeout (504,
+            identification-failed (422, with core_status), unprocessable
+            (422: the data parse but a stage cannot run on them, e.g. no
+            validation or diagnosis possible), timeout (504,
             the attempt ran past timeout_s), cancelled (409), internal (500).
         result:
           allOf: [{$ref: '#/components/schemas/Result'}]
