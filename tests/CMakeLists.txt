@@ -30,3 +30,10 @@ set_tests_properties(docs.options PROPERTIES LABELS docs)
 # The layering of docs/architecture.md and a repository that stands alone.
 add_test(NAME docs.layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/repo/check_layers.py)
 set_tests_properties(docs.layers PROPERTIES LABELS docs)
+
+# Catch2's main instantiates std::regex; GCC 12 with -fsanitize reports a false
+# -Wmaybe-uninitialized inside libstdc++'s regex automaton (GCC bug 105562),
+# which -Werror would turn into a build failure of the sanitizer build.
+if(LOOPID_SANITIZE AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  set_source_files_properties(main.cpp PROPERTIES COMPILE_OPTIONS -Wno-maybe-uninitialized)
+endif()
