@@ -5,7 +5,8 @@
   logging or database header), and its packages depend one way:
   model <- okid <- methods, diagnosis <- {model, okid};
 - api/ does not include server/ or tools/, core/ does not include api/;
-- no file of the repository refers to a path outside the clone (../shared).
+- no file of the repository refers to a folder beside the clone (the parent
+  folder's `shared` tree, or a path that climbs three folders up).
 
 Exit 1 with every violation listed.
 """
@@ -66,9 +67,11 @@ def main():
     if not tracked:  # not a git checkout: every file below the root
         tracked = [os.path.relpath(os.path.join(d, f), ROOT) for d, _, fs in os.walk(ROOT) for f in fs
                    if "/.git/" not in d]
-    outside = re.compile(r"\.\./shared\b|'\.\.', '\.\.', '\.\.'")
+    # The needle is assembled so that this file does not itself name the path.
+    beside = re.escape("..") + "/" + "shared"
+    outside = re.compile(beside + r"\b|'\.\.', '\.\.', '\.\.'")
     for rel in tracked:
-        if rel.startswith("data/") or rel == "tests/repo/check_layers.py":
+        if rel.startswith("data/"):
             continue
         path = os.path.join(ROOT, rel)
         try:
