@@ -12,10 +12,14 @@
 #include <map>
 #include <sstream>
 #include <thread>
+#include <unordered_map>
 
 namespace loopid::api {
 
 namespace {
+
+/// Longest column name (bytes): names are echoed in errors and results.
+constexpr std::size_t kMaxColumnName = 128;
 
 constexpr const char* kDatasetTitle = "invalid dataset";
 constexpr double kPi = 3.14159265358979323846;
@@ -424,7 +428,7 @@ void parse_rows(std::string_view body, long first_line, Table* table_out, Eigen:
                 const NumberStatus st = parse_number(cell, &v);
                 if (st != NumberStatus::kOk) {
                   ErrorDetail d = plain(table.names[index],
-                                        std::string(number_problem(st)) + " '" + std::string(cell) + "' in column " +
+                                        std::string(number_problem(st)) + " '" + excerpt(cell) + "' in column " +
                                             table.names[index],
                                         source);
                   d.line = line_no;
@@ -501,12 +505,20 @@ Table read_csv_table(std::string_view text, const std::string& source, int threa
           fail(d);
         });
     const int ncols = table.cols();
+    std::unordered_map<std::string_view, int> first_column;
     for (int c = 0; c < ncols; ++c) {
       if (table.names[c].empty()) fail(table.header(c, "empty column name in the header"));
-      for (int prev = 0; prev < c; ++prev)
-        if (table.names[prev] == table.names[c])
-          fail(table.header(c, "duplicated column name '" + table.names[c] + "' (also column " +
-                                   std::to_string(prev + 1) + ")"));
+      if (table.names[c].size() > kMaxColumnName) {
+        ErrorDetail d = plain("", "column name '" + excerpt(table.names[c]) + "' is longer than " +
+                                      std::to_string(kMaxColumnName) + " bytes", source);
+        d.line = line_no;
+        d.column = c + 1;
+        fail(d);
+      }
+      const auto [it, fresh] = first_column.emplace(table.names[c], c);
+      if (!fresh)
+        fail(table.header(c, "duplicated column name '" + table.names[c] + "' (also column " +
+                                 std::to_string(it->second + 1) + ")"));
     }
     // The body starts after the header's line end (`line` views `text`).
     const std::size_t line_end = static_cast<std::size_t>(line.data() - text.data()) + line.size();
@@ -624,7 +636,10 @@ struct Roles {
 
 std::string join_names(const std::vector<std::string>& names) {
   std::string s;
-  for (std::size_t i = 0; i < names.size(); ++i) s += (i ? ", " : "") + names[i];
+  for (std::size_t i = 0; i < names.size(); ++i) {
+    if (s.size() > 200) return s + ", ... (" + std::to_string(names.size()) + " columns)";
+    s += (i ? ", " : "") + names[i];
+  }
   return s;
 }
 
@@ -991,31 +1006,6 @@ Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& option
     }
   }
   return build_dataset(table, roles, options, dt, t0);
-}
-
-nlohmann::json parse_json_text(std::string_view text, const std::string& source) {
-  try {
-    return nlohmann::json::parse(text.begin(), text.end());
-  } catch (const nlohmann::json::parse_error& e) {
-    std::size_t byte = e.byte == 0 ? 0 : e.byte - 1;
-    byte = std::min(byte, text.size());
-    long line = 1, column = 1;
-    for (std::size_t i = 0; i < byte; ++i) {
-      if (text[i] == '\n') {
-        ++line;
-        column = 1;
-      } else {
-        ++column;
-      }
-    }
-    std::string message = e.what();
-    const auto close = message.find("] ");
-    if (close != std::string::npos) message = message.substr(close + 2);
-    ErrorDetail d = plain("", "invalid JSON: " + message, source);
-    d.line = line;
-    d.column = column;
-    throw InputError("invalid JSON", {d});
-  }
 }
 
 Dataset parse_dataset_text(std::string_view text, const std::string& content_type, const DatasetOptions& options) {

@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "api/errors.hpp"
+#include "api/json_text.hpp"
 #include "core/methods/frequency.hpp"
 #include "core/model/dataset.hpp"
 
@@ -69,9 +70,6 @@ Dataset parse_json_dataset(const nlohmann::json& j, const DatasetOptions& option
 /// else is sniffed: text starting with '{' is JSON).
 Dataset parse_dataset_text(std::string_view text, const std::string& content_type,
                            const DatasetOptions& options = {});
-
-/// Parses JSON text, turning syntax errors into InputError with line/column.
-nlohmann::json parse_json_text(std::string_view text, const std::string& source = "");
 
 /// FRF CSV: `f`, optional `w`, and for every output i and input j (1-based)
 /// `G{i}{j}_re` + `G{i}{j}_im`, or `G{i}{j}_mag_db` + `G{i}{j}_phase_deg`

@@ -16,7 +16,31 @@ std::string locate(const ErrorDetail& d, const std::string& default_source) {
   return where;
 }
 
+void cut(std::string* text, std::size_t max_bytes) {
+  if (text->size() <= max_bytes) return;
+  const std::size_t full = text->size();
+  std::size_t end = max_bytes;
+  while (end > 0 && (static_cast<unsigned char>((*text)[end]) & 0xC0) == 0x80) --end;  // UTF-8 boundary
+  text->resize(end);
+  *text += "... (" + std::to_string(full) + " bytes)";
+}
+
 }  // namespace
+
+std::vector<ErrorDetail> InputError::bounded(std::vector<ErrorDetail> details) {
+  constexpr std::size_t kMaxDetails = 32;
+  if (details.size() > kMaxDetails) {
+    const std::size_t more = details.size() - kMaxDetails;
+    details.resize(kMaxDetails);
+    details.back().message += " (and " + std::to_string(more + 1) + " more problems)";
+  }
+  for (ErrorDetail& d : details) {
+    cut(&d.field, 256);
+    cut(&d.message, 1024);
+    cut(&d.source, 256);
+  }
+  return details;
+}
 
 std::vector<std::string> InputError::describe_lines(const std::string& source) const {
   std::vector<std::string> lines;

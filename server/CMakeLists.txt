@@ -25,6 +25,7 @@ add_custom_command(
 add_library(loopid_server STATIC
   auth.cpp
   config.cpp
+  connections.cpp
   http.cpp
   jobs.cpp
   log.cpp
@@ -32,6 +33,7 @@ add_library(loopid_server STATIC
   problem.cpp
   report.cpp
   sha256.cpp
+  upload.cpp
   sqlite_store.cpp
   util.cpp
   ${LOOPID_OPENAPI_CPP})

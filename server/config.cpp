@@ -1,5 +1,7 @@
 #include "server/config.hpp"
 
+#include <algorithm>
+
 #include <cstdlib>
 #include <map>
 #include <stdexcept>
@@ -72,6 +74,14 @@ const Option kOptions[] = {
     {"--max-channels", "LOOPID_MAX_CHANNELS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_channels = to_int(f, v, 2, 100000); }},
     {"--max-job-timeout", "LOOPID_MAX_JOB_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_job_timeout_s = to_int(f, v, 1, 31536000); }},
     {"--max-regressors", "LOOPID_MAX_REGRESSORS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_regressors = to_int(f, v, 2, 10000000); }},
+    {"--header-timeout", "LOOPID_HEADER_TIMEOUT", [](const std::string& f, const std::string& v, ServerConfig* c) { c->header_timeout_s = to_int(f, v, 1, 3600); }},
+    {"--max-client-connections", "LOOPID_MAX_CLIENT_CONNECTIONS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_client_connections = to_int(f, v, 0, 100000); }},
+    {"--max-model-states", "LOOPID_MAX_MODEL_STATES", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_model_states = to_int(f, v, 1, 100000); }},
+    {"--max-order", "LOOPID_MAX_ORDER", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_order = to_int(f, v, 1, 100000); }},
+    {"--metrics-auth", "LOOPID_METRICS_AUTH", [](const std::string& f, const std::string& v, ServerConfig* c) {
+       if (v != "auto" && v != "on" && v != "off") throw std::invalid_argument(f + ": expected auto, on or off, got '" + v + "'");
+       c->metrics_auth = v;
+     }},
     {"--log-level", "LOOPID_LOG_LEVEL", [](const std::string& f, const std::string& v, ServerConfig* c) {
        if (v != "debug" && v != "info" && v != "warn" && v != "error") {
          throw std::invalid_argument(f + ": expected debug, info, warn or error, got '" + v + "'");
@@ -107,9 +117,16 @@ std::string usage() {
          "  --max-channels N        signals per dataset: inputs + outputs + references + feedback (default 64)\n"
          "  --max-regressors N      markov_order x (inputs + outputs) of one job (default 4096)\n"
          "  --max-job-timeout S     largest timeout_s a job may ask for (default 3600)\n"
+         "  --max-model-states N    states of a prior model or controller (default 200)\n"
+         "  --max-order N           model order a job may ask for (default 200)\n"
+         "  --header-timeout S      request line and headers must arrive within S (default 10)\n"
+         "  --max-client-connections N  open connections per client address (default 3/4 of --http-threads;\n"
+         "                          0 = no cap, when a proxy in front limits clients)\n"
+         "  --metrics-auth MODE     auto, on, off: GET /metrics needs an API key (default auto: when --api-keys)\n"
          "  --check URL             exit 0 when GET URL answers 200 (health check), then nothing else\n"
          "  --help                  this text\n"
-         "Each flag may also be written --flag=value. Environment variables are LOOPID_ + the flag name.\n";
+         "Each flag may also be written --flag=value. Environment variables are LOOPID_ + the flag name.\n"
+         "Listening on an address other than loopback needs --api-keys, or LOOPID_ALLOW_ANONYMOUS=1.\n";
 }
 
 ServerConfig parse_config(const std::vector<std::string>& args, bool* help) {
@@ -154,6 +171,10 @@ ServerConfig parse_config(const std::vector<std::string>& args, bool* help) {
     if (config.workers <= 0) config.workers = 2;
   }
   if (config.max_jobs_per_key <= 0) config.max_jobs_per_key = config.queue_size + config.workers;
+  if (config.max_client_connections < 0) config.max_client_connections = std::max(2, config.http_threads * 3 / 4);
+  if (const char* anonymous = std::getenv("LOOPID_ALLOW_ANONYMOUS"); anonymous != nullptr) {
+    config.allow_anonymous = std::string(anonymous) == "1";
+  }
   return config;
 }
 

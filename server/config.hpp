@@ -29,13 +29,26 @@ struct ServerConfig {
   int keep_alive_timeout_s = 5;       ///< --keep-alive-timeout: idle keep-alive [s]
   int drain_timeout_s = 20;           ///< --drain-timeout: on SIGTERM, wait this long for running jobs [s]
   int lease_s = 30;                   ///< --lease: job lease; heartbeat every third of it [s]
-  int retry_after_s = 5;              ///< Retry-After for 503/429 [s]
+  int retry_after_s = 5;              ///< Retry-After for 503/429 [s] (those replies close the connection)
+  int header_timeout_s = 10;          ///< --header-timeout: request line + headers must arrive within [s]
+  /// --max-client-connections: open connections per remote address
+  /// (-1 = three quarters of --http-threads; 0 = no cap, e.g. behind a proxy
+  /// that limits per client itself).
+  int max_client_connections = -1;
+  /// --metrics-auth auto|on|off: GET /metrics needs an API key (auto = when
+  /// --api-keys is given).
+  std::string metrics_auth = "auto";
+  /// LOOPID_ALLOW_ANONYMOUS=1: listen on a non-loopback address without
+  /// --api-keys (refused otherwise).
+  bool allow_anonymous = false;
   std::string log_level = "info";     ///< --log-level / LOOPID_LOG_LEVEL
   // Resource limits of one job, checked after the spec parsed (422):
   long max_samples = 20000000;        ///< --max-samples: samples per dataset
   int max_channels = 64;              ///< --max-channels: inputs + outputs + references + feedback signals
   int max_job_timeout_s = 3600;       ///< --max-job-timeout: largest timeout_s a job may ask for [s]
   int max_regressors = 4096;          ///< --max-regressors: markov_order × (inputs + outputs), the ARX regression width
+  int max_model_states = 200;         ///< --max-model-states: states of a prior model or controller
+  int max_order = 200;                ///< --max-order: model order a job may ask for
 
   long max_upload_bytes() const { return max_upload_mb * 1024L * 1024L; }
 };

@@ -16,10 +16,12 @@
 #include "api/csv.hpp"
 #include "api/errors.hpp"
 #include "api/job.hpp"
+#include "server/connections.hpp"
 #include "server/log.hpp"
 #include "server/problem.hpp"
 #include "server/report.hpp"
 #include "server/sha256.hpp"
+#include "server/upload.hpp"
 #include "server/util.hpp"
 
 // Last: <httplib.h> pulls in <resolv.h>, whose `_res` macro breaks Eigen.
@@ -268,15 +270,37 @@ struct HttpApi::Impl {
   JobStore& store;
   Metrics& metrics;
   const ApiKeys& keys;
-  httplib::Server server;
+  GuardedServer server;
   socket_t listen_socket = INVALID_SOCKET;  ///< the last socket cpp-httplib created for listening
   std::atomic<int> active_waits{0};         ///< GET ?wait= requests blocked right now
 
   int max_waits() const { return std::max(1, config.http_threads * 3 / 4); }
 
   Impl(const ServerConfig& c, JobService& j, JobStore& s, Metrics& m, const ApiKeys& k)
-      : config(c), jobs(j), store(s), metrics(m), keys(k) {
+      : config(c),
+        jobs(j),
+        store(s),
+        metrics(m),
+        keys(k),
+        server(connection_limits(c), [this](int status, const std::string& remote) {
+          metrics.observe_request("connection", "-", status, 0.0);
+          log::warn(status == 408 ? "slow client closed" : "client over its connection cap",
+                    {{"status", status}, {"remote", remote}});
+        }) {
     setup();
+  }
+
+  static ConnectionLimits connection_limits(const ServerConfig& c) {
+    ConnectionLimits limits;
+    limits.header_timeout_s = c.header_timeout_s;
+    limits.keep_alive_timeout_s = c.keep_alive_timeout_s;
+    limits.max_per_client = static_cast<std::size_t>(std::max(0, c.max_client_connections));
+    limits.retry_after_s = c.retry_after_s;
+    return limits;
+  }
+
+  bool metrics_need_key() const {
+    return config.metrics_auth == "on" || (config.metrics_auth == "auto" && keys.enabled());
   }
 
   bool sees_everything() const { return !keys.enabled(); }
@@ -328,20 +352,67 @@ struct HttpApi::Impl {
   /// Turns thrown problems and input errors into problem responses; other
   /// exceptions reach the exception handler.
   httplib::Server::Handler wrap(RouteHandler handler) {
-    return [handler](const httplib::Request& req, httplib::Response& res) {
+    return [this, handler](const httplib::Request& req, httplib::Response& res) {
+      GuardedServer::body_received();
       // From the headers to the handler: reading the body.
       if (!req.body.empty()) {
         t_context.phases_ms["read"] =
             std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_context.start).count();
       }
-      try {
-        handler(req, res);
-      } catch (const ProblemException& p) {
-        send_problem(res, p.problem);
-      } catch (const api::InputError& e) {
-        send_problem(res, problem_from_input_error(e));
-      }
+      run_guarded(res, [&] { handler(req, res); });
     };
+  }
+
+  using UploadHandler = std::function<void(const httplib::Request&, const Upload&, httplib::Response&)>;
+
+  /// A POST route: the body is read here (through cpp-httplib's content
+  /// reader, so that an encoded body is capped at --max-upload-mb decoded),
+  /// then handed to `handler`.
+  httplib::Server::HandlerWithContentReader wrap_upload(UploadHandler handler) {
+    return [this, handler](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
+      Upload upload;
+      const UploadStatus read = read_upload(req, reader, static_cast<std::size_t>(config.max_upload_bytes()), &upload);
+      GuardedServer::body_received();
+      t_context.phases_ms["read"] =
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_context.start).count();
+      if (read != UploadStatus::kOk) {
+        // The rest of the body is unread: the connection cannot be reused.
+        res.set_header("Connection", "close");
+        if (read == UploadStatus::kTooLarge) {
+          send_problem(res, 413, "too-large", "Upload too large",
+                       "the body decodes to more than the limit of " + std::to_string(config.max_upload_mb) +
+                           " MiB (--max-upload-mb)");
+        } else {
+          send_problem(res, 400, "invalid-request", "Malformed body",
+                       req.is_multipart_form_data()
+                           ? "the multipart body is malformed or ends early"
+                           : "the body ended before its Content-Length, or its Content-Encoding does not decode");
+        }
+        return;
+      }
+      run_guarded(res, [&] { handler(req, upload, res); });
+    };
+  }
+
+  /// Turns thrown problems, input errors and store outages into problem
+  /// responses; other exceptions reach the exception handler (500).
+  template <class F>
+  void run_guarded(httplib::Response& res, F&& body) {
+    try {
+      body();
+    } catch (const ProblemException& p) {
+      send_problem(res, p.problem);
+    } catch (const api::InputError& e) {
+      send_problem(res, problem_from_input_error(e));
+    } catch (const StoreUnavailable& e) {
+      log::error("store unavailable", {{"request_id", t_context.request_id}, {"route", t_context.route},
+                                       {"error", e.what()}});
+      res.headers.erase("Location");
+      retry_after(res);
+      send_problem(res, 503, "store-unavailable", "Store unavailable",
+                   "the job store cannot write right now (for example a full disk); nothing of this request was "
+                   "kept; retry later");
+    }
   }
 
   // ---- hooks -------------------------------------------------------------
@@ -357,11 +428,52 @@ struct HttpApi::Impl {
       t_context.route = route_of(req.path);
     }
     if (!res.has_header("X-Request-Id")) res.set_header("X-Request-Id", t_context.request_id);
+    if (!GuardedServer::headers_received()) {
+      // The header deadline closed the connection meanwhile.
+      res.set_header("Connection", "close");
+      send_problem(res, 408, "request-timeout", "Request timeout", "the request was not received in time");
+      return httplib::Server::HandlerResponse::Handled;
+    }
 
-    // Reject over-long and length-less uploads before the body is read.
-    // The connection is closed after such an answer: its unread body cannot
-    // be told apart from a next request.
+    // Framing (RFC 9112 section 6): a body is read only with Content-Length,
+    // and only for POST (and DELETE); everything else that announces a body
+    // is rejected before it is read. The connection is closed after such an
+    // answer: its unread body cannot be told apart from a next request.
     const bool has_length = req.has_header("Content-Length");
+    const bool has_transfer_encoding = req.has_header("Transfer-Encoding");
+    if (has_length && has_transfer_encoding) {
+      res.set_header("Connection", "close");
+      send_problem(res, 400, "invalid-request", "Conflicting framing",
+                   "the request has both Content-Length and Transfer-Encoding; send one (Content-Length)");
+      return httplib::Server::HandlerResponse::Handled;
+    }
+    if (req.get_header_value_count("Content-Length") > 1) {
+      res.set_header("Connection", "close");
+      send_problem(res, 400, "invalid-request", "Bad Content-Length", "Content-Length is given more than once");
+      return httplib::Server::HandlerResponse::Handled;
+    }
+    const bool takes_body = req.method == "POST" || req.method == "DELETE";
+    if (!takes_body && (has_transfer_encoding || (has_length && req.get_header_value("Content-Length") != "0"))) {
+      res.set_header("Connection", "close");
+      send_problem(res, 400, "invalid-request", "Unexpected body", req.method + " requests take no body");
+      return httplib::Server::HandlerResponse::Handled;
+    }
+    if (req.method == "POST" && !has_length && !has_transfer_encoding) {
+      res.set_header("Connection", "close");
+      send_problem(res, 411, "length-required", "Length required",
+                   "a POST must carry Content-Length (an empty body: Content-Length: 0); with curl use "
+                   "--data-binary @FILE");
+      return httplib::Server::HandlerResponse::Handled;
+    }
+    if (req.method == "POST" && req.has_header("Content-Encoding")) {
+      const std::string encoding = req.get_header_value("Content-Encoding");
+      if (encoding != "gzip" && encoding != "deflate" && encoding != "br" && encoding != "identity") {
+        res.set_header("Connection", "close");
+        send_problem(res, 415, "unsupported-media-type", "Unsupported Content-Encoding",
+                     "Content-Encoding '" + api::excerpt(encoding) + "' is not accepted (use gzip, deflate, br or none)");
+        return httplib::Server::HandlerResponse::Handled;
+      }
+    }
     if (has_length) {
       const auto length = parse_int(req.get_header_value("Content-Length"));
       if (!length) {
@@ -376,7 +488,7 @@ struct HttpApi::Impl {
                          std::to_string(config.max_upload_mb) + " MiB (--max-upload-mb)");
         return httplib::Server::HandlerResponse::Handled;
       }
-    } else if (lower(req.get_header_value("Transfer-Encoding")).find("chunked") != std::string::npos) {
+    } else if (has_transfer_encoding) {
       res.set_header("Connection", "close");
       send_problem(res, 411, "length-required", "Length required",
                    "uploads must carry Content-Length (chunked transfer encoding is not accepted); with curl use "
@@ -384,8 +496,10 @@ struct HttpApi::Impl {
       return httplib::Server::HandlerResponse::Handled;
     }
 
-    // Authentication on every /v1 route, before any body is read.
-    if (keys.enabled() && req.path.rfind("/v1/", 0) == 0) {
+    // Authentication on every /v1 route (and /metrics when it needs a key),
+    // before any body is read.
+    const bool needs_key = req.path.rfind("/v1/", 0) == 0 || (req.path == "/metrics" && metrics_need_key());
+    if (keys.enabled() && needs_key) {
       const auto owner = keys.authenticate(req.get_header_value("Authorization"));
       if (!owner) {
         res.set_header("WWW-Authenticate", "Bearer realm=\"loopid\"");
@@ -396,6 +510,11 @@ struct HttpApi::Impl {
         return httplib::Server::HandlerResponse::Handled;
       }
       t_context.owner = *owner;
+    } else if (needs_key && req.path == "/metrics") {
+      // --metrics-auth on without --api-keys: nobody can read the metrics.
+      res.set_header("WWW-Authenticate", "Bearer realm=\"loopid\"");
+      send_problem(res, 401, "unauthorized", "Unauthorized", "the metrics need an API key and this server has none");
+      return httplib::Server::HandlerResponse::Handled;
     }
 
     // cpp-httplib parses form-encoded bodies itself and caps them at 8 KiB;
@@ -406,6 +525,9 @@ struct HttpApi::Impl {
                    "send CSV as Content-Type: text/csv (curl -H 'Content-Type: text/csv' --data-binary @run.csv), "
                    "a JSON spec as application/json, or multipart/form-data");
       return httplib::Server::HandlerResponse::Handled;
+    }
+    if (has_length && takes_body) {
+      GuardedServer::reading_body(static_cast<std::size_t>(parse_int(req.get_header_value("Content-Length")).value_or(0)));
     }
     return httplib::Server::HandlerResponse::Unhandled;
   }
@@ -463,6 +585,10 @@ struct HttpApi::Impl {
       t_context.start = std::chrono::steady_clock::now();
     }
     if (!res.has_header("X-Request-Id")) res.set_header("X-Request-Id", t_context.request_id);
+    // A client told to come back later reconnects then: were the connection
+    // kept, it would meet the keep-alive timeout's close.
+    if (res.has_header("Retry-After")) res.set_header("Connection", "close");
+    GuardedServer::responding(res.body.size(), res.get_header_value("Connection") == "close");
     res.set_header("X-Content-Type-Options", "nosniff");
     res.set_header("Cache-Control", "no-store");
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_context.start).count();
@@ -487,7 +613,8 @@ struct HttpApi::Impl {
   // ---- routes ------------------------------------------------------------
 
   /// Builds the JSON job spec from any of the three submission forms.
-  json spec_from_request(const httplib::Request& req, const std::map<std::string, std::string>& params) {
+  json spec_from_request(const httplib::Request& req, const Upload& upload,
+                         const std::map<std::string, std::string>& params) {
     const std::string type = media_type(req);
     if (is_json_type(type)) {
       if (!params.empty()) {
@@ -495,15 +622,15 @@ struct HttpApi::Impl {
              "a JSON job spec carries its fields in the body; query parameters are for text/csv uploads",
              json::array({{{"field", params.begin()->first}, {"message", "not allowed with a JSON body"}}}));
       }
-      json spec = api::parse_json_text(req.body, "request body");
+      json spec = api::parse_json_text(upload.body, "request body");
       if (!spec.is_object()) {
         fail(400, "invalid-input", "Invalid job spec", "the job spec must be a JSON object",
              json::array({{{"field", ""}, {"message", "expected an object"}}}));
       }
       return spec;
     }
-    if (is_csv_type(type)) return api::spec_from_query(req.body, params);
-    if (type == "multipart/form-data") return spec_from_multipart(req, params);
+    if (is_csv_type(type)) return api::spec_from_query(upload.body, params);
+    if (type == "multipart/form-data") return spec_from_multipart(upload, params);
     if (type.empty()) {
       fail(415, "unsupported-media-type", "Missing Content-Type",
            "say what the body is: Content-Type application/json (job spec), text/csv (data, spec fields as query "
@@ -513,31 +640,31 @@ struct HttpApi::Impl {
          "Content-Type '" + type + "' is not accepted; use application/json, text/csv or multipart/form-data");
   }
 
-  json spec_from_multipart(const httplib::Request& req, const std::map<std::string, std::string>& params) {
+  json spec_from_multipart(const Upload& upload, const std::map<std::string, std::string>& params) {
     static const char* const kParts[] = {"data", "spec", "validation", "prior"};
-    for (const auto& [name, part] : req.files) {
+    for (const auto& [name, part] : upload.parts) {
       bool known = false;
       for (const char* p : kParts) known = known || name == p;
       if (!known) {
         fail(400, "invalid-input", "Unknown multipart part",
-             "unknown part '" + name + "' (known: data, spec, validation, prior)",
-             json::array({{{"field", name}, {"message", "unknown part"}}}));
+             "unknown part '" + api::excerpt(name) + "' (known: data, spec, validation, prior)",
+             json::array({{{"field", api::excerpt(name)}, {"message", "unknown part"}}}));
       }
-      if (req.files.count(name) > 1) {
+      if (upload.count(name) > 1) {
         fail(400, "invalid-input", "Repeated multipart part", "part '" + name + "' is given more than once",
              json::array({{{"field", name}, {"message", "repeated part"}}}));
       }
     }
     json spec = json::object();
-    if (req.has_file("data")) {
-      spec = api::spec_from_query(req.get_file_value("data").content, params);
+    if (const std::string* data = upload.part("data")) {
+      spec = api::spec_from_query(*data, params);
     } else if (!params.empty()) {
       fail(400, "invalid-query", "Unexpected query parameters",
            "query parameters set spec fields for a 'data' part; there is none",
            json::array({{{"field", params.begin()->first}, {"message", "no data part"}}}));
     }
-    if (req.has_file("spec")) {
-      const json part = api::parse_json_text(req.get_file_value("spec").content, "spec part");
+    if (const std::string* spec_part = upload.part("spec")) {
+      const json part = api::parse_json_text(*spec_part, "spec part");
       if (!part.is_object()) {
         fail(400, "invalid-input", "Invalid job spec", "the 'spec' part must be a JSON object",
              json::array({{{"field", "spec"}, {"message", "expected an object"}}}));
@@ -551,19 +678,19 @@ struct HttpApi::Impl {
         spec[it.key()] = it.value();
       }
     }
-    if (req.has_file("validation")) {
+    if (const std::string* validation = upload.part("validation")) {
       if (spec.contains("validation")) {
         fail(400, "invalid-input", "Conflicting job spec", "'validation' is given both as a part and in the spec",
              json::array({{{"field", "validation"}, {"message", "given twice"}}}));
       }
-      spec["validation"] = {{"dataset", {{"csv", req.get_file_value("validation").content}}}};
+      spec["validation"] = {{"dataset", {{"csv", *validation}}}};
     }
-    if (req.has_file("prior")) {
+    if (const std::string* prior = upload.part("prior")) {
       if (spec.contains("prior_model")) {
         fail(400, "invalid-input", "Conflicting job spec", "'prior_model' is given both as a part and in the spec",
              json::array({{{"field", "prior_model"}, {"message", "given twice"}}}));
       }
-      spec["prior_model"] = api::parse_json_text(req.get_file_value("prior").content, "prior part");
+      spec["prior_model"] = api::parse_json_text(*prior, "prior part");
     }
     if (!spec.contains("dataset")) {
       fail(400, "invalid-input", "Missing dataset",
@@ -573,7 +700,7 @@ struct HttpApi::Impl {
     return spec;
   }
 
-  void post_job(const httplib::Request& req, httplib::Response& res) {
+  void post_job(const httplib::Request& req, const Upload& upload, httplib::Response& res) {
     if (jobs.draining()) {
       retry_after(res);
       fail(503, "draining", "Shutting down", "the server is shutting down and takes no new jobs; retry shortly");
@@ -581,7 +708,7 @@ struct HttpApi::Impl {
     LapTimer timer;
     json& phases = t_context.phases_ms;
     const auto params = query_map(req);
-    json spec = spec_from_request(req, params);
+    json spec = spec_from_request(req, upload, params);
     phases["spec"] = timer.lap();
     // The long strings (CSV bodies) are stored and hashed as raw bytes, the
     // rest as canonical JSON text.
@@ -675,6 +802,20 @@ struct HttpApi::Impl {
     }
     check_limits(spec.data, "dataset");
     if (spec.validation) check_limits(*spec.validation, "validation.dataset");
+    const auto too_many = [&](long n, long limit, const std::string& field, const std::string& what,
+                              const char* flag) {
+      if (n <= limit) return;
+      fail(422, "limit-exceeded", "Model too large",
+           field + " has " + std::to_string(n) + " " + what + "; this server takes at most " + std::to_string(limit) +
+               " (" + flag + ")",
+           json::array({{{"field", field}, {"message", "too large for this server"}}}));
+    };
+    if (spec.prior) too_many(spec.prior->A.rows(), config.max_model_states, "prior_model", "states", "--max-model-states");
+    if (spec.prior_controller) {
+      too_many(spec.prior_controller->order(), config.max_model_states, "prior_model.controller", "states",
+               "--max-model-states");
+    }
+    too_many(spec.options.era.order, config.max_order, "order", "states", "--max-order");
     const auto& arx = spec.options.arx;
     const long p = arx.markov_order > 0 ? arx.markov_order : arx.max_markov_order;
     const long width = p * (spec.data.num_inputs() + spec.data.num_outputs());
@@ -813,7 +954,7 @@ struct HttpApi::Impl {
     send_json(res, 200, body);
   }
 
-  void post_dataset(const httplib::Request& req, httplib::Response& res) {
+  void post_dataset(const httplib::Request& req, const Upload& upload, httplib::Response& res) {
     reject_unknown_params(query_map(req), {});
     const std::string type = media_type(req);
     std::string content_type;
@@ -825,24 +966,25 @@ struct HttpApi::Impl {
       fail(415, "unsupported-media-type", "Unsupported media type",
            "a dataset is text/csv or application/json ({\"dt\": .., \"signals\": {..}})");
     }
+    if (upload.multipart) fail(415, "unsupported-media-type", "Unsupported media type", "a dataset is not multipart");
     api::DatasetOptions options;
     options.source = "request body";
-    const Dataset data = api::parse_dataset_text(req.body, content_type, options);
+    const Dataset data = api::parse_dataset_text(upload.body, content_type, options);
     check_limits(data, "dataset");
-    const std::string digest = sha256_hex(req.body);
+    const std::string digest = sha256_hex(upload.body);
     DatasetRecord record;
     record.owner = t_context.owner;
     record.sha256 = digest;
     record.id = "ds_" + sha256_hex(record.owner + '\n' + digest).substr(0, 32);
     record.content_type = content_type;
-    record.body = req.body;
+    record.body = upload.body;
     record.created_at = now_ms();
     json columns = {{"inputs", data.input_names},
                     {"outputs", data.output_names},
                     {"references", data.reference_names},
                     {"feedback", data.feedback_names}};
     json meta = {{"samples", data.samples()}, {"dt", data.dt}, {"t0", data.t0}, {"columns", columns},
-                 {"content_type", content_type}, {"bytes", req.body.size()}};
+                 {"content_type", content_type}, {"bytes", upload.body.size()}};
     record.meta = json_text(meta);
     bool created = false;
     const DatasetRecord stored = store.put_dataset(record, &created);
@@ -944,13 +1086,17 @@ struct HttpApi::Impl {
       res.status = 200;
       res.set_content(openapi_document(), "application/yaml");
     });
-    server.Post("/v1/jobs", wrap([this](const httplib::Request& q, httplib::Response& s) { post_job(q, s); }));
+    server.Post("/v1/jobs", wrap_upload([this](const httplib::Request& q, const Upload& u, httplib::Response& s) {
+      post_job(q, u, s);
+    }));
     server.Get("/v1/jobs", wrap([this](const httplib::Request& q, httplib::Response& s) { list_jobs(q, s); }));
     server.Get(R"(/v1/jobs/([^/]+))", wrap([this](const httplib::Request& q, httplib::Response& s) { get_job(q, s); }));
     server.Delete(R"(/v1/jobs/([^/]+))", wrap([this](const httplib::Request& q, httplib::Response& s) { delete_job(q, s); }));
     server.Get(R"(/v1/jobs/([^/]+)/result)", wrap([this](const httplib::Request& q, httplib::Response& s) { get_result(q, s); }));
     server.Get(R"(/v1/jobs/([^/]+)/report)", wrap([this](const httplib::Request& q, httplib::Response& s) { get_report(q, s); }));
-    server.Post("/v1/datasets", wrap([this](const httplib::Request& q, httplib::Response& s) { post_dataset(q, s); }));
+    server.Post("/v1/datasets", wrap_upload([this](const httplib::Request& q, const Upload& u, httplib::Response& s) {
+      post_dataset(q, u, s);
+    }));
     server.Get(R"(/v1/datasets/([^/]+))", wrap([this](const httplib::Request& q, httplib::Response& s) { get_dataset(q, s); }));
   }
 };

@@ -39,6 +39,11 @@ std::string node_name() {
   return std::string(host[0] != '\0' ? host : "node") + ":" + std::to_string(::getpid()) + ":" + random_hex(2);
 }
 
+/// 127.0.0.0/8, ::1 and localhost: reachable from this machine only.
+bool is_loopback(const std::string& host) {
+  return host == "localhost" || host == "::1" || host.rfind("127.", 0) == 0;
+}
+
 std::string url_host(const std::string& host) {
   return host.find(':') != std::string::npos ? "[" + host + "]" : host;
 }
@@ -81,6 +86,9 @@ int main(int argc, char** argv) {
   sigaddset(&signals, SIGINT);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
   ::signal(SIGPIPE, SIG_IGN);
+  // A write past the file size limit fails with EFBIG (the store answers
+  // 503) instead of killing the process.
+  ::signal(SIGXFSZ, SIG_IGN);
 
   ServerConfig config;
   try {
@@ -110,6 +118,13 @@ int main(int argc, char** argv) {
                 {{"file", config.api_keys_file}});
     }
     log::info("API keys loaded", {{"keys", keys.size()}});
+  }
+
+  if (!keys.enabled() && !is_loopback(config.host) && !config.allow_anonymous) {
+    std::cerr << "loopid-server: refusing to listen on " << config.host
+              << " without --api-keys: anyone who reaches it could submit jobs and read every result. "
+                 "Give --api-keys FILE, listen on 127.0.0.1, or set LOOPID_ALLOW_ANONYMOUS=1 to accept it.\n";
+    return 2;
   }
 
   std::unique_ptr<JobStore> store;

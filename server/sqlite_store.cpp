@@ -1,5 +1,7 @@
 #include "server/sqlite_store.hpp"
 
+#include <atomic>
+
 #include <fcntl.h>
 #include <sqlite3.h>
 #include <sys/file.h>
@@ -37,11 +39,35 @@ std::optional<JobState> job_state_from_string(const std::string& text) {
 
 namespace {
 
+/// Set by an operational failure (disk full, I/O error, busy, read-only);
+/// cleared by the probe write of SqliteStore::ping.
+std::atomic<bool> g_write_failed{false};
+
+/// Throws for a failed SQLite call: StoreUnavailable for conditions of the
+/// machine that pass (the request may be retried), runtime_error otherwise.
+[[noreturn]] void throw_sqlite(sqlite3* db, int rc, const std::string& what) {
+  const std::string text = what + ": " + (db != nullptr ? sqlite3_errmsg(db) : sqlite3_errstr(rc));
+  switch (rc & 0xff) {
+    case SQLITE_FULL:
+    case SQLITE_IOERR:
+    case SQLITE_BUSY:
+    case SQLITE_LOCKED:
+    case SQLITE_READONLY:
+    case SQLITE_CANTOPEN:
+    case SQLITE_NOMEM:
+    case SQLITE_PROTOCOL:
+      g_write_failed = true;
+      throw StoreUnavailable(text);
+    default:
+      throw std::runtime_error(text);
+  }
+}
+
 class Statement {
  public:
   Statement(sqlite3* db, const char* sql) : db_(db) {
-    if (sqlite3_prepare_v2(db, sql, -1, &stmt_, nullptr) != SQLITE_OK) {
-      throw std::runtime_error(std::string("sqlite prepare failed: ") + sqlite3_errmsg(db));
+    if (const int rc = sqlite3_prepare_v2(db, sql, -1, &stmt_, nullptr); rc != SQLITE_OK) {
+      throw_sqlite(db, rc, "sqlite prepare failed");
     }
   }
   ~Statement() { sqlite3_finalize(stmt_); }
@@ -79,14 +105,14 @@ class Statement {
     const int rc = sqlite3_step(stmt_);
     if (rc == SQLITE_ROW) return true;
     if (rc == SQLITE_DONE) return false;
-    throw std::runtime_error(std::string("sqlite step failed: ") + sqlite3_errmsg(db_));
+    throw_sqlite(db_, rc, "sqlite step failed");
   }
   /// Steps and reports a constraint violation as false instead of throwing.
   bool step_unless_constraint() {
     const int rc = sqlite3_step(stmt_);
     if (rc == SQLITE_DONE || rc == SQLITE_ROW) return true;
     if ((rc & 0xff) == SQLITE_CONSTRAINT) return false;
-    throw std::runtime_error(std::string("sqlite step failed: ") + sqlite3_errmsg(db_));
+    throw_sqlite(db_, rc, "sqlite step failed");
   }
 
   std::string text(int col) const {
@@ -109,7 +135,7 @@ class Statement {
 
  private:
   void check(int rc) {
-    if (rc != SQLITE_OK) throw std::runtime_error(std::string("sqlite bind failed: ") + sqlite3_errmsg(db_));
+    if (rc != SQLITE_OK) throw_sqlite(db_, rc, "sqlite bind failed");
   }
   sqlite3* db_;
   sqlite3_stmt* stmt_ = nullptr;
@@ -131,11 +157,8 @@ class Transaction {
 
  private:
   void run(const char* sql) {
-    char* message = nullptr;
-    if (sqlite3_exec(db_, sql, nullptr, nullptr, &message) != SQLITE_OK) {
-      std::string text = message != nullptr ? message : "unknown error";
-      sqlite3_free(message);
-      throw std::runtime_error(std::string("sqlite ") + sql + " failed: " + text);
+    if (const int rc = sqlite3_exec(db_, sql, nullptr, nullptr, nullptr); rc != SQLITE_OK) {
+      throw_sqlite(db_, rc, std::string("sqlite ") + sql + " failed");
     }
   }
   sqlite3* db_;
@@ -156,7 +179,7 @@ void write_blob(sqlite3* db, const char* table, const char* column, sqlite3_int6
   if (rc == SQLITE_OK) rc = sqlite3_blob_write(blob, bytes.data(), static_cast<int>(bytes.size()), 0);
   const int closed = sqlite3_blob_close(blob);
   if (rc == SQLITE_OK) rc = closed;
-  if (rc != SQLITE_OK) throw std::runtime_error(std::string("sqlite blob write failed: ") + sqlite3_errmsg(db));
+  if (rc != SQLITE_OK) throw_sqlite(db, rc, "sqlite blob write failed");
 }
 
 constexpr const char* kJobColumns =
@@ -386,7 +409,19 @@ bool SqliteStore::ping() {
   std::lock_guard<std::mutex> lock(mutex_);
   try {
     Statement s(db_, "SELECT 1");
-    return s.step();
+    if (!s.step()) return false;
+    if (!g_write_failed) return true;
+    // A write failed: ready again only when a write to the file succeeds
+    // (a row rewritten with a fresh value, so a page and a WAL frame are written).
+    Transaction tx(db_);
+    Statement probe(db_,
+                    "INSERT INTO wal_syncs (id, synced_at) VALUES (1, ?) "
+                    "ON CONFLICT(id) DO UPDATE SET synced_at = excluded.synced_at");
+    probe.bind(1, static_cast<std::int64_t>(now_ms()));
+    probe.step();
+    tx.commit();
+    g_write_failed = false;
+    return true;
   } catch (const std::exception&) {
     return false;
   }

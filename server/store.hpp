@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <map>
 #include <optional>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -95,6 +96,14 @@ struct StoreOptions {
 /// Outcome of submitting under admission limits.
 enum class AdmitResult { kCreated, kQueueFull, kOwnerLimit, kDuplicateKey };
 
+/// The store cannot serve right now (disk full, I/O error, database busy
+/// or read-only): the request is answered 503 `store-unavailable` with
+/// Retry-After, nothing of it is kept, and /readyz answers 503 until a write
+/// succeeds again. Other store exceptions are internal errors (500).
+struct StoreUnavailable : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
 class JobStore {
  public:
   virtual ~JobStore() = default;
@@ -102,7 +111,8 @@ class JobStore {
   /// True when the store is used by this process alone (embedded SQLite):
   /// then every job left `running` at startup belongs to a dead process.
   virtual bool exclusive() const = 0;
-  /// Cheap reachability check for /readyz.
+  /// Check for /readyz: the store answers, and after a failed write
+  /// (StoreUnavailable) it can write again (a probe write).
   virtual bool ping() = 0;
 
   /// Inserts a queued job unless the number of queued jobs is already
