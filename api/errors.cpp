@@ -27,6 +27,11 @@ void cut(std::string* text, std::size_t max_bytes) {
 
 }  // namespace
 
+std::string InputError::bounded(std::string text, std::size_t max_bytes) {
+  cut(&text, max_bytes);
+  return text;
+}
+
 std::vector<ErrorDetail> InputError::bounded(std::vector<ErrorDetail> details) {
   constexpr std::size_t kMaxDetails = 32;
   if (details.size() > kMaxDetails) {

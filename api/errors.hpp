@@ -24,16 +24,21 @@ struct ErrorDetail {
 /// `http_status` says otherwise (e.g. 413 for a size limit, 422 for semantics).
 class InputError : public std::runtime_error {
  public:
-  /// Each detail's field is cut to 256 bytes and its message to 1024 (with
+  /// The title and each detail's field are cut to 256 bytes, a message to 1024 (with
   /// the full length noted), so no input can make an error reply large.
   InputError(std::string title, std::vector<ErrorDetail> details, int http_status = 400)
-      : std::runtime_error(title), details_(bounded(std::move(details))), http_status_(http_status) {}
+      : std::runtime_error(bounded(std::move(title), 256)),
+        details_(bounded(std::move(details))),
+        http_status_(http_status) {}
   const std::vector<ErrorDetail>& details() const { return details_; }
   int http_status() const { return http_status_; }
   /// "title: source:line:column: message; ..." for the CLI.
   std::string describe(const std::string& source = "") const;
   /// One "source:line:column: message" (or "source: field: message") per detail.
   std::vector<std::string> describe_lines(const std::string& source = "") const;
+
+  /// `text` cut to `max_bytes` (at a UTF-8 boundary) with "... (N bytes)".
+  static std::string bounded(std::string text, std::size_t max_bytes);
 
  private:
   static std::vector<ErrorDetail> bounded(std::vector<ErrorDetail> details);

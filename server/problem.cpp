@@ -27,7 +27,11 @@ const char* status_title(int status) {
 
 nlohmann::json make_problem(int status, const std::string& slug, const std::string& title, const std::string& detail,
                             const nlohmann::json& errors) {
-  nlohmann::json p = {{"type", "urn:loopid:problem:" + slug}, {"title", title}, {"status", status}, {"detail", detail}};
+  // Titles and details may quote client input: bounded here whatever the caller built.
+  nlohmann::json p = {{"type", "urn:loopid:problem:" + slug},
+                      {"title", api::InputError::bounded(title, 256)},
+                      {"status", status},
+                      {"detail", api::InputError::bounded(detail, 2048)}};
   if (errors.is_array() && !errors.empty()) p["errors"] = errors;
   return p;
 }

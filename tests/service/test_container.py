@@ -53,8 +53,12 @@ class Container(unittest.TestCase):
 
     def test_compose_and_proxy_limits(self):
         compose = read(DOCKER, "compose.yaml")
-        for word in ("loopid-data:/var/lib/loopid/data", "target: proxy", "target: runtime", "service_healthy"):
+        for word in ("loopid-data:/var/lib/loopid/data", "target: proxy", "target: runtime", "service_healthy",
+                     "LOOPID_API_KEYS: /run/secrets/loopid_api_keys", 'LOOPID_MAX_CLIENT_CONNECTIONS: "0"'):
             self.assertIn(word, compose)
+        # The image listens on every address: without keys it must refuse to
+        # start (main.cpp), unless told otherwise; compose gives it keys.
+        self.assertIn("LOOPID_LISTEN=0.0.0.0:8080", read(DOCKER, "Dockerfile"))
         nginx = read(DOCKER, "nginx.conf")
         self.assertRegex(nginx, r"client_max_body_size\s+256m;")
         self.assertRegex(nginx, r"proxy_read_timeout\s+\d+s;")
