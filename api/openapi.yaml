@@ -2,6 +2,10 @@ openapi: 3.0.3
 info:
   title: loopid
   version: 1.0.0
+  # The repository carries no LICENSE file and names no licence: none is granted.
+  license:
+    name: UNLICENSED (no licence granted)
+    url: https://choosealicense.com/no-permission/
   description: |
     Identification of linear state-space models of plants under feedback
     control (OKID / OCID + ERA), from data that test rigs upload.
@@ -16,14 +20,23 @@ info:
     plain one of at most 128 characters, generated otherwise); the same id
     appears in every server log line of the request and of the job it made.
 
-    With `--api-keys FILE` every `/v1` request needs `Authorization: Bearer
-    KEY`, and a key sees only its own jobs and datasets (others answer 404).
+    With `--api-keys FILE` every `/v1` request and `/metrics` need
+    `Authorization: Bearer KEY`, and a key sees only its own jobs and
+    datasets (others answer 404). A path or method not listed here answers
+    `404` `not-found`.
 
     Limits: bodies over `--max-upload-mb` get `413` (checked against
     `Content-Length` before the body is read, also for `Expect:
-    100-continue`); uploads without `Content-Length` (chunked) get `411`.
+    100-continue`, and while a `gzip` or `deflate` `Content-Encoding` is
+    inflated); uploads without `Content-Length` (chunked) get `411`, both
+    `Content-Length` and `Transfer-Encoding` `400`, another
+    `Content-Encoding` `415`. These checks run before routing, on every
+    request that carries such headers. Headers or a body not received
+    within the read timeout get `408` and the connection is closed; a
+    client over its connection cap gets `503` `too-many-connections`.
     A full queue answers `503`, a key over its share of queued and running
-    jobs `429`, both with `Retry-After` (seconds).
+    jobs `429`, a store that cannot be written (disk full) or read `503`
+    `store-unavailable`, all with `Retry-After` (seconds).
 servers:
   - url: http://127.0.0.1:8080
 security:
@@ -32,6 +45,7 @@ security:
 paths:
   /v1/jobs:
     post:
+      operationId: createJob
       summary: Submit an identification job
       description: |
         Three forms of body:
@@ -100,15 +114,23 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/JobStatus'}
-        '400': {$ref: '#/components/responses/Problem'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '411': {$ref: '#/components/responses/Problem'}
-        '413': {$ref: '#/components/responses/Problem'}
-        '415': {$ref: '#/components/responses/Problem'}
-        '422': {$ref: '#/components/responses/Problem'}
-        '429': {$ref: '#/components/responses/Busy'}
-        '503': {$ref: '#/components/responses/Busy'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '409':
+          description: '`conflict`: a concurrent request with the same `Idempotency-Key` is in progress; retry.'
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
+        '411': {$ref: '#/components/responses/LengthRequired'}
+        '413': {$ref: '#/components/responses/TooLarge'}
+        '415': {$ref: '#/components/responses/UnsupportedMediaType'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '429': {$ref: '#/components/responses/TooManyJobs'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/SubmitUnavailable'}
     get:
+      operationId: listJobs
       summary: List own jobs, newest first
       description: Items are job statuses without `result` (always null here; fetch a job for it).
       parameters:
@@ -126,12 +148,16 @@ paths:
                 properties:
                   jobs: {type: array, items: {$ref: '#/components/schemas/JobStatus'}}
                   next_page_token: {type: string, nullable: true}
-        '400': {$ref: '#/components/responses/Problem'}
-        '401': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/jobs/{id}:
     parameters:
       - $ref: '#/components/parameters/JobId'
     get:
+      operationId: getJob
       summary: Job status (with the result once succeeded)
       parameters:
         - name: wait
@@ -150,10 +176,14 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/JobStatus'}
-        '400': {$ref: '#/components/responses/Problem'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
     delete:
+      operationId: cancelJob
       summary: Cancel a job
       description: |
         A queued job ends `cancelled` at once; a running job stops at its
@@ -166,13 +196,22 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/JobStatus'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '404': {$ref: '#/components/responses/Problem'}
-        '409': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '409':
+          description: '`already-finished`: the job succeeded or failed; there is nothing to cancel.'
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/jobs/{id}/result:
     parameters:
       - $ref: '#/components/parameters/JobId'
     get:
+      operationId: getJobResult
       summary: The result alone
       responses:
         '200':
@@ -180,18 +219,26 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Result'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
         '409':
           description: |
-            No result: the job is queued or running (with Retry-After), or
-            ended failed/cancelled (the problem has `job_status` and `job_error`).
+            `no-result`: the job is queued or running (with Retry-After), or
+            ended failed/cancelled (`job_error` is then its error).
+          headers:
+            Retry-After: {schema: {type: integer}, description: 'set while the job is queued or running'}
           content:
             application/problem+json:
-              schema: {$ref: '#/components/schemas/Problem'}
+              schema: {$ref: '#/components/schemas/NoResultProblem'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/jobs/{id}/report:
     parameters:
       - $ref: '#/components/parameters/JobId'
     get:
+      operationId: getJobReport
       summary: Human report (HTML)
       description: Status, method, order, Hankel singular values, fits, modes, diagnosis.
       responses:
@@ -199,9 +246,15 @@ paths:
           description: HTML page.
           content:
             text/html: {schema: {type: string}}
-        '404': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/datasets:
     post:
+      operationId: createDataset
       summary: Store a dataset for reuse
       description: |
         CSV (`text/csv`) or JSON (`application/json`, `{"dt": .., "signals":
@@ -221,14 +274,20 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Dataset'}
-        '400': {$ref: '#/components/responses/Problem'}
-        '401': {$ref: '#/components/responses/Problem'}
-        '413': {$ref: '#/components/responses/Problem'}
-        '415': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '411': {$ref: '#/components/responses/LengthRequired'}
+        '413': {$ref: '#/components/responses/TooLarge'}
+        '415': {$ref: '#/components/responses/UnsupportedMediaType'}
+        '422': {$ref: '#/components/responses/Unprocessable'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/datasets/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: string, pattern: '^ds_[0-9a-f]{32}$'}}
     get:
+      operationId: getDataset
       summary: Dataset metadata
       responses:
         '200':
@@ -236,17 +295,27 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/Dataset'}
-        '404': {$ref: '#/components/responses/Problem'}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/openapi.yaml:
     get:
+      operationId: getOpenApi
       summary: This document
       responses:
         '200':
           description: OpenAPI 3 YAML.
           content:
             application/yaml: {schema: {type: string}}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '503': {$ref: '#/components/responses/TooManyConnections'}
   /livez:
     get:
+      operationId: getLiveness
       summary: The process is alive
       security: [{}]
       responses:
@@ -254,9 +323,12 @@ paths:
           description: Alive.
           content:
             application/json:
-              schema: {type: object, properties: {status: {type: string, enum: [alive]}}}
+              schema: {type: object, required: [status], properties: {status: {type: string, enum: [alive]}}}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '503': {$ref: '#/components/responses/TooManyConnections'}
   /readyz:
     get:
+      operationId: getReadiness
       summary: Ready to serve (store reachable, not draining)
       security: [{}]
       responses:
@@ -264,10 +336,21 @@ paths:
           description: Ready.
           content:
             application/json:
-              schema: {type: object, properties: {status: {type: string, enum: [ready]}}}
-        '503': {$ref: '#/components/responses/Problem'}
+              schema: {type: object, required: [status], properties: {status: {type: string, enum: [ready]}}}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '503':
+          description: |
+            Not ready: `draining` (shutting down), `store-unavailable` (the
+            store does not answer, or its last write failed), or
+            `too-many-connections`.
+          headers:
+            Retry-After: {schema: {type: integer}}
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
   /metrics:
     get:
+      operationId: getMetrics
       summary: Prometheus metrics
       description: |
         `loopid_http_requests_total{route,method,code}`,
@@ -276,12 +359,18 @@ paths:
         (histogram), `loopid_queue_wait_seconds` (histogram),
         `loopid_jobs_rescued_total`, `loopid_queue_capacity`,
         `loopid_workers{state}`.
-      security: [{}]
+
+        With `--api-keys` it needs a key like the `/v1` routes (`401`
+        without a valid one).
       responses:
         '200':
           description: Text exposition format 0.0.4.
           content:
             text/plain: {schema: {type: string}}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
 components:
   securitySchemes:
     bearer:
@@ -306,15 +395,95 @@ components:
       in: header
       schema: {type: string, maxLength: 128}
   responses:
-    Problem:
-      description: RFC 9457 problem document.
+    BadRequest:
+      description: |
+        `invalid-input` (body, spec, dataset, model, multipart parts),
+        `invalid-query` (unknown, repeated or bad query parameters) or
+        `invalid-request` (bad `Content-Length`, `Content-Length` together
+        with `Transfer-Encoding`, bad `Idempotency-Key`).
       content:
         application/problem+json:
           schema: {$ref: '#/components/schemas/Problem'}
-    Busy:
-      description: Too busy; retry after the given number of seconds.
+    Unauthorized:
+      description: '`unauthorized`: no API key, or not a valid one.'
       headers:
-        Retry-After: {schema: {type: integer}}
+        WWW-Authenticate: {schema: {type: string}, description: 'Bearer realm="loopid"'}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    NotFound:
+      description: '`not-found`: no such job or dataset, or one of another API key.'
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    RequestTimeout:
+      description: |
+        `request-timeout`: the headers or the body did not arrive within the
+        read timeout; the connection is closed.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    LengthRequired:
+      description: '`length-required`: an upload without `Content-Length` (chunked, or no length at all).'
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    TooLarge:
+      description: |
+        `too-large`: `Content-Length` over `--max-upload-mb`, or a `gzip` /
+        `deflate` body that inflates past it.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    UnsupportedMediaType:
+      description: '`unsupported-media-type`: a missing or unaccepted `Content-Type`, or a `Content-Encoding` other than `gzip` and `deflate`.'
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Unprocessable:
+      description: |
+        `limit-exceeded`: a server limit (samples, signals, regressors,
+        `timeout_s`, states or signals of a `prior_model` or controller),
+        the field named in `errors`; `unprocessable`: impossible as asked;
+        `idempotency-key-reused`: the key was used with another spec.
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    TooManyJobs:
+      description: '`too-many-jobs`: the API key is over its share of queued and running jobs.'
+      headers:
+        Retry-After: {schema: {type: integer}, description: seconds}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    Internal:
+      description: '`internal`: the detail quotes the request id.'
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    TooManyConnections:
+      description: '`too-many-connections`: the client is over its connection cap.'
+      headers:
+        Retry-After: {schema: {type: integer}, description: seconds}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    StoreUnavailable:
+      description: |
+        `store-unavailable`: the store cannot be read or written (e.g. the
+        disk is full), with `Retry-After`; or `too-many-connections`.
+      headers:
+        Retry-After: {schema: {type: integer}, description: seconds}
+      content:
+        application/problem+json:
+          schema: {$ref: '#/components/schemas/Problem'}
+    SubmitUnavailable:
+      description: |
+        `busy` (the queue is full), `draining` (shutting down),
+        `store-unavailable` (the store cannot write, e.g. the disk is full),
+        all with `Retry-After`; or `too-many-connections`.
+      headers:
+        Retry-After: {schema: {type: integer}, description: seconds}
       content:
         application/problem+json:
           schema: {$ref: '#/components/schemas/Problem'}
@@ -339,6 +508,17 @@ components:
               line: {type: integer}
               column: {type: integer}
               message: {type: string}
+        core_status: {type: string, description: 'identification-failed: the core status (not_enough_data, no_excitation, rank_deficient, ...)'}
+    NoResultProblem:
+      allOf:
+        - {$ref: '#/components/schemas/Problem'}
+        - type: object
+          required: [job_status]
+          properties:
+            job_status: {$ref: '#/components/schemas/State'}
+            job_error:
+              allOf: [{$ref: '#/components/schemas/Problem'}]
+              description: the error of a failed or cancelled job
     JobStatus:
       type: object
       required: [id, status, created_at, started_at, finished_at, progress, attempt, error, result, links]
@@ -351,6 +531,7 @@ components:
         progress: {type: number, minimum: 0, maximum: 1}
         attempt: {type: integer, minimum: 1, description: 'run attempt; > 1 after a worker died or a node drained'}
         error:
+          type: object
           allOf: [{$ref: '#/components/schemas/Problem'}]
           nullable: true
           description: |
@@ -360,6 +541,7 @@ components:
             validation or diagnosis possible), timeout (504,
             the attempt ran past timeout_s), cancelled (409), internal (500).
         result:
+          type: object
           allOf: [{$ref: '#/components/schemas/Result'}]
           nullable: true
         timeout_s: {type: number}
@@ -441,18 +623,37 @@ components:
             refit: {type: boolean, description: 'refit B, D to the FRF with A, C fixed (default true)'}
     Result:
       type: object
-      description: docs/api.md "Result"; more fields may be present.
+      description: docs/api.md "Result"; more fields may be present. Non-finite numbers are null.
       properties:
+        status: {type: string, description: 'core status: success'}
+        message: {type: string}
         method: {type: string}
+        method_reason: {type: string}
         model: {type: object}
-        hankel_singular_values: {type: array, items: {type: number}}
+        hankel_singular_values: {type: array, items: {type: number, nullable: true}}
+        hankel: {type: object, description: 'Hankel size and Markov sequence that chose the order'}
         order_selection: {type: object}
         modes: {type: array, items: {type: object}}
         markov_parameters: {type: object}
         validation: {type: object}
+        detrend: {type: object, description: 'means removed (u_mean, y_mean, r_mean, uf_mean)'}
+        operating_point: {type: object, description: 'the point the model is linear about (u0, y0, r0, uf0)'}
+        refinement: {type: object, nullable: true, description: 'status, applied, cost_before, cost_after, iterations, samples, message'}
+        controller_route: {type: string, nullable: true, description: 'OCID: how F was found'}
+        controller_fit_residual: {type: number, nullable: true}
+        identified_controller:
+          type: object
+          nullable: true
+          properties:
+            origin: {type: string}
+            order: {type: integer}
         diagnosis:
+          type: object
           nullable: true
           allOf: [{$ref: '#/components/schemas/Diagnosis'}]
+        diagnosis_requested: {type: boolean, description: whether the diagnosis ran}
+        data: {type: object, description: dataset summaries and validation_source}
+        spec: {type: object, description: 'the spec as understood, defaults filled in'}
         timings_ms: {type: object}
         markov_order:
           type: object
@@ -503,8 +704,8 @@ components:
         baseline: {type: string, enum: [prior, identified]}
         simulation: {type: string, enum: [open_loop, closed_loop]}
         simulation_reason: {type: string}
-        fit_percent_before: {type: array, items: {type: number}}
-        input_fit_percent_before: {type: array, items: {type: number}}
+        fit_percent_before: {type: array, items: {type: number, nullable: true}}
+        input_fit_percent_before: {type: array, items: {type: number, nullable: true}}
         findings:
           type: array
           items:
@@ -514,18 +715,18 @@ components:
                 type: string
                 enum: [none, missing_mode, input_delay, output_offset, input_offset, gain_error,
                        input_saturation, friction, time_variation, periodic_disturbance]
-              score: {type: number, description: fraction of the baseline's validation error removed}
+              score: {type: number, nullable: true, description: fraction of the baseline's validation error removed}
               evidence: {type: string}
               parameters: {type: object}
-              fit_percent_after: {type: array, items: {type: number}}
-              gain_percent: {type: array, items: {type: number}}
-              input_fit_percent_after: {type: array, items: {type: number}}
+              fit_percent_after: {type: array, items: {type: number, nullable: true}}
+              gain_percent: {type: array, items: {type: number, nullable: true}}
+              input_fit_percent_after: {type: array, items: {type: number, nullable: true}}
         extended_model:
           type: object
           description: MODEL (linear part) plus input_delay_samples, input_offset, output_offset,
             input_saturation, friction, change, output_disturbance where the finding adds them.
-        fit_percent_after: {type: array, items: {type: number}}
-        input_fit_percent_after: {type: array, items: {type: number}}
+        fit_percent_after: {type: array, items: {type: number, nullable: true}}
+        input_fit_percent_after: {type: array, items: {type: number, nullable: true}}
         residual: {type: string}
         samples: {type: object}
     Dataset:
@@ -547,3 +748,7 @@ components:
         content_type: {type: string}
         bytes: {type: integer}
         created_at: {type: string, format: date-time}
+        links:
+          type: object
+          properties:
+            self: {type: string}
