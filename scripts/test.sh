@@ -13,6 +13,7 @@ stage() { echo "== [$((SECONDS - t0)) s] $*"; }
 
 stage "dependencies"
 bash scripts/install-deps.sh
+bash scripts/install-test-deps.sh
 build=build
 extra=()
 if [ "${1:-}" = "--sanitize" ]; then

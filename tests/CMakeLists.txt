@@ -30,6 +30,10 @@ set_tests_properties(docs.options PROPERTIES LABELS docs)
 # The layering of docs/architecture.md and a repository that stands alone.
 add_test(NAME docs.layers COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/repo/check_layers.py)
 set_tests_properties(docs.layers PROPERTIES LABELS docs)
+# api/openapi.yaml: no error or warning of the pinned Redocly CLI's recommended
+# rules (installed into tests/.node by scripts/install-test-deps.sh).
+add_test(NAME api.openapi_lint COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/repo/check_openapi_lint.py)
+set_tests_properties(api.openapi_lint PROPERTIES LABELS docs TIMEOUT 60)
 
 # Catch2's main instantiates std::regex; GCC 12 with -fsanitize reports a false
 # -Wmaybe-uninitialized inside libstdc++'s regex automaton (GCC bug 105562),
