@@ -23,7 +23,7 @@ info:
     With `--api-keys FILE` every `/v1` request and `/metrics` need
     `Authorization: Bearer KEY`, and a key sees only its own jobs and
     datasets (others answer 404). A path or method not listed here answers
-    `404` `not-found`.
+    `404` `not-found` (under `/v1` after the API key check).
 
     Limits: bodies over `--max-upload-mb` get `413` (checked against
     `Content-Length` before the body is read, also for `Expect:
@@ -88,6 +88,8 @@ paths:
           application/json:
             schema: {$ref: '#/components/schemas/JobSpec'}
           text/csv:
+            schema: {type: string}
+          application/csv:
             schema: {type: string}
           multipart/form-data:
             schema:
@@ -265,6 +267,7 @@ paths:
         required: true
         content:
           text/csv: {schema: {type: string}}
+          application/csv: {schema: {type: string}}
           application/json: {schema: {type: object}}
       responses:
         '201':
@@ -400,7 +403,8 @@ components:
         `invalid-input` (body, spec, dataset, model, multipart parts),
         `invalid-query` (unknown, repeated or bad query parameters) or
         `invalid-request` (bad `Content-Length`, `Content-Length` together
-        with `Transfer-Encoding`, bad `Idempotency-Key`).
+        with `Transfer-Encoding`, bad `Idempotency-Key`) or `http-400` (the
+        request could not be parsed as HTTP).
       content:
         application/problem+json:
           schema: {$ref: '#/components/schemas/Problem'}
