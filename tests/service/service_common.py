@@ -1,6 +1,13 @@
 """Helpers for the service tests: start a real loopid-server process on a
 free loopback port with a temporary SQLite store, and talk HTTP to it with
-the standard library only."""
+the standard library only.
+
+Every response a service test receives is checked against api/openapi.yaml
+(openapi_check.py): urllib requests (these helpers, the project's Python
+client, and through `run_script` its CLI) by the handler installed below;
+http.client exchanges and raw sockets through `check_response` and
+`check_raw`. Only raw requests that do not parse as HTTP go unchecked: they
+name no operation of the spec."""
 
 import json
 import os
@@ -21,6 +28,10 @@ sys.path.insert(0, os.path.join(ROOT, "clients", "python"))
 sys.path.insert(0, HERE)
 
 import gen_data  # noqa: E402
+import openapi_check  # noqa: E402
+from openapi_check import check as check_response, check_raw, run_script  # noqa: E402,F401
+
+openapi_check.install()
 
 
 def server_binary():

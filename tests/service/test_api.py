@@ -5,7 +5,7 @@ pagination, request ids, metrics."""
 import json
 import re
 
-from service_common import ServiceTest, gen_data, main, small_csv
+from service_common import ServiceTest, check_response, gen_data, main, small_csv
 import loopid_client
 
 RFC3339 = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d+)?Z$")
@@ -289,6 +289,7 @@ class ApiContract(ServiceTest):
             conn.send(body)
         resp = conn.getresponse()
         raw = resp.read()
+        check_response(method, path, resp.status, resp.getheaders(), raw)
         result = (resp.status, {k.lower(): v for k, v in resp.getheaders()}, json.loads(raw) if raw else None)
         conn.close()
         return result
@@ -323,7 +324,7 @@ class ApiContract(ServiceTest):
         for _ in range(10):
             conn.request("GET", "/livez")
             resp = conn.getresponse()
-            resp.read()
+            check_response("GET", "/livez", resp.status, resp.getheaders(), resp.read())
             self.assertEqual(resp.status, 200)
         conn.close()
 

@@ -168,6 +168,8 @@ class BadInput(ServiceTest):
         self.assertEqual((code, page["jobs"]), (200, []))
 
     def test_raw_protocol_garbage(self):
+        # Not checked against api/openapi.yaml: requests that do not parse
+        # as HTTP (or whose target is too long to route) name no operation.
         for payload in (b"NOT HTTP AT ALL\r\n\r\n", b"GET\r\n\r\n",
                         b"GET /" + b"a" * 9000 + b" HTTP/1.1\r\nHost: x\r\n\r\n"):
             with socket.create_connection(("127.0.0.1", self.server.port), timeout=10) as s:

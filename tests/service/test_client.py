@@ -2,11 +2,9 @@
 
 import json
 import os
-import subprocess
-import sys
 import tempfile
 
-from service_common import HERE, ROOT, ServiceTest, gen_data, main, small_csv
+from service_common import ROOT, ServiceTest, gen_data, main, run_script, small_csv
 import loopid_client
 
 CLIENT = os.path.join(ROOT, "clients", "python", "loopid_client.py")
@@ -80,8 +78,7 @@ class ClientEndToEnd(ServiceTest):
 
     def cli(self, *args):
         env = dict(os.environ, LOOPID_URL=self.server.url)
-        return subprocess.run([sys.executable, CLIENT] + list(args), capture_output=True, text=True, timeout=120,
-                              env=env)
+        return run_script(CLIENT, args, capture_output=True, text=True, timeout=120, env=env)
 
     def test_cli(self):
         d = tempfile.mkdtemp(prefix="loopid-cli-")
@@ -140,8 +137,7 @@ class ClientEndToEnd(ServiceTest):
             self.assertEqual(p.returncode, 2)
             self.assertIn("error:", p.stderr)
 
-            p = subprocess.run([sys.executable, CLIENT, "--url", "http://127.0.0.1:9", "list"],
-                               capture_output=True, text=True, timeout=60)
+            p = run_script(CLIENT, ["--url", "http://127.0.0.1:9", "list"], capture_output=True, text=True, timeout=60)
             self.assertEqual(p.returncode, 3)
             self.assertIn("cannot reach", p.stderr)
         finally:

@@ -10,7 +10,7 @@ import tempfile
 import time
 import unittest
 
-from service_common import Server, ServiceTest, gen_data, main, server_binary, small_csv
+from service_common import Server, ServiceTest, check_raw, gen_data, main, server_binary, small_csv
 
 # A job that takes several seconds (markov_order 600 on 200 000 samples:
 # ~25 s alone on one core) and passes a cancellation checkpoint every
@@ -165,7 +165,8 @@ class Lifecycle(unittest.TestCase):
             c.sendall(b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: text/csv\r\nContent-Length: 1000\r\n\r\nt,u1")
             stalled.append(c)
         for c in stalled:
-            closed, _, took = closed_within(c, 10)
+            closed, data, took = closed_within(c, 10)
+            check_raw("POST", "/v1/jobs", data)  # a 408 if the server answers before closing
             self.assertTrue(closed)
             self.assertLess(took, 6)
             c.close()
@@ -174,6 +175,7 @@ class Lifecycle(unittest.TestCase):
         c.sendall(b"GET /livez HTTP/1.1\r\nHost: x\r\n\r\n")
         closed, data, took = closed_within(c, 10)
         self.assertTrue(data.startswith(b"HTTP/1.1 200"), data[:100])
+        check_raw("GET", "/livez", data)
         self.assertTrue(closed)
         self.assertLess(took, 6)
         c.close()
