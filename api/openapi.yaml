@@ -314,6 +314,7 @@ paths:
           content:
             application/yaml: {schema: {type: string}}
         '401': {$ref: '#/components/responses/Unauthorized'}
+        '400': {$ref: '#/components/responses/BadRequest'}
         '408': {$ref: '#/components/responses/RequestTimeout'}
         '503': {$ref: '#/components/responses/TooManyConnections'}
   /livez:
@@ -327,6 +328,7 @@ paths:
           content:
             application/json:
               schema: {type: object, required: [status], properties: {status: {type: string, enum: [alive]}}}
+        '400': {$ref: '#/components/responses/BadRequest'}
         '408': {$ref: '#/components/responses/RequestTimeout'}
         '503': {$ref: '#/components/responses/TooManyConnections'}
   /readyz:
@@ -340,6 +342,7 @@ paths:
           content:
             application/json:
               schema: {type: object, required: [status], properties: {status: {type: string, enum: [ready]}}}
+        '400': {$ref: '#/components/responses/BadRequest'}
         '408': {$ref: '#/components/responses/RequestTimeout'}
         '503':
           description: |
@@ -371,6 +374,7 @@ paths:
           content:
             text/plain: {schema: {type: string}}
         '401': {$ref: '#/components/responses/Unauthorized'}
+        '400': {$ref: '#/components/responses/BadRequest'}
         '408': {$ref: '#/components/responses/RequestTimeout'}
         '500': {$ref: '#/components/responses/Internal'}
         '503': {$ref: '#/components/responses/StoreUnavailable'}
@@ -402,9 +406,11 @@ components:
       description: |
         `invalid-input` (body, spec, dataset, model, multipart parts),
         `invalid-query` (unknown, repeated or bad query parameters) or
-        `invalid-request` (bad `Content-Length`, `Content-Length` together
-        with `Transfer-Encoding`, bad `Idempotency-Key`) or `http-400` (the
-        request could not be parsed as HTTP).
+        `invalid-request` (bad or repeated `Content-Length`, `Content-Length`
+        together with `Transfer-Encoding`, a body on a method that takes none,
+        a body that ends early or does not decode, bad `Idempotency-Key`; the
+        connection is closed after framing errors) or `http-400` (the request
+        could not be parsed as HTTP).
       content:
         application/problem+json:
           schema: {$ref: '#/components/schemas/Problem'}

@@ -452,16 +452,20 @@ struct HttpApi::Impl {
       send_problem(res, 400, "invalid-request", "Bad Content-Length", "Content-Length is given more than once");
       return httplib::Server::HandlerResponse::Handled;
     }
-    const bool takes_body = req.method == "POST" || req.method == "DELETE";
+    // cpp-httplib reads a body for POST, PUT and PATCH always (until the
+    // peer closes when there is no length) and for DELETE with a length; on
+    // any other method the bytes would stay unread.
+    const bool always_body = req.method == "POST" || req.method == "PUT" || req.method == "PATCH";
+    const bool takes_body = always_body || req.method == "DELETE";
     if (!takes_body && (has_transfer_encoding || (has_length && req.get_header_value("Content-Length") != "0"))) {
       res.set_header("Connection", "close");
       send_problem(res, 400, "invalid-request", "Unexpected body", req.method + " requests take no body");
       return httplib::Server::HandlerResponse::Handled;
     }
-    if (req.method == "POST" && !has_length && !has_transfer_encoding) {
+    if (always_body && !has_length && !has_transfer_encoding) {
       res.set_header("Connection", "close");
       send_problem(res, 411, "length-required", "Length required",
-                   "a POST must carry Content-Length (an empty body: Content-Length: 0); with curl use "
+                   "a " + req.method + " must carry Content-Length (an empty body: Content-Length: 0); with curl use "
                    "--data-binary @FILE");
       return httplib::Server::HandlerResponse::Handled;
     }
@@ -769,7 +773,13 @@ struct HttpApi::Impl {
     if (stored) {
       send_status(res, 202, *stored);
     } else {
-      send_json(res, 202, json{{"id", job.id}, {"status", "queued"}, {"links", job_links(job.id)}});
+      // Admitted, but not readable back just now: the status as admitted.
+      JobRecord admitted_job;
+      admitted_job.id = job.id;
+      admitted_job.owner = job.owner;
+      admitted_job.created_at = job.created_at;
+      admitted_job.timeout_s = job.timeout_s;
+      send_status(res, 202, admitted_job);
     }
     phases["respond"] = timer.lap();
   }

@@ -47,8 +47,11 @@ class Auth(ServiceTest):
         self.assertProblem(resp, 401)
 
     def test_health_needs_no_key(self):
-        for path in ("/livez", "/readyz", "/metrics"):
+        for path in ("/livez", "/readyz"):
             self.assertEqual(self.server.request("GET", path)[0], 200, path)
+        # The metrics need a key when keys are on (--metrics-auth auto).
+        self.assertProblem(self.server.json("GET", "/metrics"), 401)
+        self.assertEqual(self.server.request("GET", "/metrics", headers=self.h(ALICE))[0], 200)
 
     def test_isolation(self):
         code, headers, job = self.server.submit_csv(small_csv(), "method=ocid", self.h(ALICE))

@@ -17,7 +17,7 @@ import time
 import unittest
 import zlib
 
-from service_common import Server, ServiceTest, small_csv
+from service_common import Server, ServiceTest, check_response, small_csv
 
 HANG = 20.0            # seconds: no case may take longer to be answered or closed
 SMALL_REPLY = 4096     # bytes: an error reply never grows with the input
@@ -107,6 +107,13 @@ def parse_responses(buf):
         buf = buf[end + 4 + n:]
 
 
+def check_first(data, reply):
+    """Validates the reply to the first request of `data` against the OpenAPI document."""
+    line = data.split(b"\r\n", 1)[0].decode("latin-1").split(" ")
+    if len(line) == 3 and line[2] == "HTTP/1.1":
+        check_response(line[0], line[1], reply[0], reply[1], reply[2])
+
+
 def post(path, body, content_type, extra=b""):
     return (b"POST " + path.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Type: " + content_type.encode() +
             b"\r\nContent-Length: " + str(len(body)).encode() + b"\r\n" + extra + b"\r\n" + body)
@@ -154,6 +161,7 @@ class HostileRequests(ServiceTest):
         self.assertLess(seconds, HANG, "no reply within %s s" % HANG)
         replies = parse_responses(raw)
         self.assertTrue(replies, "no complete reply; got %r" % raw[:200])
+        check_first(data, replies[0])
         return replies, raw, closed
 
     def expect(self, data, status, slug=None, max_bytes=SMALL_REPLY, field=None):
@@ -221,7 +229,7 @@ class HostileRequests(ServiceTest):
     def test_10_gzip_valid_upload_accepted(self):
         body = gzip.compress(small_csv().encode())
         doc = self.expect(post("/v1/jobs", body, "text/csv", b"Content-Encoding: gzip\r\n"), 202)
-        self.assertEqual(doc["status"], "queued")
+        self.assertIn(doc["status"], ("queued", "running"))
 
     def test_11_unknown_encoding_415(self):
         self.expect(post("/v1/jobs", b"abc", "text/csv", b"Content-Encoding: compress\r\n"), 415,
@@ -289,6 +297,8 @@ class HostileRequests(ServiceTest):
         replies = conn.read_responses(3)
         conn.sock.close()
         self.assertEqual([r[0] for r in replies], [200, 200, 404])
+        for (method, target), reply in zip([("GET", "/livez"), ("GET", "/readyz"), ("GET", "/nope")], replies):
+            check_response(method, target, *reply)
         self.assertEqual(json.loads(replies[1][2])["status"], "ready")
 
     def test_22_pipelined_posts_each_answered(self):
@@ -299,6 +309,8 @@ class HostileRequests(ServiceTest):
         replies = conn.read_responses(2)
         conn.sock.close()
         self.assertEqual([r[0] for r in replies], [202, 202])
+        for reply in replies:
+            check_response("POST", "/v1/jobs", *reply)
         ids = {json.loads(r[2])["id"] for r in replies}
         self.assertEqual(len(ids), 2)
         self.assertEqual(self.job_count(), before + 2)
@@ -378,7 +390,7 @@ class HostileRequests(ServiceTest):
 
     def test_37_prior_at_the_limit_accepted(self):
         spec = {"dataset": {"csv": small_csv()}, "prior_model": random_prior(50), "diagnose": False}
-        self.expect(post("/v1/jobs", json.dumps(spec).encode(), "application/json"), 202)
+        self.expect(post("/v1/jobs", json.dumps(spec).encode(), "application/json"), 202, max_bytes=1 << 20)
 
     def test_38_order_above_limit(self):
         self.expect(post("/v1/jobs", self.spec(order=30), "application/json"), 422, "limit-exceeded", field="order")

@@ -116,7 +116,9 @@ class Lifecycle(unittest.TestCase):
 
     def test_long_polls_are_capped(self):
         import concurrent.futures
-        s = self.server("--workers", "1", "--http-threads", "4")  # at most 3 long polls at once
+        # At most 3 long polls at once; the per-client connection cap (3 of 4
+        # threads by default) is raised so that all five polls reach the server.
+        s = self.server("--workers", "1", "--http-threads", "4", "--max-client-connections", "8")
         code, _, job = s.submit_csv(long_csv(), LONG_QUERY)
         wait_for_state(s, job["id"], ("running",))
 
