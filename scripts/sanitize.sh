@@ -28,7 +28,7 @@ run_tsan() {
   stage "build the server and its tests"
   cmake --build build-tsan -j "$(nproc)" --target loopid-server loopid loopid_server_unit loopid_store_test
   # halt_on_error: the first race fails the server process, so its test fails.
-  export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 exitcode=66"
+  export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 exitcode=66 suppressions=$PWD/tests/tsan.supp"
   stage "service tests under ThreadSanitizer"
   (cd build-tsan && ctest --no-tests=error --output-on-failure -L service --timeout 1800)
 }

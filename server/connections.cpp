@@ -36,6 +36,11 @@ std::string peer_address(int fd) {
   return text;
 }
 
+/// Time to move `bytes` at `rate` bytes/s [ms], at most a day.
+long long transfer_ms(std::size_t bytes, double rate) {
+  return static_cast<long long>(std::min(86400e3, 1000.0 * static_cast<double>(bytes) / rate));
+}
+
 /// Best-effort raw response on a connection nothing was written to yet.
 void send_raw_problem(int fd, int status, const std::string& slug, const std::string& detail, int retry_after_s) {
   const std::string body = make_problem(status, slug, status_title(status), detail).dump();
@@ -266,14 +271,15 @@ void GuardedServer::reap() {
 
 bool GuardedServer::headers_received() {
   if (t_connection == nullptr) return true;
+  // (Called twice for `Expect: 100-continue`: then the phase may be kHandling already.)
   int expected = Connection::kReading;
-  return t_connection->phase.compare_exchange_strong(expected, Connection::kHandling);
+  return t_connection->phase.compare_exchange_strong(expected, Connection::kHandling) ||
+         expected != Connection::kClosed;
 }
 
 void GuardedServer::reading_body(std::size_t bytes) {
   if (t_connection == nullptr) return;
-  t_connection->deadline_ms =
-      now_ms() + 1000LL * t_limits->header_timeout_s + static_cast<long long>(1000.0 * bytes / t_limits->min_rate);
+  t_connection->deadline_ms = now_ms() + 1000LL * t_limits->header_timeout_s + transfer_ms(bytes, t_limits->min_rate);
   int expected = Connection::kHandling;
   t_connection->phase.compare_exchange_strong(expected, Connection::kReading);
 }
@@ -289,7 +295,7 @@ void GuardedServer::responding(std::size_t bytes, bool close) {
   t_connection->responded = true;
   if (close) t_connection->close_requested = true;
   t_connection->deadline_ms = now_ms() + 1000LL * (t_limits->keep_alive_timeout_s + t_limits->header_timeout_s) +
-                              static_cast<long long>(1000.0 * bytes / t_limits->min_rate);
+                              transfer_ms(bytes, t_limits->min_rate);
   int expected = Connection::kHandling;
   t_connection->phase.compare_exchange_strong(expected, Connection::kReading);
 }

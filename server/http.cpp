@@ -480,9 +480,12 @@ struct HttpApi::Impl {
     }
     if (has_length) {
       const auto length = parse_int(req.get_header_value("Content-Length"));
-      if (!length) {
+      const std::string text = req.get_header_value("Content-Length");
+      const bool digits = !text.empty() && std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
+      if (!length || !digits || *length < 0) {
         res.set_header("Connection", "close");
-        send_problem(res, 400, "invalid-request", "Bad Content-Length", "Content-Length is not a number");
+        send_problem(res, 400, "invalid-request", "Bad Content-Length",
+                     "Content-Length is not a non-negative decimal number");
         return httplib::Server::HandlerResponse::Handled;
       }
       if (*length > config.max_upload_bytes()) {

@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
+#include <mutex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -157,12 +158,13 @@ int main(int argc, char** argv) {
   }
   jobs.start();
 
-  std::atomic<bool> serving_done{false};
   std::atomic<bool> serve_ok{true};
-  std::thread serving([&] {
-    serve_ok = http.serve();
-    serving_done = true;
-  });
+  // The signal thread stops the listener until it has stopped; `stopper`
+  // guards `http` against that thread once main is past serving (main
+  // returns and destroys `http` while the detached thread may still run).
+  std::mutex stopper;
+  bool serving_done = false;
+  std::thread serving([&] { serve_ok = http.serve(); });
 
   std::thread signal_waiter([&] {
     int received = 0;
@@ -172,8 +174,12 @@ int main(int argc, char** argv) {
     // status requests are still answered; then close the listener.
     jobs.drain();
     log::info("jobs drained; closing the listener");
-    while (!serving_done) {
-      http.stop();
+    for (;;) {
+      {
+        std::lock_guard<std::mutex> lock(stopper);
+        if (serving_done) break;
+        http.stop();
+      }
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
   });
@@ -189,6 +195,10 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
 
   serving.join();
+  {
+    std::lock_guard<std::mutex> lock(stopper);
+    serving_done = true;
+  }
   const bool clean = jobs.stop();
   log::info("loopid-server stopped", {{"clean", clean}});
   log::flush();

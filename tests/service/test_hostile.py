@@ -265,8 +265,10 @@ class HostileRequests(ServiceTest):
         self.expect(data, 400)
 
     def test_17_bad_content_length(self):
-        data = b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: text/csv\r\nContent-Length: 12abc\r\n\r\nabc"
-        self.expect(data, 400)
+        for length in (b"12abc", b"-5", b"+3", b" 3 4"):
+            data = (b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: text/csv\r\nContent-Length: " + length +
+                    b"\r\n\r\nabc")
+            self.expect(data, 400)
 
     def test_18_oversize_body_is_not_parsed_as_requests(self):
         smuggled = b"GET /livez HTTP/1.1\r\nHost: x\r\n\r\n" * 100
