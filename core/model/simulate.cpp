@@ -6,6 +6,7 @@
 #include <limits>
 #include <utility>
 
+#include "core/model/pivoted_qr.hpp"
 #include "core/model/status.hpp"
 
 namespace loopid {
@@ -26,16 +27,17 @@ Eigen::VectorXd initial(const Eigen::VectorXd& x0, Eigen::Index n) {
 }
 
 // Least squares min ‖Phi x − rhs‖ with the columns of Phi scaled to unit norm
-// (conditioning) and a rank-revealing QR; zero when anything is non-finite
-// (diverging free runs).
-Eigen::VectorXd scaled_least_squares(const Eigen::MatrixXd& Phi, const Eigen::VectorXd& rhs) {
+// (conditioning) and a rank-revealing QR (polling `cancel`); zero when
+// anything is non-finite (diverging free runs).
+Eigen::VectorXd scaled_least_squares(const Eigen::MatrixXd& Phi, const Eigen::VectorXd& rhs,
+                                     const CancelToken* cancel) {
   const Eigen::Index n = Phi.cols();
   if (!Phi.allFinite() || !rhs.allFinite()) return Eigen::VectorXd::Zero(n);
   Eigen::VectorXd s = Phi.colwise().norm().transpose();
   for (Eigen::Index j = 0; j < n; ++j)
     if (!(s(j) > 0)) s(j) = 1.0;
   const Eigen::MatrixXd Ps = Phi * s.cwiseInverse().asDiagonal();
-  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Ps);
+  CancellableQR qr(Ps, cancel);
   qr.setThreshold(1e-10);
   const Eigen::VectorXd x = qr.solve(rhs);
   return s.cwiseInverse().asDiagonal() * x;
@@ -44,14 +46,14 @@ Eigen::VectorXd scaled_least_squares(const Eigen::MatrixXd& Phi, const Eigen::Ve
 // Least squares x0 for a response affine in x0: signal(x0) = base + Σ x0_j free_j,
 // over the first base.cols() samples of target (the free responses have as many).
 Eigen::VectorXd fit_x0(const Eigen::MatrixXd& target, const Eigen::MatrixXd& base,
-                       const std::vector<Eigen::MatrixXd>& free_responses) {
+                       const std::vector<Eigen::MatrixXd>& free_responses, const CancelToken* cancel) {
   const Eigen::Index n = static_cast<Eigen::Index>(free_responses.size());
   if (n == 0) return Eigen::VectorXd();
   const Eigen::Index rows = base.rows(), len = base.size();
   Eigen::MatrixXd Phi(len, n);
   for (Eigen::Index j = 0; j < n; ++j) Phi.col(j) = free_responses[j].reshaped();
   const Eigen::VectorXd rhs = (target.topLeftCorner(rows, base.cols()) - base).reshaped();
-  return scaled_least_squares(Phi, rhs);
+  return scaled_least_squares(Phi, rhs, cancel);
 }
 
 double spectral_radius(const Eigen::MatrixXd& A) {
@@ -71,8 +73,10 @@ double spectral_radius(const Eigen::MatrixXd& A) {
 /// or no decay within N samples) all N samples are kept, as the full least
 /// squares does. Cost O(K·q·n²), memory O(K·q·n).
 Eigen::MatrixXd decaying_regressor(const Eigen::MatrixXd& Acl, const Eigen::MatrixXd& C, Eigen::Index N,
-                                   Eigen::Index* K) {
+                                   Eigen::Index* K, const CancelToken* cancel) {
   const Eigen::Index n = Acl.rows(), q = C.rows();
+  CancelPoller poller(cancel, "initial-state regressor");
+  CancelStride stride(poller, static_cast<double>(q * n * (n + 2)));
   const bool may_truncate = spectral_radius(Acl) < 1.0;
   const Eigen::Index window = std::max<Eigen::Index>(n, 1);
   Eigen::Index cap = may_truncate ? std::min<Eigen::Index>(N, 1024) : N;
@@ -81,6 +85,7 @@ Eigen::MatrixXd decaying_regressor(const Eigen::MatrixXd& Acl, const Eigen::Matr
   Eigen::VectorXd peak = Eigen::VectorXd::Zero(n);
   Eigen::Index quiet = 0, k = 0;
   for (; k < N; ++k) {
+    stride.at(k);
     if (k == cap) {
       cap = std::min<Eigen::Index>(N, 2 * cap);
       rows.conservativeResize(q * cap, n);
@@ -111,7 +116,7 @@ Eigen::MatrixXd decaying_regressor(const Eigen::MatrixXd& Acl, const Eigen::Matr
 /// [ŷ; x+] = [C D; A B] [x; u], or for the predictor
 /// [ŷ; x+] = [C D 0; A−KC B−KD K] [x; u; y].
 Eigen::MatrixXd run_linear(const StateSpace& model, const ConstRef& u, const ConstRef* y_meas,
-                           const Eigen::VectorXd& x0) {
+                           const Eigen::VectorXd& x0, const CancelToken* cancel) {
   const Eigen::Index n = model.order(), m = model.num_inputs(), q = model.num_outputs(), N = u.cols();
   LOOPID_THROW_UNLESS(u.rows() == m,
                       "u has " + std::to_string(u.rows()) + " rows, the model " + std::to_string(m) + " inputs");
@@ -138,7 +143,10 @@ Eigen::MatrixXd run_linear(const StateSpace& model, const ConstRef& u, const Con
   double* zp = z.data();
   double* xn = zp;  // x+ overwrites the x part of z after all rows are formed
   std::vector<double> xnext(static_cast<std::size_t>(n));
+  CancelPoller poller(cancel, pred ? "predictor" : "simulation");
+  CancelStride stride(poller, static_cast<double>((q + n) * w));
   for (Eigen::Index k = 0; k < N; ++k) {
+    stride.at(k);
     for (Eigen::Index j = 0; j < m; ++j) zp[n + j] = u(j, k);
     if (pred)
       for (Eigen::Index j = 0; j < q; ++j) zp[n + m + j] = (*y_meas)(j, k);
@@ -162,20 +170,30 @@ Eigen::MatrixXd run_linear(const StateSpace& model, const ConstRef& u, const Con
 
 }  // namespace
 
-Eigen::MatrixXd simulate(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::VectorXd& x0) {
-  return run_linear(model, u, nullptr, x0);
+Eigen::MatrixXd simulate(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::VectorXd& x0,
+                         const CancelToken* cancel) {
+  return run_linear(model, u, nullptr, x0, cancel);
 }
 
 Eigen::MatrixXd predict(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::MatrixXd& y,
-                        const Eigen::VectorXd& x0) {
-  if (!model.has_kalman_gain()) return simulate(model, u, x0);
+                        const Eigen::VectorXd& x0, const CancelToken* cancel) {
+  if (!model.has_kalman_gain()) return simulate(model, u, x0, cancel);
   LOOPID_THROW_UNLESS(u.cols() == y.cols(), "u and y lengths differ");
   const ConstRef yr(y);
-  return run_linear(model, u, &yr, x0);
+  return run_linear(model, u, &yr, x0, cancel);
+}
+
+double closed_loop_step_units(Eigen::Index n, Eigen::Index m, Eigen::Index q, const Controller& controller) {
+  if (controller.empty()) return static_cast<double>((n + q) * (n + m));
+  const double nc = controller.order();
+  const double plant = static_cast<double>((n + q) * (n + m));
+  if (controller.form == Controller::Form::kArx) return plant + nc * static_cast<double>(m);
+  return plant + nc * (nc + static_cast<double>(m + q)) + static_cast<double>(m * (m + q));
 }
 
 ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller& controller, const Eigen::MatrixXd& r,
-                                       const Eigen::VectorXd& x0, const Eigen::VectorXd& xc0) {
+                                       const Eigen::VectorXd& x0, const Eigen::VectorXd& xc0,
+                                       const CancelToken* cancel) {
   LOOPID_THROW_UNLESS(!controller.empty(), "no controller to close the loop with");
   const int m = plant.num_inputs(), q = plant.num_outputs();
   LOOPID_THROW_UNLESS(controller.num_references == m && controller.num_outputs == q,
@@ -196,7 +214,10 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
   if (algebraic) loop.compute(Eigen::MatrixXd::Identity(m, m) - Dy * plant.D);
   // Work vectors reused across samples (no allocation per sample here).
   Eigen::VectorXd rk(m), uk(m), yk(q), Cx(q), xn(plant.order());
+  CancelPoller poller(cancel, "closed-loop simulation");
+  CancelStride stride(poller, closed_loop_step_units(plant.order(), m, q, controller));
   for (Eigen::Index k = 0; k < N; ++k) {
+    stride.at(k);
     // u = ff + Dy (C x + D u)  =>  (I − Dy D) u = ff + Dy C x.
     rk = r.col(k);
     Cx.noalias() = plant.C * x;
@@ -221,48 +242,67 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
   return out;
 }
 
-std::vector<Eigen::MatrixXd> free_responses(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples) {
-  const Eigen::Index n = A.rows();
+std::vector<Eigen::MatrixXd> free_responses(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples,
+                                            const CancelToken* cancel) {
+  const Eigen::Index n = A.rows(), q = C.rows();
   std::vector<Eigen::MatrixXd> free(n, Eigen::MatrixXd(C.rows(), samples));
   Eigen::MatrixXd X = Eigen::MatrixXd::Identity(n, n);  // A^k
   Eigen::MatrixXd CX(C.rows(), n), next(n, n);
+  CancelPoller poller(cancel, "free responses");
+  // Column blocks of A·A^k, a multiple of 8 wide, the remainder joined to the
+  // last block (no block narrower than 8, which Eigen would evaluate as a
+  // matrix-vector product): every column is still the same blocked dot
+  // products (tests/test_core_cancel.cpp compares with the whole product).
+  const double column_units = static_cast<double>(n * n);
+  const Eigen::Index width =
+      std::max<Eigen::Index>(8, (CancelPoller::steps_per_interval(column_units) - 7) / 8 * 8);
   for (Eigen::Index k = 0; k < samples; ++k) {
+    poller.work(static_cast<double>(q * n * (n + 1)));
     CX.noalias() = C * X;
     for (Eigen::Index j = 0; j < n; ++j) free[j].col(k) = CX.col(j);
-    next.noalias() = A * X;
+    for (Eigen::Index j0 = 0; j0 < n;) {
+      Eigen::Index cols = std::min(width, n - j0);
+      if (n - j0 - cols < 8) cols = n - j0;
+      poller.work(column_units * static_cast<double>(cols));
+      if (cols == n) next.noalias() = A * X;
+      else next.middleCols(j0, cols).noalias() = A * X.middleCols(j0, cols);
+      j0 += cols;
+    }
     X.swap(next);
   }
   return free;
 }
 
-Eigen::Index initial_state_samples(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples) {
+Eigen::Index initial_state_samples(const Eigen::MatrixXd& A, const Eigen::MatrixXd& C, Eigen::Index samples,
+                                   const CancelToken* cancel) {
   Eigen::Index K = 0;
-  decaying_regressor(A, C, samples, &K);
+  decaying_regressor(A, C, samples, &K, cancel);
   return K;
 }
 
-Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::MatrixXd& y) {
+Eigen::VectorXd estimate_initial_state(const StateSpace& model, const Eigen::MatrixXd& u, const Eigen::MatrixXd& y,
+                                       const CancelToken* cancel) {
   const Eigen::Index n = model.order();
   if (n == 0) return Eigen::VectorXd();
   LOOPID_THROW_UNLESS(y.rows() == model.num_outputs() && y.cols() == u.cols(), "u and y lengths differ");
   Eigen::Index K = 0;
-  const Eigen::MatrixXd Phi = decaying_regressor(model.A, model.C, u.cols(), &K);
+  const Eigen::MatrixXd Phi = decaying_regressor(model.A, model.C, u.cols(), &K, cancel);
   // The response without x0 over the same K samples (one pass over them).
-  const Eigen::MatrixXd base = run_linear(model, u.leftCols(K), nullptr, Eigen::VectorXd());
-  return scaled_least_squares(Phi, (y.leftCols(K) - base).reshaped());
+  const Eigen::MatrixXd base = run_linear(model, u.leftCols(K), nullptr, Eigen::VectorXd(), cancel);
+  return scaled_least_squares(Phi, (y.leftCols(K) - base).reshaped(), cancel);
 }
 
 Eigen::VectorXd estimate_initial_state_predictor(const StateSpace& model, const Eigen::MatrixXd& u,
-                                                 const Eigen::MatrixXd& y) {
-  if (!model.has_kalman_gain()) return estimate_initial_state(model, u, y);
+                                                 const Eigen::MatrixXd& y, const CancelToken* cancel) {
+  if (!model.has_kalman_gain()) return estimate_initial_state(model, u, y, cancel);
   const Eigen::Index n = model.order();
   if (n == 0) return Eigen::VectorXd();
   LOOPID_THROW_UNLESS(y.rows() == model.num_outputs() && y.cols() == u.cols(), "u and y lengths differ");
   Eigen::Index K = 0;
-  const Eigen::MatrixXd Phi = decaying_regressor(model.A - model.K * model.C, model.C, u.cols(), &K);
+  const Eigen::MatrixXd Phi = decaying_regressor(model.A - model.K * model.C, model.C, u.cols(), &K, cancel);
   const ConstRef yk = y.leftCols(K);
-  const Eigen::MatrixXd base = run_linear(model, u.leftCols(K), &yk, Eigen::VectorXd());
-  return scaled_least_squares(Phi, (y.leftCols(K) - base).reshaped());
+  const Eigen::MatrixXd base = run_linear(model, u.leftCols(K), &yk, Eigen::VectorXd(), cancel);
+  return scaled_least_squares(Phi, (y.leftCols(K) - base).reshaped(), cancel);
 }
 
 namespace {
@@ -295,7 +335,8 @@ double row_rms_deviation(const Eigen::MatrixXd& x, Eigen::Index i) {
 
 Eigen::VectorXd estimate_initial_state_closed_loop(const StateSpace& plant, const Controller& controller,
                                                    const Eigen::MatrixXd& r, const Eigen::MatrixXd& y,
-                                                   const Eigen::MatrixXd& u, double input_weight) {
+                                                   const Eigen::MatrixXd& u, double input_weight,
+                                                   const CancelToken* cancel) {
   const Eigen::Index n = plant.order(), N = r.cols();
   const int q = plant.num_outputs(), m = plant.num_inputs();
   const bool use_u = input_weight > 0 && u.rows() == m && u.cols() == N;
@@ -332,7 +373,7 @@ Eigen::VectorXd estimate_initial_state_closed_loop(const StateSpace& plant, cons
     for (Eigen::Index j = 0; j < n + nc; ++j) {
       const Eigen::VectorXd e = Eigen::VectorXd::Unit(n + nc, j);
       free.push_back(stack(simulate_closed_loop(plant, controller, zero_r, e.head(n),
-                                                nc > 0 ? Eigen::VectorXd(e.tail(nc)) : Eigen::VectorXd())));
+                                                nc > 0 ? Eigen::VectorXd(e.tail(nc)) : Eigen::VectorXd(), cancel)));
     }
     if (L == N || responses_decayed(free, window)) break;
     L = std::min<Eigen::Index>(N, 4 * L);
@@ -340,27 +381,28 @@ Eigen::VectorXd estimate_initial_state_closed_loop(const StateSpace& plant, cons
   Eigen::MatrixXd target(use_u ? q + m : q, L);
   target.topRows(q) = sy.asDiagonal() * y.leftCols(L);
   if (use_u) target.bottomRows(m) = su.asDiagonal() * u.leftCols(L);
-  const Eigen::MatrixXd base = stack(simulate_closed_loop(plant, controller, r.leftCols(L)));
-  return fit_x0(target, base, free);
+  const Eigen::MatrixXd base =
+      stack(simulate_closed_loop(plant, controller, r.leftCols(L), Eigen::VectorXd(), Eigen::VectorXd(), cancel));
+  return fit_x0(target, base, free, cancel);
 }
 
-std::vector<Eigen::MatrixXd> step_response(const StateSpace& model, int steps) {
+std::vector<Eigen::MatrixXd> step_response(const StateSpace& model, int steps, const CancelToken* cancel) {
   std::vector<Eigen::MatrixXd> out;
   for (int j = 0; j < model.num_inputs(); ++j) {
     Eigen::MatrixXd u = Eigen::MatrixXd::Zero(model.num_inputs(), steps);
     u.row(j).setOnes();
-    out.push_back(simulate(model, u));
+    out.push_back(simulate(model, u, Eigen::VectorXd(), cancel));
   }
   return out;
 }
 
 std::vector<Eigen::MatrixXd> closed_loop_step_response(const StateSpace& plant, const Controller& controller,
-                                                       int steps) {
+                                                       int steps, const CancelToken* cancel) {
   std::vector<Eigen::MatrixXd> out;
   for (int j = 0; j < plant.num_inputs(); ++j) {
     Eigen::MatrixXd r = Eigen::MatrixXd::Zero(plant.num_inputs(), steps);
     r.row(j).setOnes();
-    out.push_back(simulate_closed_loop(plant, controller, r).y);
+    out.push_back(simulate_closed_loop(plant, controller, r, Eigen::VectorXd(), Eigen::VectorXd(), cancel).y);
   }
   return out;
 }

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "core/model/checks.hpp"
+#include "core/model/pivoted_qr.hpp"
 #include "core/model/simulate.hpp"
 #include "core/okid/pipeline.hpp"
 
@@ -226,7 +227,7 @@ Status arx_markov_era(const Dataset& id, const IdentifyOptions& options, const C
 /// left as it is. Returns false (leaving `fit` alone) when the least squares
 /// is not finite or the free response unbounded over the record.
 bool refit_input_matrices(const Dataset& identification, const DetrendInfo& operating_point,
-                          bool estimate_feedthrough, StateSpace* fit) {
+                          bool estimate_feedthrough, StateSpace* fit, const CancelToken* cancel) {
   const Dataset idop = remove_means(identification, operating_point);
   const Eigen::Index N = idop.samples();
   const int nx = fit->order(), m = fit->num_inputs(), q = fit->num_outputs();
@@ -237,7 +238,7 @@ bool refit_input_matrices(const Dataset& identification, const DetrendInfo& oper
     for (int i = 0; i < nx; ++i) {
       unit.B.setZero();
       unit.B(i, j) = 1.0;
-      cols.push_back(simulate(unit, idop.u));
+      cols.push_back(simulate(unit, idop.u, Eigen::VectorXd(), cancel));
     }
   }
   if (estimate_feedthrough) {
@@ -249,7 +250,7 @@ bool refit_input_matrices(const Dataset& identification, const DetrendInfo& oper
       }
   }
   // Free response from x0.
-  for (auto& c : free_responses(fit->A, fit->C, N)) cols.push_back(std::move(c));
+  for (auto& c : free_responses(fit->A, fit->C, N, cancel)) cols.push_back(std::move(c));
   Eigen::MatrixXd Phi(q * N, static_cast<Eigen::Index>(cols.size()));
   for (size_t c = 0; c < cols.size(); ++c) Phi.col(static_cast<Eigen::Index>(c)) = cols[c].reshaped();
   Eigen::VectorXd target = idop.y.reshaped();
@@ -260,7 +261,10 @@ bool refit_input_matrices(const Dataset& identification, const DetrendInfo& oper
     const double norm = idop.y.row(i).norm();
     if (norm > 0 && std::isfinite(norm)) rel(i) = 1.0 / norm;
   }
+  CancelPoller poller(cancel, "B, D refit");
+  CancelStride stride(poller, static_cast<double>(q * (Phi.cols() + 1)));
   for (Eigen::Index k = 0; k < N; ++k) {
+    stride.at(k);
     Phi.middleRows(k * q, q) = rel.asDiagonal() * Phi.middleRows(k * q, q);
     target.segment(k * q, q) = rel.asDiagonal() * target.segment(k * q, q);
   }
@@ -273,7 +277,7 @@ bool refit_input_matrices(const Dataset& identification, const DetrendInfo& oper
   Eigen::VectorXd sc = Phi.colwise().norm().transpose();
   for (Eigen::Index i = 0; i < sc.size(); ++i)
     if (!(sc(i) > 0)) sc(i) = 1.0;
-  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * sc.cwiseInverse().asDiagonal());
+  CancellableQR qr(Phi * sc.cwiseInverse().asDiagonal(), cancel);
   qr.setThreshold(1e-10);
   const Eigen::VectorXd theta = sc.cwiseInverse().asDiagonal() * qr.solve(target);
   if (!theta.allFinite()) return false;
@@ -288,8 +292,9 @@ bool refit_input_matrices(const Dataset& identification, const DetrendInfo& oper
 
 /// Mean over outputs of the squared relative free-run error of `s` on
 /// `idop` (x0 estimated); +inf when the validation fails.
-double simulation_cost(const StateSpace& s, const Dataset& idop, const ValidationOptions& vo) {
-  const ValidationResult v = validate(s, idop, nullptr, vo);
+double simulation_cost(const StateSpace& s, const Dataset& idop, const ValidationOptions& vo,
+                       const CancelToken* cancel) {
+  const ValidationResult v = validate(s, idop, nullptr, vo, cancel);
   if (v.status != Status::kSuccess || v.fit_percent.size() == 0) return std::numeric_limits<double>::infinity();
   const double c = (1.0 - v.fit_percent.array() / 100.0).square().mean();
   return std::isfinite(c) ? c : std::numeric_limits<double>::infinity();
@@ -307,7 +312,7 @@ void refinement_stage(const Dataset& identification, const IdentifyOptions& opti
                                             options.estimate_feedthrough);
   // B and D of the refined model refitted to the simulation error as well.
   if (res->refinement.applied && refit &&
-      refit_input_matrices(identification, res->operating_point, options.estimate_feedthrough, &model))
+      refit_input_matrices(identification, res->operating_point, options.estimate_feedthrough, &model, cancel))
     res->refinement.message += "; B, D then refitted to the simulation error";
   if (!(res->refinement.applied && res->method == Method::kOkid && options.refine == Refinement::kAuto)) return;
   // Open-loop data: the simulation error is a consistent criterion too,
@@ -317,7 +322,7 @@ void refinement_stage(const Dataset& identification, const IdentifyOptions& opti
   const Dataset idop = remove_means(identification, res->operating_point);
   ValidationOptions vo = options.validation;
   vo.simulation = SimulationMode::kOpenLoop;
-  const double c0 = simulation_cost(era_model, idop, vo), c1 = simulation_cost(model, idop, vo);
+  const double c0 = simulation_cost(era_model, idop, vo, cancel), c1 = simulation_cost(model, idop, vo, cancel);
   std::ostringstream s;
   s << "; simulation error on the identification data " << c0 << " -> " << c1;
   if (!(c1 < c0)) {
@@ -388,7 +393,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     const bool refit = res.method == Method::kOkid && options.refit_input_matrices;
     if (refit)
       res.input_matrices_refit =
-          refit_input_matrices(identification, res.operating_point, options.estimate_feedthrough, &res.model);
+          refit_input_matrices(identification, res.operating_point, options.estimate_feedthrough, &res.model, cancel);
     if (options.refine != Refinement::kOff) {
       clock.start("refine");
       refinement_stage(identification, options, refit, cancel, &res);

@@ -47,21 +47,24 @@ void validate_identified(IdentifyResult* res, const Dataset* validation, const V
                             std::to_string(m) + " and " + std::to_string(q));
     const Dataset val = remove_means(*validation, res->operating_point);
     res->has_validation = true;
-    res->validation = validate(model, val, loop_controller, options);
-    check_cancel(cancel);
+    res->validation = validate(model, val, loop_controller, options, cancel);
+    check_cancel(cancel, "validation of the model");
     if (prior) {
       ValidationOptions vo = options;
       // The prior is simulated the same way as the identified model.
       if (vo.simulation == SimulationMode::kAuto) vo.simulation = res->validation.simulation;
       if (vo.simulation == SimulationMode::kClosedLoop && loop_controller == nullptr) vo.simulation = SimulationMode::kOpenLoop;
-      res->prior_validation = validate(*prior, val, loop_controller, vo);
+      res->prior_validation = validate(*prior, val, loop_controller, vo, cancel);
     }
   } else {
     const int steps = 200;
     const bool closed = !model.is_stable(1e-6) && loop_controller != nullptr;
     res->step_closed_loop = closed;
-    res->step_identified = closed ? closed_loop_step_response(model, *loop_controller, steps) : step_response(model, steps);
-    if (prior) res->step_prior = closed ? closed_loop_step_response(*prior, *loop_controller, steps) : step_response(*prior, steps);
+    res->step_identified = closed ? closed_loop_step_response(model, *loop_controller, steps, cancel)
+                                  : step_response(model, steps, cancel);
+    if (prior)
+      res->step_prior = closed ? closed_loop_step_response(*prior, *loop_controller, steps, cancel)
+                               : step_response(*prior, steps, cancel);
   }
   if (clock != nullptr) clock->stop();
 }

@@ -106,7 +106,8 @@ double dot(const double* a, const double* b, Eigen::Index n) {
 constexpr Eigen::Index kSplitSamples = 65536;
 
 ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::MatrixXd* yhat,
-                                       const Eigen::MatrixXd& u, int max_lag, int threads = 1) {
+                                       const Eigen::MatrixXd& u, int max_lag, int threads = 1,
+                                       const CancelToken* cancel = nullptr) {
   ResidualAnalysis ra;
   const Eigen::Index q = y.rows(), m = u.rows(), N = y.cols();
   LOOPID_THROW_UNLESS(yhat == nullptr || (yhat->rows() == q && yhat->cols() == N), "y and yhat sizes differ");
@@ -143,8 +144,11 @@ ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::Ma
     out->uu = Eigen::VectorXd::Zero(m);
     const Eigen::Index block = 4096;
     RowMajor buf(q + m, block + Lm);  // column c holds sample k0 − Lm + c
+    CancelPoller poller(cancel, "residual correlations");
+    const double sample_units = static_cast<double>(q + 2 * m + (Lm + 1) * q * (1 + 2 * m));
     for (Eigen::Index k0 = first; k0 < last; k0 += block) {
       const Eigen::Index k1 = std::min(last, k0 + block);
+      poller.work(sample_units * static_cast<double>(k1 - k0 + Lm));
       const Eigen::Index off = k0 - Lm;
       for (Eigen::Index s = std::max<Eigen::Index>(0, off); s < k1; ++s) {
         const Eigen::Index c = s - off;
@@ -170,9 +174,22 @@ ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::Ma
   Sums total, second;
   const Eigen::Index cut = N >= kSplitSamples ? N / 2 : N;
   if (cut < N && threads != 1) {
-    std::thread worker([&] { sums_over(cut, N, &second); });  // no throwing calls inside
-    sums_over(0, cut, &total);
+    std::exception_ptr worker_error;  // Cancelled, from a checkpoint of the worker
+    std::thread worker([&] {
+      try {
+        sums_over(cut, N, &second);
+      } catch (...) {
+        worker_error = std::current_exception();
+      }
+    });
+    try {
+      sums_over(0, cut, &total);
+    } catch (...) {
+      worker.join();
+      throw;
+    }
     worker.join();
+    if (worker_error) std::rethrow_exception(worker_error);
   } else {
     sums_over(0, cut, &total);
     if (cut < N) sums_over(cut, N, &second);
@@ -225,8 +242,9 @@ ResidualAnalysis residual_correlations(const Eigen::MatrixXd& y, const Eigen::Ma
 
 }  // namespace
 
-ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::MatrixXd& u, int max_lag) {
-  return residual_correlations(e, nullptr, u, max_lag);
+ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::MatrixXd& u, int max_lag,
+                                   const CancelToken* cancel) {
+  return residual_correlations(e, nullptr, u, max_lag, 1, cancel);
 }
 
 bool ValidationOptions::is_valid(std::string* why) const {
@@ -274,7 +292,7 @@ SimulationChoice choose_simulation(SimulationMode requested, bool stable, const 
 }
 
 ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
-                          const ValidationOptions& options) {
+                          const ValidationOptions& options, const CancelToken* cancel) {
   ValidationResult v;
   model.check_consistent();
   data.check_consistent();
@@ -306,11 +324,12 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
     if (!data.has_reference()) derived_r = data.reference();
     const Eigen::MatrixXd& r = data.has_reference() ? data.r : derived_r;
     const Eigen::VectorXd z0 = estimate_initial_state_closed_loop(model, *controller, r, data.y, data.u,
-                                                                  options.closed_loop_input_weight);
+                                                                  options.closed_loop_input_weight, cancel);
     const Eigen::Index n = model.order();
     v.x0 = z0.head(n);
     ClosedLoopSignals s = simulate_closed_loop(model, *controller, r, v.x0,
-                                               z0.size() > n ? Eigen::VectorXd(z0.tail(z0.size() - n)) : Eigen::VectorXd());
+                                               z0.size() > n ? Eigen::VectorXd(z0.tail(z0.size() - n)) : Eigen::VectorXd(),
+                                               cancel);
     v.simulated_y = s.y;
     v.simulated_u = s.u;
     v.input_fit_percent = model_fit(data.u, s.u);
@@ -321,8 +340,8 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
   const bool parallel = options.threads != 1 && data.samples() >= kSplitSamples && model.has_kalman_gain() &&
                         std::thread::hardware_concurrency() >= 2;
   auto run_predictor = [&] {
-    const Eigen::VectorXd xp = estimate_initial_state_predictor(model, data.u, data.y);
-    v.predicted_y = predict(model, data.u, data.y, xp);
+    const Eigen::VectorXd xp = estimate_initial_state_predictor(model, data.u, data.y, cancel);
+    v.predicted_y = predict(model, data.u, data.y, xp, cancel);
   };
   std::thread predictor;
   std::exception_ptr predictor_error;
@@ -336,8 +355,8 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
     });
   if (mode != SimulationMode::kClosedLoop) {
     try {
-      v.x0 = estimate_initial_state(model, data.u, data.y);
-      v.simulated_y = simulate(model, data.u, v.x0);
+      v.x0 = estimate_initial_state(model, data.u, data.y, cancel);
+      v.simulated_y = simulate(model, data.u, v.x0, cancel);
     } catch (...) {
       if (predictor.joinable()) predictor.join();
       throw;
@@ -359,7 +378,7 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
     yhat = &v.predicted_y;
   }
   if (yhat->allFinite() && data.y.allFinite())
-    v.residuals = residual_correlations(data.y, yhat, data.u, options.max_lag, parallel ? 0 : 1);
+    v.residuals = residual_correlations(data.y, yhat, data.u, options.max_lag, parallel ? 0 : 1, cancel);
   v.status = Status::kSuccess;
   return v;
 }

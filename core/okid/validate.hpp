@@ -33,8 +33,10 @@ struct ResidualAnalysis {
   Eigen::VectorXd independence_p_value;    ///< per output, over all inputs, lags 0..L
 };
 
-/// Correlation analysis of residuals e (q×N) against inputs u (m×N).
-ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::MatrixXd& u, int max_lag);
+/// Correlation analysis of residuals e (q×N) against inputs u (m×N);
+/// `cancel` (may be null) is polled between blocks of samples.
+ResidualAnalysis analyze_residuals(const Eigen::MatrixXd& e, const Eigen::MatrixXd& u, int max_lag,
+                                   const CancelToken* cancel = nullptr);
 
 /// Upper-tail probability of the χ² distribution with `dof` degrees of freedom.
 double chi_square_survival(double x, double dof);
@@ -104,10 +106,13 @@ struct ValidationResult {
 
 /// Validates `model` on `data`. `controller` (may be null/empty) closes the
 /// loop when the simulation is closed loop; it needs r (or u and u_f) in data.
+/// `cancel` (may be null) is polled inside the simulations, the initial-state
+/// fits and the correlation sums.
 /// Status kInvalidInput (with the message) when `options` are invalid or a
 /// closed loop is requested without controller or reference; throws
-/// std::invalid_argument when the data's and the model's dimensions differ.
+/// std::invalid_argument when the data's and the model's dimensions differ,
+/// Cancelled when `cancel` is set.
 ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
-                          const ValidationOptions& options);
+                          const ValidationOptions& options, const CancelToken* cancel = nullptr);
 
 }  // namespace loopid
