@@ -80,14 +80,16 @@ double channel_spread(const Eigen::RowVectorXd& x, double c = 0.0) {
 
 // Cholesky factor of the leading block of `G` (unit-diagonal scaling assumed),
 // stopping at the first pivot below `tol`; returns the size of the valid prefix.
-// Checks `cancel` every 32 columns (a large p makes this the longest step).
+// Polls `cancel` as the columns' work adds up (a large p makes this the
+// longest step).
 Eigen::Index cholesky_prefix(const Eigen::MatrixXd& G, double tol, Eigen::MatrixXd* Lout,
                              const CancelToken* cancel = nullptr) {
   const Eigen::Index n = G.rows();
   Eigen::MatrixXd& L = *Lout;
   L.setZero(n, n);
+  CancelPoller poller(cancel, "ARX Cholesky");
   for (Eigen::Index j = 0; j < n; ++j) {
-    if ((j & 31) == 0) check_cancel(cancel);
+    poller.work(static_cast<double>((n - j) * (j + 1)));
     const double d = G(j, j) - L.row(j).head(j).squaredNorm();
     if (!(d > tol * std::max(1.0, G(j, j)))) return j;
     const double ljj = std::sqrt(d);

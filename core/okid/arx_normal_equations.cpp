@@ -21,8 +21,10 @@ struct ChunkSums {
   Eigen::MatrixXd acc, zz;
 };
 
-void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf, const Eigen::VectorXd& center,
-                int P, Eigen::Index a, Eigen::Index b, Eigen::VectorXd* vbuf, Eigen::MatrixXd* zbuf, ChunkSums* out) {
+// Returns false when `poller` (polled between blocks of rows) found the token set.
+bool chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen::MatrixXd& uf, const Eigen::VectorXd& center,
+                int P, Eigen::Index a, Eigen::Index b, Eigen::VectorXd* vbuf, Eigen::MatrixXd* zbuf, CancelPoller* poller,
+                ChunkSums* out) {
   const Eigen::Index m = u.rows(), q = y.rows(), w = m + q, mf = uf.rows(), W = w + mf + 1;
   const Eigen::Index L = static_cast<Eigen::Index>(P + 1) * w;
   constexpr Eigen::Index kBlock = 1024;
@@ -33,6 +35,7 @@ void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen:
   double* vb = vbuf->data();
   for (Eigen::Index k0 = a; k0 < b; k0 += kBlock) {
     const Eigen::Index len = std::min(kBlock, b - k0);
+    if (poller->work_or_stop(static_cast<double>(len * (L + W) * W))) return false;
     // Interleaved v(s) for s = k0 − P … k0 + len − 1.
     for (Eigen::Index s = k0 - P, o = 0; s < k0 + len; ++s, o += w) {
       for (Eigen::Index c = 0; c < m; ++c) vb[o + c] = u(c, s) - center(c);
@@ -51,6 +54,7 @@ void chunk_sums(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y, const Eigen:
     out->zz.selfadjointView<Eigen::Lower>().rankUpdate(Z);
   }
   out->zz = out->zz.selfadjointView<Eigen::Lower>();
+  return true;
 }
 
 }  // namespace
@@ -85,12 +89,12 @@ ArxNormalEquations arx_normal_equations(const Eigen::MatrixXd& u, const Eigen::M
   auto work = [&]() {
     Eigen::VectorXd vbuf;
     Eigen::MatrixXd zbuf;
+    CancelPoller poller(cancel, "ARX normal equations");
     for (;;) {
-      if (cancel != nullptr && cancel->cancelled()) return;
       const Eigen::Index c = next.fetch_add(1);
       if (c >= chunks) return;
       const Eigen::Index a = P + c * kChunk, b = std::min(N, a + kChunk);
-      chunk_sums(u, y, uf, center, P, a, b, &vbuf, &zbuf, &part[static_cast<std::size_t>(c)]);
+      if (!chunk_sums(u, y, uf, center, P, a, b, &vbuf, &zbuf, &poller, &part[static_cast<std::size_t>(c)])) return;
     }
   };
   if (nt <= 1) {

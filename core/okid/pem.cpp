@@ -68,10 +68,14 @@ Status stable_start(StateSpace* cur, std::string* start, PemResult* res) {
 /// Output weights: the inverse RMS of the one-step error of `s` from x̂(0) = 0
 /// per output of the N samples of `d` (leaving out the first quarter, where
 /// x̂(0) = 0 is still felt).
-Eigen::VectorXd output_weights(const StateSpace& s, const Dataset& d, Eigen::Index N) {
+Eigen::VectorXd output_weights(const StateSpace& s, const Dataset& d, Eigen::Index N, const CancelToken* cancel) {
   Eigen::VectorXd w = Eigen::VectorXd::Ones(s.num_outputs());
   Eigen::VectorXd x = Eigen::VectorXd::Zero(s.order()), ss = Eigen::VectorXd::Zero(s.num_outputs()), e;
+  CancelPoller poller(cancel, "output weights");
+  CancelStride stride(poller, static_cast<double>((s.order() + s.num_outputs()) *
+                                                  (s.order() + s.num_inputs() + s.num_outputs())));
   for (Eigen::Index k = 0; k < N; ++k) {
+    stride.at(k);
     e = d.y.col(k) - s.C * x - s.D * d.u.col(k);
     if (4 * k >= N) ss += e.cwiseAbs2();
     x = s.A * x + s.B * d.u.col(k) + s.K * e;
@@ -99,7 +103,7 @@ class WholeRecord {
     if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
     return over_halves(
         [&](Eigen::Index begin, Eigen::Index count, int) {
-          return cost_pass(model, zero_, data_, w_, op_, nullptr, begin, count);
+          return cost_pass(model, zero_, data_, w_, op_, cancel_, begin, count);
         },
         two_threads);
   }
@@ -223,7 +227,7 @@ void levenberg_marquardt(const Dataset& d, const Eigen::VectorXd& w, const Layou
         continue;
       }
       unpack(it->theta + step, layout, &trial, &trial_x0);
-      new_cost = prediction_cost(trial, trial_x0, d, w);
+      new_cost = prediction_cost(trial, trial_x0, d, w, nullptr, cancel);
       if (new_cost < it->cost) {
         accepted = true;
         it->theta += step;
@@ -347,7 +351,7 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     return res;
   }
   it.x0 = Eigen::VectorXd::Zero(it.model.order());
-  const Eigen::VectorXd w = output_weights(it.model, d, N);
+  const Eigen::VectorXd w = output_weights(it.model, d, N, cancel);
   const StateSpace start_model = it.model;
   it.theta = pack(it.model, it.x0, layout);
   it.cost = predictor_pass(it.model, it.x0, d, w, 0, &layout, &it.H, &it.g, cancel, options.threads, &it.jt);

@@ -73,9 +73,11 @@ struct PemResult {
 /// (deviation signals) from the predictor state x̂(0) = x0; +inf when the
 /// predictor A − K C is not stable.
 /// With `operating_point`, `data` are physical signals and its means are
-/// removed on the fly.
+/// removed on the fly. `cancel` (may be null) is polled between blocks of
+/// samples (throws Cancelled when set).
 double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const Dataset& data,
-                       const Eigen::VectorXd& weights, const DetrendInfo* operating_point = nullptr);
+                       const Eigen::VectorXd& weights, const DetrendInfo* operating_point = nullptr,
+                       const CancelToken* cancel = nullptr);
 
 /// The gradient of prediction_cost from x̂(0) = 0 with respect to each
 /// matrix of the innovations form (same shapes as the model's).

@@ -45,11 +45,12 @@ inline void combine_rows(double* dst, Eigen::Index len, const double* a, const d
 /// The sums are the same either way.
 class ChunkedGram {
  public:
-  ChunkedGram(const Eigen::MatrixXd& Jt, const Eigen::VectorXd& we, Eigen::Index chunk, bool background)
+  ChunkedGram(const Eigen::MatrixXd& Jt, const Eigen::VectorXd& we, Eigen::Index chunk, bool background,
+              const CancelToken* cancel)
       : Jt_(Jt), we_(we), chunk_(std::max<Eigen::Index>(1, chunk)), total_(Jt.cols()) {
     H_.setZero(Jt.rows(), Jt.rows());
     g_.setZero(Jt.rows());
-    if (background) worker_ = std::thread([this] { consume(); });
+    if (background) worker_ = std::thread([this, cancel] { consume(cancel); });
   }
   ChunkedGram(const ChunkedGram&) = delete;
   ChunkedGram& operator=(const ChunkedGram&) = delete;
@@ -72,24 +73,36 @@ class ChunkedGram {
     }
     ready_cv_.notify_one();
   }
-  /// All columns final: the sums (H symmetric).
-  void finish(Eigen::MatrixXd* H, Eigen::VectorXd* g) {
+  /// All columns final: the sums (H symmetric). Polls `poller` between the
+  /// chunks (the second thread polls its own checkpoints and stops at a set
+  /// token; this one then throws Cancelled).
+  void finish(Eigen::MatrixXd* H, Eigen::VectorXd* g, CancelPoller& poller) {
     if (worker_.joinable()) {
       produced(total_);
       worker_.join();
+      if (cancelled_) throw Cancelled();
     } else {
-      for (Eigen::Index b = 0; b < total_; b += chunk_) add(b, std::min(chunk_, total_ - b));
+      for (Eigen::Index b = 0; b < total_; b += chunk_) {
+        poller.work(chunk_units(std::min(chunk_, total_ - b)));
+        add(b, std::min(chunk_, total_ - b));
+      }
     }
     *H = H_.selfadjointView<Eigen::Lower>();
     *g = g_;
   }
 
  private:
+  // The rank update (lower triangle) and the gradient product of `len` columns.
+  double chunk_units(Eigen::Index len) const {
+    const double P = static_cast<double>(Jt_.rows());
+    return static_cast<double>(len) * P * (0.5 * P + 1.5);
+  }
   void add(Eigen::Index begin, Eigen::Index len) {
     H_.selfadjointView<Eigen::Lower>().rankUpdate(Jt_.middleCols(begin, len));
     g_.noalias() += Jt_.middleCols(begin, len) * we_.segment(begin, len);
   }
-  void consume() {
+  void consume(const CancelToken* cancel) {
+    CancelPoller poller(cancel, "Gauss-Newton matrix (second thread)");
     Eigen::Index done = 0;
     while (done < total_) {
       const Eigen::Index next = std::min(done + chunk_, total_);
@@ -102,6 +115,10 @@ class ChunkedGram {
       }
       while (done < total_ && std::min(done + chunk_, total_) <= ready) {
         const Eigen::Index len = std::min(chunk_, total_ - done);
+        if (poller.poll_flag()) {
+          cancelled_ = true;
+          return;
+        }
         add(done, len);
         done += len;
       }
@@ -118,6 +135,7 @@ class ChunkedGram {
   std::condition_variable ready_cv_;
   Eigen::Index ready_ = 0;
   bool stop_ = false;
+  bool cancelled_ = false;  ///< the second thread saw the token set (read after its join)
 };
 
 }  // namespace
@@ -149,10 +167,15 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
   const Eigen::Index gram_chunk = 1024 * q;
   const bool background = jac && threads != 1 && Jt.cols() * P * P >= (Eigen::Index{1} << 24);
   std::optional<ChunkedGram> gram;
-  if (jac) gram.emplace(Jt, we, gram_chunk, background);
+  if (jac) gram.emplace(Jt, we, gram_chunk, background, cancel);
   double cost = 0.0;
+  CancelPoller poller(cancel, jac ? "predictor sensitivities" : "predictor");
+  // Per sample: the predictor, and with the Jacobian the rows of ∂e and ∂x̂⁺
+  // (n + q rows combining n or n + q rows of P entries) and the Jᵀ columns.
+  const double sample_units = static_cast<double>((n + q) * (n + m + q) + P * (q * n + n * (n + q) + 2 * q));
+  CancelStride stride(poller, sample_units);
   for (Eigen::Index k = 0; k < N; ++k) {
-    if ((k & 255) == 0) check_cancel(cancel);
+    stride.at(k);
     const auto u = data.u.col(k);
     e.noalias() = data.y.col(k) - s.C * x;
     e.noalias() -= s.D * u;
@@ -191,7 +214,7 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
     x.swap(xn);
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
-  if (jac) gram->finish(H, g);
+  if (jac) gram->finish(H, g, poller);
   const Eigen::Index counted = std::max<Eigen::Index>(1, N - transient);
   return cost / static_cast<double>(counted * q);
 }

@@ -86,6 +86,11 @@ class BlockPredictor {
     um = op != nullptr && op->u_mean.size() == m ? op->u_mean : Eigen::VectorXd::Zero(m);
     ym = op != nullptr && op->y_mean.size() == q ? op->y_mean : Eigen::VectorXd::Zero(q);
   }
+  /// The work units (CancelPoller) of `run` over L samples.
+  double units(Eigen::Index L) const {
+    const Eigen::Index n = Abar.rows(), m = Bbar.cols(), q = K.cols();
+    return static_cast<double>(L * (n * (n + m + 2 * q) + q * (m + 1) + m + q));
+  }
   /// Samples [k0, k0 + L) of `data`: du, dy, the states X from *x (left at
   /// the state after the block) and the errors E.
   void run(const Dataset& data, Eigen::Index k0, Eigen::Index L, Eigen::VectorXd* x) {
@@ -162,8 +167,9 @@ double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& 
   BlockPredictor bp(s, op);
   Eigen::VectorXd x = x0;
   double cost = 0.0;
+  CancelPoller poller(cancel, "prediction cost");
   for (Eigen::Index k0 = 0; k0 < N; k0 += kBlock) {
-    check_cancel(cancel);
+    poller.work(bp.units(std::min(kBlock, N - k0)));
     bp.run(data, begin + k0, std::min(kBlock, N - k0), &x);
     cost += (w.asDiagonal() * bp.E).squaredNorm();
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
@@ -204,8 +210,10 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   };
   double cost = 0.0;
   starts.col(0).setZero();
+  CancelPoller poller(cancel, "adjoint gradient");
+  auto block_units = [&](Eigen::Index b) { return bp.units(std::min(kBlock, N - b * kBlock)); };
   for (Eigen::Index b = 0; b < blocks; ++b) {
-    check_cancel(cancel);
+    poller.work(block_units(b));
     block(b);
     cost += (w.asDiagonal() * E).squaredNorm();
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
@@ -215,7 +223,8 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   // matrix product each per block.
   Eigen::MatrixXd gABK = Eigen::MatrixXd::Zero(n, n + m + q), gCD = Eigen::MatrixXd::Zero(q, n + m);
   for (Eigen::Index b = blocks - 1; b >= 0; --b) {
-    check_cancel(cancel);
+    // The block again, its backward recursion and the two gradient products.
+    poller.work(block_units(b) + static_cast<double>(std::min(kBlock, N - b * kBlock) * (n + q) * (2 * n + m + q)));
     block(b);
     with_order(n, [&](auto order) {
       adjoint_block<decltype(order)::value>(AbarT, bp.Ct, s.K, w2, E, &lam, &Lam, &M);
@@ -246,9 +255,10 @@ using pem_detail::Layout;
 using pem_detail::predictor_radius;
 
 double prediction_cost(const StateSpace& model, const Eigen::VectorXd& x0, const Dataset& data,
-                       const Eigen::VectorXd& weights, const DetrendInfo* operating_point) {
+                       const Eigen::VectorXd& weights, const DetrendInfo* operating_point,
+                       const CancelToken* cancel) {
   if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
-  return cost_pass(model, x0, data, weights, operating_point, nullptr);
+  return cost_pass(model, x0, data, weights, operating_point, cancel);
 }
 
 double prediction_cost_gradient(const StateSpace& model, const Dataset& data, const Eigen::VectorXd& weights,
