@@ -70,12 +70,12 @@ void analyse_baseline(DiagnosisContext* c) {
   c->base.plant = c->baseline;
   c->base.plant.K.resize(0, 0);
   c->base.plant.F.resize(0, 0);
-  c->base_basis = state_basis(c->base, c->ident, c->controller, 0);
-  c->before = evaluate(c->base, c->ident, c->controller, 0, false, &c->base_basis);
+  c->base_basis = state_basis(c->base, c->ident, c->controller, 0, c->cancel);
+  c->before = evaluate(c->base, c->ident, c->controller, 0, false, &c->base_basis, c->cancel);
 }
 
 void analyse_residual(DiagnosisContext* c) {
-  c->residual = analyze_baseline_residual(c->ident, c->before.fit.signals, c->closed, c->options.max_lag);
+  c->residual = analyze_baseline_residual(c->ident, c->before.fit.signals, c->closed, c->options.max_lag, c->cancel);
   c->ustd.resize(c->m);
   c->ystd.resize(c->q);
   c->umax.resize(c->m);
@@ -92,9 +92,9 @@ void analyse_residual(DiagnosisContext* c) {
 Finding assess(const DiagnosisContext& c, const Candidate& cand, const ExtendedFit& before) {
   const int m = c.m, q = c.q;
   Finding f;
-  const Evaluation e_id = evaluate(cand.model, c.ident, c.controller, 0, false);
+  const Evaluation e_id = evaluate(cand.model, c.ident, c.controller, 0, false, nullptr, c.cancel);
   const Eigen::Index rows = q + (c.closed ? m : 0);
-  const Significance sig = significance(e_id, c.before, rows, c.N, parameter_count(cand.cause, m, q));
+  const Significance sig = significance(e_id, c.before, rows, c.N, parameter_count(cand.cause, m, q), c.cancel);
   f.p_value = sig.p_value;
   f.significance = sig.text;
   f.cause = cand.cause;
@@ -104,7 +104,7 @@ Finding assess(const DiagnosisContext& c, const Candidate& cand, const ExtendedF
   ExtendedModel on_validation = cand.model;
   if (on_validation.disturbance_omega > 0 && c.options.validation_continues) on_validation.disturbance_known = true;
   f.model = on_validation;
-  const ExtendedFit v = evaluate_extended(on_validation, c.valid, c.controller, c.valid_offset);
+  const ExtendedFit v = evaluate_extended(on_validation, c.valid, c.controller, c.valid_offset, false, c.cancel);
   f.fit_percent_after = v.fit_percent;
   f.input_fit_percent_after = v.input_fit_percent;
   f.gain_percent.resize(q);
@@ -173,11 +173,11 @@ void order_offsets(const DiagnosisContext& c, std::vector<Finding>* findings) {
     const Eigen::VectorXd e = sc.stack(w.y, w.u) - sc.stack(fit.signals.y.leftCols(T), fit.signals.u.leftCols(T));
     return e.squaredNorm();
   };
-  const double co = window_cost(evaluate_extended(fo->model, c.ident, c.controller, 0, true));
-  const double ci = window_cost(evaluate_extended(fi->model, c.ident, c.controller, 0, true));
+  const double co = window_cost(evaluate_extended(fo->model, c.ident, c.controller, 0, true, c.cancel));
+  const double ci = window_cost(evaluate_extended(fi->model, c.ident, c.controller, 0, true, c.cancel));
   const double lo = std::min(co, ci), hi = std::max(co, ci);
   const ExtendedModel& lo_model = co < ci ? fo->model : fi->model;
-  const double lo_free = window_cost(evaluate_extended(lo_model, c.ident, c.controller, 0, false));
+  const double lo_free = window_cost(evaluate_extended(lo_model, c.ident, c.controller, 0, false, c.cancel));
   std::string note;
   Cause winner = fo->rank_gain >= fi->rank_gain ? Cause::kOutputOffset : Cause::kInputOffset;
   const char* at_rest_winner = co < ci ? "output" : "input";
@@ -315,7 +315,7 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
                       identified, options, cancel);
 
   analyse_baseline(&cx);
-  const ExtendedFit before_val = evaluate_extended(cx.base, validation, cx.controller, validation_offset);
+  const ExtendedFit before_val = evaluate_extended(cx.base, validation, cx.controller, validation_offset, false, cancel);
   res.fit_percent_before = before_val.fit_percent;
   res.input_fit_percent_before = before_val.input_fit_percent;
   cx.check();
@@ -331,7 +331,10 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   }
 
   // Every candidate measured on the validation data, then ranked.
-  for (const Candidate& cand : candidates) res.findings.push_back(assess(cx, cand, before_val));
+  for (const Candidate& cand : candidates) {
+    res.findings.push_back(assess(cx, cand, before_val));
+    cx.check();
+  }
   rank(cx, &res);
   res.extended_model = res.findings.front().model;
   res.fit_percent_after = res.findings.front().fit_percent_after;

@@ -118,9 +118,11 @@ struct ExtendedSignals {
 /// closed loop with `controller` driven by data's reference. `z0` = [x0; xc0]
 /// (plant then kStateSpace-controller state) followed, when the model has a
 /// disturbance, by its 2q oscillator coefficients; empty = zero.
-/// `sample_offset` is the absolute index of data's first sample.
+/// `sample_offset` is the absolute index of data's first sample. `cancel`
+/// (may be null) is polled inside the sample loop (throws Cancelled).
 ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                                  const Eigen::VectorXd& z0, Eigen::Index sample_offset);
+                                  const Eigen::VectorXd& z0, Eigen::Index sample_offset,
+                                  const CancelToken* cancel = nullptr);
 
 /// A model's simulation on a dataset, initial state by least squares.
 struct ExtendedFit {
@@ -133,9 +135,11 @@ struct ExtendedFit {
 
 /// Fits z0 (see simulate_extended) by least squares and returns the fits.
 /// `x0_at_rest` fixes the plant and controller state at zero (the
-/// disturbance coefficients are still fitted).
+/// disturbance coefficients are still fitted). `cancel` (may be null) is
+/// polled inside the simulations and the initial-state columns.
 ExtendedFit evaluate_extended(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                              Eigen::Index sample_offset, bool x0_at_rest = false);
+                              Eigen::Index sample_offset, bool x0_at_rest = false,
+                              const CancelToken* cancel = nullptr);
 
 struct DiagnosisOptions {
   /// Simulation of the baseline (as validation): auto = open loop for a stable
@@ -226,7 +230,9 @@ struct DiagnosisResult {
 /// \param identified    (may be null) the model identified from the same data: its
 ///                      modes that the baseline lacks seed `missing_mode`.
 /// \param options       see DiagnosisOptions.
-/// \param cancel        (may be null) polled between the candidate fits.
+/// \param cancel        (may be null) polled between and inside the candidate
+///                      fits (their simulations, initial-state columns and
+///                      Jacobians) and the residual analyses.
 /// \return status kSuccess with the findings (best first; `none` alone when
 ///         nothing counts), the fits before and after on the validation data,
 ///         the extended model of the best finding, the simulation mode and its

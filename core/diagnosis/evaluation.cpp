@@ -4,6 +4,7 @@
 #include <numeric>
 
 #include "core/diagnosis/evaluation.hpp"
+#include "core/model/pivoted_qr.hpp"
 #include "core/model/simulate.hpp"
 
 namespace loopid {
@@ -49,7 +50,8 @@ ExtendedModel homogeneous(const ExtendedModel& m) {
 // unit initial value of entry j of z0): exact superposition for a linear
 // model, the linearisation about the zero state for a nonlinear one.
 Eigen::MatrixXd initial_state_columns(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                                      Eigen::Index offset, const Scaling& sc, const std::vector<Eigen::Index>& index) {
+                                      Eigen::Index offset, const Scaling& sc, const std::vector<Eigen::Index>& index,
+                                      const CancelToken* cancel) {
   const bool closed = controller != nullptr && !controller->empty();
   const Eigen::Index n = model.plant.order(), q = data.num_outputs(), N = data.samples();
   const Eigen::Index nc = closed ? controller_states(controller) : 0;
@@ -62,12 +64,13 @@ Eigen::MatrixXd initial_state_columns(const ExtendedModel& model, const Dataset&
     for (size_t c = 0; c < index.size(); ++c) {
       const Eigen::Index j = index[c];
       if (j < n) {
-        if (fr.empty()) fr = free_responses(model.plant.A, model.plant.C, N);
+        if (fr.empty()) fr = free_responses(model.plant.A, model.plant.C, N, cancel);
         Phi.col(static_cast<Eigen::Index>(c)) = sc.stack(fr[static_cast<size_t>(j)], zero_u);
       } else {
         const Eigen::Index d = j - n - nc, ch = d % q;
         const bool is_sin = d >= q;
         Eigen::MatrixXd s = Eigen::MatrixXd::Zero(q, N);
+        CancelPoller(cancel, "disturbance column").work(static_cast<double>(N * (q + 8)));
         for (Eigen::Index k = 0; k < N; ++k) {
           const double w = model.disturbance_omega * static_cast<double>(k + offset);
           s(ch, k) = is_sin ? std::sin(w) : std::cos(w);
@@ -84,7 +87,8 @@ Eigen::MatrixXd initial_state_columns(const ExtendedModel& model, const Dataset&
   zero.r = Eigen::MatrixXd::Zero(data.num_inputs(), N);
   zero.uf.resize(0, N);
   for (size_t c = 0; c < index.size(); ++c) {
-    const ExtendedSignals s = simulate_extended(h, zero, controller, Eigen::VectorXd::Unit(nz, index[c]), offset);
+    const ExtendedSignals s =
+        simulate_extended(h, zero, controller, Eigen::VectorXd::Unit(nz, index[c]), offset, cancel);
     Phi.col(static_cast<Eigen::Index>(c)) = sc.stack(s.y, s.u);
   }
   return Phi;
@@ -93,19 +97,19 @@ Eigen::MatrixXd initial_state_columns(const ExtendedModel& model, const Dataset&
 }  // namespace
 
 StateBasis state_basis(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                       Eigen::Index offset) {
+                       Eigen::Index offset, const CancelToken* cancel) {
   const bool closed = controller != nullptr && !controller->empty();
   const Scaling sc(data, closed);
   StateBasis b;
   b.states = model.plant.order() + (closed ? controller_states(controller) : 0);
   std::vector<Eigen::Index> index(static_cast<size_t>(b.states));
   std::iota(index.begin(), index.end(), Eigen::Index{0});
-  b.Phi = initial_state_columns(model, data, controller, offset, sc, index);
+  b.Phi = initial_state_columns(model, data, controller, offset, sc, index, cancel);
   return b;
 }
 
 Evaluation evaluate(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                    Eigen::Index offset, bool at_rest, const StateBasis* basis) {
+                    Eigen::Index offset, bool at_rest, const StateBasis* basis, const CancelToken* cancel) {
   const bool closed = controller != nullptr && !controller->empty();
   const Scaling sc(data, closed);
   const Eigen::Index n = model.plant.order(), q = data.num_outputs();
@@ -114,7 +118,7 @@ Evaluation evaluate(const ExtendedModel& model, const Dataset& data, const Contr
   const Eigen::Index nz = n + nc + nd;
   const Eigen::VectorXd target = sc.stack(data.y, data.u);
   Evaluation ev;
-  ExtendedSignals base = simulate_extended(model, data, controller, Eigen::VectorXd(), offset);
+  ExtendedSignals base = simulate_extended(model, data, controller, Eigen::VectorXd(), offset, cancel);
   Eigen::VectorXd z = Eigen::VectorXd::Zero(nz);
   auto fail = [&]() {
     ev.fit.z0 = z;
@@ -136,7 +140,7 @@ Evaluation evaluate(const ExtendedModel& model, const Dataset& data, const Contr
   const Eigen::Index nf = static_cast<Eigen::Index>(free_index.size());
   if (nf > 0) {
     Eigen::MatrixXd Phi(target.size(), nf);
-    const Eigen::MatrixXd cols = initial_state_columns(model, data, controller, offset, sc, computed);
+    const Eigen::MatrixXd cols = initial_state_columns(model, data, controller, offset, sc, computed, cancel);
     Eigen::Index next = 0;
     for (Eigen::Index c = 0; c < nf; ++c) {
       const Eigen::Index j = free_index[static_cast<size_t>(c)];
@@ -147,13 +151,13 @@ Evaluation evaluate(const ExtendedModel& model, const Dataset& data, const Contr
       Eigen::VectorXd s = Phi.colwise().norm().transpose();
       for (Eigen::Index j = 0; j < nf; ++j)
         if (!(s(j) > 0)) s(j) = 1.0;
-      Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(Phi * s.cwiseInverse().asDiagonal());
+      CancellableQR qr(Phi * s.cwiseInverse().asDiagonal(), cancel);
       qr.setThreshold(1e-10);
       const Eigen::VectorXd zf = s.cwiseInverse().asDiagonal() * qr.solve(rhs);
       for (Eigen::Index c = 0; c < nf; ++c) z(free_index[static_cast<size_t>(c)]) = zf(c);
     }
   }
-  ExtendedSignals sim = simulate_extended(model, data, controller, z, offset);
+  ExtendedSignals sim = simulate_extended(model, data, controller, z, offset, cancel);
   if (sim.diverged || !sim.y.allFinite()) return fail();
   ev.fit.z0 = z;
   ev.residual = target - sc.stack(sim.y, sim.u);
@@ -167,8 +171,8 @@ Evaluation evaluate(const ExtendedModel& model, const Dataset& data, const Contr
 }  // namespace diagnosis
 
 ExtendedFit evaluate_extended(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                              Eigen::Index sample_offset, bool x0_at_rest) {
-  return diagnosis::evaluate(model, data, controller, sample_offset, x0_at_rest).fit;
+                              Eigen::Index sample_offset, bool x0_at_rest, const CancelToken* cancel) {
+  return diagnosis::evaluate(model, data, controller, sample_offset, x0_at_rest, nullptr, cancel).fit;
 }
 
 }  // namespace loopid

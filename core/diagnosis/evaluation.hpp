@@ -60,13 +60,15 @@ struct StateBasis {
 
 /// The basis of `model` on `data` (`offset`: absolute index of its first sample).
 StateBasis state_basis(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                       Eigen::Index offset);
+                       Eigen::Index offset, const CancelToken* cancel = nullptr);
 
 /// The fit of `model` on `data`: z0 by least squares (the plant and controller
 /// part fixed at zero when `at_rest`; taken from `basis` when it matches), the
 /// simulation from it, cost and residual. A diverging or non-finite
 /// simulation gives cost +inf, fits −inf and a constant residual of 1e6.
+/// `cancel` (may be null) is polled in the simulations and the columns.
 Evaluation evaluate(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                    Eigen::Index offset, bool at_rest, const StateBasis* basis = nullptr);
+                    Eigen::Index offset, bool at_rest, const StateBasis* basis = nullptr,
+                    const CancelToken* cancel = nullptr);
 
 }  // namespace loopid::diagnosis

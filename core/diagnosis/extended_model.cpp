@@ -81,7 +81,7 @@ struct InputStage {
 }  // namespace
 
 ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& data, const Controller* controller,
-                                  const Eigen::VectorXd& z0, Eigen::Index sample_offset) {
+                                  const Eigen::VectorXd& z0, Eigen::Index sample_offset, const CancelToken* cancel) {
   const StateSpace& P = model.plant;
   const Eigen::Index n = P.order(), m = P.num_inputs(), q = P.num_outputs(), N = data.samples();
   const bool closed = controller != nullptr && !controller->empty();
@@ -129,7 +129,12 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
   const bool algebraic = closed && !all_delayed && has_Dy && has_D;
   const double limit = 1e12;
   Eigen::VectorXd cx(q), extra(q), ua(m), ucmd(m), yk(q), ff(m), next(m), xn(n);
+  CancelPoller poller(cancel, "extended-model simulation");
+  const double step_units = closed ? closed_loop_step_units(n, m, q, *controller)
+                                   : closed_loop_step_units(n, m, q, Controller());
+  CancelStride stride(poller, step_units + static_cast<double>(algebraic ? 50 * q * m : 0));
   for (Eigen::Index k = 0; k < N; ++k) {
+    stride.at(k);
     const Eigen::Index kk = k + sample_offset;
     cx.noalias() = P.C * x;
     double v = 0.0;

@@ -14,22 +14,23 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
   best.theta = f.theta0;
   best.model = f.make(best.theta);
   StateBasis own;
-  if (shared == nullptr) own = state_basis(best.model, cx.ident, cx.controller, 0);
+  if (shared == nullptr) own = state_basis(best.model, cx.ident, cx.controller, 0, cx.cancel);
   const StateBasis* basis = shared != nullptr ? shared : &own;
-  Evaluation ev = evaluate(best.model, cx.ident, cx.controller, 0, false, basis);
+  Evaluation ev = evaluate(best.model, cx.ident, cx.controller, 0, false, basis, cx.cancel);
   best.cost = ev.fit.cost;
   const Eigen::Index P = f.theta0.size();
   if (P == 0 || !std::isfinite(best.cost)) return best;
   double lambda = 1e-3;
   Eigen::VectorXd r = ev.residual;
   for (int it = 0; it < max_iterations; ++it) {
-    if (cx.cancel != nullptr && cx.cancel->cancelled()) throw Cancelled();
+    cx.check();
     Eigen::MatrixXd J(r.size(), P);
     for (Eigen::Index i = 0; i < P; ++i) {
+      cx.check();
       Eigen::VectorXd th = best.theta;
       const double h = 1e-5 * std::max(std::abs(th(i)), f.typical(i));
       th(i) += h;
-      const Evaluation e = evaluate(f.make(th), cx.ident, cx.controller, 0, false, basis);
+      const Evaluation e = evaluate(f.make(th), cx.ident, cx.controller, 0, false, basis, cx.cancel);
       J.col(i) = (r - e.residual) / h;  // d(simulation)/dθ
     }
     const Eigen::MatrixXd JtJ = J.transpose() * J;
@@ -42,7 +43,7 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
       if (!step.allFinite()) break;
       const Eigen::VectorXd th = best.theta + step;
       ExtendedModel mdl = f.make(th);
-      Evaluation e = evaluate(mdl, cx.ident, cx.controller, 0, false, basis);
+      Evaluation e = evaluate(mdl, cx.ident, cx.controller, 0, false, basis, cx.cancel);
       if (e.fit.cost < best.cost) {
         const double rel = (best.cost - e.fit.cost) / best.cost;
         best.theta = th;

@@ -10,16 +10,18 @@
 
 namespace loopid::diagnosis {
 
-Spectrum largest_line(const Eigen::MatrixXd& e, int bins) {
+Spectrum largest_line(const Eigen::MatrixXd& e, int bins, const CancelToken* cancel) {
   const Eigen::Index N = e.cols();
   Spectrum s;
   if (N < 16) return s;
+  CancelPoller poller(cancel, "residual periodogram");
   std::vector<double> power(static_cast<size_t>(bins), 0.0);
   for (Eigen::Index i = 0; i < e.rows(); ++i) {
     const Eigen::RowVectorXd row = e.row(i).array() - e.row(i).mean();
     const double var = row.squaredNorm();
     if (!(var > 0)) continue;
     for (int b = 0; b < bins; ++b) {
+      poller.work(static_cast<double>(2 * N));
       const double w = M_PI * (b + 1.0) / (bins + 1.0);
       // Goertzel recursion: |Σ e_k e^{−iwk}|².
       double s1 = 0, s2 = 0;
@@ -46,9 +48,10 @@ Spectrum largest_line(const Eigen::MatrixXd& e, int bins) {
   return s;
 }
 
-double correlation_time(const Eigen::MatrixXd& e) {
+double correlation_time(const Eigen::MatrixXd& e, const CancelToken* cancel) {
   const Eigen::Index N = e.cols();
   if (N < 8) return 1.0;
+  CancelPoller poller(cancel, "correlation time");
   const Eigen::Index L = std::max<Eigen::Index>(1, N / 10);
   double weighted = 0, weight = 0;
   for (Eigen::Index i = 0; i < e.rows(); ++i) {
@@ -57,6 +60,7 @@ double correlation_time(const Eigen::MatrixXd& e) {
     if (!(c0 > 0) || !std::isfinite(c0)) continue;
     double tau = 1.0;
     for (Eigen::Index l = 1; l < L; ++l) {
+      poller.work(static_cast<double>(N - l));
       const double rho = r.head(N - l).dot(r.tail(N - l)) / c0;
       if (!(rho > 0)) break;
       tau += 2 * rho;
@@ -104,7 +108,7 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
 }
 
 Significance significance(const Evaluation& after, const Evaluation& before, Eigen::Index rows, Eigen::Index N,
-                          int parameters) {
+                          int parameters, const CancelToken* cancel) {
   // The cost reduction against what fitting k parameters to the noise
   // explains. The residual is coloured (in a closed-loop simulation it is the
   // loop's response to the noise, often dominated by low frequencies), so both
@@ -125,7 +129,7 @@ Significance significance(const Evaluation& after, const Evaluation& before, Eig
     const Whitening wf = whitening(res_after, kWhiteningOrder);
     const Eigen::MatrixXd wa = wf.apply(res_after), wb = wf.apply(before.residual.reshaped(rows, N));
     const double ja = wa.squaredNorm(), jb = wb.squaredNorm();
-    const double tau = correlation_time(wa);
+    const double tau = correlation_time(wa, cancel);
     const double n_eff = static_cast<double>(wa.cols());
     const double chi2 = ja > 0 && std::isfinite(jb) ? (jb - ja) * n_eff / (tau * ja) : 0.0;
     s.p_value = chi2 > 0 ? chi_square_survival(chi2, k) : 1.0;
@@ -141,7 +145,7 @@ Significance significance(const Evaluation& after, const Evaluation& before, Eig
 }
 
 BaselineResidual analyze_baseline_residual(const Dataset& ident, const ExtendedSignals& sim, bool closed,
-                                           int max_lag) {
+                                           int max_lag, const CancelToken* cancel) {
   BaselineResidual b;
   const Eigen::Index q = ident.num_outputs(), m = ident.num_inputs(), N = ident.samples();
   b.ey = ident.y - sim.y;
@@ -153,8 +157,8 @@ BaselineResidual analyze_baseline_residual(const Dataset& ident, const ExtendedS
     eall.bottomRows(m) = eu;
   }
   b.finite = eall.allFinite();
-  if (b.finite) b.ra = analyze_residuals(b.ey, ident.u, max_lag);
-  if (b.finite) b.line = largest_line(eall, static_cast<int>(std::min<Eigen::Index>(N / 2, 1500)));
+  if (b.finite) b.ra = analyze_residuals(b.ey, ident.u, max_lag, cancel);
+  if (b.finite) b.line = largest_line(eall, static_cast<int>(std::min<Eigen::Index>(N / 2, 1500)), cancel);
   std::ostringstream o;
   for (int i = 0; i < q && b.finite; ++i) {
     const double mu = b.ey.row(i).mean(), sd = channel_std(b.ey.row(i));

@@ -27,13 +27,13 @@ struct Spectrum {
 /// Periodogram of the rows of e (summed, each normalised), by a direct DFT on
 /// a grid of `bins` frequencies in (0, π); returns the largest line and its
 /// height over the median floor.
-Spectrum largest_line(const Eigen::MatrixXd& e, int bins);
+Spectrum largest_line(const Eigen::MatrixXd& e, int bins, const CancelToken* cancel = nullptr);
 
 /// Integrated autocorrelation time of each row of a residual (q×N), averaged
 /// with the rows' energies as weights: 1 + 2 Σ ρ(l) over the initial positive
 /// run of the autocorrelation (lags up to N/10). N/τ is the number of
 /// effectively independent samples of the residual.
-double correlation_time(const Eigen::MatrixXd& e);
+double correlation_time(const Eigen::MatrixXd& e, const CancelToken* cancel = nullptr);
 
 /// Whitening filters of the rows of a residual (rows × N): per row the AR(p)
 /// prediction-error filter a(q) = 1 + a_1 q⁻¹ + … + a_p q⁻ᵖ by Yule–Walker
@@ -60,7 +60,7 @@ struct Significance {
 /// channels × N samples): χ² = ΔJ·N'/(τ·J) of the residuals whitened by the
 /// extension's AR filter, `parameters` degrees of freedom.
 Significance significance(const Evaluation& after, const Evaluation& before, Eigen::Index rows, Eigen::Index N,
-                          int parameters);
+                          int parameters, const CancelToken* cancel = nullptr);
 
 /// The baseline's residual on the identification data.
 struct BaselineResidual {
@@ -72,8 +72,9 @@ struct BaselineResidual {
 };
 
 /// Analyses the baseline's simulation `sim` of `ident` (`closed`: its input
-/// residual counts too), correlations up to `max_lag`.
+/// residual counts too), correlations up to `max_lag`. The analyses below
+/// poll `cancel` (may be null) inside their loops.
 BaselineResidual analyze_baseline_residual(const Dataset& ident, const ExtendedSignals& sim, bool closed,
-                                           int max_lag);
+                                           int max_lag, const CancelToken* cancel = nullptr);
 
 }  // namespace loopid::diagnosis

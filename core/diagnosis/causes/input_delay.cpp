@@ -38,7 +38,7 @@ class DelayCost {
     const std::vector<int> key(d.data(), d.data() + d.size());
     const auto it = costed_.find(key);
     if (it != costed_.end()) return it->second;
-    const double cost = evaluate(delayed(c_.base, d), c_.ident, c_.controller, 0, false, &c_.base_basis).fit.cost;
+    const double cost = evaluate(delayed(c_.base, d), c_.ident, c_.controller, 0, false, &c_.base_basis, c_.cancel).fit.cost;
     costed_.emplace(key, cost);
     return cost;
   }

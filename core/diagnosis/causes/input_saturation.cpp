@@ -15,7 +15,7 @@ std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
   for (double frac : {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95}) {
     ExtendedModel e = base;
     e.saturation = c.umax * frac;
-    const double cost = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis).fit.cost;
+    const double cost = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
     if (cost < best) {
       best = cost;
       best_frac = frac;

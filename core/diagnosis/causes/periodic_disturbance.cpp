@@ -23,10 +23,10 @@ std::vector<Candidate> fit_periodic_disturbance(const DiagnosisContext& c) {
   // are part of the initial state, fitted by least squares at each ω).
   const double dw = 2 * M_PI / static_cast<double>(c.N);
   const double w = golden(
-      [&](double om) { return evaluate(make(om), c.ident, c.controller, 0, false, &c.base_basis).fit.cost; },
+      [&](double om) { return evaluate(make(om), c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost; },
       std::max(line.omega - 1.5 * dw, 1e-6), std::min(line.omega + 1.5 * dw, M_PI - 1e-6), 24);
   ExtendedModel e = make(w);
-  const Evaluation ev_id = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis);
+  const Evaluation ev_id = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
   const Eigen::Index n = e.plant.order(), nc = c.closed ? controller_states(c.controller) : 0;
   Eigen::MatrixXd a(c.q, 2);
   a.col(0) = ev_id.fit.z0.segment(n + nc, c.q);
