@@ -63,8 +63,11 @@ struct FrequencyData {
   void check_consistent() const;
 };
 
-/// Frequency response of `model` at the frequencies of `data` (f in Hz).
-std::vector<Eigen::MatrixXcd> frequency_response(const StateSpace& model, const Eigen::VectorXd& f);
+/// Frequency response of `model` at the frequencies of `data` (f in Hz);
+/// `cancel` (may be null) is polled between the frequencies (one complex LU
+/// of the n×n resolvent each, which no checkpoint splits).
+std::vector<Eigen::MatrixXcd> frequency_response(const StateSpace& model, const Eigen::VectorXd& f,
+                                                 const CancelToken* cancel = nullptr);
 
 struct WelchOptions {
   /// Segment length L (samples); 0 = automatic: the largest power of two
@@ -101,12 +104,15 @@ struct WelchResult {
 ///         kNotEnoughData (fewer samples than the segment length, or an
 ///         automatic length below 8); kNoExcitation (the cross-spectrum of u
 ///         with the excitation is singular at some bin).
-/// \throws std::invalid_argument when `data` is inconsistent.
-WelchResult estimate_frf(const Dataset& data, const WelchOptions& options);
+/// \throws std::invalid_argument when `data` is inconsistent; Cancelled when
+///         `cancel` (may be null, polled between the segments) is set.
+WelchResult estimate_frf(const Dataset& data, const WelchOptions& options, const CancelToken* cancel = nullptr);
 
 /// Welch auto-spectrum (Hann, 50 % overlap) of every row of `x`, summed over
 /// rows, at bins 0 … L/2 (frequencies k/(L dt)); `f` receives the frequencies.
-Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_length, Eigen::VectorXd* f);
+/// `cancel` (may be null) is polled between the segments.
+Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_length, Eigen::VectorXd* f,
+                            const CancelToken* cancel = nullptr);
 
 enum class MatrixFraction { kLeft, kRight };
 const char* to_string(MatrixFraction form);

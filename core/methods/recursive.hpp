@@ -166,16 +166,19 @@ StateSpace matchable_observable_model(const std::vector<int>& indices, const std
 
 /// Regressors φ_i(k) of Proposition 1 for every output i: phi[i] is d_i × N
 /// (columns before the filters have n̄ past samples use zero initial state).
+/// `cancel` (may be null) is polled inside the sample loops.
 std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y,
                                                              const std::vector<int>& indices,
-                                                             const std::vector<double>& alpha_poles, bool offset);
+                                                             const std::vector<double>& alpha_poles, bool offset,
+                                                             const CancelToken* cancel = nullptr);
 
 /// Runs the estimator (batch least squares and the Kalman filter (7)–(11)) on
 /// `data`.
 /// \param data     identification data (u, y; references and feedback are not
 ///                 used); detrended first when `options.detrend`.
 /// \param options  indices or order, α, Q, R, P(0), transient, which θ gives the model.
-/// \param cancel   polled between the stages and every 1024 filter steps (may be null).
+/// \param cancel   polled between the stages and inside the regressor, spectrum
+///                 and filter loops (may be null).
 /// \return the structure actually used with the rule behind each default, θ
 ///         batch and final, the θ trajectory, innovation variances and the
 ///         model. `status`: kSuccess; kInvalidInput (`options.is_valid` fails,
@@ -230,11 +233,13 @@ struct ParameterChange {
 ///         segments; `before`, `after` and `gain_ratio` are empty when a
 ///         segment fit fails, `gain_ratio` also when I − A of a segment model
 ///         is singular.
+/// \param cancel        polled inside the regressor, Gram and segment-fit loops (may be null).
 /// \throws std::invalid_argument when `fitted.status` is not kSuccess or its
-///         structure does not fit `data`.
+///         structure does not fit `data`; loopid::Cancelled when `cancel` fires.
 ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOptions& options,
                                         const RecursiveResult& fitted, int candidates = 200,
-                                        Eigen::Index min_segment = 0, double significance = 1e-3);
+                                        Eigen::Index min_segment = 0, double significance = 1e-3,
+                                        const CancelToken* cancel = nullptr);
 
 /// The result of `identify_recursive`.
 struct RecursiveIdentifyResult {

@@ -33,10 +33,19 @@ void FrequencyData::check_consistent() const {
   }
 }
 
-std::vector<Eigen::MatrixXcd> frequency_response(const StateSpace& model, const Eigen::VectorXd& f) {
+std::vector<Eigen::MatrixXcd> frequency_response(const StateSpace& model, const Eigen::VectorXd& f,
+                                                 const CancelToken* cancel) {
   std::vector<Eigen::MatrixXcd> out;
   out.reserve(static_cast<std::size_t>(f.size()));
-  for (Eigen::Index k = 0; k < f.size(); ++k) out.push_back(model.frequency_response(f(k)));
+  CancelPoller poller(cancel, "frequency response");
+  // A complex LU (n³·8/3 real multiply-adds), its solve for m columns and
+  // the product with C.
+  const double n = model.order(), m = model.num_inputs(), q = model.num_outputs();
+  const double units = 8.0 / 3.0 * n * n * n + 4.0 * n * (n + q) * m;
+  for (Eigen::Index k = 0; k < f.size(); ++k) {
+    poller.work(units);
+    out.push_back(model.frequency_response(f(k)));
+  }
   return out;
 }
 
@@ -80,14 +89,18 @@ Eigen::MatrixXcd segment_fft(const Eigen::MatrixXd& x, Eigen::Index start, int L
 
 }  // namespace
 
-Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_length, Eigen::VectorXd* f) {
+Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_length, Eigen::VectorXd* f,
+                            const CancelToken* cancel) {
   const Eigen::Index N = x.cols();
   const int L = segment_length > 0 ? static_cast<int>(std::min<Eigen::Index>(segment_length, N)) : auto_segment_length(N);
   const Eigen::VectorXd win = hann(L);
   Eigen::FFT<double> fft;
   Eigen::VectorXd p = Eigen::VectorXd::Zero(L / 2 + 1);
   const int step = std::max(1, L / 2);
+  CancelPoller poller(cancel, "Welch power");
+  const double segment_units = static_cast<double>(x.rows() * L) * (std::log2(static_cast<double>(L)) + 3.0);
   for (Eigen::Index s = 0; s + L <= N; s += step) {
+    poller.work(segment_units);
     const Eigen::MatrixXcd X = segment_fft(x, s, L, win, fft);
     for (int k = 0; k <= L / 2; ++k) p(k) += X.col(k).squaredNorm();
   }
@@ -98,7 +111,7 @@ Eigen::VectorXd welch_power(const Eigen::MatrixXd& x, double dt, int segment_len
   return p;
 }
 
-WelchResult estimate_frf(const Dataset& data, const WelchOptions& options) {
+WelchResult estimate_frf(const Dataset& data, const WelchOptions& options, const CancelToken* cancel) {
   WelchResult res;
   if (!check_options(options, &res)) return res;
   data.check_consistent();
@@ -121,7 +134,12 @@ WelchResult estimate_frf(const Dataset& data, const WelchOptions& options) {
       Sxx(bins, Eigen::MatrixXcd::Zero(m, m));
   Eigen::MatrixXd Syy = Eigen::MatrixXd::Zero(q, bins);
   int segments = 0;
+  CancelPoller poller(cancel, "Welch segments");
+  // The FFTs of the segment's channels, and the bins' cross-spectra.
+  const double segment_units = static_cast<double>((q + 2 * m) * L) * (std::log2(static_cast<double>(L)) + 2.0) +
+                               4.0 * bins * static_cast<double>((q + 2 * m) * m + q);
   for (Eigen::Index s = 0; s + L <= N; s += step) {
+    poller.work(segment_units);
     const Eigen::MatrixXcd Y = segment_fft(data.y, s, L, win, fft);
     const Eigen::MatrixXcd U = segment_fft(data.u, s, L, win, fft);
     const Eigen::MatrixXcd X = reference ? segment_fft(x, s, L, win, fft) : U;

@@ -26,7 +26,7 @@ bool FrequencyOptions::is_valid(std::string* why) const {
 namespace {
 
 /// Weighted LS refit of B, D with A, C fixed: G(z_k) = C (z_k I − A)⁻¹ B + D.
-bool refit_b_d(const FrequencyData& data, bool feedthrough, StateSpace* model) {
+bool refit_b_d(const FrequencyData& data, bool feedthrough, StateSpace* model, const CancelToken* cancel) {
   const Eigen::Index K = data.f.size();
   const int q = data.num_outputs(), m = data.num_inputs();
   const Eigen::Index n = model->order();
@@ -34,7 +34,9 @@ bool refit_b_d(const FrequencyData& data, bool feedthrough, StateSpace* model) {
   Eigen::MatrixXd X(2 * K * q, d), Y(2 * K * q, m);
   const Eigen::MatrixXcd I = Eigen::MatrixXcd::Identity(n, n);
   const Eigen::MatrixXcd Ac = model->A.cast<cd>();
+  CancelPoller poller(cancel, "B, D refit to the FRF");
   for (Eigen::Index k = 0; k < K; ++k) {
+    poller.work(8.0 / 3.0 * static_cast<double>(n * n * n) + 4.0 * static_cast<double>(n * n * q));
     const double wk = weight(data, k);
     const cd z = frequency_detail::unit_circle_point(data, k);
     // F = C (zI − A)⁻¹: solve (zI − A)ᵀ Fᵀ = Cᵀ.
@@ -130,7 +132,7 @@ bool choose_degree(const FrequencyData& data, MatrixFraction form, const Frequen
 /// ERA on the Markov parameters of s->fit, D = Y_0 (or 0), the optional refit
 /// of B and D, and the errors of the model and of the canonical realisation.
 void realise(const FrequencyData& data, const FrequencyOptions& options, bool estimate_feedthrough,
-             FrequencyFitSummary* s) {
+             const CancelToken* cancel, FrequencyFitSummary* s) {
   const int q = data.num_outputs(), m = data.num_inputs();
   const int rows_dim = s->fit.form == MatrixFraction::kLeft ? q : m;
   const int p = s->fit.degree;
@@ -151,17 +153,17 @@ void realise(const FrequencyData& data, const FrequencyOptions& options, bool es
   s->model.B = s->era.Bw;
   s->model.C = s->era.C;
   s->model.D = estimate_feedthrough ? markov[0] : Eigen::MatrixXd::Zero(q, m);
-  const double before = frf_relative_error(data, frequency_response(s->model, data.f));
+  const double before = frf_relative_error(data, frequency_response(s->model, data.f, cancel));
   if (options.refit_input_matrices) {
     StateSpace refit = s->model;
-    if (refit_b_d(data, estimate_feedthrough, &refit)) {
-      const double after = frf_relative_error(data, frequency_response(refit, data.f));
+    if (refit_b_d(data, estimate_feedthrough, &refit, cancel)) {
+      const double after = frf_relative_error(data, frequency_response(refit, data.f, cancel));
       if (after <= before) s->model = refit;
     }
   }
-  s->model_error = frf_relative_error(data, frequency_response(s->model, data.f));
+  s->model_error = frf_relative_error(data, frequency_response(s->model, data.f, cancel));
   const StateSpace canon = canonical_realization(s->fit, data.dt);
-  s->canonical_error = frf_relative_error(data, frequency_response(canon, data.f));
+  s->canonical_error = frf_relative_error(data, frequency_response(canon, data.f, cancel));
   s->ok = s->model.A.allFinite() && s->model.B.allFinite() && std::isfinite(s->model_error);
   if (!s->ok) s->message = "the realisation is not finite";
 }
@@ -169,7 +171,7 @@ void realise(const FrequencyData& data, const FrequencyOptions& options, bool es
 FrequencyFitSummary fit_form(const FrequencyData& data, MatrixFraction form, const FrequencyOptions& options,
                              bool estimate_feedthrough, const CancelToken* cancel) {
   FrequencyFitSummary s;
-  if (choose_degree(data, form, options, cancel, &s)) realise(data, options, estimate_feedthrough, &s);
+  if (choose_degree(data, form, options, cancel, &s)) realise(data, options, estimate_feedthrough, cancel, &s);
   return s;
 }
 
@@ -202,7 +204,7 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
   res.era = best->era;
   res.markov = mfd_markov(best->fit, std::max(2 * best->fit.degree + 2, 40));
   res.input_matrices_refit = options.refit_input_matrices;
-  res.fitted = frequency_response(res.model, data.f);
+  res.fitted = frequency_response(res.model, data.f, cancel);
   res.fit_percent = frf_fit_percent(data, res.fitted);
   res.relative_error = frf_relative_error(data, res.fitted);
   res.solver = std::string("real-coefficient least squares of the stacked Re/Im ") + to_string(res.chosen) +

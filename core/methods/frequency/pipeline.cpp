@@ -83,7 +83,7 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     const Dataset id = detrend(identification, &res.detrend);
     res.operating_point = res.detrend;
     clock.start("welch");
-    out.welch = estimate_frf(id, welch);
+    out.welch = estimate_frf(id, welch, cancel);
     clock.stop();
     if (out.welch.status != Status::kSuccess) return fail(&res, out.welch.status, out.welch.message);
     out.estimated = true;

@@ -43,7 +43,8 @@ double gram_rss(const Eigen::MatrixXd& G, const Eigen::VectorXd& b, double yy) {
 /// every split c; returns τ, the integrated autocorrelation time of the
 /// single-fit residual.
 double add_output_statistic(const Eigen::MatrixXd& Xi, const Eigen::RowVectorXd& yi, Eigen::Index start,
-                            const std::vector<Eigen::Index>& splits, std::vector<double>* stat) {
+                            const std::vector<Eigen::Index>& splits, const CancelToken* cancel,
+                            std::vector<double>* stat) {
   const Eigen::Index N = Xi.cols(), rows = N - start;
   const double Np = static_cast<double>(rows);
   const Eigen::Index di = Xi.rows();
@@ -55,7 +56,10 @@ double add_output_statistic(const Eigen::MatrixXd& Xi, const Eigen::RowVectorXd&
   std::vector<Eigen::VectorXd> b_pre;
   std::vector<double> yy_pre;
   std::size_t next = 0;
+  CancelPoller poller(cancel, "change-point Gram sums");
+  CancelStride stride(poller, static_cast<double>(di * (di + 2)));
   for (Eigen::Index k = start; k < N; ++k) {
+    stride.at(k - start);
     while (next < splits.size() && splits[next] == k) {
       G_pre.push_back(G_total);
       b_pre.push_back(b_total);
@@ -91,7 +95,7 @@ double add_output_statistic(const Eigen::MatrixXd& Xi, const Eigen::RowVectorXd&
 
 /// Models of the two segments (the options with the same indices and α) and their DC-gain ratio.
 void segment_models(const Dataset& data, const RecursiveOptions& options, const RecursiveResult& fitted,
-                    Eigen::Index min_seg, ParameterChange* out) {
+                    Eigen::Index min_seg, const CancelToken* cancel, ParameterChange* out) {
   const int q = data.num_outputs(), m = data.num_inputs();
   const Eigen::Index N = data.samples();
   RecursiveOptions seg = options;
@@ -99,8 +103,8 @@ void segment_models(const Dataset& data, const RecursiveOptions& options, const 
   seg.alpha_poles = fitted.alpha_poles;
   seg.memory = std::numeric_limits<double>::infinity();
   seg.transient = static_cast<int>(std::min<Eigen::Index>(fitted.transient, min_seg / 4));
-  const RecursiveResult a = recursive_estimate(data.segment(0, out->change_sample), seg);
-  const RecursiveResult b = recursive_estimate(data.segment(out->change_sample, N - out->change_sample), seg);
+  const RecursiveResult a = recursive_estimate(data.segment(0, out->change_sample), seg, cancel);
+  const RecursiveResult b = recursive_estimate(data.segment(out->change_sample, N - out->change_sample), seg, cancel);
   if (a.status != Status::kSuccess || b.status != Status::kSuccess) return;
   out->before = a.model;
   out->after = b.model;
@@ -119,14 +123,15 @@ void segment_models(const Dataset& data, const RecursiveOptions& options, const 
 
 ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOptions& options,
                                         const RecursiveResult& fitted, int candidates, Eigen::Index min_segment,
-                                        double significance) {
+                                        double significance, const CancelToken* cancel) {
   LOOPID_THROW_UNLESS(fitted.status == Status::kSuccess, "the recursive fit did not succeed");
   ParameterChange out;
   const int q = data.num_outputs(), m = data.num_inputs();
   const Eigen::Index N = data.samples();
   const Dataset d = options.detrend ? detrend(data) : data;
   const recursive_detail::FreeRegressors X = recursive_detail::free_regressors(
-      matchable_observable_regressors(d.u, d.y, fitted.observability_indices, fitted.alpha_poles, options.detrend),
+      matchable_observable_regressors(d.u, d.y, fitted.observability_indices, fitted.alpha_poles, options.detrend,
+                                      cancel),
       fitted.observability_indices, m);
   const int dof = static_cast<int>(X.parameters());
   out.dof = dof;
@@ -138,7 +143,8 @@ ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOpti
   out.candidates = static_cast<int>(splits.size());
   std::vector<double> stat(splits.size(), 0.0);
   for (int i = 0; i < q; ++i) {
-    const double tau = add_output_statistic(X.phi[static_cast<std::size_t>(i)], d.y.row(i), start, splits, &stat);
+    const double tau =
+        add_output_statistic(X.phi[static_cast<std::size_t>(i)], d.y.row(i), start, splits, cancel, &stat);
     out.correlation_time = std::max(out.correlation_time, tau);
   }
   std::size_t best = 0;
@@ -149,7 +155,7 @@ ParameterChange detect_parameter_change(const Dataset& data, const RecursiveOpti
   out.statistic = stat[best];
   out.p_value = std::min(1.0, chi_square_survival(std::max(0.0, out.statistic), dof) * static_cast<double>(splits.size()));
   out.detected = out.p_value < significance;
-  segment_models(data, options, fitted, min_seg, &out);
+  segment_models(data, options, fitted, min_seg, cancel, &out);
   return out;
 }
 

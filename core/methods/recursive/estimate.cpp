@@ -69,7 +69,8 @@ bool choose_indices(const RecursiveOptions& options, int q, RecursiveResult* res
 }
 
 /// The roots of α: given, or all n̄ at ρ from the output bandwidth of the detrended data `d`.
-void choose_alpha(const RecursiveOptions& options, const Dataset& d, int nbar, RecursiveResult* res) {
+void choose_alpha(const RecursiveOptions& options, const Dataset& d, int nbar, const CancelToken* cancel,
+                  RecursiveResult* res) {
   if (!options.alpha_poles.empty()) {
     LOOPID_THROW_UNLESS(static_cast<int>(options.alpha_poles.size()) == nbar,
                         std::to_string(options.alpha_poles.size()) + " alpha poles given, the largest observability index is " +
@@ -78,7 +79,7 @@ void choose_alpha(const RecursiveOptions& options, const Dataset& d, int nbar, R
     res->alpha_rule = "given";
   } else {
     Eigen::VectorXd f;
-    const Eigen::VectorXd pw = welch_power(d.y, d.dt, 0, &f);
+    const Eigen::VectorXd pw = welch_power(d.y, d.dt, 0, &f, cancel);
     const double total = pw.sum();
     double acc = 0.0;
     double fb = f(f.size() - 1);
@@ -256,8 +257,11 @@ Eigen::VectorXd track_output(const RecursiveOptions& options, int i, const Eigen
   double esum = 0.0;
   Eigen::Index ecount = 0;
   const Eigen::Index settle = std::min<Eigen::Index>(rows / 2, 10 * di);
+  CancelPoller poller(cancel, "Kalman filter of the parameters");
+  // P φ, the rank-one update, + Q and the symmetrisation: about 5 di² per step.
+  CancelStride stride(poller, static_cast<double>(5 * di * di + 4 * di));
   for (Eigen::Index k = 0; k < rows; ++k) {
-    if ((k & 1023) == 0) check_cancel(cancel);
+    stride.at(k);
     const Eigen::Index t = start + k;
     const auto ph = P_i.col(t);
     const Eigen::VectorXd Pphi = P * ph;
@@ -345,13 +349,13 @@ RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& 
   }
   if (!choose_indices(options, q, &res)) return res;
   const int nbar = *std::max_element(res.observability_indices.begin(), res.observability_indices.end());
-  choose_alpha(options, d, nbar, &res);
+  choose_alpha(options, d, nbar, cancel, &res);
   res.transient = filter_transient(options, res.alpha, nbar, N);
   const Eigen::Index start = res.transient;
   const Eigen::Index rows = N - start;
 
   const std::vector<Eigen::MatrixXd> phi_full =
-      matchable_observable_regressors(d.u, d.y, res.observability_indices, res.alpha_poles, options.detrend);
+      matchable_observable_regressors(d.u, d.y, res.observability_indices, res.alpha_poles, options.detrend, cancel);
   check_cancel(cancel);
   const FreeRegressors reg = recursive_detail::free_regressors(phi_full, res.observability_indices, m);
   res.parameter_names = parameter_names(res.observability_indices, reg, m, options.detrend);

@@ -123,7 +123,7 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
     const RecursiveResult& rr = out.recursive;
     if (rr.status != Status::kSuccess) return fail(&res, rr.status, rr.message);
     clock.start("change_point");
-    out.change = detect_parameter_change(identification, ro, rr);
+    out.change = detect_parameter_change(identification, ro, rr, 200, 0, 1e-3, cancel);
     clock.stop();
     fill_result(rr, options, run, &res);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);

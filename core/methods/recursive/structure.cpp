@@ -111,7 +111,8 @@ StateSpace matchable_observable_model(const std::vector<int>& indices, const std
 
 std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::MatrixXd& u, const Eigen::MatrixXd& y,
                                                              const std::vector<int>& indices,
-                                                             const std::vector<double>& alpha_poles, bool offset) {
+                                                             const std::vector<double>& alpha_poles, bool offset,
+                                                             const CancelToken* cancel) {
   check_indices(indices, alpha_poles);
   const int q = static_cast<int>(y.rows()), m = static_cast<int>(u.rows());
   LOOPID_THROW_UNLESS(static_cast<int>(indices.size()) == q,
@@ -122,8 +123,10 @@ std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::Matrix
   // s^f = q^n̄/α(q) s:  s^f(k) = s(k) − Σ_{j=1..n̄} a_j s^f(k−j), zero initial state.
   const int channels = q + m;
   Eigen::MatrixXd sf(channels, N);
+  CancelPoller poller(cancel, "matchable-observable regressors");
   for (int c = 0; c < channels; ++c) {
     const auto s = c < q ? y.row(c) : u.row(c - q);
+    poller.work(static_cast<double>(N * (nbar + 1)));
     for (Eigen::Index k = 0; k < N; ++k) {
       double v = s(k);
       for (int j = 1; j <= nbar && j <= k; ++j) v -= alpha(j) * sf(c, k - j);
@@ -139,7 +142,9 @@ std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::Matrix
     for (int l = 0; l < ni; ++l) M.block(l, l, kappa.size(), 1) = kappa;
     const Eigen::Index d = static_cast<Eigen::Index>(ni) * channels + i + (offset ? 1 : 0);
     Eigen::MatrixXd P = Eigen::MatrixXd::Zero(d, N);
+    CancelStride stride(poller, static_cast<double>(channels * ni * nbar + i + 1));
     for (Eigen::Index k = 0; k < N; ++k) {
+      stride.at(k);
       // ξ block of channel c: s^f(k − n̄ + s), s = 0 … n̄−1 (zero before the record).
       for (int c = 0; c < channels; ++c) {
         for (int l = 0; l < ni; ++l) {
