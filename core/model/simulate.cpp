@@ -76,6 +76,8 @@ Eigen::MatrixXd decaying_regressor(const Eigen::MatrixXd& Acl, const Eigen::Matr
                                    Eigen::Index* K, const CancelToken* cancel) {
   const Eigen::Index n = Acl.rows(), q = C.rows();
   CancelPoller poller(cancel, "initial-state regressor");
+  // Apart from a caller's stability test: each is an eigenvalue computation.
+  poller.poll();
   CancelStride stride(poller, static_cast<double>(q * n * (n + 2)));
   const bool may_truncate = spectral_radius(Acl) < 1.0;
   const Eigen::Index window = std::max<Eigen::Index>(n, 1);
