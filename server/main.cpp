@@ -160,8 +160,7 @@ int main(int argc, char** argv) {
 
   std::atomic<bool> serve_ok{true};
   // The signal thread stops the listener until it has stopped; `stopper`
-  // guards `http` against that thread once main is past serving (main
-  // returns and destroys `http` while the detached thread may still run).
+  // orders its calls of `http.stop()` with main's end of serving.
   std::mutex stopper;
   bool serving_done = false;
   std::thread serving([&] { serve_ok = http.serve(); });
@@ -169,6 +168,10 @@ int main(int argc, char** argv) {
   std::thread signal_waiter([&] {
     int received = 0;
     if (sigwait(&signals, &received) != 0) return;
+    {
+      std::lock_guard<std::mutex> lock(stopper);
+      if (serving_done) return;  // woken by main below: the listener ended by itself
+    }
     log::info("shutdown requested: draining", {{"signal", received == SIGTERM ? "SIGTERM" : "SIGINT"}});
     // Refuse new work, let running jobs finish or re-queue them, while
     // status requests are still answered; then close the listener.
@@ -183,7 +186,6 @@ int main(int argc, char** argv) {
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
   });
-  signal_waiter.detach();
 
   log::info("loopid-server started", {{"listen", config.host + ":" + std::to_string(port)},
                                       {"store", config.store},
@@ -199,6 +201,10 @@ int main(int argc, char** argv) {
     std::lock_guard<std::mutex> lock(stopper);
     serving_done = true;
   }
+  // The signal thread ends before anything it uses is destroyed: woken with
+  // a signal of its own when none came (the listener ended by itself).
+  pthread_kill(signal_waiter.native_handle(), SIGTERM);
+  signal_waiter.join();
   const bool clean = jobs.stop();
   log::info("loopid-server stopped", {{"clean", clean}});
   log::flush();
