@@ -15,6 +15,7 @@ option(LOOPID_TSAN "Build with ThreadSanitizer (the service tests: scripts/sanit
 option(LOOPID_BUILD_SERVER "Build loopid-server (needs cpp-httplib, spdlog, sqlite3)" ON)
 option(LOOPID_BUILD_TESTS "Build the Catch2 test suite" ON)
 option(LOOPID_BUILD_BENCH "Build the benchmark programs in bench/ (run by bench/run.sh)" OFF)
+option(LOOPID_FUZZ "Build the libFuzzer targets in fuzz/ (clang only; scripts/fuzz.sh, docs/hardening.md)" OFF)
 
 set(LOOPID_WARNINGS -Wall -Wextra -Wpedantic)
 if(LOOPID_WERROR)
@@ -31,6 +32,22 @@ if(LOOPID_TSAN)
   add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
   add_link_options(-fsanitize=thread)
 endif()
+if(LOOPID_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "LOOPID_FUZZ=ON needs clang (libFuzzer is part of clang), but the compiler is "
+                        "${CMAKE_CXX_COMPILER_ID} (${CMAKE_CXX_COMPILER}); configure with "
+                        "-DCMAKE_CXX_COMPILER=clang++-15, or run scripts/fuzz.sh")
+  endif()
+  if(LOOPID_SANITIZE)
+    message(FATAL_ERROR "LOOPID_FUZZ=ON already builds with AddressSanitizer and UBSan: leave LOOPID_SANITIZE off")
+  endif()
+  # Every library the targets link gets coverage instrumentation and the
+  # sanitizers; -O1 keeps the build short and the stacks readable (it comes
+  # after the build type's -O flag, so it wins).
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer -O1 -g)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.10 REQUIRED)
@@ -42,6 +59,12 @@ add_library(loopid_core STATIC ${LOOPID_CORE_SOURCES})
 target_include_directories(loopid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(loopid_core PUBLIC Eigen3::Eigen Threads::Threads)
 target_compile_options(loopid_core PRIVATE ${LOOPID_WARNINGS})
+if(LOOPID_FUZZ)
+  # The fuzz targets reach core only through the option checks, the data
+  # and model types and c2d_zoh (no job runs). Still instrumented, at -O0
+  # with line tables it builds in well under half the time (docs/hardening.md).
+  target_compile_options(loopid_core PRIVATE -O0 -gline-tables-only)
+endif()
 
 # ---- api: wire formats (CSV, JSON), job spec, result JSON ----
 file(GLOB LOOPID_API_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/api/*.cpp)
@@ -68,4 +91,8 @@ endif()
 
 if(LOOPID_BUILD_BENCH)
   add_subdirectory(bench)
+endif()
+
+if(LOOPID_FUZZ)
+  add_subdirectory(fuzz)
 endif()

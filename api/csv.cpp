@@ -164,7 +164,7 @@ int for_each_cell(std::string_view line, OnCell&& on_cell, OnError&& on_error) {
       }
       if (close == std::string_view::npos) on_error(index, "unterminated double quote");
       cell = line.substr(start, close - start);
-      i = close + 1;
+      i = close == std::string_view::npos ? n : close + 1;  // (unterminated: the rest is the cell)
       while (i < n && is_blank(line[i])) ++i;
       if (i < n && line[i] != ',') on_error(index, "unexpected text after a closing double quote");
     } else {
@@ -1050,6 +1050,9 @@ FrequencyData parse_frf_csv(std::string_view text, double dt, const std::string&
       std::size_t start = pos;
       while (pos < n.size() && std::isdigit(static_cast<unsigned char>(n[pos]))) ++pos;
       if (pos == start) return false;
+      // An index of more than 6 digits is no channel of any dataset (and
+      // would overflow int): the name is not a G{i}{j} column.
+      if (pos - start > 6) return false;
       *out = std::stoi(n.substr(start, pos - start));
       return true;
     };

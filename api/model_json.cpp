@@ -165,6 +165,12 @@ StateSpace parse_model(const nlohmann::json& j, const std::string& field, std::o
     model = c2d_zoh(model, model.dt);
     model.K.resize(0, 0);
     model.F = F;
+    // e^(A dt) overflows for a fast enough A (or a long dt): the discrete
+    // model would carry inf or NaN into every simulation.
+    if (!model.A.allFinite() || !model.B.allFinite())
+      fail(field + (model.A.allFinite() ? ".B" : ".A"),
+           "its zero-order-hold discretization at dt = " + fmt(model.dt) +
+               " is not finite (entries too large for this sample time)");
   }
   return model;
 }

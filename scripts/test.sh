@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Builds loopid with its tests and runs the whole suite (Catch2 unit tests, CLI
-# tests and service tests against a real loopid-server over loopback).
+# tests and service tests against a real loopid-server over loopback), then
+# the fuzz targets for a bounded time.
 #   scripts/test.sh              Release build in build/, warnings as errors
 #   scripts/test.sh --sanitize   ASan+UBSan build in build-asan/
 # Fails when a test fails, when no test is registered, and when fewer tests ran
@@ -50,5 +51,13 @@ ran=$(sed -n 's/.*tests passed, [0-9]* tests\{0,1\} failed out of \([0-9]*\)$/\1
 if [ "${ran:-0}" -ne "$listed" ]; then
   echo "test.sh: ${ran:-0} tests ran, ctest -N lists $listed" >&2
   exit 1
+fi
+# Bounded fuzzing (docs/hardening.md "Fuzzing"): every target for
+# FUZZ_SECONDS (default 20) from its corpus, in the folder the ctest
+# fuzz.regressions built; LOOPID_SKIP_FUZZ=1 skips it. Not with --sanitize.
+if [ "$build" = build ] && [ "${LOOPID_SKIP_FUZZ:-0}" != 1 ]; then
+  cd ..
+  stage "fuzz: ${FUZZ_SECONDS:-20} s per target"
+  FUZZ_SECONDS="${FUZZ_SECONDS:-20}" FUZZ_BUILD_DIR="$build/fuzz-build" bash scripts/fuzz.sh
 fi
 stage "done: $ran tests passed"

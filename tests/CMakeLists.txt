@@ -35,6 +35,15 @@ set_tests_properties(docs.layers PROPERTIES LABELS docs)
 add_test(NAME api.openapi_lint COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/repo/check_openapi_lint.py)
 set_tests_properties(api.openapi_lint PROPERTIES LABELS docs TIMEOUT 60)
 
+# The fuzz regressions (fuzz/regressions/, and the seeds of fuzz/corpus/)
+# replayed through the libFuzzer targets: scripts/fuzz.sh builds them with
+# clang-15 in a folder of their own inside this build folder when needed.
+add_test(NAME fuzz.regressions COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/fuzz.sh --replay-only)
+set_tests_properties(fuzz.regressions PROPERTIES
+  ENVIRONMENT "FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz-build"
+  TIMEOUT 1800
+  LABELS fuzz)
+
 # Catch2's main instantiates std::regex; GCC 12 with -fsanitize reports a false
 # -Wmaybe-uninitialized inside libstdc++'s regex automaton (GCC bug 105562),
 # which -Werror would turn into a build failure of the sanitizer build.

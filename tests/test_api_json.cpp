@@ -115,6 +115,20 @@ TEST_CASE("model JSON: continuous models are discretized by zero-order hold", "[
   CHECK(m.dt == 0.1);
 }
 
+TEST_CASE("model JSON: a continuous model whose discretization overflows is rejected", "[api][json]") {
+  // e^(1000 · 1) = inf: the discrete A would not be finite.
+  const InputError e = expect_input_error(
+      [] { loopid::api::parse_model(json::parse(R"({"continuous": true, "dt": 1, "A": 1000, "B": 1, "C": 1})")); });
+  CHECK(e.details()[0].field == "model.A");
+  CHECK(e.details()[0].message ==
+        "its zero-order-hold discretization at dt = 1 is not finite (entries too large for this sample time)");
+  // e^700 ≈ 1e304 is finite, the input column (e^700 − 1)/700 · 1e10 is not.
+  const InputError b = expect_input_error([] {
+    loopid::api::parse_model(json::parse(R"({"continuous": true, "dt": 1, "A": 700, "B": 1e10, "C": 1})"));
+  });
+  CHECK(b.details()[0].field == "model.B");
+}
+
 TEST_CASE("model JSON: dimension errors name the field", "[api][json]") {
   struct Case {
     const char* key;

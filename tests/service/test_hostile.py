@@ -382,6 +382,15 @@ class HostileRequests(ServiceTest):
         body = b"t,u1,y1\n" + b"".join(b"%d,a,b\n" % k for k in range(50000))
         self.expect(post("/v1/jobs", body, "text/csv"), 400, "invalid-input")
 
+    def test_35b_ragged_row_with_unterminated_quote_answers(self):
+        # (Found by fuzz_http: the cell count of a ragged row never ended.)
+        self.expect(post("/v1/datasets", b't,u1,y1\n0,1,2,3,"4\n', "text/csv"), 400, "invalid-input")
+
+    def test_35c_frf_column_index_beyond_int(self):
+        # (Found by fuzz_csv: the index overflowed std::stoi, answered 500.)
+        body = b'{"method": "frequency", "dt": 0.1, "dataset": {"csv": "f,G1_99999999999_re\\n1,2\\n"}}'
+        self.expect(post("/v1/jobs", body, "application/json"), 400, "invalid-input")
+
     # ---- limits for priors and orders -----------------------------------------
 
     def test_36_prior_too_many_states(self):
