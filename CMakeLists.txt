@@ -54,16 +54,27 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(Threads REQUIRED)
 
 # ---- core: the identification library (Eigen + standard library only) ----
-file(GLOB_RECURSE LOOPID_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/core/*.cpp)
-add_library(loopid_core STATIC ${LOOPID_CORE_SOURCES})
-target_include_directories(loopid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(loopid_core PUBLIC Eigen3::Eigen Threads::Threads)
-target_compile_options(loopid_core PRIVATE ${LOOPID_WARNINGS})
-if(LOOPID_FUZZ)
-  # The fuzz targets reach core only through the option checks, the data
-  # and model types and c2d_zoh (no job runs). Still instrumented, at -O0
-  # with line tables it builds in well under half the time (docs/hardening.md).
-  target_compile_options(loopid_core PRIVATE -O0 -gline-tables-only)
+# With LOOPID_FUZZ the fuzz targets reach core only through the option
+# checks, the data and model types and c2d_zoh (no job runs): a core
+# library built before (LOOPID_CORE_LIBRARY, e.g. build/libloopid_core.a of
+# the Release build; GCC and clang share libstdc++) can be linked instead of
+# compiling core again. It is then not instrumented (docs/hardening.md).
+set(LOOPID_CORE_LIBRARY "" CACHE FILEPATH "LOOPID_FUZZ only: link this prebuilt libloopid_core.a instead of building core")
+if(LOOPID_FUZZ AND LOOPID_CORE_LIBRARY)
+  add_library(loopid_core STATIC IMPORTED)
+  set_target_properties(loopid_core PROPERTIES IMPORTED_LOCATION ${LOOPID_CORE_LIBRARY}
+                        INTERFACE_INCLUDE_DIRECTORIES ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(loopid_core INTERFACE Eigen3::Eigen Threads::Threads)
+else()
+  file(GLOB_RECURSE LOOPID_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/core/*.cpp)
+  add_library(loopid_core STATIC ${LOOPID_CORE_SOURCES})
+  target_include_directories(loopid_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(loopid_core PUBLIC Eigen3::Eigen Threads::Threads)
+  target_compile_options(loopid_core PRIVATE ${LOOPID_WARNINGS})
+  if(LOOPID_FUZZ)
+    # Instrumented, at -O0 with line tables: it builds in well under half the time.
+    target_compile_options(loopid_core PRIVATE -O0 -gline-tables-only)
+  endif()
 endif()
 
 # ---- api: wire formats (CSV, JSON), job spec, result JSON ----

@@ -14,7 +14,7 @@
 # leaks, times out (-timeout=10) or exceeds -rss_limit_mb=2048; the inputs
 # that did are copied to fuzz/regressions/<target>/ (commit them).
 # Environment: FUZZ_SECONDS (per target), FUZZ_BUILD_DIR (default build-fuzz),
-# FUZZ_CXX (default clang++-15). Prints each stage's time, and per target
+# FUZZ_CXX (default clang++-15), FUZZ_CORE_LIBRARY (a prebuilt core library). Prints each stage's time, and per target
 # the executions run and the coverage reached.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -65,8 +65,12 @@ fi
 
 stage "configure $build ($cxx, LOOPID_FUZZ=ON)"
 # Debug: assertions stay on; LOOPID_FUZZ adds -O1 and the sanitizers.
+# FUZZ_CORE_LIBRARY: a prebuilt libloopid_core.a to link instead of
+# compiling core with clang (scripts/test.sh passes its Release build's).
+core=()
+[ -n "${FUZZ_CORE_LIBRARY:-}" ] && core=(-DLOOPID_CORE_LIBRARY="$(realpath "$FUZZ_CORE_LIBRARY")")
 cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_COMPILER="$cxx" -DLOOPID_FUZZ=ON \
-  -DLOOPID_BUILD_TESTS=OFF -DLOOPID_BUILD_SERVER=ON -DLOOPID_WERROR=ON "${launcher[@]}" >/dev/null
+  -DLOOPID_BUILD_TESTS=OFF -DLOOPID_BUILD_SERVER=ON -DLOOPID_WERROR=ON "${core[@]}" "${launcher[@]}" >/dev/null
 stage "build ${targets[*]}"
 cmake --build "$build" -j "$(nproc)" --target "${targets[@]}"
 

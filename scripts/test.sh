@@ -58,6 +58,7 @@ fi
 if [ "$build" = build ] && [ "${LOOPID_SKIP_FUZZ:-0}" != 1 ]; then
   cd ..
   stage "fuzz: ${FUZZ_SECONDS:-20} s per target"
-  FUZZ_SECONDS="${FUZZ_SECONDS:-20}" FUZZ_BUILD_DIR="$build/fuzz-build" bash scripts/fuzz.sh
+  FUZZ_SECONDS="${FUZZ_SECONDS:-20}" FUZZ_BUILD_DIR="$build/fuzz-build" FUZZ_CORE_LIBRARY="$build/libloopid_core.a" \
+    bash scripts/fuzz.sh
 fi
 stage "done: $ran tests passed"

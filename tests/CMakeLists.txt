@@ -40,7 +40,7 @@ set_tests_properties(api.openapi_lint PROPERTIES LABELS docs TIMEOUT 60)
 # clang-15 in a folder of their own inside this build folder when needed.
 add_test(NAME fuzz.regressions COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/fuzz.sh --replay-only)
 set_tests_properties(fuzz.regressions PROPERTIES
-  ENVIRONMENT "FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz-build"
+  ENVIRONMENT "FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz-build;FUZZ_CORE_LIBRARY=$<TARGET_FILE:loopid_core>"
   TIMEOUT 1800
   LABELS fuzz)
 
