@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Installs the Debian bookworm packages loopid needs to build, test and run,
 # skipping those already present. Run as root (or with sudo available).
+#   scripts/install-deps.sh             the build and run dependencies
+#   scripts/install-deps.sh PKG...      these packages instead (install-test-deps.sh)
 set -euo pipefail
 packages=(
   build-essential cmake ninja-build pkg-config
@@ -8,6 +10,7 @@ packages=(
   libsqlite3-dev libssl-dev zlib1g-dev libbrotli-dev
   python3 python3-numpy curl
 )
+[ "$#" -gt 0 ] && packages=("$@")
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -19,5 +22,5 @@ if [ "${#missing[@]}" -gt 0 ]; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
 else
-  echo "all build dependencies present"
+  echo "all packages present: ${packages[*]}"
 fi

@@ -6,20 +6,7 @@
 # Node 20 and npm come with the machine; Debian's npm is not installed over them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-packages=(clang-15 libfuzzer-15-dev python3-jsonschema python3-yaml python3-scipy procps)
-missing=()
-for p in "${packages[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if [ "${#missing[@]}" -gt 0 ]; then
-  echo "installing test packages: ${missing[*]}"
-  SUDO=""
-  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
-else
-  echo "all test packages present"
-fi
+bash scripts/install-deps.sh clang-15 libfuzzer-15-dev python3-jsonschema python3-yaml python3-scipy procps
 
 # npm tools, pinned; installed once into tests/.node (ignored by git).
 redocly_version=2.77.0
