@@ -29,6 +29,8 @@ run_tsan() {
   cmake --build build-tsan -j "$(nproc)" --target loopid-server loopid loopid_server_unit loopid_store_test
   # halt_on_error: the first race fails the server process, so its test fails.
   export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 exitcode=66 suppressions=$PWD/tests/tsan.supp"
+  # The instrumented server runs 10-20x slower: the tests' waits scale (tests/service/service_common.py).
+  export LOOPID_TEST_SLOWDOWN="${LOOPID_TEST_SLOWDOWN:-20}"
   stage "service tests under ThreadSanitizer"
   (cd build-tsan && ctest --no-tests=error --output-on-failure -L service --timeout 1800)
 }

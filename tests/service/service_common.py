@@ -33,6 +33,18 @@ from openapi_check import check as check_response, check_raw, run_script  # noqa
 
 openapi_check.install()
 
+# Waits and deadlines are multiplied by LOOPID_TEST_SLOWDOWN (default 1):
+# under ThreadSanitizer the server runs 10-20x slower (scripts/sanitize.sh
+# sets 20), and a test must then fail on what the server did, not on how
+# long it took. Bounds that are themselves the subject of a test (a hang
+# bound, --header-timeout) are not scaled.
+SLOWDOWN = max(1.0, float(os.environ.get("LOOPID_TEST_SLOWDOWN", "1") or "1"))
+
+
+def scaled(seconds):
+    """`seconds` times LOOPID_TEST_SLOWDOWN."""
+    return seconds * SLOWDOWN
+
 
 def server_binary():
     path = os.environ.get("LOOPID_SERVER")
@@ -71,7 +83,7 @@ class Server:
         self.log_file = open(self.log_path, "wb")
         cmd = [server_binary(), "--listen", "127.0.0.1:0", "--store", "sqlite:" + self.db] + self.args
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.log_file, env=self.env, cwd=self.workdir)
-        deadline = time.time() + timeout
+        deadline = time.time() + scaled(timeout)
         line = b""
         while time.time() < deadline:
             ready, _, _ = select.select([self.proc.stdout], [], [], 0.2)
@@ -115,7 +127,7 @@ class Server:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         try:
-            code = self.proc.wait(timeout=timeout)
+            code = self.proc.wait(timeout=scaled(timeout))
         except subprocess.TimeoutExpired:
             self.proc.kill()
             code = self.proc.wait()
@@ -147,7 +159,7 @@ class Server:
         for k, v in (headers or {}).items():
             req.add_header(k, v)
         try:
-            with urllib.request.urlopen(req, timeout=timeout) as resp:
+            with urllib.request.urlopen(req, timeout=scaled(timeout)) as resp:
                 return resp.status, {k.lower(): v for k, v in resp.headers.items()}, resp.read()
         except urllib.error.HTTPError as e:
             body = e.read()
@@ -173,7 +185,7 @@ class Server:
         return self.json("POST", "/v1/jobs", json.dumps(spec), h)
 
     def wait_job(self, job_id, timeout=60, headers=None):
-        deadline = time.time() + timeout
+        deadline = time.time() + scaled(timeout)
         while True:
             left = max(0.0, deadline - time.time())
             status, hdrs, doc = self.json("GET", "/v1/jobs/%s?wait=%d" % (job_id, min(60, max(1, int(left)))),
@@ -186,7 +198,7 @@ class Server:
                 time.sleep(float(hdrs["retry-after"]))
 
     def wait_ready(self, timeout=10):
-        deadline = time.time() + timeout
+        deadline = time.time() + scaled(timeout)
         while time.time() < deadline:
             try:
                 if self.request("GET", "/readyz", timeout=2)[0] == 200:

@@ -10,7 +10,7 @@ import tempfile
 import time
 import unittest
 
-from service_common import Server, ServiceTest, check_raw, gen_data, main, server_binary, small_csv
+from service_common import Server, ServiceTest, check_raw, gen_data, main, scaled, server_binary, small_csv
 
 # A job that takes several seconds (markov_order 600 on 200 000 samples:
 # ~25 s alone on one core) and passes a cancellation checkpoint every
@@ -28,7 +28,7 @@ def long_csv():
 
 
 def wait_for_state(server, job_id, states, timeout=30, headers=None):
-    deadline = time.time() + timeout
+    deadline = time.time() + scaled(timeout)
     while time.time() < deadline:
         code, _, doc = server.json("GET", "/v1/jobs/" + job_id, headers=headers)
         if code == 200 and doc["status"] in states:
@@ -299,7 +299,7 @@ class Lifecycle(unittest.TestCase):
     def run_server_expect_failure(self, args, env=None):
         e = dict(os.environ)
         e.update(env or {})
-        p = subprocess.run([server_binary()] + args, capture_output=True, text=True, timeout=20, cwd=self.dir, env=e)
+        p = subprocess.run([server_binary()] + args, capture_output=True, text=True, timeout=scaled(20), cwd=self.dir, env=e)
         self.assertNotEqual(p.returncode, 0, p)
         self.assertNotIn("listening on", p.stdout)
         return p.stderr
@@ -345,7 +345,7 @@ class Lifecycle(unittest.TestCase):
             self.assertTrue(os.path.exists(os.path.join(self.dir, "loopid-data", "loopid.db")))
         finally:
             p.terminate()
-            self.assertEqual(p.wait(timeout=30), 0)
+            self.assertEqual(p.wait(timeout=scaled(30)), 0)
             p.stdout.close()
 
 
