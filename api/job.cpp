@@ -145,9 +145,24 @@ RecursiveOptions parse_recursive(const json& j, const std::string& field, json* 
 }
 
 /// The spec's "frequency" object: degree ("auto" or p >= 1), form
-/// (auto|lmfd|rmfd), segment_length, overlap, use_reference, refit.
+/// (auto|lmfd|rmfd), segment_length, overlap, use_reference, refit,
+/// sk_iterations (>= 0), refine_iterations (>= 0), allow_unstable.
 void parse_frequency(const json& j, const std::string& field, FrequencyOptions* fo, WelchOptions* wo, json* normalized) {
-  reject_unknown(j, field, {"degree", "form", "segment_length", "overlap", "use_reference", "refit"});
+  reject_unknown(j, field, {"degree", "form", "segment_length", "overlap", "use_reference", "refit", "sk_iterations",
+                            "refine_iterations", "allow_unstable"});
+  const auto count = [&](const char* key, int* out) {
+    if (!j.contains(key)) return;
+    const json& v = j[key];
+    if (!v.is_number_integer() || v.get<long long>() < 0 || v.get<long long>() > 10000)
+      fail(field + "." + key, std::string("must be an integer in 0..10000 (0: off)"));
+    *out = static_cast<int>(v.get<long long>());
+  };
+  count("sk_iterations", &fo->sk_iterations);
+  count("refine_iterations", &fo->refine.max_iterations);
+  if (j.contains("allow_unstable")) {
+    if (!j["allow_unstable"].is_boolean()) fail(field + ".allow_unstable", "must be true or false");
+    fo->refine.allow_unstable = j["allow_unstable"].get<bool>();
+  }
   if (j.contains("degree")) fo->degree = auto_or_int(j["degree"], field + ".degree", 1);
   if (j.contains("form")) {
     if (!j["form"].is_string()) fail(field + ".form", "must be auto, lmfd or rmfd");

@@ -631,6 +631,17 @@ components:
             overlap: {type: number, description: 'Welch overlap fraction, default 0.5'}
             use_reference: {type: boolean, description: 'closed-loop data: G = S_yr S_ur^-1 (default true)'}
             refit: {type: boolean, description: 'refit B, D to the FRF with A, C fixed (default true)'}
+            sk_iterations: {type: integer, minimum: 0, maximum: 10000, description: 'Sanathanan-Koerner reweightings of the matrix-fraction fit (default 20; 0: the plain linear fit)'}
+            refine_iterations: {type: integer, minimum: 0, maximum: 10000, description: 'Levenberg-Marquardt iterations on the weighted FRF output error over a modal realisation (default 100; 0: no refinement). Weights: the FRF data''s w column'}
+            allow_unstable: {type: boolean, description: 'let the refinement place poles outside the unit circle (FRFs of open-loop-unstable plants measured in closed loop); default false: stable poles'}
+    Warning:
+      type: object
+      required: [code, detail]
+      additionalProperties: false
+      description: docs/api.md "Warnings"
+      properties:
+        code: {type: string, enum: [residuals_not_white, residuals_not_independent, frequency_grid_too_coarse, mode_outside_band], description: 'stable identifier'}
+        detail: {type: string, description: 'what was found, with figures'}
     Result:
       type: object
       description: docs/api.md "Result"; more fields may be present. Non-finite numbers are null.
@@ -639,6 +650,7 @@ components:
         message: {type: string}
         method: {type: string}
         method_reason: {type: string}
+        warnings: {type: array, items: {$ref: '#/components/schemas/Warning'}, description: 'what the user must know about this result (every method; empty when nothing was found)'}
         model: {type: object}
         hankel_singular_values: {type: array, items: {type: number, nullable: true}}
         hankel: {type: object, description: 'Hankel size and Markov sequence that chose the order'}

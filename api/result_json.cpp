@@ -160,6 +160,9 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   if (!res.message.empty()) j["message"] = res.message;
   j["method"] = to_string(res.method);
   j["method_reason"] = res.method_reason;
+  json warnings = json::array();
+  for (const ResultWarning& w : res.warnings) warnings.push_back({{"code", w.code}, {"detail", w.detail}});
+  j["warnings"] = std::move(warnings);
   j["model"] = model_json(res.model);
 
   // The order is chosen on the Hankel matrix of the system Markov parameters
@@ -453,6 +456,18 @@ json frequency_json(const FrequencyIdentifyResult& r, int max_points) {
   j["lmfd"] = mfd_summary_json(r.frequency.lmfd);
   j["rmfd"] = mfd_summary_json(r.frequency.rmfd);
   j["input_matrices_refit"] = r.frequency.input_matrices_refit;
+  j["sk_iterations"] = chosen.sk_iterations;
+  j["linear_output_error"] = number_json(chosen.linear_output_error);
+  j["sk_output_error"] = number_json(chosen.sk_output_error);
+  const FrfRefinement& rf = r.frequency.refinement;
+  j["refinement"] = {{"status", to_string(rf.status)},
+                     {"applied", rf.applied},
+                     {"iterations", rf.iterations},
+                     {"error_before", number_json(rf.error_before)},
+                     {"error_after", number_json(rf.error_after)},
+                     {"parameterization", rf.parameterization},
+                     {"stability", rf.stability_rule},
+                     {"message", rf.message}};
   return j;
 }
 

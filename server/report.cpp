@@ -60,6 +60,9 @@ std::string render_report(const std::string& job_id, const std::string& status, 
   if (result && result->is_object()) {
     const json& r = *result;
     row(out, "method", show(at_path(r, {"method"})));
+    const json& warnings = at_path(r, {"warnings"});
+    if (warnings.is_array())
+      for (const auto& w : warnings) row(out, "warning", show(at_path(w, {"code"})) + ": " + show(at_path(w, {"detail"})));
     json order = at_path(r, {"model", "order"});
     if (order.is_null()) order = at_path(r, {"order_selection", "order"});
     row(out, "order", show(order));

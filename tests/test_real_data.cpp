@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "core/methods/frequency.hpp"
 #include "core/okid/identify.hpp"
 #include "support/real_data.hpp"
 
@@ -129,4 +130,37 @@ TEST_CASE("OKID without the refinement on the glass furnace trades outputs 1-3 f
   // Outputs 1-3 are better without it, 4-6 better with it, each by > 5 points.
   for (Eigen::Index i = 0; i < 3; ++i) CHECK(off.validation.fit_percent(i) > on.validation.fit_percent(i) + 5.0);
   for (Eigen::Index i = 3; i < 6; ++i) CHECK(on.validation.fit_percent(i) > off.validation.fit_percent(i) + 5.0);
+}
+
+// The frequency method on measured data: the flexible robot arm (DaISy,
+// lightly damped), FRF from the identification half (first 512 samples) by
+// Welch H1 (Hann, 50 % overlap, 128-sample segments: 6 segments, resolution
+// fs/128), fitted at order 4 and scored in the time domain on the second
+// half, against OKID (order 4) on the same halves. Required: within 2 fit
+// points of OKID (the FRF carries the data's information through 63 bins
+// only, and a free-run fit of a lightly damped arm is sensitive to the modes'
+// damping). The figures are in docs/methods.md "Frequency".
+TEST_CASE("Frequency method on the robot arm's Welch FRF: time-domain fit within 2 points of OKID", "[real][frequency]") {
+  const RealCase c{"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 512, 512, 512, 4, 20, {}, 0};
+  const Eigen::MatrixXd cols = read_columns(real_path(c.file));
+  const loopid::Dataset all = make_dataset(cols, c);
+  const loopid::Dataset id = all.segment(0, 512), val = all.segment(512, 512);
+  loopid::IdentifyOptions opt;
+  opt.era.order = 4;
+  opt.arx.markov_order = c.block_rows;
+  const loopid::IdentifyResult okid = loopid::identify(id, &val, opt);
+  REQUIRE(okid.status == loopid::Status::kSuccess);
+  loopid::FrequencyOptions fo;
+  loopid::WelchOptions wo;
+  wo.segment_length = 128;
+  const loopid::FrequencyIdentifyResult fr = loopid::identify_frequency_data(id, &val, opt, fo, wo);
+  INFO(fr.result.message);
+  REQUIRE(fr.result.status == loopid::Status::kSuccess);
+  REQUIRE(fr.result.has_validation);
+  const double f_fit = fr.result.validation.fit_percent(0), o_fit = okid.validation.fit_percent(0);
+  std::ostringstream msg;
+  msg << "robot arm halves: frequency " << f_fit << " % (" << fr.frequency.refinement.message << ", FRF fit "
+      << fr.frequency.fit_percent.transpose() << " %), OKID " << o_fit << " %";
+  WARN(msg.str());
+  CHECK(f_fit >= o_fit - 2.0);
 }

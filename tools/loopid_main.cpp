@@ -257,6 +257,9 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
   if (!id["feedback"].empty()) os << ", feedback [" << names(id["feedback"]) << "]";
   os << "\n";
   os << "  method      " << r["method"].get<std::string>() << " (" << r["method_reason"].get<std::string>() << ")\n";
+  if (r.contains("warnings") && r["warnings"].is_array())
+    for (const json& w : r["warnings"])
+      os << "  WARNING     " << w.value("code", "") << ": " << w.value("detail", "") << "\n";
   print_regression(r, os);
   os << "  Hankel      " << r["hankel"]["block_rows"] << " block rows x " << r["hankel"]["block_columns"]
      << " block columns\n";

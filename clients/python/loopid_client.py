@@ -271,6 +271,8 @@ def summary(job, result=None):
             lines.append("mode: %.4g Hz, damping %.4g%s%s" % (mode.get("frequency_hz") or 0.0, mode.get("damping_ratio") or 0.0,
                                                             " (complex pair)" if mode["pair"] else "",
                                                             "" if mode.get("stable", True) else ", unstable"))
+        for w in result.get("warnings") or []:
+            lines.append("warning: %s: %s" % (w.get("code"), w.get("detail")))
     return "\n".join(lines)
 
 

@@ -129,7 +129,35 @@ struct MfdFit {
 };
 
 /// LMFD (§9.3) or RMFD (§9.4) linear least-squares fit of degree p ≥ 1.
-MfdFit fit_matrix_fraction(const FrequencyData& data, MatrixFraction form, int degree);
+///
+/// With `previous` (a fit of the same form and channels): one
+/// Sanathanan–Koerner step. The equation error of the LMFD at z_k is
+///   E_k = Q̄(z_k) G_k − R̄(z_k) = Q̄(z_k) (G_k − Ĝ(z_k)),
+/// so it weights the output error by Q̄(z_k), smallest exactly at the
+/// resonances. Weighting by W_k = Q̄_prev(z_k)⁻¹ (the previous denominator),
+///   min Σ_k w_k² ‖W_k (Θ̄ Φ̄_k − G_k)‖_F²,  vec: (Φ̄_kᵀ ⊗ W_k) vec Θ̄ = vec(W_k G_k),
+/// is linear in Θ̄ and tends to the output error G_k − Ĝ_k as Q̄ → Q̄_prev
+/// (Sanathanan & Koerner, IEEE TAC 8, 1963). RMFD: E_k = (G_k − Ĝ_k) Q(z_k),
+/// weighted on the right by V_k = Q_prev(z_k)⁻¹: (V_kᵀ ⊗ Φ_k) vec Θ = vec(G_k V_k).
+/// The outputs' (columns') equations no longer decouple: one solve of
+/// 2·K·q·m real rows and d·q (d·m) unknowns.
+MfdFit fit_matrix_fraction(const FrequencyData& data, MatrixFraction form, int degree,
+                           const MfdFit* previous = nullptr);
+
+/// The fit's denominator at z: Q̄(z) = I_q + Σ Q̄_i z^{−i} (LMFD) or
+/// Q(z) = I_m + Σ Q_i z^{−i} (RMFD).
+Eigen::MatrixXcd mfd_denominator(const MfdFit& fit, std::complex<double> z);
+
+/// The fit's response Ĝ(z) = Q̄(z)⁻¹ R̄(z) (LMFD) or R(z) Q(z)⁻¹ (RMFD).
+Eigen::MatrixXcd mfd_response(const MfdFit& fit, std::complex<double> z);
+
+/// What the grid can support of `model`'s modes, for the result's warnings:
+/// `frequency_grid_too_coarse` for an underdamped mode (0 < ζ < 0.5) inside
+/// the measured band with fewer than 5 frequencies in its half-power band
+/// [f_n (1 − ζ), f_n (1 + ζ)] (its frequency and damping are then not
+/// resolved by the data), `mode_outside_band` for a mode above the highest or
+/// below the lowest measured frequency (extrapolated).
+std::vector<ResultWarning> frequency_grid_warnings(const FrequencyData& data, const StateSpace& model);
 
 /// System Markov parameters Y_0 … Y_count of a fit (recursions of §9.3/§9.4).
 std::vector<Eigen::MatrixXd> mfd_markov(const MfdFit& fit, int count);
@@ -143,6 +171,48 @@ double frf_relative_error(const FrequencyData& data, const std::vector<Eigen::Ma
 /// Per channel (i, j), row-major over outputs then inputs:
 /// 100 (1 − ‖w (G_ij − Ĝ_ij)‖ / ‖w G_ij‖).
 Eigen::VectorXd frf_fit_percent(const FrequencyData& data, const std::vector<Eigen::MatrixXcd>& fitted);
+
+/// Output-error refinement of a model fitted to an FRF:
+///   min_θ Σ_k w_k² ‖G_k − Ĝ(z_k; θ)‖_F²,  Ĝ(z) = C (zI − A)⁻¹ B + D,
+/// by Levenberg–Marquardt (Marquardt's diagonal scaling) over a real modal
+/// realisation: A = blockdiag(λ_i, [σ_j ω_j; −ω_j σ_j]) (n parameters: one per
+/// real pole, two per pair σ ± jω), B, C and D free. With R_b = (zI − A_b)⁻¹
+/// of block b (1/(z − λ), or [z−σ, ω; −ω, z−σ] / ((z−σ)² + ω²)) the
+/// derivatives are ∂Ĝ/∂λ = C_b R_b² B_b, ∂Ĝ/∂σ = C_b R_b² B_b,
+/// ∂Ĝ/∂ω = C_b R_b E R_b B_b (E = [0 1; −1 0]), ∂Ĝ/∂B_ij = (C R)_{:i} e_jᵀ,
+/// ∂Ĝ/∂C_li = e_l (R B)_{i:}, ∂Ĝ/∂D_lj = e_l e_jᵀ. The modal form is well
+/// conditioned for lightly damped modes, where the linear fits are weakest.
+/// Stability (default): poles outside the unit circle are reflected to 1/p̄
+/// before the first step, and steps that leave the circle are rejected.
+/// A real pole stays real and a pair stays a pair.
+struct FrfRefineOptions {
+  int max_iterations = 100;          ///< Levenberg–Marquardt iterations; 0 = no refinement
+  bool allow_unstable = false;       ///< true: poles may leave the unit circle (FRFs of unstable plants)
+  double relative_tolerance = 1e-10; ///< stop when an accepted step lowers the cost by less (relative)
+  /// Per-entry weights ω_k (q × m, one per frequency) multiplying w_k: the
+  /// cost is Σ_k Σ_ij (w_k ω_k,ij |G_k,ij − Ĝ_k,ij|)². Empty = all ones.
+  /// `identify_frequency` fills them from `FrequencyOptions::relative_weighting`.
+  std::vector<Eigen::MatrixXd> entry_weights;
+  /// Messages print field and value ("refine_iterations = -1, must be >= 0").
+  bool is_valid(std::string* why) const;
+};
+
+struct FrfRefinement {
+  Status status = Status::kNotRun;   ///< kSuccess (ran), kNotRun (off), kRankDeficient (no modal basis)
+  std::string message;
+  bool applied = false;              ///< the refined model replaced the start model
+  int iterations = 0;
+  double error_before = 0.0, error_after = 0.0;  ///< weighted relative FRF error (frf_relative_error)
+  std::string parameterization, stability_rule;
+};
+
+/// Refines `model` in place (when the refinement lowers the error, or made an
+/// unstable start stable) and reports what it did; `feedthrough` = false
+/// keeps D = 0. K is set to zero (an FRF carries no noise model).
+/// 	hrows std::invalid_argument when the model's channels differ from the
+///         FRF's; loopid::Cancelled when `cancel` (may be null) fires.
+FrfRefinement refine_frf_model(const FrequencyData& data, bool feedthrough, const FrfRefineOptions& options,
+                               StateSpace* model, const CancelToken* cancel = nullptr);
 
 struct FrequencyOptions {
   /// Matrix-fraction degree p (0 = automatic: for each form, the p in
@@ -159,12 +229,33 @@ struct FrequencyOptions {
   /// After ERA, refit B and D by weighted linear least squares on the FRF with
   /// A and C fixed (Ĝ is linear in B, D).
   bool refit_input_matrices = true;
+  /// Sanathanan–Koerner reweightings of the chosen degree's fit (each weights
+  /// the equations by the previous fit's inverse denominator; the iterate
+  /// with the smallest output error is kept). 0 = the plain linear fit.
+  int sk_iterations = 20;
+  /// The output-error refinement of the realised model (`refine_frf_model`).
+  FrfRefineOptions refine;
+  /// The estimation weighs each entry's error relative to its measured
+  /// magnitude, ω_k,ij = 1 / max(|G_k,ij|, 1e-3 max_k |G_k,ij|) (times the data's
+  /// w_k): the errors of a measured FRF scale with its magnitude (the
+  /// variance of an H1 estimate is (1 − γ²)/(2 n_seg γ²) |G|²), so this is the
+  /// maximum-likelihood weighting for them. The Sanathanan–Koerner fits use
+  /// the frequency's scalar share 1/‖G_k‖_F · √(q m). false: absolute errors
+  /// (times w_k). The reported fits (`fit_percent`, `relative_error`) use the
+  /// data's w_k only.
+  bool relative_weighting = true;
   /// Messages print field and value ("degree = -1, must be >= 0 (0 = auto)").
   bool is_valid(std::string* why) const;
 };
 
 struct FrequencyFitSummary {
   MfdFit fit;
+  int sk_iterations = 0;          ///< reweightings run
+  double sk_output_error = 0.0;   ///< output error ‖w (G − Q̄⁻¹R̄)‖ / ‖w G‖ of the kept fit
+  double linear_output_error = 0.0;  ///< the same of the plain linear fit
+  /// `frequency_grid_too_coarse` for a better-scoring order that was not kept
+  /// because the grid does not resolve one of its modes.
+  std::vector<ResultWarning> warnings;
   std::vector<std::pair<int, double>> degree_candidates;  ///< (p, criterion)
   std::string degree_rule;
   EraResult era;
@@ -189,6 +280,9 @@ struct FrequencyResult {
   Eigen::VectorXd fit_percent;           ///< per channel
   double relative_error = 0.0;
   std::string solver;  ///< how the chosen fit's linear equations were solved
+  FrfRefinement refinement;  ///< output-error refinement of the chosen form's model
+  /// Facts the user must see (`frequency_grid_too_coarse`, `mode_outside_band`).
+  std::vector<ResultWarning> warnings;
 };
 
 /// SSFD identification from FRF data: per form (both, or `options.form`)

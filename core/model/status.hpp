@@ -25,6 +25,16 @@ enum class Status {
 
 const char* to_string(Status status);
 
+/// A fact about a successful result that the user must see: an assumption of
+/// the method that the data do not meet (residuals not white, not independent
+/// of the reference), or data that cannot support part of the result (a
+/// frequency grid too coarse for a mode). `code` is a stable identifier
+/// (snake_case), `detail` says what was found, with figures.
+struct ResultWarning {
+  std::string code;
+  std::string detail;
+};
+
 class CancelProbe;
 
 /// Cooperative cancellation: the core polls the token at checkpoints

@@ -401,6 +401,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     }
     if (res.method == Method::kOcid) controller_stage(options, count, &res);
     res.modes = modes(res.model);
+    check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
   });

@@ -111,6 +111,11 @@ struct IdentifyResult {
   std::vector<Eigen::MatrixXd> step_identified, step_prior;
   bool step_closed_loop = false;
   std::map<std::string, double> timings_ms;
+  /// What the user must know about a successful result (core/model/status.hpp
+  /// `ResultWarning`): the method's assumptions the data do not meet
+  /// (`check_assumptions` of core/okid/pipeline.hpp), a frequency grid too
+  /// coarse for a mode. Empty when nothing was found.
+  std::vector<ResultWarning> warnings;
 };
 
 /// Identifies a model from `identification` by the OKID/OCID chain: channel

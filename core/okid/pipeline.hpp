@@ -73,6 +73,19 @@ DetrendInfo identification_means(const Dataset& data, bool detrend);
 /// the message ("the data", "the FRF"). Throws std::invalid_argument.
 void check_prior(const StateSpace* prior, int inputs, int outputs, double dt, const std::string& data_name);
 
+/// Adds to `res->warnings` what the residuals of `res->model` on the
+/// identification data (about `res->operating_point`, the first tenth and at
+/// most 500 samples left out) say against the method's assumptions:
+///  - `residuals_not_white`: a model with K whose one-step prediction errors
+///    fail the Ljung–Box test over lags 1–20 (p < 1e-4) with a largest
+///    |autocorrelation| above max(0.05, 4/√N');
+///  - `residuals_not_independent`: prediction errors (simulation errors of a
+///    model without K) correlated with the reference r (closed loop) or u
+///    (open loop) over lags 0–20, by the same two bars.
+/// Nothing is added for a model whose predictor (or, without K, whose A) is
+/// unstable, or for fewer than 200 samples. `cancel` may be null.
+void check_assumptions(IdentifyResult* res, const Dataset& identification, const CancelToken* cancel);
+
 /// The common tail. With `validation`: checks it against the model's
 /// channels, removes the identification operating point from it, validates
 /// the identified model (closing the loop with the given controller, else the

@@ -20,6 +20,9 @@ bool FrequencyOptions::is_valid(std::string* why) const {
   OptionCheck check;
   check.nested("era", era);
   check.that(degree >= 0, "degree", degree, ">= 0 (0 = auto)");
+  check.at_least("sk_iterations", sk_iterations, 0);
+  std::string r;
+  if (!refine.is_valid(&r)) check.that(false, "refine", r, "valid");
   return check.result(why);
 }
 
@@ -70,17 +73,91 @@ int unknowns_per_column(MatrixFraction form, int p, int q, int m) {
   return form == MatrixFraction::kLeft ? p * q + (p + 1) * m : p * m + (p + 1) * q;
 }
 
-/// The fit of one form at the given degree, or the degree in p_min … p_max
-/// minimising K' log(RSS_p / K') + 2 · unknowns (the smallest with an exact
-/// fit, when one is). Sets s->fit, degree_candidates and degree_rule; false
-/// (with s->message) when a given degree has more unknowns than equations.
+/// Output error ‖w (G − Ĝ_fit)‖ / ‖w G‖ of a matrix-fraction fit (+inf when
+/// its denominator is singular at some frequency).
+double fit_output_error(const FrequencyData& data, const MfdFit& fit) {
+  double num = 0.0, den = 0.0;
+  for (Eigen::Index k = 0; k < data.f.size(); ++k) {
+    const Eigen::MatrixXcd Gh = mfd_response(fit, frequency_detail::unit_circle_point(data, k));
+    if (!Gh.allFinite()) return std::numeric_limits<double>::infinity();
+    const double w2 = std::pow(weight(data, k), 2);
+    num += w2 * (data.G[static_cast<std::size_t>(k)] - Gh).squaredNorm();
+    den += w2 * data.G[static_cast<std::size_t>(k)].squaredNorm();
+  }
+  return den > 0 ? std::sqrt(num / den) : std::sqrt(num);
+}
+
+/// Sanathanan–Koerner reweightings of s->fit at its degree (`fit_matrix_fraction`
+/// with the previous fit): until the output error changes by less than 1e-4
+/// (relative) or `options.sk_iterations`; the iterate with the smallest output
+/// error is kept (the iteration is not monotone).
+void reweight(const FrequencyData& data, const FrequencyOptions& options, const CancelToken* cancel,
+              FrequencyFitSummary* s) {
+  s->linear_output_error = fit_output_error(data, s->fit);
+  double best = s->linear_output_error, previous = best;
+  MfdFit current = s->fit, kept = s->fit;
+  for (int it = 1; it <= options.sk_iterations && best > 1e-13; ++it) {
+    check_cancel(cancel);
+    MfdFit next = fit_matrix_fraction(data, s->fit.form, s->fit.degree, &current);
+    const double e = fit_output_error(data, next);
+    s->sk_iterations = it;
+    if (!std::isfinite(e)) break;
+    if (e < best) {
+      best = e;
+      kept = next;
+    }
+    if (std::abs(e - previous) <= 1e-4 * previous) break;
+    previous = e;
+    current = std::move(next);
+  }
+  s->fit = kept;
+  s->sk_output_error = best;
+}
+
+/// Real residuals of the output error (2 · frequencies · q · m): the sample
+/// size of the information criteria.
+double residual_count(const FrequencyData& data) {
+  return 2.0 * static_cast<double>(data.f.size()) * data.num_outputs() * data.num_inputs();
+}
+
+/// BIC of a relative output error e with `parameters` free parameters:
+/// K' log e² + parameters · log K' (the constant ‖w G‖² drops out).
+double bic(double e, double parameters, double Kp) {
+  return Kp * std::log(std::max(e * e, 1e-300)) + parameters * std::log(Kp);
+}
+
+/// Free parameters of an order-n state-space model: n (m + q) + q m.
+double system_parameters(int n, int q, int m) { return static_cast<double>(n) * (m + q) + static_cast<double>(q) * m; }
+
+/// The refinement's weighted relative error of `fitted`:
+/// √(Σ (w_k ω_k,ij |G − Ĝ|)² / Σ (w_k ω_k,ij |G|)²) (ω from `entry_weights`, ones when empty).
+double estimation_error(const FrequencyData& data, const FrfRefineOptions& r, const std::vector<Eigen::MatrixXcd>& fitted) {
+  if (r.entry_weights.empty()) return frf_relative_error(data, fitted);
+  double num = 0.0, den = 0.0;
+  for (std::size_t k = 0; k < data.G.size(); ++k) {
+    const double w = weight(data, static_cast<Eigen::Index>(k));
+    const Eigen::ArrayXXd om = w * r.entry_weights[k].array();
+    num += (om * (data.G[k] - fitted[k]).array().abs()).square().sum();
+    den += (om * data.G[k].array().abs()).square().sum();
+  }
+  return den > 0 ? std::sqrt(num / den) : std::sqrt(num);
+}
+
+/// The fit of one form at the given degree, or the degree chosen: for
+/// p = p_min, p_min + 1, … the Sanathanan–Koerner fit (`reweight`) and its
+/// BIC, K' log e_p² + (p r (m + q) + q m) log K' (e_p its relative output
+/// error, r = q for the LMFD, m for the RMFD: p r bounds its McMillan degree);
+/// the first exact fit (e_p < 1e-10) is taken at once, and the scan stops two
+/// degrees after the best. Sets s->fit (reweighted), degree_candidates and
+/// degree_rule; false (with s->message) when a given degree has more unknowns
+/// than equations.
 bool choose_degree(const FrequencyData& data, MatrixFraction form, const FrequencyOptions& options,
                    const CancelToken* cancel, FrequencyFitSummary* s) {
   const int q = data.num_outputs(), m = data.num_inputs();
   const Eigen::Index K = data.f.size();
   const bool left = form == MatrixFraction::kLeft;
   const int rows_dim = left ? q : m;  // the degree multiplies this dimension in the McMillan bound
-  const int per = left ? m : q, rhs = left ? q : m;
+  const int per = left ? m : q;
   const double equations = 2.0 * static_cast<double>(K) * per;
   const int n_target = options.era.order > 0 ? options.era.order : options.era.max_order;
   if (options.degree > 0) {
@@ -93,46 +170,84 @@ bool choose_degree(const FrequencyData& data, MatrixFraction form, const Frequen
       return false;
     }
     s->fit = fit_matrix_fraction(data, form, options.degree);
+    reweight(data, options, cancel, s);
     s->degree_rule = "given";
     return true;
   }
-  const int p_max_order = (n_target + rows_dim - 1) / rows_dim;
-  int p_max = p_max_order;
+  int p_max = (n_target + rows_dim - 1) / rows_dim;
   // At least twice as many real equations (per right-hand side) as unknowns.
   while (p_max > 1 && unknowns_per_column(form, p_max, q, m) * 2 > equations) --p_max;
   if (p_max < 1) p_max = 1;
   const int p_min = options.era.order > 0 ? std::min(p_max, (options.era.order + rows_dim - 1) / rows_dim) : 1;
+  const double Kp = residual_count(data);
   double best = std::numeric_limits<double>::infinity();
+  int best_p = 0;
   std::ostringstream why;
-  const double Kp = equations * rhs;
   for (int p = p_min; p <= p_max; ++p) {
     check_cancel(cancel);
-    MfdFit f = fit_matrix_fraction(data, form, p);
-    const double rss = std::max(f.weighted_residual * f.weighted_residual, 1e-300);
-    const double crit = Kp * std::log(rss / Kp) + 2.0 * f.unknowns;
+    FrequencyFitSummary t;
+    t.fit = fit_matrix_fraction(data, form, p);
+    reweight(data, options, cancel, &t);
+    const double e = t.sk_output_error;
+    const double crit = bic(e, system_parameters(p * rows_dim, q, m), Kp);
     s->degree_candidates.emplace_back(p, crit);
-    const bool exact = f.weighted_residual < 1e-10;
+    const bool exact = e < 1e-10;
     if (crit < best || exact) {
       best = crit;
-      s->fit = f;
+      best_p = p;
+      s->fit = t.fit;
+      s->sk_iterations = t.sk_iterations;
+      s->sk_output_error = t.sk_output_error;
+      s->linear_output_error = t.linear_output_error;
     }
     if (exact) {
-      why << "smallest p in " << p_min << ".." << p_max << " with an exact fit (relative residual "
-          << f.weighted_residual << " < 1e-10)";
+      why << "smallest p in " << p_min << ".." << p_max << " with an exact fit (relative output error " << e
+          << " < 1e-10)";
       break;
     }
+    if (p >= best_p + 2) break;
   }
   if (why.str().empty())
-    why << "minimum of K' log(RSS/K') + 2 x unknowns over p = " << p_min << ".." << p_max << " (K' = " << Kp
-        << " real equations)";
+    why << "minimum over p = " << p_min << ".." << s->degree_candidates.back().first
+        << " of the BIC K' log e^2 + (p r (m+q) + q m) log K' of the reweighted fit's output error e (K' = " << Kp
+        << " real residuals, r = " << rows_dim << "; the scan stops two degrees after the best)";
   s->degree_rule = why.str();
   return true;
 }
 
+/// The ERA model of `markov` at era result `e` (D = Y_0 or 0) with the
+/// optional refit of B and D (kept when it lowers the FRF error).
+StateSpace era_model(const FrequencyData& data, const EraResult& e, const std::vector<Eigen::MatrixXd>& markov,
+                     const FrequencyOptions& options, bool estimate_feedthrough, const CancelToken* cancel) {
+  StateSpace model;
+  model.dt = data.dt;
+  model.A = e.A;
+  model.B = e.Bw;
+  model.C = e.C;
+  model.D = estimate_feedthrough ? markov[0] : Eigen::MatrixXd::Zero(data.num_outputs(), data.num_inputs());
+  if (options.refit_input_matrices) {
+    const double before = frf_relative_error(data, frequency_response(model, data.f, cancel));
+    StateSpace refit = model;
+    if (refit_b_d(data, estimate_feedthrough, &refit, cancel) &&
+        frf_relative_error(data, frequency_response(refit, data.f, cancel)) <= before)
+      model = refit;
+  }
+  return model;
+}
+
 /// ERA on the Markov parameters of s->fit, D = Y_0 (or 0), the optional refit
 /// of B and D, and the errors of the model and of the canonical realisation.
-void realise(const FrequencyData& data, const FrequencyOptions& options, bool estimate_feedthrough,
-             const CancelToken* cancel, FrequencyFitSummary* s) {
+///
+/// The order, when not given: on an exact fit (output error ≤ 1e-8) the
+/// Hankel singular value rule of `era`. On noisy data the fit's spectrum has
+/// no clean gap at the plant's order (the poles that fit the noise have
+/// Hankel singular values of their own, and the last gap, after the fit's
+/// McMillan degree, is structural), so the orders n in [(p − 1) r, p r]
+/// (the degree-p fit's range; r = q or m) are each realised, refined on the
+/// output error (at most 30 iterations) and scored by the BIC
+/// K' log e_n² + (n (m + q) + q m) log K'; the smallest score is kept.
+void realise(const FrequencyData& sk, const FrequencyData& data, const FrequencyOptions& options,
+             bool estimate_feedthrough, const CancelToken* cancel, FrequencyFitSummary* s) {
   const int q = data.num_outputs(), m = data.num_inputs();
   const int rows_dim = s->fit.form == MatrixFraction::kLeft ? q : m;
   const int p = s->fit.degree;
@@ -148,30 +263,95 @@ void realise(const FrequencyData& data, const FrequencyOptions& options, bool es
     s->message = s->era.message;
     return;
   }
-  s->model.dt = data.dt;
-  s->model.A = s->era.A;
-  s->model.B = s->era.Bw;
-  s->model.C = s->era.C;
-  s->model.D = estimate_feedthrough ? markov[0] : Eigen::MatrixXd::Zero(q, m);
-  const double before = frf_relative_error(data, frequency_response(s->model, data.f, cancel));
-  if (options.refit_input_matrices) {
-    StateSpace refit = s->model;
-    if (refit_b_d(data, estimate_feedthrough, &refit, cancel)) {
-      const double after = frf_relative_error(data, frequency_response(refit, data.f, cancel));
-      if (after <= before) s->model = refit;
+  s->model = era_model(sk, s->era, markov, options, estimate_feedthrough, cancel);
+  if (eo.order == 0 && s->sk_output_error > 1e-8) {
+    const Eigen::VectorXd& sv = s->era.hankel_singular_values;
+    int rank = 0;
+    while (rank < sv.size() && sv(rank) > eo.rank_tolerance * sv(0)) ++rank;
+    const int hi = std::min({p * rows_dim, eo.max_order, rank});
+    const int lo = std::max(1, std::min(hi, (p - 1) * rows_dim));
+    // Candidates: the degree's range and the three largest Hankel singular
+    // value gaps below the fit's rank (its last gap is structural).
+    std::vector<int> orders;
+    for (int n = lo; n <= hi; ++n) orders.push_back(n);
+    std::vector<std::pair<double, int>> gaps;
+    for (int n = 1; n < std::min(rank, eo.max_order + 1) && n < sv.size(); ++n)
+      gaps.emplace_back(std::log(sv(n - 1) / std::max(sv(n), 1e-300)), n);
+    std::sort(gaps.rbegin(), gaps.rend());
+    for (std::size_t i = 0; i < gaps.size() && i < 3; ++i) orders.push_back(gaps[i].second);
+    std::sort(orders.begin(), orders.end());
+    orders.erase(std::unique(orders.begin(), orders.end()), orders.end());
+    const double Kp = residual_count(data);
+    FrfRefineOptions quick = options.refine;
+    quick.max_iterations = std::min(quick.max_iterations, 30);
+    std::ostringstream rule;
+    rule << "BIC K' log e^2 + (n (m+q) + q m) log K' of the output-error-refined realisations (K' = " << Kp
+         << " real residuals) of the orders " << lo << ".." << hi << " (the degree-" << p
+         << " fit's range) and of the three largest Hankel singular value gaps below its rank " << rank << ":";
+    // A candidate with a mode the grid does not resolve (fewer than 5
+    // frequencies in its half-power band) is kept only when no candidate is
+    // resolved: a narrow spike fits the noise of a few frequencies, and the
+    // data cannot tell it from a mode. When such a candidate scores better
+    // than the one kept, the result says the grid is too coarse there.
+    double best_resolved = std::numeric_limits<double>::infinity(), best_any = best_resolved;
+    StateSpace any_model;
+    EraResult any_era;
+    std::vector<ResultWarning> any_warnings;
+    for (int n : orders) {
+      check_cancel(cancel);
+      EraOptions fixed = eo;
+      fixed.order = n;
+      EraResult e = era(markov, fixed);
+      if (e.status != Status::kSuccess) continue;
+      StateSpace model = era_model(sk, e, markov, options, estimate_feedthrough, cancel);
+      if (!model.A.allFinite() || !model.B.allFinite()) continue;
+      refine_frf_model(data, estimate_feedthrough, quick, &model, cancel);
+      const double err = estimation_error(data, quick, frequency_response(model, data.f, cancel));
+      if (!std::isfinite(err)) continue;
+      const double score = bic(err, system_parameters(n, q, m), Kp);
+      std::vector<ResultWarning> w;
+      for (ResultWarning& x : frequency_grid_warnings(data, model))
+        if (x.code == "frequency_grid_too_coarse") w.push_back(std::move(x));
+      rule << " n = " << n << ": " << score << (w.empty() ? "" : " (a mode not resolved by the grid)") << ";";
+      if (w.empty() && score < best_resolved) {
+        best_resolved = score;
+        s->era = e;
+        s->model = model;
+      }
+      if (score < best_any) {
+        best_any = score;
+        any_model = std::move(model);
+        any_era = std::move(e);
+        any_warnings = std::move(w);
+      }
     }
+    if (!std::isfinite(best_resolved) && std::isfinite(best_any)) {
+      s->era = std::move(any_era);
+      s->model = std::move(any_model);
+    } else if (best_any < best_resolved && !any_warnings.empty()) {
+      for (ResultWarning& x : any_warnings) {
+        x.detail = "a model with this mode fits better (BIC " + std::to_string(best_any) + " against " +
+                   std::to_string(best_resolved) + ") but was not kept: " + x.detail;
+        s->warnings.push_back(std::move(x));
+      }
+    }
+    s->era.order_rule = "";
+    rule << " (Hankel singular values of the fit's Markov parameters)";
+    s->era.order_rule = rule.str();
   }
-  s->model_error = frf_relative_error(data, frequency_response(s->model, data.f, cancel));
+  s->model_error = estimation_error(data, options.refine, frequency_response(s->model, data.f, cancel));
   const StateSpace canon = canonical_realization(s->fit, data.dt);
   s->canonical_error = frf_relative_error(data, frequency_response(canon, data.f, cancel));
   s->ok = s->model.A.allFinite() && s->model.B.allFinite() && std::isfinite(s->model_error);
   if (!s->ok) s->message = "the realisation is not finite";
 }
 
-FrequencyFitSummary fit_form(const FrequencyData& data, MatrixFraction form, const FrequencyOptions& options,
+FrequencyFitSummary fit_form(const FrequencyData& sk, const FrequencyData& data, MatrixFraction form,
+                             const FrequencyOptions& options,
                              bool estimate_feedthrough, const CancelToken* cancel) {
   FrequencyFitSummary s;
-  if (choose_degree(data, form, options, cancel, &s)) realise(data, options, estimate_feedthrough, cancel, &s);
+  if (!choose_degree(sk, form, options, cancel, &s)) return s;
+  realise(sk, data, options, estimate_feedthrough, cancel, &s);
   return s;
 }
 
@@ -182,13 +362,35 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
   FrequencyResult res;
   if (!check_options(options, &res)) return res;
   data.check_consistent();
+  // The estimation's weights (FrequencyOptions::relative_weighting): per entry
+  // for the refinement, the frequency's scalar share for the linear fits.
+  FrequencyOptions eff = options;
+  FrequencyData sk = data;
+  if (options.relative_weighting) {
+    const int q = data.num_outputs(), m = data.num_inputs();
+    Eigen::MatrixXd peak = Eigen::MatrixXd::Zero(q, m);
+    for (const auto& G : data.G) peak = peak.cwiseMax(G.cwiseAbs());
+    double peak_all = peak.maxCoeff();
+    eff.refine.entry_weights.resize(data.G.size());
+    sk.w.resize(data.f.size());
+    for (std::size_t k = 0; k < data.G.size(); ++k) {
+      Eigen::MatrixXd om(q, m);
+      for (int i = 0; i < q; ++i)
+        for (int j = 0; j < m; ++j)
+          om(i, j) = 1.0 / std::max({std::abs(data.G[k](i, j)), 1e-3 * peak(i, j), 1e-300 + 1e-12 * peak_all});
+      eff.refine.entry_weights[k] = om;
+      const double gn = data.G[k].norm();
+      sk.w(static_cast<Eigen::Index>(k)) = weight(data, static_cast<Eigen::Index>(k)) * std::sqrt(static_cast<double>(q * m)) /
+                                           std::max(gn, 1e-3 * peak.norm() + 1e-300);
+    }
+  }
   const std::vector<MatrixFraction> forms =
       options.both ? std::vector<MatrixFraction>{MatrixFraction::kLeft, MatrixFraction::kRight}
                    : std::vector<MatrixFraction>{options.form};
   const FrequencyFitSummary* best = nullptr;
   for (MatrixFraction form : forms) {
     FrequencyFitSummary& s = form == MatrixFraction::kLeft ? res.lmfd : res.rmfd;
-    s = fit_form(data, form, options, estimate_feedthrough, cancel);
+    s = fit_form(sk, data, form, eff, estimate_feedthrough, cancel);
     if (s.ok && (best == nullptr || s.model_error < best->model_error)) best = &s;
   }
   if (best == nullptr) {
@@ -198,9 +400,11 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
     return res;
   }
   res.chosen = best->fit.form;
+  StateSpace chosen_model = best->model;
+  res.refinement = refine_frf_model(data, estimate_feedthrough, eff.refine, &chosen_model, cancel);
   res.chosen_rule = options.both ? std::string("both fitted; the one whose realisation has the smaller weighted FRF error")
                                  : std::string("given");
-  res.model = best->model;
+  res.model = chosen_model;
   res.era = best->era;
   res.markov = mfd_markov(best->fit, std::max(2 * best->fit.degree + 2, 40));
   res.input_matrices_refit = options.refit_input_matrices;
@@ -208,7 +412,11 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
   res.fit_percent = frf_fit_percent(data, res.fitted);
   res.relative_error = frf_relative_error(data, res.fitted);
   res.solver = std::string("real-coefficient least squares of the stacked Re/Im ") + to_string(res.chosen) +
-               " equations (complete orthogonal decomposition)";
+               " equations (complete orthogonal decomposition), " + std::to_string(best->sk_iterations) +
+               " Sanathanan-Koerner reweightings, ERA" +
+               (res.refinement.applied ? ", Levenberg-Marquardt on the FRF output error" : "");
+  res.warnings = best->warnings;
+  for (ResultWarning& w : frequency_grid_warnings(data, res.model)) res.warnings.push_back(std::move(w));
   res.status = Status::kSuccess;
   return res;
 }

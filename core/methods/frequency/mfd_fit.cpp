@@ -12,7 +12,85 @@ using frequency_detail::weight;
 
 const char* to_string(MatrixFraction form) { return form == MatrixFraction::kLeft ? "lmfd" : "rmfd"; }
 
-MfdFit fit_matrix_fraction(const FrequencyData& data, MatrixFraction form, int p) {
+namespace {
+
+/// Φ̄_k (LMFD, d × m) or Φ_k (RMFD, q × d) of §9.3/§9.4 at frequency k.
+Eigen::MatrixXcd regressor(const FrequencyData& data, MatrixFraction form, int p, Eigen::Index k) {
+  const int q = data.num_outputs(), m = data.num_inputs();
+  const bool left = form == MatrixFraction::kLeft;
+  const int d = left ? p * q + (p + 1) * m : p * m + (p + 1) * q;
+  const cd z = frequency_detail::unit_circle_point(data, k);
+  const Eigen::MatrixXcd& G = data.G[static_cast<std::size_t>(k)];
+  Eigen::MatrixXcd Phi = Eigen::MatrixXcd::Zero(left ? d : q, left ? m : d);
+  cd zi(1.0, 0.0);
+  for (int i = 1; i <= p; ++i) {
+    zi /= z;
+    if (left) Phi.middleRows((i - 1) * q, q) = G * zi;
+    else Phi.middleCols((i - 1) * m, m) = G * zi;
+  }
+  zi = cd(1.0, 0.0);
+  for (int i = 0; i <= p; ++i) {
+    if (left) Phi.middleRows(p * q + i * m, m) = Eigen::MatrixXcd::Identity(m, m) * zi;
+    else Phi.middleCols(p * m + i * q, q) = Eigen::MatrixXcd::Identity(q, q) * zi;
+    zi /= z;
+  }
+  return Phi;
+}
+
+/// Column-scaled, rank-revealing minimum-norm solve of X T = Y (an
+/// over-specified degree leaves a null space: common factors of Q and R).
+Eigen::MatrixXd solve_scaled(const Eigen::MatrixXd& X, const Eigen::MatrixXd& Y, int* rank) {
+  Eigen::VectorXd sc = X.colwise().norm().transpose();
+  for (Eigen::Index i = 0; i < sc.size(); ++i)
+    if (!(sc(i) > 0)) sc(i) = 1.0;
+  const Eigen::MatrixXd Xs = X * sc.cwiseInverse().asDiagonal();
+  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(Xs);
+  cod.setThreshold(1e-13);
+  *rank = static_cast<int>(cod.rank());
+  return sc.cwiseInverse().asDiagonal() * cod.solve(Y);
+}
+
+/// Unpacks Θ̄ᵀ (LMFD, d × q) or Θ (RMFD, d × m) into the fit's Q_i, R_i.
+void unpack(const Eigen::MatrixXd& T, int p, int q, int m, MfdFit* fit) {
+  fit->Q.clear();
+  fit->R.clear();
+  if (fit->form == MatrixFraction::kLeft) {
+    const Eigen::MatrixXd Th = T.transpose();  // q × d = [−Q̄_1 … −Q̄_p R̄_0 … R̄_p]
+    for (int i = 0; i < p; ++i) fit->Q.push_back(-Th.middleCols(i * q, q));
+    for (int i = 0; i <= p; ++i) fit->R.push_back(Th.middleCols(p * q + i * m, m));
+  } else {  // [−Q_1; …; −Q_p; R_0; …; R_p]
+    for (int i = 0; i < p; ++i) fit->Q.push_back(-T.middleRows(i * m, m));
+    for (int i = 0; i <= p; ++i) fit->R.push_back(T.middleRows(p * m + i * q, q));
+  }
+}
+
+}  // namespace
+
+Eigen::MatrixXcd mfd_denominator(const MfdFit& fit, std::complex<double> z) {
+  const Eigen::Index r = fit.form == MatrixFraction::kLeft ? fit.R[0].rows() : fit.R[0].cols();
+  Eigen::MatrixXcd Qz = Eigen::MatrixXcd::Identity(r, r);
+  cd zi(1.0, 0.0);
+  for (const Eigen::MatrixXd& Qi : fit.Q) {
+    zi /= z;
+    Qz += Qi.cast<cd>() * zi;
+  }
+  return Qz;
+}
+
+Eigen::MatrixXcd mfd_response(const MfdFit& fit, std::complex<double> z) {
+  Eigen::MatrixXcd Rz = Eigen::MatrixXcd::Zero(fit.R[0].rows(), fit.R[0].cols());
+  cd zi(1.0, 0.0);
+  for (const Eigen::MatrixXd& Ri : fit.R) {
+    Rz += Ri.cast<cd>() * zi;
+    zi /= z;
+  }
+  const Eigen::MatrixXcd Qz = mfd_denominator(fit, z);
+  Eigen::PartialPivLU<Eigen::MatrixXcd> lu(fit.form == MatrixFraction::kLeft ? Qz : Eigen::MatrixXcd(Qz.transpose()));
+  if (fit.form == MatrixFraction::kLeft) return lu.solve(Rz);
+  return lu.solve(Eigen::MatrixXcd(Rz.transpose())).transpose();
+}
+
+MfdFit fit_matrix_fraction(const FrequencyData& data, MatrixFraction form, int p, const MfdFit* previous) {
   data.check_consistent();
   LOOPID_THROW_UNLESS(p >= 1, "degree p = " + std::to_string(p) + " must be >= 1");
   const int q = data.num_outputs(), m = data.num_inputs();
@@ -21,79 +99,80 @@ MfdFit fit_matrix_fraction(const FrequencyData& data, MatrixFraction form, int p
   fit.form = form;
   fit.degree = p;
   const bool left = form == MatrixFraction::kLeft;
-  // Left: equations X Θ̄ᵀ = Y, one row pair per (k, input j): X row = Φ̄_k(:, j)ᵀ.
-  // Right: X Θ = Y, one row pair per (k, output i): X row = Φ_k(i, :).
   const int d = left ? p * q + (p + 1) * m : p * m + (p + 1) * q;
-  const int per = left ? m : q;   // equation rows per frequency (complex)
-  const int rhs = left ? q : m;
-  Eigen::MatrixXd X(2 * K * per, d), Y(2 * K * per, rhs);
-  for (Eigen::Index k = 0; k < K; ++k) {
-    const double wk = weight(data, k);
-    const cd z = frequency_detail::unit_circle_point(data, k);
-    const Eigen::MatrixXcd& G = data.G[static_cast<std::size_t>(k)];
-    Eigen::MatrixXcd Phi(left ? d : q, left ? m : d);
-    Phi.setZero();
-    cd zi(1.0, 0.0);
-    if (left) {
-      for (int i = 1; i <= p; ++i) {
-        zi /= z;
-        Phi.middleRows((i - 1) * q, q) = G * zi;
-      }
-      zi = cd(1.0, 0.0);
-      for (int i = 0; i <= p; ++i) {
-        Phi.middleRows(p * q + i * m, m) = Eigen::MatrixXcd::Identity(m, m) * zi;
-        zi /= z;
-      }
-      // rows (k, j): Φ̄_k(:, j)ᵀ; rhs G(:, j)ᵀ.
-      for (int j = 0; j < m; ++j) {
+  LOOPID_THROW_UNLESS(previous == nullptr || (previous->form == form && !previous->R.empty() &&
+                                              previous->R[0].rows() == q && previous->R[0].cols() == m),
+                      "the previous fit of a reweighted matrix-fraction fit must be of the same form and channels");
+  Eigen::MatrixXd X, Y;
+  if (previous == nullptr) {
+    // Unweighted by a denominator: the equations decouple. Left: X Θ̄ᵀ = Y,
+    // one row pair per (k, input j), X row = Φ̄_k(:, j)ᵀ. Right: X Θ = Y, one
+    // row pair per (k, output i), X row = Φ_k(i, :).
+    const int per = left ? m : q, rhs = left ? q : m;
+    X.resize(2 * K * per, d);
+    Y.resize(2 * K * per, rhs);
+    for (Eigen::Index k = 0; k < K; ++k) {
+      const double wk = weight(data, k);
+      const Eigen::MatrixXcd Phi = regressor(data, form, p, k);
+      const Eigen::MatrixXcd& G = data.G[static_cast<std::size_t>(k)];
+      for (int j = 0; j < per; ++j) {
         const Eigen::Index r = 2 * (k * per + j);
-        X.row(r) = wk * Phi.col(j).real().transpose();
-        X.row(r + 1) = wk * Phi.col(j).imag().transpose();
-        Y.row(r) = wk * G.col(j).real().transpose();
-        Y.row(r + 1) = wk * G.col(j).imag().transpose();
-      }
-    } else {
-      for (int i = 1; i <= p; ++i) {
-        zi /= z;
-        Phi.middleCols((i - 1) * m, m) = G * zi;
-      }
-      zi = cd(1.0, 0.0);
-      for (int i = 0; i <= p; ++i) {
-        Phi.middleCols(p * m + i * q, q) = Eigen::MatrixXcd::Identity(q, q) * zi;
-        zi /= z;
-      }
-      for (int i = 0; i < q; ++i) {
-        const Eigen::Index r = 2 * (k * per + i);
-        X.row(r) = wk * Phi.row(i).real();
-        X.row(r + 1) = wk * Phi.row(i).imag();
-        Y.row(r) = wk * G.row(i).real();
-        Y.row(r + 1) = wk * G.row(i).imag();
+        const Eigen::RowVectorXcd x = left ? Eigen::RowVectorXcd(Phi.col(j).transpose()) : Eigen::RowVectorXcd(Phi.row(j));
+        const Eigen::RowVectorXcd yv = left ? Eigen::RowVectorXcd(G.col(j).transpose()) : Eigen::RowVectorXcd(G.row(j));
+        X.row(r) = wk * x.real();
+        X.row(r + 1) = wk * x.imag();
+        Y.row(r) = wk * yv.real();
+        Y.row(r + 1) = wk * yv.imag();
       }
     }
+  } else {
+    // Sanathanan–Koerner: the residual of frequency k weighted by the previous
+    // denominator's inverse, W_k (Θ̄ Φ̄_k − G_k) (left, W_k = Q̄_prev(z_k)⁻¹) or
+    // (Φ_k Θ − G_k) V_k (right, V_k = Q_prev(z_k)⁻¹); the unknowns vec(Θ̄) or
+    // vec(Θ) (column-major) enter through (Φ̄_kᵀ ⊗ W_k) or (V_kᵀ ⊗ Φ_k). One
+    // real row pair per entry (i, j) of the q × m residual.
+    const Eigen::Index cols = left ? static_cast<Eigen::Index>(d) * q : static_cast<Eigen::Index>(d) * m;
+    X.resize(2 * K * q * m, cols);
+    Y.resize(2 * K * q * m, 1);
+    for (Eigen::Index k = 0; k < K; ++k) {
+      const double wk = weight(data, k);
+      const cd z = frequency_detail::unit_circle_point(data, k);
+      const Eigen::MatrixXcd Phi = regressor(data, form, p, k);
+      const Eigen::MatrixXcd W = mfd_denominator(*previous, z).inverse();
+      const Eigen::MatrixXcd& G = data.G[static_cast<std::size_t>(k)];
+      const Eigen::MatrixXcd target = left ? Eigen::MatrixXcd(W * G) : Eigen::MatrixXcd(G * W);
+      for (int j = 0; j < m; ++j)
+        for (int i = 0; i < q; ++i) {
+          const Eigen::Index r = 2 * (k * q * m + j * q + i);
+          Eigen::RowVectorXcd x(cols);
+          if (left) {  // Θ̄(l, c) at l + q c: Φ̄_k(c, j) W(i, l)
+            for (int c = 0; c < d; ++c)
+              for (int l = 0; l < q; ++l) x(l + q * c) = Phi(c, j) * W(i, l);
+          } else {  // Θ(l, c) at l + d c: V(c, j) Φ_k(i, l)
+            for (int c = 0; c < m; ++c)
+              for (int l = 0; l < d; ++l) x(l + d * c) = W(c, j) * Phi(i, l);
+          }
+          X.row(r) = wk * x.real();
+          X.row(r + 1) = wk * x.imag();
+          Y(r, 0) = wk * target(i, j).real();
+          Y(r + 1, 0) = wk * target(i, j).imag();
+        }
+    }
   }
-  // Column scaling, then a rank-revealing minimum-norm solve (an over-specified
-  // degree leaves a null space: common factors of Q and R).
-  Eigen::VectorXd sc = X.colwise().norm().transpose();
-  for (Eigen::Index i = 0; i < sc.size(); ++i)
-    if (!(sc(i) > 0)) sc(i) = 1.0;
-  const Eigen::MatrixXd Xs = X * sc.cwiseInverse().asDiagonal();
-  Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(Xs);
-  cod.setThreshold(1e-13);
-  const Eigen::MatrixXd T = sc.cwiseInverse().asDiagonal() * cod.solve(Y);
-  fit.rank = static_cast<int>(cod.rank());
-  fit.unknowns = d * rhs;
+  int rank = 0;
+  Eigen::MatrixXd T = solve_scaled(X, Y, &rank);
+  fit.rank = rank;
   fit.rows = X.rows();
   const double yn = Y.norm();
   fit.weighted_residual = yn > 0 ? (X * T - Y).norm() / yn : 0.0;
-  // Θ̄ = Tᵀ = [−Q̄_1 … −Q̄_p R̄_0 … R̄_p]; Θ = T = [−Q_1; …; −Q_p; R_0; …; R_p].
-  if (left) {
-    const Eigen::MatrixXd Th = T.transpose();  // q × d
-    for (int i = 0; i < p; ++i) fit.Q.push_back(-Th.middleCols(i * q, q));
-    for (int i = 0; i <= p; ++i) fit.R.push_back(Th.middleCols(p * q + i * m, m));
-  } else {
-    for (int i = 0; i < p; ++i) fit.Q.push_back(-T.middleRows(i * m, m));
-    for (int i = 0; i <= p; ++i) fit.R.push_back(T.middleRows(p * m + i * q, q));
+  if (previous != nullptr) {
+    // vec(Θ̄) (q d, column-major) → Θ̄ᵀ (d × q); vec(Θ) (d m) → Θ (d × m).
+    const Eigen::MatrixXd v = T;
+    T = left ? Eigen::MatrixXd(Eigen::Map<const Eigen::MatrixXd>(v.data(), q, d).transpose())
+             : Eigen::MatrixXd(Eigen::Map<const Eigen::MatrixXd>(v.data(), d, m));
   }
+  fit.unknowns = left ? d * q : d * m;
+  unpack(T, p, q, m, &fit);
   return fit;
 }
 

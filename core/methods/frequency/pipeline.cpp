@@ -35,6 +35,7 @@ Status fit_frf(const IdentifyOptions& options, const FrequencyOptions& frequency
   clock.stop();
   if (out->frequency.status != Status::kSuccess) return fail(&out->result, out->frequency.status, out->frequency.message);
   fill_result(out->frequency, &out->result);
+  out->result.warnings = out->frequency.warnings;
   return Status::kSuccess;
 }
 
@@ -101,6 +102,7 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
       if (p.status == Status::kCancelled) throw Cancelled();
       if (p.status == Status::kSuccess) res.identified_controller = p.identified_controller;
     }
+    check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
   });
