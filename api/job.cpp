@@ -146,10 +146,17 @@ RecursiveOptions parse_recursive(const json& j, const std::string& field, json* 
 
 /// The spec's "frequency" object: degree ("auto" or p >= 1), form
 /// (auto|lmfd|rmfd), segment_length, overlap, use_reference, refit,
-/// sk_iterations (>= 0), refine_iterations (>= 0), allow_unstable.
+/// sk_iterations (>= 0), refine_iterations (>= 0), allow_unstable, weighting
+/// (relative|absolute).
 void parse_frequency(const json& j, const std::string& field, FrequencyOptions* fo, WelchOptions* wo, json* normalized) {
   reject_unknown(j, field, {"degree", "form", "segment_length", "overlap", "use_reference", "refit", "sk_iterations",
-                            "refine_iterations", "allow_unstable"});
+                            "refine_iterations", "allow_unstable", "weighting"});
+  if (j.contains("weighting")) {
+    const std::string w = j["weighting"].is_string() ? j["weighting"].get<std::string>() : std::string();
+    if (w == "relative") fo->relative_weighting = true;
+    else if (w == "absolute") fo->relative_weighting = false;
+    else fail(field + ".weighting", "must be \"relative\" (errors relative to |G|, default) or \"absolute\"");
+  }
   const auto count = [&](const char* key, int* out) {
     if (!j.contains(key)) return;
     const json& v = j[key];

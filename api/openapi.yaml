@@ -633,6 +633,7 @@ components:
             refit: {type: boolean, description: 'refit B, D to the FRF with A, C fixed (default true)'}
             sk_iterations: {type: integer, minimum: 0, maximum: 10000, description: 'Sanathanan-Koerner reweightings of the matrix-fraction fit (default 20; 0: the plain linear fit)'}
             refine_iterations: {type: integer, minimum: 0, maximum: 10000, description: 'Levenberg-Marquardt iterations on the weighted FRF output error over a modal realisation (default 100; 0: no refinement). Weights: the FRF data''s w column'}
+            weighting: {type: string, enum: [relative, absolute], description: 'the estimation''s error measure: each entry relative to its measured |G| (default; the errors of a measured FRF scale with |G|), or absolute; both times the data''s w column. The reported fit_percent uses w only'}
             allow_unstable: {type: boolean, description: 'let the refinement place poles outside the unit circle (FRFs of open-loop-unstable plants measured in closed loop); default false: stable poles'}
     Warning:
       type: object

@@ -278,3 +278,63 @@ TEST_CASE("Frequency families: exact and noisy FRFs of random plants on random g
     }
   }
 }
+
+TEST_CASE("The reported cases: 6.20 Hz / 28.0 Hz SISO and 2x2 plants at 1 % FRF noise", "[frequency][family]") {
+  // Modes 6.20 Hz (ζ 0.075) and 28.0 Hz (ζ 0.128), dt 2 ms, 600 linear
+  // frequencies 1-225 Hz, 1 % complex noise: before the reweighting and the
+  // refinement the SISO fit was 61.9 % with the first mode at 6.49 Hz, ζ 0.62.
+  // B and C are drawn (seeded); the 2×2 cases: the 6.20 Hz mode alone (2
+  // states), and with a lightly damped 15 Hz mode (ζ 0.01) added (6 states).
+  struct Case {
+    int m, q;
+    std::vector<TrueMode> modes;
+  };
+  const std::vector<Case> cases = {{1, 1, {{6.20, 0.075}, {28.0, 0.128}}},
+                                   {2, 2, {{6.20, 0.075}}},
+                                   {2, 2, {{6.20, 0.075}, {28.0, 0.128}, {15.0, 0.01}}}};
+  std::mt19937_64 rng(616);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  for (const Case& c : cases) {
+    const int n = 2 * static_cast<int>(c.modes.size());
+    StateSpace s;
+    s.dt = 0.002;
+    s.A = Eigen::MatrixXd::Zero(n, n);
+    for (std::size_t i = 0; i < c.modes.size(); ++i) {
+      const double w = 2.0 * kPi * c.modes[i].f_hz, z = c.modes[i].zeta;
+      const cd p = std::exp(cd(-z * w, w * std::sqrt(1 - z * z)) * s.dt);
+      const int k = 2 * static_cast<int>(i);
+      s.A(k, k) = s.A(k + 1, k + 1) = p.real();
+      s.A(k, k + 1) = p.imag();
+      s.A(k + 1, k) = -p.imag();
+    }
+    s.B.resize(n, c.m);
+    s.C.resize(c.q, n);
+    for (Eigen::Index i = 0; i < s.B.size(); ++i) s.B(i) = n01(rng);
+    for (Eigen::Index i = 0; i < s.C.size(); ++i) s.C(i) = n01(rng);
+    s.D = Eigen::MatrixXd::Zero(c.q, c.m);
+    FrequencyData d;
+    d.dt = s.dt;
+    d.f = Eigen::VectorXd::LinSpaced(600, 1.0, 225.0);
+    d.G = loopid::frequency_response(s, d.f);
+    for (auto& G : d.G)
+      for (Eigen::Index i = 0; i < G.size(); ++i) G(i) += 0.01 / std::sqrt(2.0) * std::abs(G(i)) * cd(n01(rng), n01(rng));
+    loopid::FrequencyOptions o;
+    o.era.order = n;  // --order as in the report
+    const loopid::FrequencyResult r = loopid::identify_frequency(d, o, true);
+    REQUIRE(r.status == Status::kSuccess);
+    const double pe = lt::spectrum_distance(r.model.poles(), s.poles());
+    INFO(c.q << "x" << c.m << " n " << n << ": fit " << r.fit_percent.transpose() << " %, pole error " << pe << "; "
+              << r.refinement.message);
+    CHECK(r.fit_percent.minCoeff() >= 97.0);  // the 1 % bar of the header
+    CHECK(pe <= 2e-3);
+    // The automatic order agrees.
+    const loopid::FrequencyResult a = loopid::identify_frequency(d, loopid::FrequencyOptions(), true);
+    REQUIRE(a.status == Status::kSuccess);
+    const auto& fs = a.chosen == loopid::MatrixFraction::kLeft ? a.lmfd : a.rmfd;
+    std::ostringstream deg;
+    for (const auto& pc : fs.degree_candidates) deg << " p " << pc.first << ": " << pc.second;
+    INFO("automatic: degree " << fs.fit.degree << " (" << deg.str() << "), order rule " << a.era.order_rule << ", HSV "
+                              << a.era.hankel_singular_values.head(std::min<Eigen::Index>(8, a.era.hankel_singular_values.size())).transpose());
+    CHECK(a.model.order() == n);
+  }
+}

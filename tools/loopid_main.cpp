@@ -73,6 +73,11 @@ const char* kUsage =
     "  --degree P|auto                frequency: matrix-fraction degree p (auto: information criterion)\n"
     "  --form auto|lmfd|rmfd          frequency: matrix-fraction form (default: both, the better one kept)\n"
     "  --segment-length L             frequency on time data: Welch segment length (default: 2^k <= N/8)\n"
+    "  --sk-iterations K              frequency: Sanathanan-Koerner reweightings (default 20, 0 = none)\n"
+    "  --refine-iterations K          frequency: Levenberg-Marquardt iterations on the FRF output error\n"
+    "                                 (default 100, 0 = none)\n"
+    "  --weighting relative|absolute  frequency: errors relative to |G| (default) or absolute (times w)\n"
+    "  --allow-unstable               frequency: the refinement may place poles outside the unit circle\n"
     "  --out RESULT.json              write the result JSON (the same as the service's; '-' = stdout)\n"
     "  --quiet                        print nothing but errors\n"
     "  --no-diagnose                  identify: skip the diagnosis that runs by default when a prior is\n"
@@ -160,6 +165,15 @@ json auto_or_int_arg(const std::string& flag, const std::string& value) {
   const auto [p, ec] = std::from_chars(value.data(), value.data() + value.size(), v);
   if (ec != std::errc() || p != value.data() + value.size() || v < 1)
     throw UsageError{"--" + flag + ": '" + value + "' is not 'auto' or a positive integer"};
+  return v;
+}
+
+/// A count flag (an integer >= 0).
+json count_arg(const std::string& flag, const std::string& value) {
+  long v = 0;
+  const auto [p, ec] = std::from_chars(value.data(), value.data() + value.size(), v);
+  if (ec != std::errc() || p != value.data() + value.size() || v < 0)
+    throw UsageError{"--" + flag + ": '" + value + "' is not an integer >= 0"};
   return v;
 }
 
@@ -423,8 +437,9 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   const Args args = parse_args(argc, argv, 2,
                                {"method", "order", "markov-order", "degree", "refine", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
-                                "alpha-poles", "memory", "model-from", "form", "segment-length"},
-                               {"quiet", "no-diagnose"});
+                                "alpha-poles", "memory", "model-from", "form", "segment-length", "sk-iterations",
+                                "refine-iterations", "weighting"},
+                               {"quiet", "no-diagnose", "allow-unstable"});
   if (args.positional.size() != 1)
     throw UsageError{args.positional.empty() ? "missing DATA.csv" : "more than one data file given"};
   const std::string data_path = args.positional[0];
@@ -472,6 +487,11 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     if (args.has("degree")) freq["degree"] = auto_or_int_arg("degree", args.get("degree"));
     if (args.has("form")) freq["form"] = args.get("form");
     if (args.has("segment-length")) freq["segment_length"] = auto_or_int_arg("segment-length", args.get("segment-length"));
+    if (args.has("sk-iterations")) freq["sk_iterations"] = count_arg("sk-iterations", args.get("sk-iterations"));
+    if (args.has("refine-iterations"))
+      freq["refine_iterations"] = count_arg("refine-iterations", args.get("refine-iterations"));
+    if (args.has("weighting")) freq["weighting"] = args.get("weighting");
+    if (args.switches.count("allow-unstable")) freq["allow_unstable"] = true;
     if (!rec.empty()) spec["recursive"] = rec;
     if (!freq.empty()) spec["frequency"] = freq;
   }

@@ -19,4 +19,9 @@ inline double weight(const FrequencyData& d, Eigen::Index k) { return d.w.size()
 /// z_k = exp(j 2π f_k dt).
 inline cd unit_circle_point(const FrequencyData& d, Eigen::Index k) { return std::polar(1.0, 2.0 * kPi * d.f(k) * d.dt); }
 
+/// The fewest frequencies of `data` in the half-power band [f_n(1 − ζ), f_n(1 + ζ)]
+/// of any underdamped mode (0 < ζ < 0.5) of `model` inside the measured band
+/// (INT_MAX when there is none).
+int fewest_band_points(const FrequencyData& data, const StateSpace& model);
+
 }  // namespace loopid::frequency_detail

@@ -288,12 +288,15 @@ void realise(const FrequencyData& sk, const FrequencyData& data, const Frequency
     rule << "BIC K' log e^2 + (n (m+q) + q m) log K' of the output-error-refined realisations (K' = " << Kp
          << " real residuals) of the orders " << lo << ".." << hi << " (the degree-" << p
          << " fit's range) and of the three largest Hankel singular value gaps below its rank " << rank << ":";
-    // A candidate with a mode the grid does not resolve (fewer than 5
-    // frequencies in its half-power band) is kept only when no candidate is
-    // resolved: a narrow spike fits the noise of a few frequencies, and the
-    // data cannot tell it from a mode. When such a candidate scores better
-    // than the one kept, the result says the grid is too coarse there.
+    // A candidate with a mode narrower than the grid (fewer than 2
+    // frequencies in its half-power band) may be a spike that fits the noise
+    // of one frequency: it is kept only when no candidate is free of one, or
+    // when it at least halves the squared error of the best one that is (a
+    // spike takes out one frequency's share of the noise, a mode the grid
+    // merely undersamples much more). When a narrow candidate scores better
+    // but is not kept, the result says the grid is too coarse there.
     double best_resolved = std::numeric_limits<double>::infinity(), best_any = best_resolved;
+    double err_resolved = best_resolved, err_any = best_resolved;
     StateSpace any_model;
     EraResult any_era;
     std::vector<ResultWarning> any_warnings;
@@ -310,22 +313,25 @@ void realise(const FrequencyData& sk, const FrequencyData& data, const Frequency
       if (!std::isfinite(err)) continue;
       const double score = bic(err, system_parameters(n, q, m), Kp);
       std::vector<ResultWarning> w;
-      for (ResultWarning& x : frequency_grid_warnings(data, model))
-        if (x.code == "frequency_grid_too_coarse") w.push_back(std::move(x));
-      rule << " n = " << n << ": " << score << (w.empty() ? "" : " (a mode not resolved by the grid)") << ";";
+      if (frequency_detail::fewest_band_points(data, model) < 2)
+        for (ResultWarning& x : frequency_grid_warnings(data, model))
+          if (x.code == "frequency_grid_too_coarse") w.push_back(std::move(x));
+      rule << " n = " << n << ": " << score << (w.empty() ? "" : " (a mode narrower than the grid)") << ";";
       if (w.empty() && score < best_resolved) {
         best_resolved = score;
+        err_resolved = err;
         s->era = e;
         s->model = model;
       }
       if (score < best_any) {
         best_any = score;
+        err_any = err;
         any_model = std::move(model);
         any_era = std::move(e);
         any_warnings = std::move(w);
       }
     }
-    if (!std::isfinite(best_resolved) && std::isfinite(best_any)) {
+    if (std::isfinite(best_any) && (!std::isfinite(best_resolved) || err_resolved * err_resolved >= 2.0 * err_any * err_any)) {
       s->era = std::move(any_era);
       s->model = std::move(any_model);
     } else if (best_any < best_resolved && !any_warnings.empty()) {
