@@ -1,6 +1,9 @@
 // identify_frequency_frf and identify_frequency_data of
 // core/methods/frequency.hpp: the job-level pipelines of `method: frequency`
 // on the skeleton of core/okid/pipeline.hpp.
+#include <algorithm>
+#include <cmath>
+
 #include "core/methods/frequency.hpp"
 #include "core/model/checks.hpp"
 #include "core/okid/pipeline.hpp"
@@ -21,6 +24,26 @@ void fill_result(const FrequencyResult& fr, IdentifyResult* res) {
   res->era.order_rule = res->era_system.order_rule;
   res->markov.system = fr.markov;
   res->modes = modes(res->model);
+}
+
+/// Weights of a Welch FRF from its coherence: the variance of the estimate
+/// at bin k is (1 − γ_k²) / (2 n_seg γ_k²) |G_k|² (Bendat & Piersol), so with
+/// the relative weighting (1/|G|) the maximum-likelihood weight is
+/// w_k = √(γ_k² / (1 − γ_k²)); over several outputs the mean of γ²/(1 − γ²).
+/// γ² is clamped to [1e-6, 1 − 1e-6]. Bins where the output barely follows
+/// the excitation (noise, nonlinearity, leakage) then count little.
+void coherence_weights(const WelchResult& welch, FrequencyData* frf) {
+  const Eigen::Index K = frf->f.size();
+  if (welch.coherence.cols() != K) return;
+  frf->w.resize(K);
+  for (Eigen::Index k = 0; k < K; ++k) {
+    double s = 0.0;
+    for (Eigen::Index i = 0; i < welch.coherence.rows(); ++i) {
+      const double g = std::clamp(welch.coherence(i, k), 1e-6, 1.0 - 1e-6);
+      s += g / (1.0 - g);
+    }
+    frf->w(k) = std::sqrt(s / static_cast<double>(std::max<Eigen::Index>(1, welch.coherence.rows())));
+  }
 }
 
 /// The "ssfd" stage of both pipelines: `identify_frequency` on `out->frf`
@@ -89,6 +112,7 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     if (out.welch.status != Status::kSuccess) return fail(&res, out.welch.status, out.welch.message);
     out.estimated = true;
     out.frf = out.welch.frf;
+    coherence_weights(out.welch, &out.frf);
     res.method_reason = "given (FRF estimated from the time data: " + out.welch.estimator + ")";
     if (fit_frf(options, frequency, cancel, clock, &out) != Status::kSuccess) return res.status;
     if ((identification.has_reference() || identification.has_feedback()) &&
