@@ -47,11 +47,54 @@
 ///
 /// Default α in the pipeline (`identify_recursive`): the real parts of the n̄
 /// slowest eigenvalues of the Kalman predictor A − KC of an OKID/OCID model of
-/// the same data (the structure's predictor then nearly matches the optimal
-/// one); `recursive_estimate` alone falls back to the bandwidth rule below.
+/// the same data; `recursive_estimate` alone falls back to the bandwidth rule
+/// below. With instrumental variables α only shapes the filters (efficiency),
+/// not the consistency of the plant estimate.
+///
+/// Why least squares is biased on noisy data. Write the true system in the
+/// structure (it represents every plant with these indices for any α):
+/// Λ(q) = diag λ_i, the left matrix fraction A(q) y = B(q) u of the plant with
+/// the echelon degree bounds; then y_i(k) = φ_i(k)ᵀθ_i + v_i(k) with the
+/// equation error v = Λ(q)⁻¹ C(q) e, C(q) the noise numerator of the same
+/// fraction (innovations e). v is white only if Λ⁻¹C = I, i.e. only if the true
+/// Kalman predictor A − KC has exactly the fixed dynamics of (C, A) (the
+/// structure's predictor has K = D(θ)). In MIMO the rows of Λ are scalar of
+/// degree n_i < n, so a generic C(q) is not of that form for any α; in SISO
+/// real α roots cannot match complex predictor poles. The regressors hold
+/// past y (and y_j(k), j < i), correlated with a coloured v: least squares is
+/// inconsistent, and under feedback the bias reaches the plant Ā = A + D C̄, B.
+///
+/// Instrumental variables (`RecursiveOptions::instruments`). Signals s
+/// independent of e (the reference r in closed loop, u in open loop) give
+/// the instrument basis z(k) = [s^f_c(k − l), l = 1 … L, c = 1 … m_s; 1]
+/// (s^f = q^n̄/α(q) s, the regressors' own filter; the 1 with the offset).
+///   Stage 1, extended IV / two-stage least squares, per output:
+///     Γ_i = (Σ φ_i zᵀ)(Σ z zᵀ)⁻¹,  ζ_i(k) = Γ_i z(k)  (the part of φ_i that the
+///     past of s explains; E ζ_i v_i = 0),  θ_i = (Σ ζ_i φ_iᵀ)⁻¹ Σ ζ_i y_i.
+///     Since Σ ζ_i φ_iᵀ = Σ ζ_i ζ_iᵀ, this is θ_i = argmin Σ (y_i − ζ_iᵀθ_i)².
+///   Stage 2, refined (approximately optimal) IV, all outputs jointly:
+///     the stage-1 residual v(k) = [y_i − φ_iᵀθ_i] is fitted by a VAR(p)
+///     v(k) = Σ_{s=1..p} A_s v(k − s) + ε(k) (least squares, cov Σ_ε = L Lᵀ),
+///     W(q) = L⁻¹ (I − Σ A_s q^{−s}) whitens it, and
+///       [Σ_k Ξ(k)ᵀ Ψ(k)] θ = Σ_k Ξ(k)ᵀ W(q) y(k),
+///     θ = all θ_i stacked, Ψ(k) the q × d matrix whose column (i, j) is
+///     W(q)[e_i φ_ij](k), Ξ(k) the same with ζ_ij: the IV of the prewhitened
+///     equation W v = ε (Söderström & Stoica's optimal IV with the noise
+///     model approximated by the VAR). Repeated with the new residual
+///     (`refinement_passes`). Consistent for any W: the instruments stay
+///     functions of s only.
+///   Tracking, recursive IV (in (9)–(11) one φ becomes ζ; P is not symmetric):
+///     θ̂ += P ζ (y_i − φᵀθ̂) / (R_i + φᵀPζ),  P ← P − P ζ φᵀ P / (R_i + φᵀPζ) + Q_i;
+///     with Q_i = 0 and P(0)⁻¹ → 0 it ends at the stage-1 batch solution.
+/// With instruments the Kalman gain is no longer D(θ): K is fitted afterwards
+/// with the plant (Ā, B, C̄) and the offsets fixed, by Gauss–Newton on the
+/// one-step prediction error of x̂(k+1) = Ā x̂ + B u + D e0 + K ε,
+/// ε = y − C̄ x̂ − e0 (criterion log det Σ εεᵀ, started from K = D(θ), whose
+/// predictor A is stable; steps that make Ā − K C̄ unstable are refused).
 ///
 /// Sources (core/methods/recursive/): structure.cpp (indices, α, the pair
 /// (C, A), the model from θ, the regressors), estimate.cpp (`recursive_estimate`),
+/// instruments.cpp (the IV stages), kalman_gain.cpp (K with the plant fixed),
 /// change_point.cpp (`detect_parameter_change`), pipeline.cpp (`identify_recursive`).
 
 #include <Eigen/Dense>
@@ -66,6 +109,17 @@
 #include "core/okid/identify.hpp"
 
 namespace loopid {
+
+/// What the instruments of the batch and the tracking are built from.
+enum class RecursiveInstruments {
+  kAuto,       ///< kReference when the data have r or u_f (r = u − u_f), else kNone
+  kReference,  ///< z from the reference r: consistent under feedback
+  kInput,      ///< z from u: consistent in open loop only (u independent of the noise)
+  kNone,       ///< plain least squares on φ (and the Kalman filter (9)–(11))
+};
+const char* to_string(RecursiveInstruments instruments);
+/// "auto", "reference", "input", "none"; false for anything else.
+bool parse_instruments(const std::string& name, RecursiveInstruments* instruments);
 
 struct RecursiveOptions {
   /// Observability indices n_1 … n_q (Σ = model order); empty = the generic
@@ -99,9 +153,24 @@ struct RecursiveOptions {
   int transient = -1;
   /// Remove channel means and estimate the constant c_i.
   bool detrend = true;
-  /// Which estimate gives the model: the batch least squares (true) or the
-  /// final Kalman-filter estimate (false).
+  /// Which estimate gives the model: the batch solve (true; with instruments
+  /// the refined stage 2 when it ran, else stage 1) or the final
+  /// Kalman-filter estimate (false).
   bool model_from_batch = true;
+  /// Instruments of the batch solve and the tracking (see the file comment):
+  /// auto = the reference when the data have one, else plain least squares.
+  RecursiveInstruments instruments = RecursiveInstruments::kAuto;
+  /// Lags L per instrument channel in z(k) = [s^f_c(k − l), l = 1 … L; 1]; 0 =
+  /// auto: L = max(30, ⌈2 d/m_s⌉), d the largest parameter count of an output
+  /// (at least twice as many instruments as parameters). >= 0.
+  int instrument_lags = 0;
+  /// Order p of the VAR whitening filter of stage 2; 0 = auto: p = 10. >= 0.
+  int prefilter_order = 0;
+  /// Stage-2 passes (each refits the VAR to the previous residual); 0 = stage 1 only. >= 0.
+  int refinement_passes = 3;
+  /// Fit K by Gauss–Newton with the plant fixed (see the file comment);
+  /// false: K = D(θ), the structure's own predictor.
+  bool estimate_kalman_gain = true;
   /// Checks the fields on their own (messages print field and value,
   /// "alpha_poles[0] = 1.5, must lie in (-1, 1)"); the data-dependent checks
   /// (order vs outputs, counts per output) are `recursive_estimate`'s.
@@ -129,6 +198,22 @@ struct RecursiveResult {
   std::vector<int> batch_rank;
   /// How θ is estimated (the solver of the batch least squares and the filter).
   std::string solver;
+  /// The instruments used (kReference, kInput or kNone after auto) and why;
+  /// the lags L, the instrument count (rows of z) and the stage-2 VAR order
+  /// and passes run (0 when none).
+  RecursiveInstruments instruments = RecursiveInstruments::kNone;
+  std::string instruments_rule;
+  int instrument_lags = 0;
+  int instrument_count = 0;
+  int prefilter_order = 0;
+  int refinement_passes = 0;
+  /// Stage-2 θ_i (full layout; empty when stage 2 did not run) and why it did or did not.
+  std::vector<Eigen::VectorXd> theta_refined;
+  std::string refinement_rule;
+  /// How K was obtained, and the criterion log det Σεεᵀ/N' before (K = D(θ))
+  /// and after the Gauss–Newton fit (equal when not fitted).
+  std::string kalman_gain_rule;
+  double kalman_cost_start = 0.0, kalman_cost = 0.0;
   /// Samples in the batch least squares and the filter: N − transient.
   Eigen::Index rows = 0;
   Eigen::VectorXd measurement_noise;     ///< R_i
@@ -140,9 +225,10 @@ struct RecursiveResult {
   /// Predicted innovation variance R_i + φᵀPφ per output and sample (same columns).
   Eigen::MatrixXd innovation_variance_trajectory;
   Eigen::Index first_sample = 0;
-  /// The model from the chosen θ (K = D(θ), D = 0) and the fixed pair (A, C).
+  /// The model from the chosen θ (K fitted, or K = D(θ); D = 0) and the fixed pair (A, C).
   StateSpace model;
   Eigen::MatrixXd A_fixed, C_fixed;
+  Eigen::MatrixXd output_injection;  ///< D(θ) of the chosen θ (Ā = A_fixed + D(θ) C̄)
   Eigen::VectorXd offset;     ///< c_i of the chosen θ
   DetrendInfo detrend;        ///< means removed
   Eigen::VectorXd y_equilibrium;  ///< y0 − ȳ implied by the offsets
@@ -172,17 +258,18 @@ std::vector<Eigen::MatrixXd> matchable_observable_regressors(const Eigen::Matrix
                                                              const std::vector<double>& alpha_poles, bool offset,
                                                              const CancelToken* cancel = nullptr);
 
-/// Runs the estimator (batch least squares and the Kalman filter (7)–(11)) on
-/// `data`.
-/// \param data     identification data (u, y; references and feedback are not
-///                 used); detrended first when `options.detrend`.
+/// Runs the estimator (batch solve, with instrumental variables or by least
+/// squares, and the Kalman filter (7)–(11)) on `data`, then fits K.
+/// \param data     identification data (u, y; r or u_f give the instruments
+///                 of kReference/kAuto); detrended first when `options.detrend`.
 /// \param options  indices or order, α, Q, R, P(0), transient, which θ gives the model.
 /// \param cancel   polled between the stages and inside the regressor, spectrum
 ///                 and filter loops (may be null).
 /// \return the structure actually used with the rule behind each default, θ
 ///         batch and final, the θ trajectory, innovation variances and the
 ///         model. `status`: kSuccess; kInvalidInput (`options.is_valid` fails,
-///         or no indices and `order` below the number of outputs);
+///         or no indices and `order` below the number of outputs, or
+///         kReference without r or u_f in the data);
 ///         kNotEnoughData (an output has fewer than twice as many samples after
 ///         the transient as free parameters); kNoExcitation (the regressors of
 ///         an output are all zero). Any other field is unset on failure.

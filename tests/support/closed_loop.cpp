@@ -161,6 +161,8 @@ StateSpace random_plant(const PlantOptions& options, std::mt19937_64& rng) {
   const int n = options.order, m = options.inputs, q = options.outputs;
   if (n < 1 || m < 1 || q < 1) throw std::invalid_argument("random_plant: sizes must be positive");
   if (options.kind == PlantKind::kUnstablePair && n < 2) throw std::invalid_argument("random_plant: unstable pair needs n >= 2");
+  if (options.max_damping > 0.0 && !(options.max_damping < 1.0 && options.min_damping <= options.max_damping))
+    throw std::invalid_argument("random_plant: damping range must satisfy 0 <= min_damping <= max_damping < 1");
   for (int attempt = 0; attempt < 200; ++attempt) {
     std::vector<double> reals;
     std::vector<std::pair<double, double>> pairs;
@@ -182,12 +184,17 @@ StateSpace random_plant(const PlantOptions& options, std::mt19937_64& rng) {
     const std::vector<double> angles = pair_angles(stable_pairs + unstable_pairs, rng);
     for (int i = 0; i < stable_pairs + unstable_pairs; ++i) {
       double radius;
-      if (i < unstable_pairs)
+      if (i < unstable_pairs) {
         radius = uniform(rng, 1.02, 1.06);
-      else if (i == unstable_pairs)  // the first stable pair is lightly damped
+      } else if (options.max_damping > 0.0) {
+        const double lo = std::log(std::max(options.min_damping, 1e-6)), hi = std::log(options.max_damping);
+        const double zeta = std::exp(uniform(rng, std::min(lo, hi), hi));
+        radius = std::exp(-zeta * angles[static_cast<size_t>(i)] / std::sqrt(1.0 - zeta * zeta));
+      } else if (i == unstable_pairs) {  // the first stable pair is lightly damped
         radius = uniform(rng, std::max(options.min_radius, options.max_radius - 0.05), options.max_radius);
-      else
+      } else {
         radius = uniform(rng, options.min_radius, options.max_radius);
+      }
       pairs.emplace_back(radius, angles[static_cast<size_t>(i)]);
     }
     const Eigen::MatrixXd T = random_basis(n, rng);
@@ -196,6 +203,8 @@ StateSpace random_plant(const PlantOptions& options, std::mt19937_64& rng) {
     p.B = gaussian(n, m, rng);
     p.C = gaussian(q, n, rng);
     p.D = options.feedthrough ? gaussian(q, m, rng, 0.5) : Eigen::MatrixXd::Zero(q, m);
+    if (options.input_rank > 0 && options.input_rank < m)
+      p.B = p.B.leftCols(options.input_rank) * gaussian(options.input_rank, m, rng);
     const int rows = std::max(options.hankel_rows, n + 1);
     const auto markov = markov_sequence(p.A, p.B, p.C, p.D, 2 * rows);
     const Eigen::VectorXd sv = hankel_singular_values(markov, rows, rows);

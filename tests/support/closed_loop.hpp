@@ -51,6 +51,16 @@ struct PlantOptions {
   /// below this fraction of σ_1 at the true order: keeps every mode visible.
   double min_hsv_ratio = 1e-3;
   int hankel_rows = 20;
+  /// Damping ratios of the stable complex pairs: when max_damping > 0 each
+  /// stable pair's radius comes from a damping ratio ζ drawn log-uniformly in
+  /// [min_damping, max_damping] instead of the radius rule above, at its
+  /// angle θ (the same draws otherwise): radius = exp(−ζ θ / √(1 − ζ²)), the
+  /// pole of s² + 2ζω s + ω² sampled with ω dt = θ / √(1 − ζ²). 0 = the radius rule.
+  double min_damping = 0.0;
+  double max_damping = 0.0;
+  /// Rank of B (1 … m); 0 = full (a Gaussian n × m). A lower rank r draws B
+  /// as the product of a Gaussian n × r and r × m after the other draws.
+  int input_rank = 0;
 };
 
 /// A random plant as described by `options`, in a random (well-conditioned)
