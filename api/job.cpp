@@ -97,10 +97,12 @@ std::vector<double> number_list(const json& j, const std::string& field) {
 }
 
 /// The spec's "recursive" object: observability_indices, alpha_poles, memory
-/// (samples, or "inf"), process_noise, measurement_noise (per output), model_from.
+/// (samples, or "inf"), process_noise, measurement_noise (per output), model_from,
+/// instruments (auto|reference|input|none).
 RecursiveOptions parse_recursive(const json& j, const std::string& field, json* normalized) {
   reject_unknown(j, field,
-                 {"observability_indices", "alpha_poles", "memory", "process_noise", "measurement_noise", "model_from"});
+                 {"observability_indices", "alpha_poles", "memory", "process_noise", "measurement_noise", "model_from",
+                  "instruments"});
   RecursiveOptions o;
   if (j.contains("observability_indices")) {
     const json& l = j["observability_indices"];
@@ -139,6 +141,11 @@ RecursiveOptions parse_recursive(const json& j, const std::string& field, json* 
     if (v == "batch") o.model_from_batch = true;
     else if (v == "recursive") o.model_from_batch = false;
     else fail(field + ".model_from", "must be \"batch\" or \"recursive\"");
+  }
+  if (j.contains("instruments")) {
+    const json& v = j["instruments"];
+    if (!v.is_string() || !parse_instruments(v.get<std::string>(), &o.instruments))
+      fail(field + ".instruments", "must be \"auto\", \"reference\", \"input\" or \"none\"");
   }
   *normalized = j;
   return o;

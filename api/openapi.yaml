@@ -611,7 +611,10 @@ components:
             (from OKID/OCID Hankel singular values when `order` is auto); alpha roots = real
             parts of the slowest eigenvalues of the OKID/OCID Kalman predictor A - KC;
             Q_i = R_i/T^2 (mean phi phi^T)^+ with memory T = clamp(N/20, 50, 1000);
-            R_i = batch least-squares residual variance. All reported in `result.recursive`.
+            R_i = batch residual variance; instruments auto (the reference r when the data
+            have r or u_f: instrumental variables, consistent under feedback; else plain
+            least squares); K fitted by Gauss-Newton with the plant fixed. All reported in
+            `result.recursive`.
           properties:
             observability_indices: {type: array, items: {type: integer, minimum: 1}}
             alpha_poles: {type: array, items: {type: number}, description: 'real roots of alpha, each in (-1, 1)'}
@@ -619,6 +622,7 @@ components:
             process_noise: {type: array, items: {type: number}, description: 'Q_i = value x I, one per output'}
             measurement_noise: {type: array, items: {type: number}, description: 'R_i, one per output'}
             model_from: {type: string, enum: [batch, recursive], description: 'default batch'}
+            instruments: {type: string, enum: [auto, reference, input, none], description: 'default auto'}
         frequency:
           type: object
           additionalProperties: false
@@ -691,7 +695,10 @@ components:
             change_time_s, p_value, gain_ratio), and the regression's facts: solver,
             regressors (free parameters per output, next to batch_rank), rows (samples
             after the filter transient), offset (c_i of the chosen theta),
-            batch_residual_variance (per output).
+            batch_residual_variance (per output), the instruments (instruments,
+            instruments_rule, instrument_lags, instrument_count), stage 2 (theta_refined,
+            refinement_passes, prefilter_order, refinement_rule) and K (kalman_gain_rule,
+            kalman_criterion_start, kalman_criterion).
         frequency:
           type: object
           description: |

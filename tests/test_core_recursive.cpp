@@ -338,7 +338,8 @@ const std::vector<FamilyMember>& family_members() {
 
 struct FamilyOutcome {
   bool ran = false;        ///< the experiment could be designed (else skipped)
-  double pole_error = std::numeric_limits<double>::infinity();       ///< recursive
+  double pole_error = std::numeric_limits<double>::infinity();       ///< recursive pipeline (result.model)
+  double iv_pole_error = std::numeric_limits<double>::infinity();    ///< the IV model of θ alone (recursive.model)
   double ocid_pole_error = std::numeric_limits<double>::infinity();
   double fit_drop = std::numeric_limits<double>::infinity();  ///< max over outputs of OCID fit − recursive fit [points]
   std::string line;
@@ -377,14 +378,17 @@ FamilyOutcome run_family_case(const FamilyMember& f, std::uint64_t seed) {
       loopid::identify_recursive(ex.data, &va.data, io, loopid::RecursiveOptions{}, nullptr, &ctrl);
   const Eigen::VectorXcd truth = ex.truth.plant.poles();
   if (oc.status == Status::kSuccess) out.ocid_pole_error = lt::spectrum_distance(oc.model.poles(), truth);
-  if (rr.result.status == Status::kSuccess && rr.recursive.instruments == loopid::RecursiveInstruments::kReference)
+  if (rr.result.status == Status::kSuccess && rr.recursive.instruments == loopid::RecursiveInstruments::kReference) {
     out.pole_error = lt::spectrum_distance(rr.result.model.poles(), truth);
+    out.iv_pole_error = lt::spectrum_distance(rr.recursive.model.poles(), truth);
+  }
   if (rr.result.has_validation && oc.has_validation)
     out.fit_drop = (oc.validation.fit_percent - rr.result.validation.fit_percent).maxCoeff();
   std::ostringstream s;
   s << f.name << " seed " << seed << ": n " << po.order << ", N " << eo.samples << ", "
     << (eo.noise == lt::NoiseForm::kInnovations ? "innovations" : "standard") << " noise " << eo.process_noise
-    << ", max |pole| " << truth.cwiseAbs().maxCoeff() << " | pole error recursive " << out.pole_error << ", OCID "
+    << ", max |pole| " << truth.cwiseAbs().maxCoeff() << " | pole error recursive " << out.pole_error << " (IV model "
+    << out.iv_pole_error << "), OCID "
     << out.ocid_pole_error << " | fit recursive "
     << (rr.result.has_validation ? rr.result.validation.fit_percent.transpose() : Eigen::RowVectorXd()) << ", OCID "
     << (oc.has_validation ? oc.validation.fit_percent.transpose() : Eigen::RowVectorXd());
@@ -439,7 +443,8 @@ TEST_CASE("Noisy closed-loop families, long mode (LOOPID_LONG=1): pass rate and 
   report << "recursive IV families, seeds 0.." << seeds - 1 << " per member:";
   for (const FamilyMember& f : family_members()) {
     int ran = 0, pass = 0, strict = 0, informative = 0, informative_pass = 0;
-    double worst = 0.0, worst_ocid = 0.0, worst_drop = -1e300;
+    double worst = 0.0, worst_ocid = 0.0, worst_iv = 0.0, worst_drop = -1e300;
+    int iv_strict = 0;
     std::string failures;
     for (std::uint64_t seed = 0; seed < static_cast<std::uint64_t>(seeds); ++seed) {
       const FamilyOutcome o = run_family_case(f, seed);
@@ -454,6 +459,8 @@ TEST_CASE("Noisy closed-loop families, long mode (LOOPID_LONG=1): pass rate and 
         informative_pass += ok;
       }
       worst = std::max(worst, o.pole_error);
+      worst_iv = std::max(worst_iv, o.iv_pole_error);
+      iv_strict += o.iv_pole_error <= kPoleTolerance;
       worst_ocid = std::max(worst_ocid, o.ocid_pole_error);
       worst_drop = std::max(worst_drop, o.fit_drop);
       if (!ok) failures += "\n    miss: " + o.line;
@@ -461,7 +468,8 @@ TEST_CASE("Noisy closed-loop families, long mode (LOOPID_LONG=1): pass rate and 
     report << "\n  " << f.name << ": " << strict << "/" << ran << " within 0.02 and 3 points (" << informative_pass
            << "/" << informative << " of the records where OCID is within " << 0.5 * kPoleTolerance << "; " << pass
            << "/" << ran << " with the bound of the bounded test), worst pole error " << worst
-           << " (OCID " << worst_ocid << "), worst fit drop " << worst_drop << " points" << failures;
+           << " (OCID " << worst_ocid << "), worst fit drop " << worst_drop << " points; the IV model of theta alone: "
+           << iv_strict << "/" << ran << " within 0.02, worst " << worst_iv << failures;
     // On records that determine the poles (OCID within half the tolerance)
     // at least 95 % pass: the estimator is consistent and about as efficient
     // as the prediction-error reference (least squares passed well under half).

@@ -69,7 +69,8 @@ const char* kUsage =
     "  --alpha-poles 0.5,0.5          recursive: real roots of alpha (default: the real parts of the\n"
     "                                 slowest A - KC eigenvalues of an OKID/OCID run, else the output bandwidth)\n"
     "  --memory T|inf                 recursive: effective memory of the Kalman filter in samples (default N/20)\n"
-    "  --model-from batch|recursive   recursive: model from the batch LS (default) or the final filter estimate\n"
+    "  --model-from batch|recursive   recursive: model from the batch solve (default) or the final filter estimate\n"
+    "  --instruments auto|reference|input|none  recursive: instrumental variables (auto: r when present)\n"
     "  --degree P|auto                frequency: matrix-fraction degree p (auto: information criterion)\n"
     "  --form auto|lmfd|rmfd          frequency: matrix-fraction form (default: both, the better one kept)\n"
     "  --segment-length L             frequency on time data: Welch segment length (default: 2^k <= N/8)\n"
@@ -420,7 +421,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   const Args args = parse_args(argc, argv, 2,
                                {"method", "order", "markov-order", "degree", "refine", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
-                                "alpha-poles", "memory", "model-from", "form", "segment-length"},
+                                "alpha-poles", "memory", "model-from", "instruments", "form", "segment-length"},
                                {"quiet", "no-diagnose"});
   if (args.positional.size() != 1)
     throw UsageError{args.positional.empty() ? "missing DATA.csv" : "more than one data file given"};
@@ -466,6 +467,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
       rec["memory"] = args.get("memory") == "inf" || args.get("memory") == "auto" ? json(args.get("memory"))
                                                                                  : json(number_arg("memory", args.get("memory")));
     if (args.has("model-from")) rec["model_from"] = args.get("model-from");
+    if (args.has("instruments")) rec["instruments"] = args.get("instruments");
     if (args.has("degree")) freq["degree"] = auto_or_int_arg("degree", args.get("degree"));
     if (args.has("form")) freq["form"] = args.get("form");
     if (args.has("segment-length")) freq["segment_length"] = auto_or_int_arg("segment-length", args.get("segment-length"));

@@ -80,9 +80,17 @@
 ///     θ = all θ_i stacked, Ψ(k) the q × d matrix whose column (i, j) is
 ///     W(q)[e_i φ_ij](k), Ξ(k) the same with ζ_ij: the IV of the prewhitened
 ///     equation W v = ε (Söderström & Stoica's optimal IV with the noise
-///     model approximated by the VAR). Repeated with the new residual
-///     (`refinement_passes`). Consistent for any W: the instruments stay
-///     functions of s only.
+///     model approximated by the VAR). Before each pass ζ is replaced by the
+///     regressors of the noise-free signals (u0, y0) of the current θ driven
+///     by s (the refined instruments of Young's RIV; closed-loop IV of Gilson
+///     & Van den Hof): in open loop u0 = u, y0 = Ĝ u; in closed loop the loop
+///     is closed by the feedback law u_f = u − r fitted on the data,
+///       u_f(k) = Σ_{s=1..p} (P_s u_f(k−s) + Q_s u(k−s) + S_s y(k−s)) + S_0 y(k),
+///     an exact (noise-free) regression for an LTI controller of order ≤ p
+///     (p = n, else 2n; used only when its relative residual is below 1e−6,
+///     and only while the simulation stays bounded; else ζ of stage 1 is kept).
+///     Repeated with the new residual (`refinement_passes`). Consistent for
+///     any W: the instruments stay functions of s only.
 ///   Tracking, recursive IV (in (9)–(11) one φ becomes ζ; P is not symmetric):
 ///     θ̂ += P ζ (y_i − φᵀθ̂) / (R_i + φᵀPζ),  P ← P − P ζ φᵀ P / (R_i + φᵀPζ) + Q_i;
 ///     with Q_i = 0 and P(0)⁻¹ → 0 it ends at the stage-1 batch solution.
@@ -95,6 +103,7 @@
 /// Sources (core/methods/recursive/): structure.cpp (indices, α, the pair
 /// (C, A), the model from θ, the regressors), estimate.cpp (`recursive_estimate`),
 /// instruments.cpp (the IV stages), kalman_gain.cpp (K with the plant fixed),
+/// stages.cpp (the instrument choice, stage 2, the model from θ),
 /// change_point.cpp (`detect_parameter_change`), pipeline.cpp (`identify_recursive`).
 
 #include <Eigen/Dense>
@@ -166,7 +175,8 @@ struct RecursiveOptions {
   int instrument_lags = 0;
   /// Order p of the VAR whitening filter of stage 2; 0 = auto: p = 10. >= 0.
   int prefilter_order = 0;
-  /// Stage-2 passes (each refits the VAR to the previous residual); 0 = stage 1 only. >= 0.
+  /// Stage-2 passes (each refits the VAR to the previous residual, with noise-free
+  /// simulated instruments where the loop can be simulated); 0 = stage 1 only. >= 0.
   int refinement_passes = 3;
   /// Fit K by Gauss–Newton with the plant fixed (see the file comment);
   /// false: K = D(θ), the structure's own predictor.
@@ -286,7 +296,10 @@ RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& 
 /// single fit with the likelihood ratio ((N'/τ) log(RSS_1/RSS_2) ~ χ²_d, d the
 /// number of free parameters, τ the integrated autocorrelation time of the
 /// single-fit residual: the fixed-α predictor leaves coloured residuals) and a
-/// Bonferroni factor for the candidates.
+/// Bonferroni factor for the candidates. The statistic uses least squares on
+/// every record (a detection statistic, not an estimate: a change of the
+/// plant changes the best least-squares fit too); the segment models are
+/// `recursive_estimate`'s with the options given (instruments included).
 /// Reported as `recursive.parameter_change` of the result (a parameter jump is
 /// also visible in the θ trajectory; the diagnosis' `time_variation` is a
 /// separate test of core/diagnosis).
@@ -347,7 +360,12 @@ struct RecursiveIdentifyResult {
 /// \param validation      validation data (null = unit step responses instead).
 /// \param options         OKID/OCID settings of the order run (its `method` is
 ///                        replaced by auto), `era.order`, `era` of the Hankel
-///                        singular values, `validation`.
+///                        singular values, `validation`; `refine` and `pem`: the
+///                        prediction-error refinement (core/okid/pem.hpp) of the
+///                        recursive model into `result.model` (auto = on when the
+///                        instruments came from the reference; kept only when
+///                        the one-step cost falls; `result.refinement` says).
+///                        `recursive.model` stays the model of θ.
 /// \param recursive       the estimator's settings (`recursive_estimate`).
 /// \param prior           analytical model validated the same way (may be null).
 /// \param prior_controller the controller that ran (may be null).

@@ -6,6 +6,7 @@
 
 #include "core/model/checks.hpp"
 #include "core/methods/recursive.hpp"
+#include "core/okid/pem.hpp"
 #include "core/okid/pipeline.hpp"
 
 namespace loopid {
@@ -75,15 +76,33 @@ Status order_run(const Dataset& identification, const IdentifyOptions& options, 
   return Status::kSuccess;
 }
 
-/// The IdentifyResult part from a successful recursive fit: model, operating
-/// point, Markov parameters (system and Kalman, K = D(θ)), Hankel singular
-/// values (of the recursive model itself when no OKID/OCID run gave them), modes.
-void fill_result(const RecursiveResult& rr, const IdentifyOptions& options, const OrderRun& run, IdentifyResult* res) {
+/// The IdentifyResult part from a successful recursive fit: model (refined by
+/// prediction error when `options.refine` asks for it), operating point,
+/// Markov parameters (system and Kalman), Hankel singular values (of the
+/// model itself when no OKID/OCID run gave them), modes.
+void fill_result(const Dataset& identification, const RecursiveResult& rr, const IdentifyOptions& options,
+                 const OrderRun& run, const CancelToken* cancel, PipelineClock& clock, IdentifyResult* res) {
   res->model = rr.model;
   res->detrend = rr.detrend;
   res->operating_point = rr.detrend;
   if (res->operating_point.y_mean.size() == rr.y_equilibrium.size())
     res->operating_point.y_mean = rr.detrend.y_mean + rr.y_equilibrium;
+  // The prediction-error refinement (core/okid/pem.hpp) from the IV model:
+  // IV is consistent, but where the instruments explain little of the
+  // regressors its variance is well above the prediction-error bound; the
+  // refinement keeps the model only when the one-step cost falls. auto: on
+  // closed-loop data (the instruments came from the reference), as OCID's.
+  const bool refine = options.refine == Refinement::kOn ||
+                      (options.refine == Refinement::kAuto && rr.instruments == RecursiveInstruments::kReference);
+  if (refine) {
+    clock.start("refine");
+    res->refinement = refine_prediction_error(identification, &res->model, options.pem, cancel, &res->operating_point,
+                                              false);
+    clock.stop();
+    res->refinement.message += std::string(res->refinement.message.empty() ? "" : "; ") +
+                               "prediction-error refinement of the recursive model (refine " + to_string(options.refine) +
+                               (res->refinement.applied ? "): applied" : "): not applied, the IV model kept");
+  }
   const int count = 50;
   res->markov.system = res->model.markov_parameters(count + 1);
   res->markov.kalman.assign(1, Eigen::MatrixXd::Zero(res->model.num_outputs(), res->model.num_outputs()));
@@ -125,7 +144,7 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
     clock.start("change_point");
     out.change = detect_parameter_change(identification, ro, rr, 200, 0, 1e-3, cancel);
     clock.stop();
-    fill_result(rr, options, run, &res);
+    fill_result(identification, rr, options, run, cancel, clock, &res);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
   });
