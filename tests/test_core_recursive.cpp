@@ -416,10 +416,11 @@ TEST_CASE("Noisy closed-loop families: plant poles within 0.02 and validation fi
       if (!o.ran) continue;
       ++ran;
       INFO(o.line);
-      // 0.02 in z, the largest error of the optimally matched poles: least
-      // squares on these records is off by 0.05–0.6 (bias that does not
-      // shrink with N), OCID is typically within 0.01; an absolute bound
-      // because the unstable and lightly damped poles sit near |z| = 1.
+      // 0.02 in z, the largest error of the optimally matched poles: plain
+      // least squares (instruments none, the former estimator) meets it on
+      // only 8–12 of seeds 0–19 per member, worst 0.26–0.86 (a bias that
+      // does not shrink with N); OCID is typically within 0.01. An absolute
+      // bound because the unstable and lightly damped poles sit near |z| = 1.
       // Where the record itself does not determine the poles to 0.02 (the
       // prediction-error reference OCID is off by more: a weakly excited
       // real pole), no worse than 1.25 × OCID.
@@ -472,7 +473,7 @@ TEST_CASE("Noisy closed-loop families, long mode (LOOPID_LONG=1): pass rate and 
            << iv_strict << "/" << ran << " within 0.02, worst " << worst_iv << failures;
     // On records that determine the poles (OCID within half the tolerance)
     // at least 95 % pass: the estimator is consistent and about as efficient
-    // as the prediction-error reference (least squares passed well under half).
+    // as the prediction-error reference (least squares: 40–60 % of seeds 0–19).
     CHECK(informative_pass >= 0.95 * informative);
     // The bound of the bounded test holds on at least 95 % of all records.
     CHECK(pass >= 0.95 * ran);
