@@ -85,14 +85,15 @@ bool fit_whitening(const Eigen::MatrixXd& v, Eigen::Index start, int p, double y
   return L->diagonal().minCoeff() > 1e-7 * std::sqrt(v2) && Acoef->allFinite();
 }
 
-/// W(q)[e_i x](k) = L⁻¹ (e_i x(k) − Σ_s A_s[:, i] x(k − s)) for k in [k0, k0 + len): q × len.
-Eigen::MatrixXd whiten_channel(const Eigen::MatrixXd& Acoef, const Eigen::MatrixXd& Linv, int i,
-                               const Eigen::Ref<const Eigen::RowVectorXd>& x, Eigen::Index k0, Eigen::Index len) {
+/// W(q)[e_i x](k) = L⁻¹ (e_i x(k) − Σ_s A_s[:, i] x(k − s)) for k in [k0, k0 + len): q × len,
+/// x the row `row` of X (read in place).
+Eigen::MatrixXd whiten_channel(const Eigen::MatrixXd& Acoef, const Eigen::MatrixXd& Linv, int i, const Eigen::MatrixXd& X,
+                               Eigen::Index row, Eigen::Index k0, Eigen::Index len) {
   const Eigen::Index q = Acoef.rows();
   const int p = static_cast<int>(Acoef.cols() / q);
   Eigen::MatrixXd out = Eigen::MatrixXd::Zero(q, len);
-  out.row(i) = x.segment(k0, len);
-  for (int s = 1; s <= p; ++s) out.noalias() -= Acoef.col((s - 1) * q + i) * x.segment(k0 - s, len);
+  out.row(i) = X.row(row).segment(k0, len);
+  for (int s = 1; s <= p; ++s) out.noalias() -= Acoef.col((s - 1) * q + i) * X.row(row).segment(k0 - s, len);
   return Linv * out;
 }
 
@@ -247,12 +248,12 @@ int refine_instruments(const FreeRegressors& reg, std::vector<Eigen::MatrixXd> z
       Eigen::MatrixXd yw = Eigen::MatrixXd::Zero(q, len);
       Eigen::Index row = 0;
       for (Eigen::Index i = 0; i < q; ++i) {
-        yw += whiten_channel(Acoef, Linv, static_cast<int>(i), y.row(i), k, len);
+        yw += whiten_channel(Acoef, Linv, static_cast<int>(i), y, i, k, len);
         const Eigen::MatrixXd& phi = reg.phi[static_cast<std::size_t>(i)];
         const Eigen::MatrixXd& zi = zeta[static_cast<std::size_t>(i)];
         for (Eigen::Index j = 0; j < phi.rows(); ++j, ++row) {
-          const Eigen::MatrixXd wp = whiten_channel(Acoef, Linv, static_cast<int>(i), phi.row(j), k, len);
-          const Eigen::MatrixXd wz = whiten_channel(Acoef, Linv, static_cast<int>(i), zi.row(j), k, len);
+          const Eigen::MatrixXd wp = whiten_channel(Acoef, Linv, static_cast<int>(i), phi, j, k, len);
+          const Eigen::MatrixXd wz = whiten_channel(Acoef, Linv, static_cast<int>(i), zi, j, k, len);
           Psi.row(row) = Eigen::Map<const Eigen::RowVectorXd>(wp.data(), q * len);
           Xi.row(row) = Eigen::Map<const Eigen::RowVectorXd>(wz.data(), q * len);
         }
