@@ -1,6 +1,8 @@
 // recursive_estimate of core/methods/recursive.hpp in its stages: the
-// structure (indices, α, filter transient), the regressors, the batch least
-// squares, the noise settings, the Kalman-filter tracking and the model.
+// structure (indices, α, filter transient), the regressors, the batch solve
+// (least squares or stage-1 IV), the noise settings and the Kalman-filter
+// tracking (plain or recursive IV); the instrument choice, stage 2 and the
+// model are in stages.cpp.
 #include <algorithm>
 #include <cmath>
 #include <numeric>
@@ -9,6 +11,7 @@
 #include "core/methods/frequency.hpp"
 #include "core/methods/recursive.hpp"
 #include "core/methods/recursive/regressors.hpp"
+#include "core/methods/recursive/stages.hpp"
 #include "core/model/checks.hpp"
 
 namespace loopid {
@@ -17,6 +20,26 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 using recursive_detail::FreeRegressors;
 }  // namespace
+
+const char* to_string(RecursiveInstruments instruments) {
+  switch (instruments) {
+    case RecursiveInstruments::kAuto: return "auto";
+    case RecursiveInstruments::kReference: return "reference";
+    case RecursiveInstruments::kInput: return "input";
+    case RecursiveInstruments::kNone: return "none";
+  }
+  return "?";
+}
+
+bool parse_instruments(const std::string& name, RecursiveInstruments* instruments) {
+  for (RecursiveInstruments v : {RecursiveInstruments::kAuto, RecursiveInstruments::kReference,
+                                 RecursiveInstruments::kInput, RecursiveInstruments::kNone})
+    if (name == to_string(v)) {
+      *instruments = v;
+      return true;
+    }
+  return false;
+}
 
 bool RecursiveOptions::is_valid(std::string* why) const {
   OptionCheck check;
@@ -36,6 +59,9 @@ bool RecursiveOptions::is_valid(std::string* why) const {
   check.that(memory >= 0.0, "memory", memory, ">= 0 (0 = auto, inf = time-invariant)");
   check.greater("initial_covariance", initial_covariance, 0.0);
   check.that(transient >= -1, "transient", transient, ">= -1 (-1 = auto)");
+  check.that(instrument_lags >= 0, "instrument_lags", instrument_lags, ">= 0 (0 = auto)");
+  check.that(prefilter_order >= 0, "prefilter_order", prefilter_order, ">= 0 (0 = auto)");
+  check.at_least("refinement_passes", refinement_passes, 0);
   return check.result(why);
 }
 
@@ -141,14 +167,19 @@ std::vector<std::vector<std::string>> parameter_names(const std::vector<int>& in
   return out;
 }
 
-/// Batch least squares per output (column-scaled, minimum norm) on the last `rows` samples:
-/// theta_batch, batch_rank, batch_residual_variance.
-bool batch_least_squares(const FreeRegressors& reg, const std::vector<Eigen::MatrixXd>& phi_full, const Eigen::MatrixXd& y,
-                         Eigen::Index rows, RecursiveResult* res) {
+/// Batch solve per output on the last `rows` samples (column-scaled, minimum
+/// norm): least squares on φ_i, or with instruments the stage-1 IV, the least
+/// squares of y_i on ζ_i (Σ ζφᵀ = Σ ζζᵀ); the residual is y_i − φ_iᵀθ_i either
+/// way. Sets theta_batch (full layout), `reduced`, batch_rank, batch_residual_variance.
+bool batch_solve(const FreeRegressors& reg, const std::vector<Eigen::MatrixXd>& zeta,
+                 const std::vector<Eigen::MatrixXd>& phi_full, const Eigen::MatrixXd& y, Eigen::Index rows,
+                 std::vector<Eigen::VectorXd>* reduced, RecursiveResult* res) {
   const int q = static_cast<int>(y.rows());
   res->batch_residual_variance.resize(q);
   for (int i = 0; i < q; ++i) {
-    const Eigen::MatrixXd X = reg.phi[static_cast<std::size_t>(i)].rightCols(rows).transpose();
+    const Eigen::MatrixXd& source = zeta.empty() ? reg.phi[static_cast<std::size_t>(i)] : zeta[static_cast<std::size_t>(i)];
+    const Eigen::MatrixXd X = source.rightCols(rows).transpose();
+    const Eigen::MatrixXd Phi = reg.phi[static_cast<std::size_t>(i)].rightCols(rows).transpose();
     const Eigen::VectorXd yi = y.row(i).tail(rows).transpose();
     if (rows < 2 * X.cols()) {
       std::ostringstream s;
@@ -170,8 +201,9 @@ bool batch_least_squares(const FreeRegressors& reg, const std::vector<Eigen::Mat
       return stage_failed(res, Status::kNoExcitation,
                           "the regressors of output " + std::to_string(i + 1) + " are all zero");
     const Eigen::VectorXd th = sc.cwiseInverse().asDiagonal() * qr.solve(yi);
+    reduced->push_back(th);
     res->theta_batch.push_back(reg.scatter(i, phi_full[static_cast<std::size_t>(i)].rows(), th));
-    const double rss = (X * th - yi).squaredNorm();
+    const double rss = (Phi * th - yi).squaredNorm();
     res->batch_residual_variance(i) = rss / static_cast<double>(std::max<Eigen::Index>(1, rows - X.cols()));
   }
   return true;
@@ -221,6 +253,7 @@ double noise_settings(const RecursiveOptions& options, const Eigen::MatrixXd& y,
 /// rate 1/T in every excited direction.
 Eigen::MatrixXd process_noise_matrix(const RecursiveOptions& options, int i, const Eigen::MatrixXd& P_i, Eigen::Index rows,
                                      double R, double T) {
+  // With instruments P_i is ζ_i: P ≈ (R/T)(mean ζφᵀ)⁻¹ and mean ζφᵀ = mean ζζᵀ.
   const Eigen::Index di = P_i.rows();
   Eigen::MatrixXd Qm = Eigen::MatrixXd::Zero(di, di);
   if (!options.process_noise.empty()) {
@@ -241,8 +274,8 @@ Eigen::MatrixXd process_noise_matrix(const RecursiveOptions& options, int i, con
 /// The Kalman filter (9)–(11) of output i over samples start … N−1: writes the
 /// θ trajectory rows `offset_row` … and the predicted innovation variance row
 /// i; returns the final θ (reduced) and sets innovation_variance(i).
-Eigen::VectorXd track_output(const RecursiveOptions& options, int i, const Eigen::MatrixXd& P_i, const Eigen::MatrixXd& y,
-                             Eigen::Index start, const Eigen::MatrixXd& Qm, Eigen::Index offset_row,
+Eigen::VectorXd track_output(const RecursiveOptions& options, int i, const Eigen::MatrixXd& P_i, const Eigen::MatrixXd* Z_i,
+                             const Eigen::MatrixXd& y, Eigen::Index start, const Eigen::MatrixXd& Qm, Eigen::Index offset_row,
                              const CancelToken* cancel, RecursiveResult* res) {
   const Eigen::Index di = P_i.rows();
   const Eigen::Index rows = y.cols() - start;
@@ -264,14 +297,25 @@ Eigen::VectorXd track_output(const RecursiveOptions& options, int i, const Eigen
     stride.at(k);
     const Eigen::Index t = start + k;
     const auto ph = P_i.col(t);
-    const Eigen::VectorXd Pphi = P * ph;
-    const double s = R + ph.dot(Pphi);                 // (10) denominator
     const double e = y(i, t) - ph.dot(th);             // innovation of (9)
-    const Eigen::VectorXd gain = Pphi / s;             // (10)
-    th += gain * e;                                    // (9)
-    P.noalias() -= gain * Pphi.transpose();            // (11)
-    P += Qm;
-    P = 0.5 * (P + P.transpose()).eval();
+    double s;
+    if (Z_i == nullptr) {
+      const Eigen::VectorXd Pphi = P * ph;
+      s = R + ph.dot(Pphi);                            // (10) denominator
+      const Eigen::VectorXd gain = Pphi / s;           // (10)
+      th += gain * e;                                  // (9)
+      P.noalias() -= gain * Pphi.transpose();          // (11)
+      P += Qm;
+      P = 0.5 * (P + P.transpose()).eval();
+    } else {
+      // Recursive IV: (10)–(11) with ζ in place of one φ; P is not symmetric.
+      const Eigen::VectorXd Pz = P * Z_i->col(t);
+      const Eigen::RowVectorXd phP = ph.transpose() * P;
+      s = R + phP.dot(Z_i->col(t));
+      th += Pz * (e / s);
+      P.noalias() -= Pz * (phP / s);
+      P += Qm;
+    }
     res->theta_trajectory.block(offset_row, k, di, 1) = th;
     res->innovation_variance_trajectory(i, k) = s;
     if (k >= settle) {
@@ -284,7 +328,7 @@ Eigen::VectorXd track_output(const RecursiveOptions& options, int i, const Eigen
 }
 
 /// The Kalman filter of every output: trajectories, innovation variances, Q_i diagonals, theta_final.
-void track_parameters(const RecursiveOptions& options, const FreeRegressors& reg,
+void track_parameters(const RecursiveOptions& options, const FreeRegressors& reg, const std::vector<Eigen::MatrixXd>& zeta,
                       const std::vector<Eigen::MatrixXd>& phi_full, const Eigen::MatrixXd& y, Eigen::Index start,
                       double T, const CancelToken* cancel, RecursiveResult* res) {
   const int q = static_cast<int>(y.rows());
@@ -296,41 +340,13 @@ void track_parameters(const RecursiveOptions& options, const FreeRegressors& reg
   Eigen::Index offset_row = 0;
   for (int i = 0; i < q; ++i) {
     const Eigen::MatrixXd& P_i = reg.phi[static_cast<std::size_t>(i)];
-    const Eigen::MatrixXd Qm = process_noise_matrix(options, i, P_i, rows, res->measurement_noise(i), T);
+    const Eigen::MatrixXd* Z_i = zeta.empty() ? nullptr : &zeta[static_cast<std::size_t>(i)];
+    const Eigen::MatrixXd Qm =
+        process_noise_matrix(options, i, Z_i != nullptr ? *Z_i : P_i, rows, res->measurement_noise(i), T);
     res->process_noise_diagonal.push_back(Qm.diagonal());
-    const Eigen::VectorXd th = track_output(options, i, P_i, y, start, Qm, offset_row, cancel, res);
+    const Eigen::VectorXd th = track_output(options, i, P_i, Z_i, y, start, Qm, offset_row, cancel, res);
     res->theta_final.push_back(reg.scatter(i, phi_full[static_cast<std::size_t>(i)].rows(), th));
     offset_row += P_i.rows();
-  }
-}
-
-/// The model from the chosen θ, the fixed pair, the offsets c_i and the equilibrium they imply.
-void model_from_theta(const RecursiveOptions& options, int m, double dt, RecursiveResult* res) {
-  const int q = static_cast<int>(res->observability_indices.size());
-  const int n = std::accumulate(res->observability_indices.begin(), res->observability_indices.end(), 0);
-  const std::vector<Eigen::VectorXd>& chosen = options.model_from_batch ? res->theta_batch : res->theta_final;
-  res->model_from = options.model_from_batch ? "batch least squares on the regressors"
-                                             : "final Kalman-filter estimate theta(N-1)";
-  res->model = matchable_observable_model(res->observability_indices, res->alpha_poles, m, chosen, dt);
-  matchable_observable_pair(res->observability_indices, res->alpha_poles, &res->A_fixed, &res->C_fixed);
-  res->offset = Eigen::VectorXd::Zero(q);
-  if (options.detrend)
-    for (int i = 0; i < q; ++i) res->offset(i) = chosen[static_cast<std::size_t>(i)](chosen[static_cast<std::size_t>(i)].size() - 1);
-  // Equilibrium: the offsets c enter like a constant innovation e0 = (I − G)⁻¹ c,
-  // so y0 − ȳ = (I + C̄ (I − Ā)⁻¹ K) e0.
-  res->y_equilibrium = Eigen::VectorXd::Zero(q);
-  if (!options.detrend) return;
-  Eigen::MatrixXd G = Eigen::MatrixXd::Zero(q, q);
-  for (int i = 0; i < q; ++i) {
-    const int ni = res->observability_indices[static_cast<std::size_t>(i)];
-    for (int j = 0; j < i; ++j) G(i, j) = chosen[static_cast<std::size_t>(i)](static_cast<Eigen::Index>(ni) * (q + m) + j);
-  }
-  const Eigen::MatrixXd IG = Eigen::MatrixXd::Identity(q, q) - G;
-  const Eigen::VectorXd e0 = IG.triangularView<Eigen::UnitLower>().solve(res->offset);
-  Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(n, n) - res->model.A);
-  if (lu.isInvertible()) {
-    const Eigen::VectorXd y0 = e0 + res->model.C * lu.solve(res->model.K * e0);
-    if (y0.allFinite()) res->y_equilibrium = y0;
   }
 }
 
@@ -359,13 +375,19 @@ RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& 
   check_cancel(cancel);
   const FreeRegressors reg = recursive_detail::free_regressors(phi_full, res.observability_indices, m);
   res.parameter_names = parameter_names(res.observability_indices, reg, m, options.detrend);
-  if (!batch_least_squares(reg, phi_full, d.y, rows, &res)) return res;
+  std::vector<Eigen::MatrixXd> zeta;
+  if (!recursive_detail::choose_instruments(options, d, reg, start, cancel, &res, &zeta)) return res;
+  std::vector<Eigen::VectorXd> reduced;
+  if (!batch_solve(reg, zeta, phi_full, d.y, rows, &reduced, &res)) return res;
   check_cancel(cancel);
+  recursive_detail::refine_stage(options, d, reg, zeta, phi_full, start, &reduced, &res, cancel);
   const double T = noise_settings(options, d.y, &res);
-  track_parameters(options, reg, phi_full, d.y, start, T, cancel, &res);
-  res.solver = "batch least squares and Kalman filter on the matchable-observable regressors";
+  track_parameters(options, reg, zeta, phi_full, d.y, start, T, cancel, &res);
+  res.solver = zeta.empty() ? "batch least squares and Kalman filter on the matchable-observable regressors"
+                            : "instrumental variables (two-stage least squares, refined IV) and the recursive-IV "
+                              "Kalman filter on the matchable-observable regressors";
   res.rows = rows;
-  model_from_theta(options, m, data.dt, &res);
+  recursive_detail::model_from_theta(options, d, start, cancel, &res);
   res.status = Status::kSuccess;
   return res;
 }
