@@ -286,7 +286,8 @@ class Lifecycle(unittest.TestCase):
         self.assertEqual(s2.stop(), 0)
 
     def test_sigterm_lets_short_jobs_finish(self):
-        s = self.server("--workers", "1", "--drain-timeout", "30")
+        # The drain timeout is the job's budget, not the subject: it scales with the server's speed.
+        s = self.server("--workers", "1", "--drain-timeout", str(int(scaled(30))))
         code, _, job = s.submit_csv(gen_data.closed_loop_csv(100000, seed=8), "method=ocid&markov_order=100")
         self.assertEqual(code, 202)
         wait_for_state(s, job["id"], ("running", "succeeded"))
