@@ -594,7 +594,7 @@ components:
             older spelling of `frequency.degree`: accepted for it; both given and
             different is 400 naming both fields. Echoed in `result.spec` as null
             for method frequency.
-        refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model (auto: kept when it lowers the one-step cost, and for OKID also the simulation error on the identification data)'}
+        refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model, and with method frequency on time data of the model fitted to the Welch FRF (auto: kept when it lowers the one-step cost, and for OKID and frequency on open-loop data also the simulation error on the identification data); not run on FRF data'}
         validation:
           type: object
           description: '{"dataset": {...}} | {"holdout": 0.3}'

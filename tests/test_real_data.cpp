@@ -134,17 +134,20 @@ TEST_CASE("OKID without the refinement on the glass furnace trades outputs 1-3 f
 
 // The frequency method on measured data: the flexible robot arm (DaISy,
 // lightly damped), FRF from the identification half (first 512 samples) by
-// Welch H1 (Hann, 50 % overlap, 128-sample segments: 6 segments, resolution
+// Welch H1 (Hann, 50 % overlap, 128-sample segments: 7 segments, resolution
 // fs/128), fitted at order 4 and scored in the time domain on the second
 // half, against OKID (order 4) on the same halves. Required: within 2 fit
-// points of OKID (the FRF carries the data's information through 63 bins
-// only, and a free-run fit of a lightly damped arm is sensitive to the modes'
-// damping). NOT MET: the frequency model fits the coherence-weighted FRF to
-// 93 % but simulates the second half to 17 % (OKID 95.8 %); hidden from the
-// default run until it holds (docs/methods.md "Known gaps"); run it with
-// `loopid_tests "[.robot-frequency]"`.
+// points of OKID. The arm's modes (|z| ≈ 0.996) are narrower than one bin
+// of the segments, so the Welch estimate smears them: the FRF fit alone
+// (refine off; B, D refitted to the simulation error) makes them
+// over-damped and simulates the second half to 25 %; the time-domain refinement that follows on time data
+// (core/okid/pipeline.hpp refine_in_time_domain) brings it to 96.6 %
+// (OKID 95.8 %). Bars: within 2 points of OKID (the requirement); the
+// FRF-only model below 50 % (so the test sees which stage did the work,
+// and fails if the refinement silently stopped running); and the coarse
+// Welch grid reported for the refined modes.
 TEST_CASE("Frequency method on the robot arm's Welch FRF: time-domain fit within 2 points of OKID",
-          "[.robot-frequency][real][frequency]") {
+          "[real][frequency]") {
   const RealCase c{"flexible robot arm", "flexible_robot_arm/robot_arm.dat", {0}, {1}, 0, 512, 512, 512, 4, 20, {}, 0};
   const Eigen::MatrixXd cols = read_columns(real_path(c.file));
   const loopid::Dataset all = make_dataset(cols, c);
@@ -158,13 +161,24 @@ TEST_CASE("Frequency method on the robot arm's Welch FRF: time-domain fit within
   loopid::WelchOptions wo;
   wo.segment_length = 128;
   const loopid::FrequencyIdentifyResult fr = loopid::identify_frequency_data(id, &val, opt, fo, wo);
+  loopid::IdentifyOptions off = opt;
+  off.refine = loopid::Refinement::kOff;
+  const loopid::FrequencyIdentifyResult fr_off = loopid::identify_frequency_data(id, &val, off, fo, wo);
   INFO(fr.result.message);
   REQUIRE(fr.result.status == loopid::Status::kSuccess);
+  REQUIRE(fr_off.result.status == loopid::Status::kSuccess);
   REQUIRE(fr.result.has_validation);
   const double f_fit = fr.result.validation.fit_percent(0), o_fit = okid.validation.fit_percent(0);
+  const double off_fit = fr_off.result.validation.fit_percent(0);
   std::ostringstream msg;
-  msg << "robot arm halves: frequency " << f_fit << " % (" << fr.frequency.refinement.message << ", FRF fit "
-      << fr.frequency.fit_percent.transpose() << " %), OKID " << o_fit << " %";
-  WARN(msg.str());
+  msg << "robot arm halves: frequency " << f_fit << " % (FRF fit alone " << off_fit << " %, FRF fit "
+      << fr.frequency.fit_percent.transpose() << " %; " << fr.result.refinement.message << "), OKID " << o_fit
+      << " %";
+  INFO(msg.str());
+  CHECK(fr.result.refinement.applied);
   CHECK(f_fit >= o_fit - 2.0);
+  CHECK(off_fit < 50.0);
+  bool coarse = false;
+  for (const auto& w : fr.result.warnings) coarse = coarse || w.code == "frequency_grid_too_coarse";
+  CHECK(coarse);
 }

@@ -156,8 +156,10 @@ Eigen::MatrixXcd mfd_response(const MfdFit& fit, std::complex<double> z);
 /// the measured band with fewer than 5 frequencies in its half-power band
 /// [f_n (1 − ζ), f_n (1 + ζ)] (its frequency and damping are then not
 /// resolved by the data), `mode_outside_band` for a mode above the highest or
-/// below the lowest measured frequency (extrapolated).
-std::vector<ResultWarning> frequency_grid_warnings(const FrequencyData& data, const StateSpace& model);
+/// below the lowest measured frequency (extrapolated). `remedy` ends the
+/// coarse-grid detail (what the user can do about it).
+std::vector<ResultWarning> frequency_grid_warnings(const FrequencyData& data, const StateSpace& model,
+                                                   const std::string& remedy = "measure a finer grid near it");
 
 /// System Markov parameters Y_0 … Y_count of a fit (recursions of §9.3/§9.4).
 std::vector<Eigen::MatrixXd> mfd_markov(const MfdFit& fit, int count);

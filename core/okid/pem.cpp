@@ -35,12 +35,12 @@ using namespace pem_detail;
 /// K = 0 for a stable A, else the steady-state Kalman gain of (A, C). `start`
 /// says which; kUnstable (in `res`) when none is found.
 Status stable_start(StateSpace* cur, std::string* start, PemResult* res) {
-  *start = "from the ERA model";
+  *start = "from the initial model";
   if (predictor_radius(*cur) < 1.0) return Status::kSuccess;
   if (cur->is_stable(1e-6)) {
     // A stable plant can start from the output-error predictor (K = 0).
     cur->K.setZero();
-    *start = "from the ERA model with K = 0 (its A - K C was unstable)";
+    *start = "from the initial model with K = 0 (its A - K C was unstable)";
     return Status::kSuccess;
   }
   // Unstable A (a spurious ERA pole or an unstable plant): start from a
@@ -61,7 +61,7 @@ Status stable_start(StateSpace* cur, std::string* start, PemResult* res) {
     return fail(res, Status::kUnstable,
                 "not refined: A and the initial predictor A - K C are unstable and the Kalman gain of (A, C) "
                 "does not stabilise it");
-  *start = "from the ERA model with a stabilising Kalman gain (its A and A - K C were unstable)";
+  *start = "from the initial model with a stabilising Kalman gain (its A and A - K C were unstable)";
   return Status::kSuccess;
 }
 

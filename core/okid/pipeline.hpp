@@ -86,6 +86,22 @@ void check_prior(const StateSpace* prior, int inputs, int outputs, double dt, co
 /// unstable, or for fewer than 200 samples. `cancel` may be null.
 void check_assumptions(IdentifyResult* res, const Dataset& identification, const CancelToken* cancel);
 
+/// The time-domain refinement a method on time data ends with
+/// (core/okid/time_refinement.cpp), on `res->model` about
+/// `res->operating_point` (a model without K starts from K = 0):
+///  - `open_loop` (OKID; the frequency method on data without r or u_f): B
+///    and D refitted to the simulation error with A, C fixed (when
+///    `options.refit_input_matrices`; `res->input_matrices_refit`), the
+///    prediction-error refinement, B and D refitted again, and under refine
+///    auto the refined model kept only when it also simulates the
+///    identification data better (x0 estimated);
+///  - closed loop: the prediction-error refinement alone (consistent under
+///    feedback, where the simulation-error refit is biased).
+/// Nothing more when `options.refine` is off. Sets `res->refinement`; times
+/// itself as the "refine" stage when `clock` is given.
+void refine_in_time_domain(const Dataset& identification, const IdentifyOptions& options, bool open_loop,
+                           const CancelToken* cancel, PipelineClock* clock, IdentifyResult* res);
+
 /// The common tail. With `validation`: checks it against the model's
 /// channels, removes the identification operating point from it, validates
 /// the identified model (closing the loop with the given controller, else the

@@ -48,7 +48,8 @@ int fewest_band_points(const FrequencyData& data, const StateSpace& model) {
 
 }  // namespace frequency_detail
 
-std::vector<ResultWarning> frequency_grid_warnings(const FrequencyData& data, const StateSpace& model) {
+std::vector<ResultWarning> frequency_grid_warnings(const FrequencyData& data, const StateSpace& model,
+                                                   const std::string& remedy) {
   std::vector<ResultWarning> out;
   if (data.f.size() == 0) return out;
   const double f_lo = data.f.minCoeff(), f_hi = data.f.maxCoeff();
@@ -62,7 +63,7 @@ std::vector<ResultWarning> frequency_grid_warnings(const FrequencyData& data, co
     } else if (c.points < 5) {
       s << "mode at " << c.fn << " Hz (damping " << c.zeta << "): " << c.points
         << " frequencies within its half-power band " << c.fn * (1.0 - c.zeta) << " - " << c.fn * (1.0 + c.zeta)
-        << " Hz, at least 5 are needed to resolve its frequency and damping; measure a finer grid near it";
+        << " Hz, at least 5 are needed to resolve its frequency and damping; " << remedy;
       out.push_back({"frequency_grid_too_coarse", s.str()});
     }
   }

@@ -3,6 +3,8 @@
 // on the skeleton of core/okid/pipeline.hpp.
 #include <algorithm>
 #include <cmath>
+#include <string>
+#include <vector>
 
 #include "core/methods/frequency.hpp"
 #include "core/model/checks.hpp"
@@ -44,6 +46,20 @@ void coherence_weights(const WelchResult& welch, FrequencyData* frf) {
     }
     frf->w(k) = std::sqrt(s / static_cast<double>(std::max<Eigen::Index>(1, welch.coherence.rows())));
   }
+}
+
+/// After the time-domain refinement the modes are the refined model's, not
+/// the FRF fit's: the grid warnings are those of the final model on the
+/// Welch grid (the other warnings stay).
+void regrid_warnings(const FrequencyData& frf, int segment_length, IdentifyResult* res) {
+  std::vector<ResultWarning> kept;
+  for (ResultWarning& w : res->warnings)
+    if (w.code != "frequency_grid_too_coarse" && w.code != "mode_outside_band") kept.push_back(std::move(w));
+  const std::string remedy = "the Welch segments (" + std::to_string(segment_length) +
+                             " samples) smear it, longer ones (welch.segment_length) resolve it; the model was "
+                             "refined on the time data, so this concerns the FRF and its fit";
+  for (ResultWarning& w : frequency_grid_warnings(frf, res->model, remedy)) kept.push_back(std::move(w));
+  res->warnings = std::move(kept);
 }
 
 /// The "ssfd" stage of both pipelines: `identify_frequency` on `out->frf`
@@ -115,7 +131,17 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     coherence_weights(out.welch, &out.frf);
     res.method_reason = "given (FRF estimated from the time data: " + out.welch.estimator + ")";
     if (fit_frf(options, frequency, cancel, clock, &out) != Status::kSuccess) return res.status;
-    if ((identification.has_reference() || identification.has_feedback()) &&
+    // The Welch estimate is biased by leakage wherever a mode is narrower
+    // than the segments resolve (on the robot arm's 128-sample segments the
+    // fitted modes come out over-damped and the model simulates the second
+    // half to 17 %); the time data hold what the windows smeared, so the
+    // model continues in the time domain from the FRF fit, as OKID's does
+    // from ERA (refine off: the FRF fit as it is).
+    const bool closed_loop = identification.has_reference() || identification.has_feedback();
+    refine_in_time_domain(identification, options, !closed_loop, cancel, &clock, &res);
+    res.modes = modes(res.model);
+    if (res.refinement.applied) regrid_warnings(out.frf, out.welch.segment_length, &res);
+    if (closed_loop &&
         (prior_controller == nullptr || prior_controller->empty())) {
       // The controller that closes the loop in validation: OCID's feedback regression.
       IdentifyOptions pre = options;

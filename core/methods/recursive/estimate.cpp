@@ -376,16 +376,23 @@ RecursiveResult recursive_estimate(const Dataset& data, const RecursiveOptions& 
   const FreeRegressors reg = recursive_detail::free_regressors(phi_full, res.observability_indices, m);
   res.parameter_names = parameter_names(res.observability_indices, reg, m, options.detrend);
   std::vector<Eigen::MatrixXd> zeta;
-  if (!recursive_detail::choose_instruments(options, d, reg, start, cancel, &res, &zeta)) return res;
+  Eigen::MatrixXd z;
+  if (!recursive_detail::choose_instruments(options, d, reg, start, cancel, &res, &zeta, &z)) return res;
   std::vector<Eigen::VectorXd> reduced;
   if (!batch_solve(reg, zeta, phi_full, d.y, rows, &reduced, &res)) return res;
   check_cancel(cancel);
   recursive_detail::refine_stage(options, d, reg, zeta, phi_full, start, &reduced, &res, cancel);
   const double T = noise_settings(options, d.y, &res);
+  // A finite memory tracks with instruments projected over that memory
+  // (regressors.hpp tracking_instruments); T = ∞ (or a given Q) with the
+  // stage-1 ζ, so that the filter ends at the batch solution.
+  const bool local = !zeta.empty() && T > 0.0 && std::isfinite(T) && options.process_noise.empty();
+  if (local) zeta = recursive_detail::tracking_instruments(reg, z, start, T, zeta, cancel);
   track_parameters(options, reg, zeta, phi_full, d.y, start, T, cancel, &res);
   res.solver = zeta.empty() ? "batch least squares and Kalman filter on the matchable-observable regressors"
-                            : "instrumental variables (two-stage least squares, refined IV) and the recursive-IV "
-                              "Kalman filter on the matchable-observable regressors";
+                            : std::string("instrumental variables (two-stage least squares, refined IV) and the "
+                                          "recursive-IV Kalman filter on the matchable-observable regressors") +
+                                  (local ? " (tracking instruments projected over the memory T)" : "");
   res.rows = rows;
   recursive_detail::model_from_theta(options, d, start, cancel, &res);
   res.status = Status::kSuccess;

@@ -143,6 +143,37 @@ std::vector<Eigen::MatrixXd> projected_instruments(const FreeRegressors& reg, co
   return zeta;
 }
 
+std::vector<Eigen::MatrixXd> tracking_instruments(const FreeRegressors& reg, const Eigen::MatrixXd& z, Eigen::Index start,
+                                                  double memory, const std::vector<Eigen::MatrixXd>& global,
+                                                  const CancelToken* cancel) {
+  CancelPoller poller(cancel, "recursive tracking instruments");
+  const Eigen::Index N = z.cols(), rows = N - start;
+  const double lambda = 1.0 - 1.0 / memory;
+  const Eigen::Index every = std::max<Eigen::Index>(1, static_cast<Eigen::Index>(memory / 40.0));
+  const double prior = memory / static_cast<double>(std::max<Eigen::Index>(1, rows));
+  Eigen::MatrixXd Szz = prior * cross_sum(z, z, start, poller);
+  std::vector<Eigen::MatrixXd> Szphi, zeta = global;
+  for (const Eigen::MatrixXd& phi : reg.phi) Szphi.push_back(prior * cross_sum(z, phi, start, poller));
+  const std::size_t q = reg.phi.size();
+  for (Eigen::Index k = start; k < N; k += every) {
+    const Eigen::Index len = std::min(every, N - k);
+    poller.work(static_cast<double>(Szz.size() * (Szz.rows() + 2 * len)));
+    // ζ over the block from the sums of the samples before it.
+    Eigen::MatrixXd weights(1, len);
+    for (Eigen::Index j = 0; j < len; ++j) weights(0, j) = std::pow(lambda, static_cast<double>(len - 1 - j));
+    const Eigen::MatrixXd zb = z.middleCols(k, len);
+    const Eigen::MatrixXd zw = zb.array().rowwise() * weights.row(0).array();
+    const double decay = std::pow(lambda, static_cast<double>(len));
+    for (std::size_t i = 0; i < q; ++i) {
+      const Eigen::MatrixXd Gamma = gram_solve(Szz, Szphi[i]).transpose();  // d_i × n_z
+      zeta[i].middleCols(k, len).noalias() = Gamma * zb;
+      Szphi[i] = decay * Szphi[i] + zw * reg.phi[i].middleCols(k, len).transpose();
+    }
+    Szz = decay * Szz + zw * zb.transpose();
+  }
+  return zeta;
+}
+
 FeedbackLaw fit_feedback_law(const Eigen::MatrixXd& u, const Eigen::MatrixXd& r, const Eigen::MatrixXd& y, int lags,
                              Eigen::Index start, const CancelToken* cancel) {
   const Eigen::Index m = u.rows(), q = y.rows(), N = u.cols();

@@ -42,6 +42,21 @@ Eigen::MatrixXd instrument_basis(const Eigen::MatrixXd& s, const std::vector<dou
 std::vector<Eigen::MatrixXd> projected_instruments(const FreeRegressors& reg, const Eigen::MatrixXd& z, Eigen::Index start,
                                                    const CancelToken* cancel);
 
+/// The instruments of the tracking filter: ζ_i(k) = Γ_i(k) z(k), the stage-1
+/// projection over the filter's own memory, Γ_i(k) = S_φz,i S_zz⁺ with
+/// S_ab = Σ_{j<k} λ^{k−1−j} a(j) b(j)ᵀ, λ = 1 − 1/T (causal: Γ_i(k) uses
+/// samples before k only; refreshed every max(1, T/40) samples), the sums
+/// started with the whole record's moments worth T samples. With the global
+/// Γ_i a plant change alters Σ ζφᵀ over the samples after it, which is then
+/// no longer Σ ζζᵀ: the recursive-IV error dynamics I − Pζφᵀ/R become
+/// non-symmetric and the trajectory converges slowly and overshoots (seen:
+/// 38 % of a gain step left after 4 T); with the local Γ_i, Σ ζφᵀ = Σ ζζᵀ
+/// holds over the memory and the filter forgets at about 1/T again.
+/// `memory` finite and > 0.
+std::vector<Eigen::MatrixXd> tracking_instruments(const FreeRegressors& reg, const Eigen::MatrixXd& z, Eigen::Index start,
+                                                  double memory, const std::vector<Eigen::MatrixXd>& global,
+                                                  const CancelToken* cancel);
+
 /// The feedback law u_f = u − r as the exact (noise-free) regression
 ///   u_f(k) = Σ_{s=1..p} (P_s u_f(k − s) + Q_s u(k − s) + S_s y(k − s)) + S_0 y(k)
 /// (least squares over [start, N)); `exact` when the relative residual is

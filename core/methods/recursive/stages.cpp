@@ -57,7 +57,7 @@ InstrumentSource instrument_source(const Dataset& d, RecursiveInstruments kind, 
 }  // namespace
 
 bool choose_instruments(const RecursiveOptions& options, const Dataset& d, const FreeRegressors& reg, Eigen::Index start,
-                        const CancelToken* cancel, RecursiveResult* res, std::vector<Eigen::MatrixXd>* zeta) {
+                        const CancelToken* cancel, RecursiveResult* res, std::vector<Eigen::MatrixXd>* zeta, Eigen::MatrixXd* basis) {
   const bool have_reference = d.has_reference() || d.has_feedback();
   RecursiveInstruments kind = options.instruments;
   std::string why = "given";
@@ -84,7 +84,8 @@ bool choose_instruments(const RecursiveOptions& options, const Dataset& d, const
   const int lags = options.instrument_lags > 0
                        ? options.instrument_lags
                        : std::max<int>(30, static_cast<int>((2 * dmax + ms - 1) / ms));
-  const Eigen::MatrixXd z = instrument_basis(s, res->alpha_poles, lags, options.detrend, cancel);
+  *basis = instrument_basis(s, res->alpha_poles, lags, options.detrend, cancel);
+  const Eigen::MatrixXd& z = *basis;
   *zeta = projected_instruments(reg, z, start, cancel);
   res->instrument_lags = lags;
   res->instrument_count = static_cast<int>(z.rows());

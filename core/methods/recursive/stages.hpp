@@ -12,11 +12,11 @@
 
 namespace loopid::recursive_detail {
 
-/// The instruments: resolves kAuto, builds z and the stage-1 ζ_i (empty `zeta`:
-/// least squares); sets the instrument fields of `res`. False (status
+/// The instruments: resolves kAuto, builds z (`basis`) and the stage-1 ζ_i
+/// (empty `zeta`: least squares); sets the instrument fields of `res`. False (status
 /// kInvalidInput in `res`) when the reference is asked for and the data have none.
 bool choose_instruments(const RecursiveOptions& options, const Dataset& d, const FreeRegressors& reg, Eigen::Index start,
-                        const CancelToken* cancel, RecursiveResult* res, std::vector<Eigen::MatrixXd>* zeta);
+                        const CancelToken* cancel, RecursiveResult* res, std::vector<Eigen::MatrixXd>* zeta, Eigen::MatrixXd* basis);
 
 /// Stage 2 (when there are instruments and `refinement_passes` > 0): the
 /// refined IV from the stage-1 `reduced` θ_i, with the noise-free simulated
