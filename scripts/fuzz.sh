@@ -67,7 +67,9 @@ stage "configure $build ($cxx, LOOPID_FUZZ=ON)"
 # Debug: assertions stay on; LOOPID_FUZZ adds -O1 and the sanitizers.
 # FUZZ_CORE_LIBRARY: a prebuilt libloopid_core.a to link instead of
 # compiling core with clang (scripts/test.sh passes its Release build's).
-core=()
+# Always passed: an empty value clears what an earlier configure of the same
+# folder left in its cache.
+core=(-DLOOPID_CORE_LIBRARY=)
 [ -n "${FUZZ_CORE_LIBRARY:-}" ] && core=(-DLOOPID_CORE_LIBRARY="$(realpath "$FUZZ_CORE_LIBRARY")")
 cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_COMPILER="$cxx" -DLOOPID_FUZZ=ON \
   -DLOOPID_BUILD_TESTS=OFF -DLOOPID_BUILD_SERVER=ON -DLOOPID_WERROR=ON "${core[@]}" "${launcher[@]}" >/dev/null

@@ -38,9 +38,19 @@ set_tests_properties(api.openapi_lint PROPERTIES LABELS docs TIMEOUT 60)
 # The fuzz regressions (fuzz/regressions/, and the seeds of fuzz/corpus/)
 # replayed through the libFuzzer targets: scripts/fuzz.sh builds them with
 # clang-15 in a folder of their own inside this build folder when needed.
+# The targets link this build's core library to save its compile, except in
+# a sanitizer build: GCC's AddressSanitizer instrumentation and clang's
+# runtime do not mix (the array-new cookie of GCC's code is poisoned memory
+# to clang's ASan: false heap-buffer-overflow and bad-free reports), so there
+# fuzz.sh compiles core with clang too.
+if(LOOPID_SANITIZE OR LOOPID_TSAN)
+  set(LOOPID_FUZZ_ENV "FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz-build")
+else()
+  set(LOOPID_FUZZ_ENV "FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz-build;FUZZ_CORE_LIBRARY=$<TARGET_FILE:loopid_core>")
+endif()
 add_test(NAME fuzz.regressions COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/fuzz.sh --replay-only)
 set_tests_properties(fuzz.regressions PROPERTIES
-  ENVIRONMENT "FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz-build;FUZZ_CORE_LIBRARY=$<TARGET_FILE:loopid_core>"
+  ENVIRONMENT "${LOOPID_FUZZ_ENV}"
   TIMEOUT 1800
   LABELS fuzz)
 
