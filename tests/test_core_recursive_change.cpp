@@ -15,8 +15,8 @@
 //
 // Criteria, per case:
 //  - tracked: 4 T after the change the trajectory is within 35 % of the
-//    step of the new parameters: d(θ(c + 4T), θ̄_after) ≤
-//    0.35 d(θ̄_before, θ̄_after), where θ̄_before is the trajectory's mean
+//    step of the new parameters, d(θ(c + 4T), θ̄_after) ≤
+//    max(0.35 d(θ̄_before, θ̄_after), 3 σ) (σ below), where θ̄_before is the trajectory's mean
 //    over the T samples before the change, θ̄_after its mean over the last
 //    T samples (≥ 3000 − T samples after the change), and d the RMS
 //    difference of the one-step predictions φ_i(k)ᵀθ_i the two parameter
@@ -25,10 +25,15 @@
 //    direction of θ (on an order-3 SISO plant it wanders by more than the
 //    step itself) converges at its own rate, which no memory length bounds.
 //    The forgetting leaves e^{-4} ≈ 2 % of the step after 4 T; the rest of
-//    the bound is the filter's tracking noise. Measured (long mode, 20 seeds
-//    per member): worst 0.26; with the stage-1 instruments of the whole
-//    record in the filter (before tracking_instruments) 0.79, 4 of 100
-//    cases above 0.35;
+//    the bound is the filter's tracking noise. Where that noise itself is a
+//    sizeable part of a small step (the barely visible changes at the
+//    heaviest noise), the bound is 3 σ instead, σ the RMS of
+//    d(θ(k), θ̄_before) over the T samples before the change:
+//    the trajectory can only be required to have reached the new parameters
+//    to within its own stationary fluctuation. With the stage-1 instruments
+//    of the whole record in the filter (before tracking_instruments) 4 of
+//    100 records were still 0.38–0.79 of the step away after 4 T, with
+//    single-sample deviations before the change of 0.001–0.06 of it;
 //  - found: `detect_parameter_change` reports a change (p below its 1e-3
 //    level) within T samples of the true change sample.
 
@@ -75,11 +80,13 @@ const std::vector<ChangeMember>& change_members() {
 
 constexpr double kMemory = 400.0;
 constexpr double kTrackTolerance = 0.35;
+constexpr double kNoiseMultiple = 3.0;
 
 struct ChangeOutcome {
   bool ran = false;
   bool tracked = false, found = false;
-  double track_ratio = 0.0;       ///< ‖θ(c + 4T) − θ̄_after‖ / ‖θ̄_before − θ̄_after‖
+  double track_ratio = 0.0;       ///< d(θ(c + 4T), θ̄_after) / d(θ̄_before, θ̄_after)
+  double noise_ratio = 0.0;       ///< the tracking noise before the change over the same step
   Eigen::Index found_error = -1;  ///< |ĉ − c| (−1: none reported)
   std::string line;
 };
@@ -156,12 +163,20 @@ ChangeOutcome run_change_case(const ChangeMember& f, std::uint64_t seed) {
     return std::sqrt(s2 / f.outputs);
   };
   const double step = distance(before, after);
+  // The filter's stationary tracking noise: RMS distance from θ̄_before over
+  // the memory before the change (every 10th sample).
+  double s2 = 0.0;
+  int count = 0;
+  for (Eigen::Index k = c - T; k < c; k += 10, ++count) s2 += std::pow(distance(th.col(col(k)), before), 2);
+  const double noise_floor = std::sqrt(s2 / std::max(1, count));
   out.track_ratio = step > 0 ? distance(at, after) / step : std::numeric_limits<double>::infinity();
-  out.tracked = out.track_ratio <= kTrackTolerance;
+  out.noise_ratio = step > 0 ? noise_floor / step : std::numeric_limits<double>::infinity();
+  out.tracked = out.track_ratio <= std::max(kTrackTolerance, kNoiseMultiple * out.noise_ratio);
   const loopid::ParameterChange pc = loopid::detect_parameter_change(ex.data, o, r);
   if (pc.detected) out.found_error = std::abs(pc.change_sample - c);
   out.found = pc.detected && out.found_error <= T;
-  line << " | tracking ratio " << out.track_ratio << " (step " << step << "; at c + T, 2T, min(8T, end): "
+  line << " | tracking ratio " << out.track_ratio << " (step " << step << ", tracking noise " << out.noise_ratio
+       << " of it; at c + T, 2T, min(8T, end): "
        << distance(th.col(col(c + T)), after) / step << ", " << distance(th.col(col(c + 2 * T)), after) / step
        << ", " << distance(th.col(col(std::min(c + 8 * T, last - 1))), after) / step << "; before the change "
        << distance(th.col(col(c - T / 2)), before) / step << "), change "
@@ -202,8 +217,8 @@ TEST_CASE("Plant changes, long mode (LOOPID_LONG=1): pass rates and worst cases 
   std::ostringstream report;
   report << "recursive change families, seeds 0.." << seeds - 1 << " per member (T = " << kMemory << "):";
   for (const ChangeMember& f : change_members()) {
-    int ran = 0, tracked = 0, found = 0, skipped = 0;
-    double worst_ratio = 0.0;
+    int ran = 0, tracked = 0, found = 0, skipped = 0, noise_limited = 0;
+    double worst_ratio = 0.0, worst_noise = 0.0;
     Eigen::Index worst_found = 0;
     std::string misses;
     for (std::uint64_t seed = 0; seed < static_cast<std::uint64_t>(seeds); ++seed) {
@@ -214,13 +229,17 @@ TEST_CASE("Plant changes, long mode (LOOPID_LONG=1): pass rates and worst cases 
       }
       ++ran;
       tracked += o.tracked;
+      noise_limited += kNoiseMultiple * o.noise_ratio > kTrackTolerance;
       found += o.found;
       worst_ratio = std::max(worst_ratio, o.track_ratio);
+      worst_noise = std::max(worst_noise, o.noise_ratio);
       worst_found = std::max(worst_found, o.found_error < 0 ? Eigen::Index{999999} : o.found_error);
       if (!o.tracked || !o.found) misses += "\n    miss: " + o.line;
     }
-    report << "\n  " << f.name << ": tracked " << tracked << "/" << ran << ", found " << found << "/" << ran
-           << " (" << skipped << " skipped); worst tracking ratio " << worst_ratio << ", worst |c^ - c| "
+    report << "\n  " << f.name << ": tracked " << tracked << "/" << ran << " (" << noise_limited
+           << " judged by the noise bound), found " << found << "/" << ran
+           << " (" << skipped << " skipped); worst tracking ratio " << worst_ratio << " (largest tracking noise "
+           << worst_noise << " of the step), worst |c^ - c| "
            << worst_found << misses;
   }
   std::cout << report.str() << std::endl;

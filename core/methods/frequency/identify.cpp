@@ -271,14 +271,20 @@ void realise(const FrequencyData& sk, const FrequencyData& data, const Frequency
     const int hi = std::min({p * rows_dim, eo.max_order, rank});
     const int lo = std::max(1, std::min(hi, (p - 1) * rows_dim));
     // Candidates: the degree's range and the three largest Hankel singular
-    // value gaps below the fit's rank (its last gap is structural).
+    // value gaps below the fit's rank (its last gap is structural), each
+    // with its neighbours: on noisy data a weak mode's drop can be smaller
+    // than the drops of the noise floor, and the order sits one past a
+    // large gap (seen: 3×2, n = 8, gaps at 6 and 7 the largest).
     std::vector<int> orders;
     for (int n = lo; n <= hi; ++n) orders.push_back(n);
     std::vector<std::pair<double, int>> gaps;
-    for (int n = 1; n < std::min(rank, eo.max_order + 1) && n < sv.size(); ++n)
+    const int gap_top = std::min(rank, eo.max_order + 1);
+    for (int n = 1; n < gap_top && n < sv.size(); ++n)
       gaps.emplace_back(std::log(sv(n - 1) / std::max(sv(n), 1e-300)), n);
     std::sort(gaps.rbegin(), gaps.rend());
-    for (std::size_t i = 0; i < gaps.size() && i < 3; ++i) orders.push_back(gaps[i].second);
+    for (std::size_t i = 0; i < gaps.size() && i < 3; ++i)
+      for (int n = gaps[i].second - 1; n <= gaps[i].second + 1; ++n)
+        if (n >= 1 && n < gap_top) orders.push_back(n);
     std::sort(orders.begin(), orders.end());
     orders.erase(std::unique(orders.begin(), orders.end()), orders.end());
     const double Kp = residual_count(data);
@@ -287,7 +293,8 @@ void realise(const FrequencyData& sk, const FrequencyData& data, const Frequency
     std::ostringstream rule;
     rule << "BIC K' log e^2 + (n (m+q) + q m) log K' of the output-error-refined realisations (K' = " << Kp
          << " real residuals) of the orders " << lo << ".." << hi << " (the degree-" << p
-         << " fit's range) and of the three largest Hankel singular value gaps below its rank " << rank << ":";
+         << " fit's range) and of the three largest Hankel singular value gaps below its rank " << rank
+         << " with their neighbours:";
     // A candidate with a mode narrower than the grid (fewer than 2
     // frequencies in its half-power band) may be a spike that fits the noise
     // of one frequency: it is kept only when no candidate is free of one, or
