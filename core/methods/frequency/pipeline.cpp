@@ -134,9 +134,9 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     // The Welch estimate is biased by leakage wherever a mode is narrower
     // than the segments resolve (on the robot arm's 128-sample segments the
     // fitted modes come out over-damped and the model simulates the second
-    // half to 17 %); the time data hold what the windows smeared, so the
+    // half to 25 %); the time data hold what the windows smeared, so the
     // model continues in the time domain from the FRF fit, as OKID's does
-    // from ERA (refine off: the FRF fit as it is).
+    // from ERA (refine off: A and C of the FRF fit kept).
     const bool closed_loop = identification.has_reference() || identification.has_feedback();
     refine_in_time_domain(identification, options, !closed_loop, cancel, &clock, &res);
     res.modes = modes(res.model);

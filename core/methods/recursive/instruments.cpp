@@ -164,9 +164,14 @@ std::vector<Eigen::MatrixXd> tracking_instruments(const FreeRegressors& reg, con
     const Eigen::MatrixXd zb = z.middleCols(k, len);
     const Eigen::MatrixXd zw = zb.array().rowwise() * weights.row(0).array();
     const double decay = std::pow(lambda, static_cast<double>(len));
-    for (std::size_t i = 0; i < q; ++i) {
-      const Eigen::MatrixXd Gamma = gram_solve(Szz, Szphi[i]).transpose();  // d_i × n_z
-      zeta[i].middleCols(k, len).noalias() = Gamma * zb;
+    // One factorisation of S_zz for every output: [Γ_1ᵀ … Γ_qᵀ] = S_zz⁺ [S_zφ,1 … S_zφ,q].
+    Eigen::MatrixXd rhs(Szz.rows(), reg.parameters());
+    for (std::size_t i = 0, at = 0; i < q; at += static_cast<std::size_t>(Szphi[i].cols()), ++i)
+      rhs.middleCols(static_cast<Eigen::Index>(at), Szphi[i].cols()) = Szphi[i];
+    const Eigen::MatrixXd gammas = gram_solve(Szz, rhs);
+    for (std::size_t i = 0, at = 0; i < q; at += static_cast<std::size_t>(Szphi[i].cols()), ++i) {
+      zeta[i].middleCols(k, len).noalias() =
+          gammas.middleCols(static_cast<Eigen::Index>(at), Szphi[i].cols()).transpose() * zb;  // Γ_i z
       Szphi[i] = decay * Szphi[i] + zw * reg.phi[i].middleCols(k, len).transpose();
     }
     Szz = decay * Szz + zw * zb.transpose();
