@@ -316,25 +316,7 @@ TEST_CASE("Recursive options name the field and its value; identify_recursive ch
 
 namespace {
 
-struct FamilyMember {
-  const char* name;
-  int outputs;
-  lt::PlantKind kind;
-  int input_rank;  ///< 0 = full
-};
-
-const std::vector<FamilyMember>& family_members() {
-  static const std::vector<FamilyMember> members = {
-      {"SISO stable", 1, lt::PlantKind::kStable, 0},
-      {"SISO unstable real", 1, lt::PlantKind::kUnstableReal, 0},
-      {"SISO unstable pair", 1, lt::PlantKind::kUnstablePair, 0},
-      {"2x2 stable", 2, lt::PlantKind::kStable, 0},
-      {"2x2 unstable real", 2, lt::PlantKind::kUnstableReal, 0},
-      {"2x2 unstable pair", 2, lt::PlantKind::kUnstablePair, 0},
-      {"2x2 stable, B of rank 1", 2, lt::PlantKind::kStable, 1},
-  };
-  return members;
-}
+using lt::FamilyMember;
 
 struct FamilyOutcome {
   bool ran = false;        ///< the experiment could be designed (else skipped)
@@ -348,14 +330,7 @@ struct FamilyOutcome {
 FamilyOutcome run_family_case(const FamilyMember& f, std::uint64_t seed) {
   std::seed_seq seq{seed, std::uint64_t{0xfa111e5}};
   std::mt19937_64 rng(seq);
-  lt::PlantOptions po;
-  po.order = 2 + static_cast<int>(seed % 5);
-  po.inputs = po.outputs = f.outputs;
-  po.kind = f.kind;
-  po.min_damping = 0.005;
-  po.max_damping = 0.3;
-  po.min_hsv_ratio = 1e-2;
-  po.input_rank = f.input_rank;
+  const lt::PlantOptions po = lt::family_plant(f, 2 + static_cast<int>(seed % 5));
   lt::ExperimentOptions eo;
   eo.samples = 4000 * (1 + static_cast<Eigen::Index>((seed / 2) % 3));
   eo.noise = seed % 2 == 1 ? lt::NoiseForm::kInnovations : lt::NoiseForm::kStandard;
@@ -410,7 +385,7 @@ bool strict_pass(const FamilyOutcome& o) { return o.pole_error <= kPoleTolerance
 TEST_CASE("Noisy closed-loop families: plant poles within 0.02 and validation fit within 3 points of OCID",
           "[recursive]") {
   int ran = 0;
-  for (const FamilyMember& f : family_members())
+  for (const FamilyMember& f : lt::closed_loop_family())
     for (std::uint64_t seed = 0; seed < 5; ++seed) {
       const FamilyOutcome o = run_family_case(f, seed);
       if (!o.ran) continue;
@@ -442,7 +417,7 @@ TEST_CASE("Noisy closed-loop families, long mode (LOOPID_LONG=1): pass rate and 
   if (const char* s = std::getenv("LOOPID_LONG_SEEDS")) seeds = std::max(1, std::atoi(s));
   std::ostringstream report;
   report << "recursive IV families, seeds 0.." << seeds - 1 << " per member:";
-  for (const FamilyMember& f : family_members()) {
+  for (const FamilyMember& f : lt::closed_loop_family()) {
     int ran = 0, pass = 0, strict = 0, informative = 0, informative_pass = 0;
     double worst = 0.0, worst_ocid = 0.0, worst_iv = 0.0, worst_drop = -1e300;
     int iv_strict = 0;

@@ -3,8 +3,9 @@
 // search of `detect_parameter_change`, on seeded random plants that change
 // their input gain mid-record while the controller keeps its nominal design.
 //
-// Members: SISO and 2×2, stable, one unstable real pole, one unstable pair,
-// and a 2×2 plant whose B has rank 1. A seed fixes the case: order
+// Members (lt::closed_loop_family, shared with test_core_recursive.cpp): SISO
+// and 2×2, stable, one unstable real pole, one unstable pair, and a 2×2 plant
+// whose B has rank 1. A seed fixes the case: order
 // 2 + seed mod 4, damping ratios log-uniform in [0.005, 0.3], process =
 // measurement noise uniform in [0.005, 0.05], 8000 samples, the change at a
 // sample uniform in [3000, 5000], B scaled by s log-uniform in [1.1, 2]
@@ -59,25 +60,6 @@ using loopid::Status;
 
 namespace {
 
-struct ChangeMember {
-  const char* name;
-  int outputs;
-  lt::PlantKind kind;
-  int input_rank;  ///< 0 = full
-};
-
-const std::vector<ChangeMember>& change_members() {
-  static const std::vector<ChangeMember> members = {
-      {"SISO stable", 1, lt::PlantKind::kStable, 0},
-      {"SISO unstable real", 1, lt::PlantKind::kUnstableReal, 0},
-      {"SISO unstable pair", 1, lt::PlantKind::kUnstablePair, 0},
-      {"2x2 stable", 2, lt::PlantKind::kStable, 0},
-      {"2x2 unstable real", 2, lt::PlantKind::kUnstableReal, 0},
-      {"2x2 stable, B of rank 1", 2, lt::PlantKind::kStable, 1},
-  };
-  return members;
-}
-
 constexpr double kMemory = 400.0;
 constexpr double kTrackTolerance = 0.35;
 constexpr double kNoiseMultiple = 3.0;
@@ -91,17 +73,10 @@ struct ChangeOutcome {
   std::string line;
 };
 
-ChangeOutcome run_change_case(const ChangeMember& f, std::uint64_t seed) {
+ChangeOutcome run_change_case(const lt::FamilyMember& f, std::uint64_t seed) {
   std::seed_seq seq{seed, std::uint64_t{0xc4a6e}};
   std::mt19937_64 rng(seq);
-  lt::PlantOptions po;
-  po.order = 2 + static_cast<int>(seed % 4);
-  po.inputs = po.outputs = f.outputs;
-  po.kind = f.kind;
-  po.min_damping = 0.005;
-  po.max_damping = 0.3;
-  po.min_hsv_ratio = 1e-2;
-  po.input_rank = f.input_rank;
+  const lt::PlantOptions po = lt::family_plant(f, 2 + static_cast<int>(seed % 4));
   lt::ExperimentOptions eo;
   eo.samples = 8000;
   eo.process_noise = eo.measurement_noise = std::uniform_real_distribution<double>(0.005, 0.05)(rng);
@@ -191,7 +166,7 @@ ChangeOutcome run_change_case(const ChangeMember& f, std::uint64_t seed) {
 TEST_CASE("Plant changes in noisy closed loop: tracked within 4 memory lengths and found within one",
           "[recursive][change]") {
   int ran = 0, skipped = 0;
-  for (const ChangeMember& f : change_members())
+  for (const lt::FamilyMember& f : lt::closed_loop_family())
     for (std::uint64_t seed = 0; seed < 3; ++seed) {
       const ChangeOutcome o = run_change_case(f, seed);
       if (!o.ran) {
@@ -216,7 +191,7 @@ TEST_CASE("Plant changes, long mode (LOOPID_LONG=1): pass rates and worst cases 
   if (const char* s = std::getenv("LOOPID_LONG_SEEDS")) seeds = std::max(1, std::atoi(s));
   std::ostringstream report;
   report << "recursive change families, seeds 0.." << seeds - 1 << " per member (T = " << kMemory << "):";
-  for (const ChangeMember& f : change_members()) {
+  for (const lt::FamilyMember& f : lt::closed_loop_family()) {
     int ran = 0, tracked = 0, found = 0, skipped = 0, noise_limited = 0;
     double worst_ratio = 0.0, worst_noise = 0.0;
     Eigen::Index worst_found = 0;
@@ -236,6 +211,11 @@ TEST_CASE("Plant changes, long mode (LOOPID_LONG=1): pass rates and worst cases 
       worst_found = std::max(worst_found, o.found_error < 0 ? Eigen::Index{999999} : o.found_error);
       if (!o.tracked || !o.found) misses += "\n    miss: " + o.line;
     }
+    // Every record was tracked and found in the measured run (docs/methods.md);
+    // at least 95 % must be, and at least a third of the draws must run.
+    CHECK(tracked >= 0.95 * ran);
+    CHECK(found >= 0.95 * ran);
+    CHECK(ran >= seeds / 3);
     report << "\n  " << f.name << ": tracked " << tracked << "/" << ran << " (" << noise_limited
            << " judged by the noise bound), found " << found << "/" << ran
            << " (" << skipped << " skipped); worst tracking ratio " << worst_ratio << " (largest tracking noise "
@@ -243,5 +223,4 @@ TEST_CASE("Plant changes, long mode (LOOPID_LONG=1): pass rates and worst cases 
            << worst_found << misses;
   }
   std::cout << report.str() << std::endl;
-  SUCCEED();
 }

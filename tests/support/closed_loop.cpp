@@ -343,5 +343,30 @@ Experiment make_experiment(const PlantOptions& plant_options, const ExperimentOp
   return run_closed_loop(plant, options, seed * 7919u + 17u);
 }
 
+const std::vector<FamilyMember>& closed_loop_family() {
+  static const std::vector<FamilyMember> members = {
+      {"SISO stable", 1, PlantKind::kStable, 0},
+      {"SISO unstable real", 1, PlantKind::kUnstableReal, 0},
+      {"SISO unstable pair", 1, PlantKind::kUnstablePair, 0},
+      {"2x2 stable", 2, PlantKind::kStable, 0},
+      {"2x2 unstable real", 2, PlantKind::kUnstableReal, 0},
+      {"2x2 unstable pair", 2, PlantKind::kUnstablePair, 0},
+      {"2x2 stable, B of rank 1", 2, PlantKind::kStable, 1},
+  };
+  return members;
+}
+
+PlantOptions family_plant(const FamilyMember& member, int order) {
+  PlantOptions po;
+  po.order = order;
+  po.inputs = po.outputs = member.outputs;
+  po.kind = member.kind;
+  po.min_damping = 0.005;
+  po.max_damping = 0.3;
+  po.min_hsv_ratio = 1e-2;
+  po.input_rank = member.input_rank;
+  return po;
+}
+
 }  // namespace testing
 }  // namespace loopid

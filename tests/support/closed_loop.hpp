@@ -25,6 +25,7 @@
 #include <functional>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "core/model/dataset.hpp"
 #include "core/model/state_space.hpp"
@@ -72,6 +73,22 @@ StateSpace random_plant(const PlantOptions& options, std::mt19937_64& rng);
 PlantOptions siso_stable(int order = 4);
 PlantOptions siso_unstable(int order = 4);
 PlantOptions mimo_2x2(int order = 4, PlantKind kind = PlantKind::kStable);
+
+/// The closed-loop family members the recursive tests share: SISO and 2×2,
+/// stable, one unstable real pole, one unstable pair, and a 2×2 plant whose
+/// B has rank 1.
+struct FamilyMember {
+  const char* name;
+  int outputs;
+  PlantKind kind;
+  int input_rank;  ///< 0 = full
+};
+const std::vector<FamilyMember>& closed_loop_family();
+
+/// A member's plant of order `order`: square (inputs = outputs), damping
+/// ratios log-uniform in [0.005, 0.3], every mode visible (Hankel singular
+/// values ≥ 1e-2 σ_1).
+PlantOptions family_plant(const FamilyMember& member, int order);
 
 enum class NoiseForm { kStandard, kInnovations };
 enum class ExcitationKind { kWhite, kPrbs };
