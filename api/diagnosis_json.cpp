@@ -45,6 +45,32 @@ json parameters_json(const Finding& f) {
   return p;
 }
 
+// 95 % intervals with the parameters' shapes: [low, high] for a scalar
+// parameter, one [low, high] per entry otherwise; an integer parameter's set
+// of values ([..] for a scalar, one set per entry otherwise).
+json intervals_json(const Finding& f) {
+  json p = json::object();
+  for (const auto& [key, iv] : f.parameter_intervals) {
+    const bool scalar = is_scalar_parameter(key) && iv.low.size() == 1;
+    auto one = [&](size_t i) {
+      if (i < iv.sets.size()) {
+        json set = json::array();
+        for (double v : iv.sets[i]) set.push_back(number_json(v));
+        return set;
+      }
+      return json::array({number_json(iv.low[i]), number_json(iv.high[i])});
+    };
+    if (scalar) {
+      p[key] = one(0);
+    } else {
+      json a = json::array();
+      for (size_t i = 0; i < iv.low.size(); ++i) a.push_back(one(i));
+      p[key] = a;
+    }
+  }
+  return p;
+}
+
 json extended_model_json(const ExtendedModel& e, double dt) {
   StateSpace lin = e.linear_model();
   lin.dt = dt;
@@ -60,10 +86,18 @@ json extended_model_json(const ExtendedModel& e, double dt) {
   if (e.input_offset.size()) j["input_offset"] = vector_json(e.input_offset);
   if (e.output_offset.size()) j["output_offset"] = vector_json(e.output_offset);
   if (e.saturation.size()) j["input_saturation"] = vector_json(e.saturation);
+  if (e.dead_zone.size()) j["dead_zone"] = vector_json(e.dead_zone);
+  if (e.output_low.size())
+    j["output_saturation"] = {{"low", vector_json(e.output_low)}, {"high", vector_json(e.output_high)},
+                              {"meaning", "each output clipped to [low, high]; null: that side does not clip"}};
   if (e.friction.size()) {
     j["friction"] = {{"level", vector_json(e.friction)},
                      {"velocity_output", e.velocity_output},
-                     {"velocity", e.velocity_is_output ? "output" : "output difference"}};
+                     {"velocity", e.velocity_is_output ? "output"
+                                  : !e.velocity_measured ? "simulated output difference"
+                                  : e.velocity_span > 1  ? "measured output difference over " +
+                                                              std::to_string(e.velocity_span) + " samples"
+                                                         : "measured output difference"}};
   }
   if (e.change_sample >= 0)
     j["change"] = {{"sample", e.change_sample}, {"ratio", vector_json(e.change_ratio)},
@@ -95,6 +129,11 @@ json diagnosis_json(const DiagnosisResult& d, double dt) {
     fj["score"] = number_json(f.score);
     fj["evidence"] = f.evidence;
     fj["parameters"] = parameters_json(f);
+    fj["parameter_intervals"] = intervals_json(f);
+    fj["status"] = to_string(f.status);
+    if (!f.status_reason.empty()) fj["status_reason"] = f.status_reason;
+    fj["p_value"] = number_json(f.p_value);
+    if (f.cause != Cause::kNone) fj["held_out_p_value"] = number_json(f.held_out_p_value);
     fj["fit_percent_after"] = vector_json(f.fit_percent_after);
     fj["gain_percent"] = vector_json(f.gain_percent);
     fj["input_fit_percent_after"] = vector_json(f.input_fit_percent_after);

@@ -744,17 +744,35 @@ components:
               cause:
                 type: string
                 enum: [none, missing_mode, input_delay, output_offset, input_offset, gain_error,
-                       input_saturation, friction, time_variation, periodic_disturbance]
+                       input_saturation, friction, time_variation, periodic_disturbance,
+                       output_saturation, dead_zone]
               score: {type: number, nullable: true, description: fraction of the baseline's validation error removed}
               evidence: {type: string}
               parameters: {type: object}
+              parameter_intervals:
+                type: object
+                description: |
+                  95 % interval of each numeric parameter (same keys as parameters):
+                  [low, high] for a scalar, one [low, high] per entry for a vector; for
+                  an integer parameter (samples, change_sample) the set of values.
+              status:
+                type: string
+                enum: [confirmed, unconfirmed]
+                description: |
+                  confirmed: significant on the identification data and on the held-out
+                  validation data; unconfirmed: significant on the identification data,
+                  but the validation data cannot test it (status_reason says why).
+              status_reason: {type: string}
+              p_value: {type: number, nullable: true, description: significance on the identification data (searches accounted for)}
+              held_out_p_value: {type: number, nullable: true, description: held-out test on the validation data}
               fit_percent_after: {type: array, items: {type: number, nullable: true}}
               gain_percent: {type: array, items: {type: number, nullable: true}}
               input_fit_percent_after: {type: array, items: {type: number, nullable: true}}
         extended_model:
           type: object
           description: MODEL (linear part) plus input_delay_samples, input_offset, output_offset,
-            input_saturation, friction, change, output_disturbance where the finding adds them.
+            input_saturation, dead_zone, output_saturation, friction, change, output_disturbance
+            where the finding adds them.
         fit_percent_after: {type: array, items: {type: number, nullable: true}}
         input_fit_percent_after: {type: array, items: {type: number, nullable: true}}
         residual: {type: string}

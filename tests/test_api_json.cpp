@@ -500,7 +500,9 @@ TEST_CASE("run_job: the result JSON has every field of docs/api.md", "[api][job]
   CHECK(d["baseline"] == "prior");
   REQUIRE(d["findings"].size() == 1);
   CHECK(d["findings"][0]["cause"] == "none");
-  CHECK(d["findings"][0]["evidence"].get<std::string>().find("no extension gains") != std::string::npos);
+  CHECK(d["findings"][0]["evidence"].get<std::string>().find("no extension is significant") != std::string::npos);
+  CHECK(d["findings"][0]["status"] == "confirmed");
+  CHECK(d["findings"][0]["parameter_intervals"].is_object());
   CHECK(d["fit_percent_before"].size() == 1);
   CHECK(d["extended_model"]["A"].is_array());
   CHECK(r["timings_ms"]["total"].get<double>() > 0.0);

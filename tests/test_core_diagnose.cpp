@@ -18,6 +18,7 @@
 #include "core/okid/identify.hpp"
 #include "core/model/simulate.hpp"
 #include "support/closed_loop.hpp"
+#include "support/diagnosis_runs.hpp"
 #include "support/hidden_effects.hpp"
 
 using namespace loopid;
@@ -25,78 +26,11 @@ using namespace loopid::testing;
 
 namespace {
 
-struct Run {
-  HiddenCase hc;
-  Dataset ident, valid;
-  DiagnosisResult dx;
-  ExtendedFit truth_fit;
-  /// The gain of the truth model on the validation data, computed as the
-  /// diagnosis computes a finding's (per output the output fit gain, in closed
-  /// loop the larger of it and the input fit gain; mean over outputs).
-  double truth_gain = 0;
-  double ms = 0;
-};
+using Run = DiagnosisRun;
+using Verdict = DiagnosisVerdict;
 
 Run run_case(Cause cause, HiddenPlant kind, std::uint64_t seed) {
-  Run r;
-  r.hc = hidden_case(cause, kind, seed);
-  split(r.hc.experiment.data, 0.3, &r.ident, &r.valid);
-  IdentifyOptions io;
-  const auto t0 = std::chrono::steady_clock::now();
-  const IdentifyResult id = identify(r.ident, nullptr, io);
-  const StateSpace* identified = id.status == Status::kSuccess ? &id.model : nullptr;
-  DiagnosisOptions dopt;
-  r.dx = diagnose(r.hc.nominal, "prior", r.ident, r.valid, r.ident.samples(), &r.hc.controller, identified, dopt);
-  r.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-  const Controller* ctrl = r.dx.simulation == SimulationMode::kClosedLoop ? &r.hc.controller : nullptr;
-  r.truth_fit = evaluate_extended(r.hc.truth, r.valid, ctrl, r.ident.samples());
-  const Eigen::Index q = r.truth_fit.fit_percent.size(), m = r.truth_fit.input_fit_percent.size();
-  for (Eigen::Index i = 0; i < q; ++i) {
-    double g = r.truth_fit.fit_percent(i) - r.dx.fit_percent_before(i);
-    if (m > 0 && r.dx.input_fit_percent_before.size() == m) {
-      const double gu = m == q ? r.truth_fit.input_fit_percent(i) - r.dx.input_fit_percent_before(i)
-                               : (r.truth_fit.input_fit_percent - r.dx.input_fit_percent_before).maxCoeff();
-      g = std::max(g, gu);
-    }
-    r.truth_gain += g / static_cast<double>(q);
-  }
-  return r;
-}
-
-std::string summary(const Run& r) {
-  std::ostringstream o;
-  o << r.hc.description << "\n  simulation " << to_string(r.dx.simulation) << ", fit before "
-    << r.dx.fit_percent_before.transpose() << ", truth fit " << r.truth_fit.fit_percent.transpose() << " (gain "
-    << r.truth_gain << "), "
-    << r.ms << " ms\n";
-  for (const Finding& f : r.dx.findings) {
-    o << "  " << to_string(f.cause) << " gain " << f.rank_gain << " after " << f.fit_percent_after.transpose()
-      << " score " << f.score << " |";
-    for (const auto& [k, v] : f.parameters) {
-      o << " " << k << "=";
-      for (double x : v) o << x << " ";
-    }
-    o << "| " << f.evidence << "\n";
-  }
-  return o.str();
-}
-
-// A seed list "a,b,c-d,..." (c-d: every seed from c to d).
-std::vector<std::uint64_t> parse_seeds(const std::string& text) {
-  std::vector<std::uint64_t> seeds;
-  std::istringstream in(text);
-  std::string item;
-  while (std::getline(in, item, ',')) {
-    if (item.empty()) continue;
-    const size_t dash = item.find('-');
-    if (dash == std::string::npos) {
-      seeds.push_back(std::stoull(item));
-    } else {
-      for (std::uint64_t s = std::stoull(item.substr(0, dash)); s <= std::stoull(item.substr(dash + 1)); ++s)
-        seeds.push_back(s);
-    }
-  }
-  return seeds;
+  return run_diagnosis_case(hidden_case(cause, kind, seed));
 }
 
 // LOOPID_EXPLORE_SEED=a,b,c-d runs those seeds, else 1, 2, 11, 12, 13.
@@ -105,6 +39,8 @@ std::vector<std::uint64_t> explore_seeds() {
   return env == nullptr ? std::vector<std::uint64_t>{1u, 2u, 11u, 12u, 13u} : parse_seeds(env);
 }
 
+// The causes of the narrow family (the first vocabulary; the broad family
+// in test_core_diagnose_broad.cpp covers every cause).
 const std::vector<Cause> kAllCauses = {Cause::kNone,         Cause::kMissingMode,    Cause::kInputDelay,
                                        Cause::kOutputOffset, Cause::kInputOffset,    Cause::kGainError,
                                        Cause::kInputSaturation, Cause::kFriction,    Cause::kTimeVariation,
@@ -135,84 +71,6 @@ TEST_CASE("diagnosis exploration table", "[.][explore]") {
 }
 
 namespace {
-
-double param(const Finding& f, const std::string& key, size_t i = 0) {
-  const auto it = f.parameters.find(key);
-  if (it == f.parameters.end() || it->second.size() <= i) return std::nan("");
-  return it->second[i];
-}
-
-// Relative error of every entry of `key` against the truth.
-double worst_relative(const Finding& f, const HiddenCase& hc, const std::string& key) {
-  const std::vector<double>& truth = hc.parameters.at(key);
-  double worst = 0;
-  for (size_t i = 0; i < truth.size(); ++i) worst = std::max(worst, std::abs(param(f, key, i) - truth[i]) / std::abs(truth[i]));
-  return worst;
-}
-
-// The criteria of the hidden-effect tests (tolerances of the diagnosis issue),
-// each judged on one run.
-struct Verdict {
-  bool cause = false;  ///< the top finding names the hidden cause
-  bool parameter = false;  ///< its parameters within the tolerance of the cause
-  bool gain = false;   ///< gain on held-out data >= the 1-point threshold of docs/api.md
-  bool fit = false;    ///< extended fit >= truth fit - 3 points on every output
-  std::string top;     ///< the top finding's cause
-};
-
-Verdict judge(const Run& r) {
-  Verdict v;
-  if (r.dx.status != Status::kSuccess || r.dx.findings.empty()) return v;
-  const Finding& top = r.dx.findings.front();
-  v.top = to_string(top.cause);
-  v.cause = top.cause == r.hc.cause;
-  if (!v.cause) return v;
-  if (r.hc.cause == Cause::kNone) {
-    v.parameter = v.gain = v.fit = true;
-    return v;
-  }
-  // A gain on held-out data, at least the 1-point threshold of docs/api.md.
-  v.gain = top.rank_gain >= 1.0;
-  // The extended model fits the validation data about as well as a model of
-  // the truth simulated the same way (3 points: noise and the fitted parameters).
-  v.fit = top.fit_percent_after.size() == r.truth_fit.fit_percent.size();
-  for (Eigen::Index i = 0; v.fit && i < top.fit_percent_after.size(); ++i)
-    v.fit = top.fit_percent_after(i) >= r.truth_fit.fit_percent(i) - 3.0;
-  switch (r.hc.cause) {
-    case Cause::kMissingMode:  // frequency ±5 %
-      v.parameter = worst_relative(top, r.hc, "frequency_hz") <= 0.05;
-      break;
-    case Cause::kInputDelay: {  // ±1 sample, every input
-      const std::vector<double>& truth = r.hc.parameters.at("samples");
-      v.parameter = true;
-      for (size_t j = 0; j < truth.size(); ++j) v.parameter = v.parameter && std::abs(param(top, "samples", j) - truth[j]) <= 1.0;
-      break;
-    }
-    case Cause::kOutputOffset:
-    case Cause::kInputOffset:  // ±20 %
-      v.parameter = worst_relative(top, r.hc, "offset") <= 0.20;
-      break;
-    case Cause::kGainError:  // ±10 %
-      v.parameter = worst_relative(top, r.hc, "ratio") <= 0.10;
-      break;
-    case Cause::kInputSaturation:  // ±15 %
-      v.parameter = worst_relative(top, r.hc, "limit") <= 0.15;
-      break;
-    case Cause::kFriction:  // ±25 %
-      v.parameter = worst_relative(top, r.hc, "level") <= 0.25;
-      break;
-    case Cause::kTimeVariation:  // ±5 % of the record, ratio ±10 %
-      v.parameter = std::abs(param(top, "change_sample") - r.hc.parameters.at("change_sample")[0]) <=
-                        0.05 * static_cast<double>(r.hc.experiment.data.samples()) &&
-                    worst_relative(top, r.hc, "ratio") <= 0.10;
-      break;
-    case Cause::kPeriodicDisturbance:  // ±2 %
-      v.parameter = worst_relative(top, r.hc, "frequency_hz") <= 0.02;
-      break;
-    case Cause::kNone: break;
-  }
-  return v;
-}
 
 // The checks of the hidden-effect tests. The fit criterion is not yet
 // required for a mode added to an open-loop-unstable plant (closed-loop fit
@@ -326,10 +184,10 @@ TEST_CASE("diagnosis of a mode missing from an unstable plant fits as well as th
     REQUIRE_FALSE(r.dx.findings.empty());
     {
       const Controller* ctrl = r.dx.simulation == SimulationMode::kClosedLoop ? &r.hc.controller : nullptr;
-      const double c_truth = evaluate_extended(r.hc.truth, r.ident, ctrl, 0).cost;
-      const double c_found = evaluate_extended(r.dx.extended_model, r.ident, ctrl, 0).cost;
-      const double v_truth = evaluate_extended(r.hc.truth, r.valid, ctrl, r.ident.samples()).cost;
-      const double v_found = evaluate_extended(r.dx.extended_model, r.valid, ctrl, r.ident.samples()).cost;
+      const double c_truth = evaluate_extended(r.hc.truth, r.hc.ident, ctrl, 0).cost;
+      const double c_found = evaluate_extended(r.dx.extended_model, r.hc.ident, ctrl, 0).cost;
+      const double v_truth = evaluate_extended(r.hc.truth, r.hc.valid, ctrl, r.hc.ident.samples()).cost;
+      const double v_found = evaluate_extended(r.dx.extended_model, r.hc.valid, ctrl, r.hc.ident.samples()).cost;
       std::cout << "seed " << seed << ": identification cost truth " << c_truth << " found " << c_found
                 << "; validation cost truth " << v_truth << " found " << v_found << "\n";
     }
@@ -377,14 +235,6 @@ std::string percent(int k, int n) {
   return o.str();
 }
 
-std::string flags(const Verdict& v) {
-  std::string s;
-  s += v.cause ? 'C' : '-';
-  s += v.parameter ? 'P' : '-';
-  s += v.gain ? 'G' : '-';
-  s += v.fit ? 'F' : '-';
-  return s;
-}
 
 }  // namespace
 
@@ -519,4 +369,39 @@ TEST_CASE("diagnosis: closed loop requested without a controller is invalid inpu
   const DiagnosisResult dx = diagnose(hc.nominal, "prior", ident, valid, ident.samples(), nullptr, nullptr, o);
   CHECK(dx.status == Status::kInvalidInput);
   CHECK(dx.message == "closed-loop diagnosis needs a controller and the reference r");
+}
+
+// Untestable on the held-out data: a saturation the record reaches and a
+// small step test does not (steps of 0.3 std of r). The finding must stay,
+// `unconfirmed`, with the reason naming the limit the validation command
+// never reaches, and its parameters within tolerance (±15 %); with a step
+// test that does reach it (steps of 3 std), the same effect is confirmed.
+TEST_CASE("diagnosis keeps a saturation the validation step test never reaches, unconfirmed", "[diagnose]") {
+  int unconfirmed = 0, confirmed = 0;
+  for (std::uint64_t seed : {11u, 12u, 13u}) {
+    for (double amplitude : {0.3, 3.0}) {
+      const Run r = run_diagnosis_case(hidden_case_step_test(Cause::kInputSaturation, HiddenPlant::kSisoStable, seed, amplitude));
+      INFO(summary(r));
+      REQUIRE_FALSE(r.dx.findings.empty());
+      const Finding& top = r.dx.findings.front();
+      CHECK(top.cause == Cause::kInputSaturation);
+      if (top.cause != Cause::kInputSaturation) continue;
+      const double vmax = r.hc.valid.u.cwiseAbs().maxCoeff();
+      const double limit = r.hc.parameters.at("limit")[0];
+      CHECK(std::abs(top.parameters.at("limit")[0] - limit) <= 0.15 * limit);
+      if (vmax < 0.9 * limit) {
+        // The step test stays below the limit: nothing on it can show the clip.
+        CHECK(top.status == FindingStatus::kUnconfirmed);
+        CHECK(top.status_reason.find("stays below the limit") != std::string::npos);
+        unconfirmed += top.status == FindingStatus::kUnconfirmed;
+      } else if (amplitude > 1) {
+        CHECK(top.status == FindingStatus::kConfirmed);
+        CHECK(top.status_reason.empty());
+        confirmed += top.status == FindingStatus::kConfirmed;
+      }
+    }
+  }
+  // The small steps stay below the limit in every case, the large ones reach it.
+  CHECK(unconfirmed == 3);
+  CHECK(confirmed == 3);
 }

@@ -351,6 +351,27 @@ std::string fit_list(const json& a) {
   return a.empty() ? std::string("-") : o.str();
 }
 
+/// A parameter's interval as text: "[lo, hi]" per entry ("[a, b, c]" for an
+/// integer parameter's set of values).
+std::string interval_text(const json& iv) {
+  std::ostringstream o;
+  auto one = [&](const json& x) {
+    if (!x.is_array() || x.empty() || x[0].is_array()) return;
+    o << "[";
+    for (size_t i = 0; i < x.size(); ++i) o << (i ? ", " : "") << (x[i].is_number() ? fmt(x[i], 4) : std::string("-"));
+    o << "]";
+  };
+  if (iv.is_array() && !iv.empty() && iv[0].is_array()) {
+    for (size_t i = 0; i < iv.size(); ++i) {
+      if (i) o << " ";
+      one(iv[i]);
+    }
+  } else {
+    one(iv);
+  }
+  return o.str();
+}
+
 /// The findings table of the diagnosis (when it ran).
 void print_diagnosis(const json& r, std::ostream& os) {
   if (!r.contains("diagnosis") || !r["diagnosis"].is_object()) return;
@@ -360,8 +381,8 @@ void print_diagnosis(const json& r, std::ostream& os) {
   if (d.contains("input_fit_percent_before") && !d["input_fit_percent_before"].empty())
     os << " (input fit " << fit_list(d["input_fit_percent_before"]) << " %)";
   os << "\n";
-  os << "    " << std::left << std::setw(22) << "cause" << std::setw(8) << "score" << std::setw(16) << "fit after %"
-     << std::setw(12) << "gain" << "parameters\n";
+  os << "    " << std::left << std::setw(22) << "cause" << std::setw(13) << "status" << std::setw(8) << "score"
+     << std::setw(16) << "fit after %" << std::setw(12) << "gain" << "parameters [95 % interval]\n";
   for (const json& f : d["findings"]) {
     std::ostringstream params;
     for (auto it = f["parameters"].begin(); it != f["parameters"].end(); ++it) {
@@ -369,12 +390,16 @@ void print_diagnosis(const json& r, std::ostream& os) {
       if (it.value().is_array()) params << fit_list(it.value());
       else if (it.value().is_number()) params << it.value().get<double>();
       else if (it.value().is_string()) params << it.value().get<std::string>();
+      if (f.contains("parameter_intervals") && f["parameter_intervals"].contains(it.key()))
+        params << " " << interval_text(f["parameter_intervals"][it.key()]);
       params << " ";
     }
     std::ostringstream score;
     score << std::fixed << std::setprecision(2) << (f["score"].is_number() ? f["score"].get<double>() : 0.0);
-    os << "    " << std::left << std::setw(22) << f.value("cause", "?") << std::setw(8) << score.str() << std::setw(16)
-       << fit_list(f["fit_percent_after"]) << std::setw(12) << fit_list(f["gain_percent"]) << params.str() << "\n";
+    os << "    " << std::left << std::setw(22) << f.value("cause", "?") << std::setw(13) << f.value("status", "-")
+       << std::setw(8) << score.str() << std::setw(16) << fit_list(f["fit_percent_after"]) << std::setw(12)
+       << fit_list(f["gain_percent"]) << params.str() << "\n";
+    if (f.contains("status_reason")) os << "      " << f["status"].get<std::string>() << ": " << f["status_reason"].get<std::string>() << "\n";
     os << "      " << f.value("evidence", "") << "\n";
   }
   os << std::right;

@@ -6,7 +6,7 @@
 namespace loopid::diagnosis {
 
 const std::vector<CauseEntry>& cause_table() {
-  // Evaluation order. No cause reads another's candidates (`found`), so the
+  // Evaluation order. No cause reads another's candidates, so the
   // order matters only for the ranking: findings whose gains are equal keep
   // this order (stable sort), and the results are compared bit for bit.
   // The first three are linear in θ in open loop (one LM step converges).
@@ -17,6 +17,10 @@ const std::vector<CauseEntry>& cause_table() {
       // One delay per input (grid-searched).
       {Cause::kInputDelay, "input_delay", fit_input_delay, [](int m, int) { return m; }},
       {Cause::kInputSaturation, "input_saturation", fit_input_saturation, [](int m, int) { return m; }},
+      // A half-width per input.
+      {Cause::kDeadZone, "dead_zone", fit_dead_zone, [](int m, int) { return m; }},
+      // A limit per output (one side, typically).
+      {Cause::kOutputSaturation, "output_saturation", fit_output_saturation, [](int, int q) { return q; }},
       // A level per input, and the choice of the motion.
       {Cause::kFriction, "friction", fit_friction, [](int m, int) { return m + 1; }},
       // A ratio per input, and the change time.

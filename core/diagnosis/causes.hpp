@@ -10,6 +10,7 @@
 /// validation data and ranks them. See docs/adding-a-cause.md.
 
 #include <Eigen/Dense>
+#include <functional>
 #include <map>
 #include <string>
 #include <vector>
@@ -29,6 +30,17 @@ struct Candidate {
   std::map<std::string, std::vector<double>> parameters;
   std::string velocity_from;  ///< Finding::velocity_from (friction), else empty
   std::string evidence;       ///< why: the fitted values and the residual facts
+  /// What the validation record would need to show this cause, when it
+  /// cannot (Finding::untestable_detail); may be empty.
+  std::string untestable_detail = {};
+  /// How many alternatives the fit chose among beyond its continuous
+  /// parameters (frequencies scanned, grid points of an integer parameter,
+  /// the choice of a motion signal): the significance test's p-value is
+  /// multiplied by it (Bonferroni), since the best of many looks is tested.
+  double search_multiplicity = 1.0;
+  /// The 95 % intervals of `parameters` (Finding::parameter_intervals),
+  /// computed on demand for a finding that may be kept; null = none.
+  std::function<std::map<std::string, ParameterInterval>()> intervals = {};
 };
 
 /// What the fit functions share. Built by diagnose() once per call; the
@@ -70,9 +82,6 @@ struct DiagnosisContext {
   Eigen::VectorXd ustd, ystd;  ///< std of each measured input / output (at least 1e-12): typical scales
   Eigen::VectorXd umax;        ///< max |u_j| of each measured input (at least 1e-12)
 
-  /// The candidates of the causes earlier in the table (for a cause that
-  /// builds on another's result: place it after that cause in the table).
-  const std::vector<Candidate>* found = nullptr;
 
   /// Throws Cancelled when the cancel token is set.
   void check() const { check_cancel(cancel); }
@@ -111,5 +120,7 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c);
 std::vector<Candidate> fit_time_variation(const DiagnosisContext& c);
 std::vector<Candidate> fit_periodic_disturbance(const DiagnosisContext& c);
 std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c);
+std::vector<Candidate> fit_output_saturation(const DiagnosisContext& c);
+std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c);
 
 }  // namespace loopid::diagnosis

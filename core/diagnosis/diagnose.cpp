@@ -19,6 +19,10 @@ const char* to_string(Cause cause) {
   return entry != nullptr ? entry->name : "none";
 }
 
+const char* to_string(FindingStatus status) {
+  return status == FindingStatus::kConfirmed ? "confirmed" : "unconfirmed";
+}
+
 bool DiagnosisOptions::is_valid(std::string* why) const {
   OptionCheck check;
   check.that(simulation == SimulationMode::kAuto || simulation == SimulationMode::kOpenLoop ||
@@ -29,6 +33,9 @@ bool DiagnosisOptions::is_valid(std::string* why) const {
   check.that(std::isfinite(min_gain_percent) && min_gain_percent >= 0, "min_gain_percent", min_gain_percent,
              "finite and >= 0");
   check.that(max_p_value > 0 && max_p_value <= 1, "max_p_value", max_p_value, "in (0, 1]");
+  check.that(held_out_level > 0 && held_out_level <= 0.5, "held_out_level", held_out_level, "in (0, 0.5]");
+  check.that(min_unconfirmed_reduction >= 0 && min_unconfirmed_reduction < 1, "min_unconfirmed_reduction",
+             min_unconfirmed_reduction, "in [0, 1)");
   check.at_least("max_lag", max_lag, 1);
   check.at_least("max_iterations", max_iterations, 1);
   return check.result(why);
@@ -47,12 +54,6 @@ SimulationWording diagnosis_wording() {
   return w;
 }
 
-// The parameters the extension of `cause` adds (0 for kNone).
-int parameter_count(Cause cause, int m, int q) {
-  const CauseEntry* entry = find_cause(cause);
-  return entry != nullptr ? entry->parameters(m, q) : 0;
-}
-
 double mean_or(const Eigen::VectorXd& v, double fallback) {
   double s = 0;
   int n = 0;
@@ -64,16 +65,47 @@ double mean_or(const Eigen::VectorXd& v, double fallback) {
   return n ? s / n : fallback;
 }
 
-// The baseline plant, its fit on the identification data, the residual
-// analysis and the signal scales, into `c`.
+// Under `simulation: auto`, a stable baseline on closed-loop data: the
+// measured u carries the controller's response to the disturbances, and a
+// free run on it reproduces the disturbances' open-loop effect, which the
+// loop removed from y. When that dominates (the baseline's open-loop
+// simulation fits the identification outputs worse than its closed-loop
+// simulation from r by more than 10 points), the diagnosis simulates in
+// closed loop, where the residual is the disturbance as the loop shaped it.
+SimulationChoice prefer_closed_loop(const StateSpace& baseline, const Dataset& ident, const Controller& controller,
+                                    const SimulationChoice& open, const CancelToken* cancel) {
+  ExtendedModel base;
+  base.plant = baseline;
+  base.plant.K.resize(0, 0);
+  base.plant.F.resize(0, 0);
+  const Evaluation eo = evaluate(base, ident, nullptr, 0, false, nullptr, cancel);
+  const Evaluation ec = evaluate(base, ident, &controller, 0, false, nullptr, cancel);
+  const double fo = mean_or(eo.fit.fit_percent, -kInf), fc = mean_or(ec.fit.fit_percent, -kInf);
+  if (!(std::isfinite(fc) && fc > (std::isfinite(fo) ? fo : -kInf) + 10.0)) return open;
+  SimulationChoice c = open;
+  c.mode = SimulationMode::kClosedLoop;
+  c.reason = "baseline stable, but its open-loop simulation on the measured u fits the identification outputs " +
+             fmt(fo, 3) + " %, its closed-loop simulation from r " + fmt(fc, 3) +
+             " %: the measured u carries the controller's response to the disturbances, so the loop is closed "
+             "with the controller";
+  return c;
+}
+
+// The parameters the extension of `cause` adds (0 for kNone).
+int parameter_count(Cause cause, int m, int q) {
+  const CauseEntry* entry = find_cause(cause);
+  return entry != nullptr ? entry->parameters(m, q) : 0;
+}
+
+
+// The state basis of c->base (the baseline plant, or an extension of it for
+// a second effect) and its fit on the identification data, into `c`.
 void analyse_baseline(DiagnosisContext* c) {
-  c->base.plant = c->baseline;
-  c->base.plant.K.resize(0, 0);
-  c->base.plant.F.resize(0, 0);
   c->base_basis = state_basis(c->base, c->ident, c->controller, 0, c->cancel);
   c->before = evaluate(c->base, c->ident, c->controller, 0, false, &c->base_basis, c->cancel);
 }
 
+// The residual analysis of c->before and the signal scales, into `c`.
 void analyse_residual(DiagnosisContext* c) {
   c->residual = analyze_baseline_residual(c->ident, c->before.fit.signals, c->closed, c->options.max_lag, c->cancel);
   c->ustd.resize(c->m);
@@ -88,41 +120,59 @@ void analyse_residual(DiagnosisContext* c) {
 
 // A candidate measured: its significance on the identification data, its
 // fits on the validation data and their gains over the baseline's
-// (`before`), the ranking key.
-Finding assess(const DiagnosisContext& c, const Candidate& cand, const ExtendedFit& before) {
+// (`before`), the held-out test, the ranking key.
+Finding assess(const DiagnosisContext& c, const Candidate& cand, const Evaluation& before) {
   const int m = c.m, q = c.q;
   Finding f;
   const Evaluation e_id = evaluate(cand.model, c.ident, c.controller, 0, false, nullptr, c.cancel);
   const Eigen::Index rows = q + (c.closed ? m : 0);
   const Significance sig = significance(e_id, c.before, rows, c.N, parameter_count(cand.cause, m, q), c.cancel);
-  f.p_value = sig.p_value;
+  // The best of `search_multiplicity` looks was tested (Bonferroni).
+  const double looks = std::max(1.0, cand.search_multiplicity);
+  f.p_value = std::min(1.0, sig.p_value * looks);
   f.significance = sig.text;
+  if (looks > 1 && !f.significance.empty())
+    f.significance += ", x " + fmt(looks, 3) + " alternatives searched: p = " + fmt(f.p_value, 2);
   f.cause = cand.cause;
   f.parameters = cand.parameters;
   f.velocity_from = cand.velocity_from;
   f.identification_cost = cand.ident_cost;
+  f.identification_reduction = std::isfinite(c.before.fit.cost) && c.before.fit.cost > 0
+                                   ? 1.0 - cand.ident_cost / c.before.fit.cost
+                                   : (std::isfinite(cand.ident_cost) ? 1.0 : 0.0);
   ExtendedModel on_validation = cand.model;
   if (on_validation.disturbance_omega > 0 && c.options.validation_continues) on_validation.disturbance_known = true;
   f.model = on_validation;
-  const ExtendedFit v = evaluate_extended(on_validation, c.valid, c.controller, c.valid_offset, false, c.cancel);
+  const Evaluation e_val = evaluate(on_validation, c.valid, c.controller, c.valid_offset, false, nullptr, c.cancel);
+  const ExtendedFit& v = e_val.fit;
+  const int fitted_here = has_disturbance(on_validation) ? 2 * q : 0;
+  const HeldOut ho =
+      held_out_test(e_val, before, rows, c.valid.samples(), c.options.held_out_level, fitted_here, c.cancel);
+  f.held_out_p_value = ho.p_value;
+  f.held_out = ho.text;
+  f.held_out_testable = ho.testable;
   f.fit_percent_after = v.fit_percent;
   f.input_fit_percent_after = v.input_fit_percent;
+  const ExtendedFit& b = before.fit;
   f.gain_percent.resize(q);
   for (int i = 0; i < q; ++i) {
-    double g = v.fit_percent(i) - before.fit_percent(i);
+    double g = v.fit_percent(i) - b.fit_percent(i);
     if (c.closed && v.input_fit_percent.size() == m) {
-      const double gu = (m == q) ? v.input_fit_percent(i) - before.input_fit_percent(i)
-                                 : (v.input_fit_percent - before.input_fit_percent).maxCoeff();
+      const double gu = (m == q) ? v.input_fit_percent(i) - b.input_fit_percent(i)
+                                 : (v.input_fit_percent - b.input_fit_percent).maxCoeff();
       if (std::isfinite(gu)) g = std::isfinite(g) ? std::max(g, gu) : gu;
     }
     f.gain_percent(i) = g;
   }
-  const double before_cost = before.cost;
+  const double before_cost = b.cost;
   f.score = std::isfinite(before_cost) && before_cost > 0 ? std::clamp(1.0 - v.cost / before_cost, 0.0, 1.0)
                                                           : (std::isfinite(v.cost) ? 1.0 : 0.0);
   f.rank_gain = mean_or(f.gain_percent, 100.0 * f.score);
   if (!std::isfinite(f.rank_gain)) f.rank_gain = std::isfinite(v.cost) ? 100.0 * f.score : -kInf;
   f.evidence = cand.evidence;
+  f.untestable_detail = cand.untestable_detail;
+  // Intervals only for a finding that may be kept (significant here).
+  if (f.p_value <= c.options.max_p_value && cand.intervals) f.parameter_intervals = cand.intervals();
   return f;
 }
 
@@ -234,11 +284,15 @@ Finding none_finding(const DiagnosisContext& c, const DiagnosisResult& res) {
       best_f = &f;
     }
   std::string best_note;
-  if (!best_name.empty()) {
-    best_note = " (best: " + best_name + ", " + fmt(best, 2) + " points";
-    // A gain above the threshold that is not significant: say so.
-    if (best_f != nullptr && best >= options.min_gain_percent && !best_f->significance.empty())
-      best_note += ", not significant on the identification data: " + best_f->significance;
+  if (best_f != nullptr) {
+    best_note = " (best: " + best_name + ", " + fmt(best, 2) + " points on the validation data";
+    if (!(best_f->p_value <= options.max_p_value)) {
+      if (!best_f->significance.empty())
+        best_note += ", not significant on the identification data: " + best_f->significance;
+    } else if (!best_f->held_out.empty()) {
+      best_note += ", significant on the identification data but not confirmed by the validation data: " +
+                   best_f->held_out;
+    }
     best_note += ")";
   }
   const BaselineResidual& r = c.residual;
@@ -248,27 +302,113 @@ Finding none_finding(const DiagnosisContext& c, const DiagnosisResult& res) {
   none.score = 1.0;
   none.evidence = (white ? std::string("residual white and independent of the input: ")
                          : std::string("no cause of the vocabulary explains the residual (coloured noise?): ")) +
-                  res.residual_summary + "; no extension gains " + fmt(options.min_gain_percent) +
-                  " fit-percent point on the validation data with p <= " + fmt(options.max_p_value, 2) +
-                  " on the identification data" + best_note;
+                  res.residual_summary + "; no extension is significant on the identification data (p <= " +
+                  fmt(options.max_p_value, 2) + ") and confirmed on the validation data (held-out test, p <= " +
+                  fmt(options.held_out_level, 2) + ") or untestable there" + best_note;
+  none.status_reason = "";
   return none;
 }
 
-// Ranks the findings of `res` and keeps those that gain at least
-// min_gain_percent with p <= max_p_value (`none` when no finding does).
+// What becomes of a finding: confirmed, unconfirmed, or dropped (an empty
+// reason) — see DiagnosisOptions::held_out_level.
+enum class Verdict { kDropped, kConfirmed, kUnconfirmed };
+
+Verdict verdict(const DiagnosisOptions& o, const Finding& f) {
+  if (!(f.p_value <= o.max_p_value)) return Verdict::kDropped;
+  if (f.held_out_testable && f.held_out_p_value <= o.held_out_level && f.rank_gain > o.min_gain_percent)
+    return Verdict::kConfirmed;
+  // Unconfirmed only where the cause itself says what the validation record
+  // lacks (a limit it never reaches): an offset, a gain, a delay, a mode
+  // show in any record, so a test that cannot see them refutes them.
+  if (!f.held_out_testable && !f.untestable_detail.empty() &&
+      f.identification_reduction >= o.min_unconfirmed_reduction)
+    return Verdict::kUnconfirmed;
+  return Verdict::kDropped;  // the validation data could show it and do not
+}
+
+// Ranks the findings of `res`: the confirmed ones by gain (best first), then
+// the unconfirmed ones by their significance on the identification data
+// (`none` when there is neither).
 void rank(const DiagnosisContext& c, DiagnosisResult* res) {
   std::stable_sort(res->findings.begin(), res->findings.end(),
                    [](const Finding& a, const Finding& b) { return a.rank_gain > b.rank_gain; });
   prefer_simpler(c, &res->findings);
   order_offsets(c, &res->findings);
-  std::vector<Finding> kept;
-  for (Finding& f : res->findings)
-    if (f.rank_gain >= c.options.min_gain_percent && f.p_value <= c.options.max_p_value) {
-      if (!f.significance.empty()) f.evidence += "; significance on the identification data: " + f.significance;
-      kept.push_back(std::move(f));
+  std::vector<Finding> confirmed, unconfirmed;
+  for (Finding& f : res->findings) {
+    const Verdict v = verdict(c.options, f);
+    if (v == Verdict::kDropped) continue;
+    if (!f.significance.empty()) f.evidence += "; significance on the identification data: " + f.significance;
+    if (!f.held_out.empty()) f.evidence += "; " + f.held_out;
+    if (v == Verdict::kConfirmed) {
+      f.status = FindingStatus::kConfirmed;
+      confirmed.push_back(std::move(f));
+    } else {
+      f.status = FindingStatus::kUnconfirmed;
+      f.status_reason = "significant on the identification data (p = " + fmt(f.p_value, 2) + ", " +
+                        fmt(100 * f.identification_reduction, 3) +
+                        " % of the baseline's identification cost removed), but the validation data cannot test it: the change of the simulation it predicts there "
+                        "is below what their noise lets a test see (" + f.held_out + ")";
+      if (!f.untestable_detail.empty()) f.status_reason += "; " + f.untestable_detail;
+      unconfirmed.push_back(std::move(f));
     }
+  }
+  std::stable_sort(unconfirmed.begin(), unconfirmed.end(),
+                   [](const Finding& a, const Finding& b) { return a.p_value < b.p_value; });
+  std::vector<Finding> kept = std::move(confirmed);
+  for (Finding& f : unconfirmed) kept.push_back(std::move(f));
   if (kept.empty()) kept.push_back(none_finding(c, *res));
   res->findings = std::move(kept);
+}
+
+// The candidates of every cause of the table but those in `skip`, fitted on
+// cx's identification data and measured against `before_val`.
+std::vector<Finding> fit_and_assess(const DiagnosisContext& cx, const Evaluation& before_val,
+                                    const std::vector<Cause>& skip) {
+  std::vector<Candidate> candidates;
+  for (const CauseEntry& entry : cause_table()) {
+    if (std::find(skip.begin(), skip.end(), entry.cause) != skip.end()) continue;
+    for (Candidate& cand : entry.fit(cx)) candidates.push_back(std::move(cand));
+    cx.check();
+  }
+  std::vector<Finding> findings;
+  for (const Candidate& cand : candidates) {
+    findings.push_back(assess(cx, cand, before_val));
+    cx.check();
+  }
+  return findings;
+}
+
+// Two effects at once: with the top finding confirmed, the causes are fitted
+// again with its extended model as the baseline. The best one confirmed on
+// top of it (significant on the identification data, confirmed on the
+// validation data against the first extension) becomes the second finding;
+// its model carries both, and the result's extended model and fits after
+// are that combined model's. Its gain is measured over the first extension.
+void add_second_effect(const DiagnosisContext& first, DiagnosisResult* res) {
+  const Finding top = res->findings.front();
+  DiagnosisContext cx(first.ident, first.valid, first.valid_offset, first.controller, first.baseline, first.identified,
+                      first.options, first.cancel);
+  cx.base = top.model;
+  cx.base.disturbance_known = false;  // its coefficients are re-estimated with x0 on each record
+  analyse_baseline(&cx);
+  analyse_residual(&cx);
+  ExtendedModel on_validation = cx.base;
+  if (on_validation.disturbance_omega > 0 && cx.options.validation_continues) on_validation.disturbance_known = true;
+  const Evaluation before_val = evaluate(on_validation, cx.valid, cx.controller, cx.valid_offset, false, nullptr, cx.cancel);
+  std::vector<Finding> second = fit_and_assess(cx, before_val, {top.cause});
+  const Finding* best = nullptr;
+  for (const Finding& f : second)
+    if (verdict(cx.options, f) == Verdict::kConfirmed && (best == nullptr || f.rank_gain > best->rank_gain)) best = &f;
+  if (best == nullptr) return;
+  Finding f = *best;
+  f.status = FindingStatus::kConfirmed;
+  f.evidence = std::string("on top of ") + to_string(top.cause) + " (a second effect; gain over that extension): " +
+               f.evidence + "; significance on the identification data: " + f.significance + "; " + f.held_out;
+  res->findings.insert(res->findings.begin() + 1, f);
+  res->extended_model = f.model;
+  res->fit_percent_after = f.fit_percent_after;
+  res->input_fit_percent_after = f.input_fit_percent_after;
 }
 
 }  // namespace
@@ -308,37 +448,35 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
     res.message = choice.message;
     return res;
   }
-  res.simulation = choice.mode;
-  res.simulation_reason = choice.reason;
-  const bool closed = choice.mode == SimulationMode::kClosedLoop;
+  SimulationChoice chosen = choice;
+  if (options.simulation == SimulationMode::kAuto && choice.mode == SimulationMode::kOpenLoop && have_r &&
+      controller != nullptr && !controller->empty())
+    chosen = prefer_closed_loop(baseline, identification, *controller, choice, cancel);
+  res.simulation = chosen.mode;
+  res.simulation_reason = chosen.reason;
+  const bool closed = chosen.mode == SimulationMode::kClosedLoop;
   DiagnosisContext cx(identification, validation, validation_offset, closed ? controller : nullptr, baseline,
                       identified, options, cancel);
 
+  cx.base.plant = baseline;
+  cx.base.plant.K.resize(0, 0);
+  cx.base.plant.F.resize(0, 0);
   analyse_baseline(&cx);
-  const ExtendedFit before_val = evaluate_extended(cx.base, validation, cx.controller, validation_offset, false, cancel);
-  res.fit_percent_before = before_val.fit_percent;
-  res.input_fit_percent_before = before_val.input_fit_percent;
+  const Evaluation before_val = evaluate(cx.base, validation, cx.controller, validation_offset, false, nullptr, cancel);
+  res.fit_percent_before = before_val.fit.fit_percent;
+  res.input_fit_percent_before = before_val.fit.input_fit_percent;
   cx.check();
   analyse_residual(&cx);
   res.residual_summary = cx.residual.summary;
 
-  // Every cause, in table order.
-  std::vector<Candidate> candidates;
-  cx.found = &candidates;
-  for (const CauseEntry& entry : cause_table()) {
-    for (Candidate& cand : entry.fit(cx)) candidates.push_back(std::move(cand));
-    cx.check();
-  }
-
-  // Every candidate measured on the validation data, then ranked.
-  for (const Candidate& cand : candidates) {
-    res.findings.push_back(assess(cx, cand, before_val));
-    cx.check();
-  }
+  // Every cause, in table order, measured on the validation data; ranked.
+  res.findings = fit_and_assess(cx, before_val, {});
   rank(cx, &res);
   res.extended_model = res.findings.front().model;
   res.fit_percent_after = res.findings.front().fit_percent_after;
   res.input_fit_percent_after = res.findings.front().input_fit_percent_after;
+  if (res.findings.front().cause != Cause::kNone && res.findings.front().status == FindingStatus::kConfirmed)
+    add_second_effect(cx, &res);
   res.status = Status::kSuccess;
   return res;
 }

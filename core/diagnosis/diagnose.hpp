@@ -54,6 +54,8 @@ enum class Cause {
   kFriction,
   kTimeVariation,
   kPeriodicDisturbance,
+  kOutputSaturation,
+  kDeadZone,
 };
 /// The docs/api.md cause name ("missing_mode", ...).
 const char* to_string(Cause cause);
@@ -62,12 +64,17 @@ const char* to_string(Cause cause);
 /// Per sample k (absolute index k + sample_offset for the time-dependent parts):
 ///   u_d,j = u_cmd,j(k − d_j)                                (d_j ≥ 0; zero before the start)
 ///   u_s   = clip(u_d + input_offset, −saturation, saturation)
-///   u_a   = input_gain ∘ (u_s − friction ∘ sign(v(k)))     (∘ elementwise)
+///   u_z   = sign(u_s) max(|u_s| − dead_zone, 0)             (no dead zone: u_z = u_s)
+///   u_a   = input_gain ∘ (u_z − friction ∘ sign(v(k)))     (∘ elementwise)
 ///           ∘ change_ratio                                  (only for k ≥ change_sample)
-///   x+    = A x + B u_a,  y = C x + D u_a + output_offset + a_c cos(ω k) + a_s sin(ω k)
+///   x+    = A x + B u_a,  y = clip(C x + D u_a + output_offset + a_c cos(ω k) + a_s sin(ω k),
+///                              output_low, output_high)
 /// v(k) is the motion: the difference (C x)_j(k) − (C x)_j(k−1) of output
 /// `velocity_output` j (or (C x)_j itself when `velocity_is_output`), or the
-/// measured y_j(k) − y_j(k−1) when `velocity_measured`.
+/// measured y_j(k) − y_j(k−h) when `velocity_measured` (h = `velocity_span`,
+/// at least 1: a longer span averages the measurement noise; causal, so the
+/// extension cannot predict the noise from later samples). The clipped y is
+/// what a closed loop's controller sees.
 /// The disturbance coefficients a_c, a_s are the state of an undamped
 /// oscillator at ω: like x0 they are estimated by least squares on each
 /// dataset; `disturbance_amplitude` reports the ones of the identification data.
@@ -85,6 +92,12 @@ struct ExtendedModel {
   /// the simulated one: with process noise the simulated motion's sign is
   /// often wrong at low speed, the measured one is what the rig had.
   bool velocity_measured = false;
+  int velocity_span = 0;  ///< h of the measured difference y(k) − y(k−h); 0 acts as 1
+  /// Dead-zone half-width per input (size m; empty = none).
+  Eigen::VectorXd dead_zone;
+  /// Output clipping range per output (size q each; −inf / +inf where a side
+  /// does not clip; empty = none).
+  Eigen::VectorXd output_low, output_high;
   Eigen::Index change_sample = -1;
   double disturbance_omega = 0.0;  ///< rad/sample; 0 = no disturbance
   Eigen::MatrixXd disturbance_amplitude;  ///< q×2 (cos, sin) on the identification data
@@ -93,7 +106,9 @@ struct ExtendedModel {
   /// of estimating the coefficients with x0.
   bool disturbance_known = false;
 
-  bool is_linear() const { return saturation.size() == 0 && friction.size() == 0; }
+  bool is_linear() const {
+    return saturation.size() == 0 && friction.size() == 0 && dead_zone.size() == 0 && output_low.size() == 0;
+  }
   /// d_j: the delay of input j.
   int input_delay(Eigen::Index j) const {
     return j < input_delays.size() ? input_delays(j) : delay;
@@ -142,19 +157,35 @@ ExtendedFit evaluate_extended(const ExtendedModel& model, const Dataset& data, c
                               const CancelToken* cancel = nullptr);
 
 struct DiagnosisOptions {
-  /// Simulation of the baseline (as validation): auto = open loop for a stable
-  /// baseline, closed loop (needs a controller and r) otherwise.
+  /// Simulation of the baseline: auto = open loop for a stable baseline
+  /// (unless, on closed-loop data with a controller and r, its closed-loop
+  /// simulation fits the identification outputs 10 points better: the
+  /// measured u then carries the loop's response to the disturbances),
+  /// closed loop (needs a controller and r) otherwise.
   SimulationMode simulation = SimulationMode::kAuto;
   int max_delay = 25;            ///< largest input delay tried [samples], >= 0 (at most N/4 − 1 are)
   /// Change-time candidates on the identification record, >= 1 (fewer than 4 act as 4).
   int change_grid = 24;
-  double min_gain_percent = 1.0; ///< a finding below this gain does not count (docs/api.md); finite, >= 0
-  /// A finding counts only when its cost reduction on the identification data
-  /// is significant: p-value of χ² = ΔJ·N/(τ·J) with the extension's
-  /// parameter count as degrees of freedom (τ: the residual's correlation
-  /// time). Guards against gains fitted to coloured noise, e.g. in
-  /// closed-loop simulations where the noise dominates the residual. In (0, 1].
+  /// A confirmed finding must also gain more than this many fit-percent
+  /// points on the validation data (the held-out test decides; this is an
+  /// extra floor, 0 = any positive gain); finite, >= 0.
+  double min_gain_percent = 0.0;
+  /// A finding counts only when it is significant on the identification
+  /// data: the matched-filter statistic S of the whitened baseline residual
+  /// along the change the extension makes, S² as χ² with the extension's
+  /// parameter count as degrees of freedom, the p-value multiplied by the
+  /// alternatives the fit searched (docs/diagnosis.md). In (0, 1].
   double max_p_value = 1e-3;
+  /// Level of the held-out test on the validation data (one-sided): a
+  /// finding significant on the identification data is confirmed when the
+  /// validation data show the change it predicts at p <= this level, kept as
+  /// unconfirmed when they cannot show it (see Finding::status), and dropped
+  /// when they could and do not. In (0, 0.5].
+  double held_out_level = 1e-3;
+  /// An unconfirmed finding rests on the identification data alone: it must
+  /// also remove at least this share of the baseline's identification cost
+  /// (a material effect, not a significant sliver of coloured noise). In [0, 1).
+  double min_unconfirmed_reduction = 0.02;
   int max_lag = 25;              ///< residual correlation lags in the evidence, >= 1
   int max_iterations = 30;       ///< Levenberg–Marquardt iterations per candidate, >= 1
   /// The validation data continue the identification record (a holdout):
@@ -167,8 +198,40 @@ struct DiagnosisOptions {
   bool is_valid(std::string* why) const;
 };
 
+/// A 95 % interval of a parameter, per entry (input, output, ...).
+struct ParameterInterval {
+  std::vector<double> low, high;
+  /// For an integer parameter (a delay, a change sample): per entry the
+  /// values in the 95 % set; low/high are their extremes. Empty otherwise.
+  std::vector<std::vector<double>> sets;
+  /// How it was obtained ("Fisher information of the whitened simulation
+  /// error", "profile of the simulation-error cost").
+  std::string method;
+};
+
+enum class FindingStatus {
+  kConfirmed,    ///< significant on the identification data and on the held-out data
+  kUnconfirmed,  ///< significant on the identification data; the validation data cannot test it
+};
+/// "confirmed" or "unconfirmed".
+const char* to_string(FindingStatus status);
+
 struct Finding {
   Cause cause = Cause::kNone;
+  FindingStatus status = FindingStatus::kConfirmed;
+  /// Why a finding is unconfirmed (empty when confirmed).
+  std::string status_reason;
+  /// The held-out test on the validation data (p-value, and its text).
+  double held_out_p_value = 1.0;
+  std::string held_out;
+  /// The validation data can show the change the extension predicts (the
+  /// held-out test has at least even odds of seeing it).
+  bool held_out_testable = false;
+  /// What the validation record lacks to test this cause (from the cause's
+  /// fit, e.g. "the commanded |u1| stays below the limit"); may be empty.
+  std::string untestable_detail;
+  /// A 95 % interval per numeric parameter (the keys of `parameters`).
+  std::map<std::string, ParameterInterval> parameter_intervals;
   double score = 0.0;   ///< fraction of the baseline's validation error the extension removes, in [0, 1]
   std::string evidence;
   std::map<std::string, std::vector<double>> parameters;
@@ -180,6 +243,9 @@ struct Finding {
   Eigen::VectorXd gain_percent;
   double rank_gain = 0.0;        ///< mean of gain_percent: the ranking key
   double identification_cost = 0.0;  ///< scaled SSE on the identification data
+  /// 1 − identification_cost / the baseline's: the share of the
+  /// identification residual the extension removes.
+  double identification_reduction = 0.0;
   /// Significance of the cost reduction on the identification data (see
   /// DiagnosisOptions::max_p_value) and its description for the evidence.
   double p_value = 1.0;

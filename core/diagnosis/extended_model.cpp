@@ -72,6 +72,8 @@ struct InputStage {
     if (m.input_offset.size() == n) u += m.input_offset;
     if (m.saturation.size() == n)
       for (Eigen::Index j = 0; j < n; ++j) u(j) = std::clamp(u(j), -m.saturation(j), m.saturation(j));
+    if (m.dead_zone.size() == n)
+      for (Eigen::Index j = 0; j < n; ++j) u(j) = sign(u(j)) * std::max(std::abs(u(j)) - m.dead_zone(j), 0.0);
     if (m.friction.size() == n) u -= m.friction * sign(velocity);
     if (m.input_gain.size() == n) u.array() *= m.input_gain.array();
     if (m.change_sample >= 0 && kk >= m.change_sample && m.change_ratio.size() == n) u.array() *= m.change_ratio.array();
@@ -113,6 +115,12 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
   const Eigen::Index vj = friction ? model.velocity_output : 0;
   const bool measured_velocity = friction && model.velocity_measured && data.y.rows() == q;
   const Eigen::VectorXd yoff = model.output_offset.size() == q ? model.output_offset : Eigen::VectorXd::Zero(q);
+  const bool clips = model.output_low.size() == q && model.output_high.size() == q;
+  // The measured output: clipped by the sensor's range.
+  auto measure = [&](Eigen::VectorXd& y) {
+    if (clips) y = y.cwiseMax(model.output_low).cwiseMin(model.output_high);
+  };
+  const Eigen::Index span = measured_velocity ? std::max(0, model.velocity_span) : 0;
   double cx_prev = 0.0;
   std::unique_ptr<ControllerRunner> runner;
   if (closed)
@@ -139,7 +147,10 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
     cx.noalias() = P.C * x;
     double v = 0.0;
     if (measured_velocity) {
-      v = k == 0 ? 0.0 : data.y(vj, k) - data.y(vj, k - 1);
+      // Causal: the measurement up to k only (a later sample would let the
+      // extension predict the noise).
+      const Eigen::Index h = std::max<Eigen::Index>(1, span);
+      v = k == 0 ? 0.0 : data.y(vj, k) - data.y(vj, std::max<Eigen::Index>(0, k - h));
     } else if (friction) {
       v = model.velocity_is_output ? cx(vj) : (k == 0 ? 0.0 : cx(vj) - cx_prev);
       cx_prev = cx(vj);
@@ -165,6 +176,7 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
       stage.apply(ua, v, kk);
       yk = cx + extra;
       if (has_D) yk.noalias() += P.D * ua;
+      measure(yk);
     } else {
       ff = runner->feedforward(r.col(k));
       if (!algebraic) {
@@ -174,23 +186,28 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
           stage.apply(ua, v, kk);
           yk = cx + extra;
           if (has_D) yk.noalias() += P.D * ua;
+          measure(yk);
           ucmd = ff;
           if (has_Dy) ucmd.noalias() += Dy * yk;
         } else {
           // D = 0 or Dy = 0: no algebraic loop.
           yk = cx + extra;
+          if (has_Dy) measure(yk);  // final: Dy ≠ 0 means D = 0 here
           ucmd = ff;
           if (has_Dy) ucmd.noalias() += Dy * yk;
           delayed_into(ucmd, ua);
           stage.apply(ua, v, kk);
           if (has_D) yk.noalias() += P.D * ua;
+          if (!has_Dy) measure(yk);
         }
       } else {
         ucmd = ff + Dy * (cx + extra);
         for (int it = 0; it < 50; ++it) {
           delayed_into(ucmd, ua);
           stage.apply(ua, v, kk);
-          next = ff + Dy * (cx + P.D * ua + extra);
+          yk = cx + P.D * ua + extra;
+          measure(yk);
+          next = ff + Dy * yk;
           const double change = (next - ucmd).norm();
           ucmd = next;
           if (!(change > 1e-13 * (1.0 + ucmd.norm()))) break;
@@ -198,6 +215,7 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
         delayed_into(ucmd, ua);
         stage.apply(ua, v, kk);
         yk = cx + P.D * ua + extra;
+        measure(yk);
       }
       runner->update(r.col(k), yk, ucmd);
     }

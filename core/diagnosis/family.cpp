@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "core/diagnosis/causes.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -62,8 +63,8 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
   return best;
 }
 
-Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
-                const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical) {
+Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                   const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical) {
   Family f;
   f.cause = cause;
   f.theta0 = theta0;
@@ -74,7 +75,18 @@ Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Extende
     e.*field = th;
     return e;
   };
-  return fit_family(f, cx, cx.options.max_iterations, &cx.base_basis);
+  return f;
+}
+
+Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical) {
+  return fit_family(part_family(cx, cause, field, theta0, typical), cx, cx.options.max_iterations, &cx.base_basis);
+}
+
+std::function<std::map<std::string, ParameterInterval>()> family_intervals(
+    const DiagnosisContext& cx, const Family& f, const Eigen::VectorXd& theta,
+    std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report) {
+  return [&cx, f, theta, report]() { return fisher_intervals(cx, f.make, theta, f.typical, report); };
 }
 
 double golden(const std::function<double(double)>& f, double a, double b, int iterations) {

@@ -40,7 +40,18 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
                   const StateBasis* shared = nullptr);
 
 /// The family "the baseline with one vector-valued part set to θ" (an offset,
-/// the input gain), fitted from θ0 with the baseline's basis and
+/// the input gain).
+Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                   const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical);
+
+/// The intervals of a family's reported parameters at its optimum `theta`
+/// (fisher_intervals, core/diagnosis/intervals.hpp), computed when called.
+/// `report` maps θ to the parameters; `cx` must outlive the result.
+std::function<std::map<std::string, ParameterInterval>()> family_intervals(
+    const DiagnosisContext& cx, const Family& f, const Eigen::VectorXd& theta,
+    std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report);
+
+/// part_family fitted from θ0 with the baseline's basis and
 /// options.max_iterations.
 Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                 const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical);

@@ -6,46 +6,83 @@
 #include <cmath>
 #include <sstream>
 
+#include <complex>
+#include <unsupported/Eigen/FFT>
+
 #include "core/diagnosis/format.hpp"
 
 namespace loopid::diagnosis {
 
-Spectrum largest_line(const Eigen::MatrixXd& e, int bins, const CancelToken* cancel) {
+Eigen::Index fast_fft_size(Eigen::Index n) {
+  for (Eigen::Index m = std::max<Eigen::Index>(n, 1);; ++m) {
+    Eigen::Index r = m;
+    for (Eigen::Index p : {2, 3, 5})
+      while (r % p == 0) r /= p;
+    if (r == 1) return m;
+  }
+}
+
+Spectrum largest_line(const Eigen::MatrixXd& e, const CancelToken* cancel) {
   const Eigen::Index N = e.cols();
   Spectrum s;
   if (N < 16) return s;
   CancelPoller poller(cancel, "residual periodogram");
-  std::vector<double> power(static_cast<size_t>(bins), 0.0);
+  // Zero-padded to at least 4N: bins a quarter of the DFT resolution 2π/N
+  // apart, so a line between two DFT bins loses at most 3 % of its height.
+  const Eigen::Index M = fast_fft_size(4 * N);
+  const Eigen::Index half = M / 2;
+  std::vector<double> power(static_cast<size_t>(half), 0.0);
+  Eigen::FFT<double> fft;
+  std::vector<double> buf(static_cast<size_t>(M), 0.0);
+  std::vector<std::complex<double>> spec;
   for (Eigen::Index i = 0; i < e.rows(); ++i) {
     const Eigen::RowVectorXd row = e.row(i).array() - e.row(i).mean();
     const double var = row.squaredNorm();
     if (!(var > 0)) continue;
-    for (int b = 0; b < bins; ++b) {
-      poller.work(static_cast<double>(2 * N));
-      const double w = M_PI * (b + 1.0) / (bins + 1.0);
-      // Goertzel recursion: |Σ e_k e^{−iwk}|².
-      double s1 = 0, s2 = 0;
-      const double c = 2 * std::cos(w);
-      for (Eigen::Index k = 0; k < N; ++k) {
-        const double s0 = row(k) + c * s1 - s2;
-        s2 = s1;
-        s1 = s0;
-      }
-      power[static_cast<size_t>(b)] += (s1 * s1 + s2 * s2 - c * s1 * s2) / var;
-    }
+    poller.work(5.0 * static_cast<double>(M) * std::log2(static_cast<double>(M)));
+    std::fill(buf.begin(), buf.end(), 0.0);
+    for (Eigen::Index k = 0; k < N; ++k) buf[static_cast<size_t>(k)] = row(k);
+    fft.fwd(spec, buf);
+    for (Eigen::Index b = 0; b < half; ++b) power[static_cast<size_t>(b)] += std::norm(spec[static_cast<size_t>(b)]) / var;
   }
-  std::vector<double> sorted = power;
-  std::nth_element(sorted.begin(), sorted.begin() + bins / 2, sorted.end());
-  const double floor = std::max(sorted[static_cast<size_t>(bins / 2)], 1e-300);
-  const auto it = std::max_element(power.begin(), power.end());
-  const int b = static_cast<int>(it - power.begin());
-  s.omega = M_PI * (b + 1.0) / (bins + 1.0);
+  // Search from one DFT bin up (below, a residual mean or drift leaks).
+  const Eigen::Index first = std::max<Eigen::Index>(1, (M + N - 1) / N);
+  if (first >= half - 1) return s;
+  std::vector<double> sorted(power.begin() + first, power.end());
+  std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(sorted.size() / 2), sorted.end());
+  const double floor = std::max(sorted[sorted.size() / 2], 1e-300);
+  const auto it = std::max_element(power.begin() + first, power.end());
+  const Eigen::Index b = it - power.begin();
+  s.omega = 2 * M_PI * static_cast<double>(b) / static_cast<double>(M);
   s.over_floor_db = 10 * std::log10(*it / floor);
-  int width = 0;
-  for (double p : power)
-    if (p > 0.5 * *it) ++width;
-  s.peak_width = width;
+  // The contiguous run of bins above half the peak around it.
+  Eigen::Index lo = b, hi = b;
+  while (lo > first && power[static_cast<size_t>(lo - 1)] > 0.5 * *it) --lo;
+  while (hi + 1 < half && power[static_cast<size_t>(hi + 1)] > 0.5 * *it) ++hi;
+  const Eigen::Index width = hi - lo + 1;
+  // Width in DFT bins of the unpadded record (a pure line: about 0.9).
+  s.peak_width = std::max(1.0, width * static_cast<double>(N) / static_cast<double>(M));
   return s;
+}
+
+double line_coherence(const Eigen::MatrixXd& e, double omega, int segments) {
+  const Eigen::Index N = e.cols();
+  if (segments < 2 || N < 2 * segments) return 0.0;
+  const Eigen::Index L = N / segments;
+  double num = 0, den = 0;
+  for (Eigen::Index i = 0; i < e.rows(); ++i) {
+    const double mu = e.row(i).mean();
+    std::complex<double> total = 0;
+    for (int s = 0; s < segments; ++s) {
+      std::complex<double> z = 0;
+      for (Eigen::Index k = s * L; k < (s + 1) * L; ++k)
+        z += (e(i, k) - mu) * std::polar(1.0, -omega * static_cast<double>(k));
+      total += z;
+      den += std::norm(z);
+    }
+    num += std::norm(total);
+  }
+  return den > 0 ? num / (segments * den) : 0.0;
 }
 
 double correlation_time(const Eigen::MatrixXd& e, const CancelToken* cancel) {
@@ -81,24 +118,42 @@ Eigen::MatrixXd Whitening::apply(const Eigen::MatrixXd& e) const {
 }
 
 Whitening whitening(const Eigen::MatrixXd& e, int order) {
+  // Burg's method per row: the reflection coefficients minimise the sum of
+  // the forward and backward prediction errors at each stage, so the filter
+  // is minimum phase and, unlike Yule–Walker on the biased autocorrelation
+  // (which smooths the spectrum), resolves a lightly damped resonance of the
+  // noise: a residual peak it cannot whiten would make a sinusoid fitted
+  // inside it look significant.
   Whitening wf;
   const Eigen::Index N = e.cols();
   wf.order = static_cast<int>(std::clamp<Eigen::Index>(order, 0, N / 4));
   const int p = wf.order;
+  std::vector<double> f(static_cast<size_t>(N)), b(static_cast<size_t>(N));
   for (Eigen::Index i = 0; i < e.rows(); ++i) {
-    const Eigen::RowVectorXd x = e.row(i).array() - e.row(i).mean();
-    Eigen::VectorXd r(p + 1);
-    for (int l = 0; l <= p; ++l) r(l) = x.head(N - l).dot(x.tail(N - l)) / static_cast<double>(N);
+    const double mu = e.row(i).mean();
+    for (Eigen::Index n = 0; n < N; ++n) f[static_cast<size_t>(n)] = b[static_cast<size_t>(n)] = e(i, n) - mu;
+    double err = 0;
+    for (double v : f) err += v * v;
+    err /= std::max<double>(1.0, static_cast<double>(N));
+    const double err0 = err;
     Eigen::VectorXd a = Eigen::VectorXd::Zero(p + 1);
     a(0) = 1.0;
-    double err = r(0);
-    for (int k = 1; k <= p && err > 1e-14 * r(0); ++k) {
-      double acc = r(k);
-      for (int l = 1; l < k; ++l) acc += a(l) * r(k - l);
-      const double kappa = -acc / err;
+    for (int k = 1; k <= p && err > 1e-14 * err0; ++k) {
+      double num = 0, den = 0;
+      for (Eigen::Index n = k; n < N; ++n) {
+        const double fn = f[static_cast<size_t>(n)], bn = b[static_cast<size_t>(n - 1)];
+        num += fn * bn;
+        den += fn * fn + bn * bn;
+      }
+      if (!(den > 0)) break;
+      const double kappa = -2.0 * num / den;
       const Eigen::VectorXd prev = a;
-      for (int l = 1; l < k; ++l) a(l) = prev(l) + kappa * prev(k - l);
-      a(k) = kappa;
+      for (int l = 1; l <= k; ++l) a(l) = prev(l) + kappa * prev(k - l);
+      for (Eigen::Index n = N - 1; n >= k; --n) {
+        const double fn = f[static_cast<size_t>(n)];
+        f[static_cast<size_t>(n)] = fn + kappa * b[static_cast<size_t>(n - 1)];
+        b[static_cast<size_t>(n)] = b[static_cast<size_t>(n - 1)] + kappa * fn;
+      }
       err *= (1 - kappa * kappa);
     }
     const double sigma = std::sqrt(std::max(err, 0.0));
@@ -107,41 +162,168 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
   return wf;
 }
 
+MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& before, Eigen::Index rows,
+                                   Eigen::Index N, const CancelToken* cancel) {
+  // Whitened by the extension's residual filter (AR prediction-error filter
+  // per channel, unit innovation variance), e_before = n + Δ if the effect
+  // is real and n if not, with Δ = ŝ_after − ŝ_before the change of the
+  // simulation the extension makes (= e_before − e_after) and n the
+  // whitened noise, estimated by the whitened e_after. The statistic is the
+  // matched filter S = ⟨e_before, Δ⟩ / √Var⟨n, Δ⟩.
+  //
+  // The variance is taken where Δ lives: Var⟨n, Δ⟩ = Σ_f |Δ(f)|² s(f) / M
+  // (DFT of length M ≥ 2N, zero-padded, so that the sum is the linear, not
+  // circular, correlation), with s(f) the spectral density of the whitened
+  // noise estimated by the periodogram of the whitened e_after averaged over
+  // ±8 DFT bins (see below). For white noise this is σ²‖Δ‖²; where the whitening left
+  // power (a slow drift an AR filter under-fits, which an offset or a gain
+  // change lives on), the variance grows with it, and S is not inflated.
+  // τ = Var / (σ² ‖Δ‖²) is reported as the effective correlation time.
+  MatchedStatistic m;
+  const Eigen::MatrixXd ra = after.residual.reshaped(rows, N), rb = before.residual.reshaped(rows, N);
+  const Whitening wf = whitening(ra, kWhiteningOrder);
+  m.order = wf.order;
+  const Eigen::MatrixXd wa = wf.apply(ra), wb = wf.apply(rb);
+  const Eigen::MatrixXd delta = wb - wa;
+  const Eigen::Index L = wa.cols();
+  m.samples = static_cast<double>(L);
+  const double n_eff = static_cast<double>(wa.size());
+  const double sigma2 = n_eff > 0 ? wa.squaredNorm() / n_eff : 0.0;
+  const double dd = delta.squaredNorm();
+  if (!(sigma2 > 0) || !(dd > 0) || !std::isfinite(dd) || L < 16) return m;
+  CancelPoller poller(cancel, "matched statistic");
+  const Eigen::Index M = fast_fft_size(2 * L);
+  const Eigen::Index half_width = std::max<Eigen::Index>(1, 8 * M / L);  // ±8 DFT bins of the record
+  Eigen::FFT<double> fft;
+  std::vector<double> buf(static_cast<size_t>(M));
+  std::vector<std::complex<double>> W, D;
+  double var = 0;
+  for (Eigen::Index i = 0; i < rows; ++i) {
+    poller.work(10.0 * static_cast<double>(M) * std::log2(static_cast<double>(M)));
+    std::fill(buf.begin(), buf.end(), 0.0);
+    for (Eigen::Index k = 0; k < L; ++k) buf[static_cast<size_t>(k)] = wa(i, k);
+    fft.fwd(W, buf);
+    std::fill(buf.begin(), buf.end(), 0.0);
+    for (Eigen::Index k = 0; k < L; ++k) buf[static_cast<size_t>(k)] = delta(i, k);
+    fft.fwd(D, buf);
+    // Periodogram |W|²/L, then its running mean over ±half_width bins
+    // (circular: the spectrum is periodic).
+    std::vector<double> P(static_cast<size_t>(M)), cum(static_cast<size_t>(M) + 1, 0.0);
+    for (Eigen::Index f = 0; f < M; ++f) P[static_cast<size_t>(f)] = std::norm(W[static_cast<size_t>(f)]) / static_cast<double>(L);
+    for (Eigen::Index f = 0; f < M; ++f) cum[static_cast<size_t>(f) + 1] = cum[static_cast<size_t>(f)] + P[static_cast<size_t>(f)];
+    // Σ_{f < x} P[f mod M] for any x (whole periods plus a prefix).
+    const double total = cum[static_cast<size_t>(M)];
+    auto prefix = [&](Eigen::Index x) {
+      const Eigen::Index q = x >= 0 ? x / M : -((-x + M - 1) / M);
+      return static_cast<double>(q) * total + cum[static_cast<size_t>(x - q * M)];
+    };
+    auto window_sum = [&](Eigen::Index lo, Eigen::Index hi) { return prefix(hi + 1) - prefix(lo); };
+    // Two estimates, the larger kept: the mean over ±8 bins, and the mean
+    // without the bins within ±2 of f. The extension removed power near
+    // its own frequencies (a fitted line leaves a hole in the residual's
+    // spectrum), which would make the noise look smaller exactly where Δ
+    // is; and a peak the whitening left (a slow drift at DC) must count.
+    const Eigen::Index gap = 2 * M / L;
+    const double count_all = static_cast<double>(2 * half_width + 1), count_out = static_cast<double>(2 * (half_width - gap));
+    for (Eigen::Index f = 0; f < M; ++f) {
+      const double all = window_sum(f - half_width, f + half_width) / count_all;
+      const double out = (window_sum(f - half_width, f - gap - 1) + window_sum(f + gap + 1, f + half_width)) / count_out;
+      const double sf = std::max(all, out);
+      var += std::norm(D[static_cast<size_t>(f)]) * sf / static_cast<double>(M);
+    }
+  }
+  if (!(var > 0) || !std::isfinite(var)) return m;
+  // At least white along Δ: the whitening aims at a flat unit spectrum, and
+  // a dip below it where Δ lives is the extension's own fingerprint (it
+  // removed that power), not less noise.
+  var = std::max(var, sigma2 * dd);
+  m.tau = var / (sigma2 * dd);
+  m.lambda = dd * dd / var;
+  m.statistic = (wb.array() * delta.array()).sum() / std::sqrt(var);
+  m.valid = std::isfinite(m.statistic);
+  return m;
+}
+
 Significance significance(const Evaluation& after, const Evaluation& before, Eigen::Index rows, Eigen::Index N,
                           int parameters, const CancelToken* cancel) {
-  // The cost reduction against what fitting k parameters to the noise
-  // explains. The residual is coloured (in a closed-loop simulation it is the
-  // loop's response to the noise, often dominated by low frequencies), so both
-  // residuals are first passed through the whitening filter of the extended
-  // model's residual (AR prediction-error filter per channel, unit innovation
-  // variance): the reduction is then weighted by how much noise there is at
-  // the frequencies where the extension acts, as in a likelihood-ratio test on
-  // the innovations. Under "no effect", (J_before − J_after)·N'/(τ·J_after)
-  // of the whitened residuals (N' samples, τ their remaining correlation
-  // time, ≈ 1) is at most about χ²_k: the extension was fitted to the
-  // unweighted cost, so its whitened reduction is no larger than the optimum
-  // of the whitened cost, and channels that are correlated with each other
-  // count once (the ratio of sums, not the sum of ratios).
+  // The matched-filter statistic along the change the extension made, on
+  // the data it was fitted to. Without an effect the fitted change Δ lies in
+  // the k-dimensional tangent space of the extension (k = its parameters),
+  // and the projection of the whitened baseline residual on any direction of
+  // that space is at most its projection on the whole space, whose squared
+  // length is χ²_k: S² is tested as χ²_k (conservative). A negative S (the
+  // baseline's residual does not lie along the change) is not significant.
+  // Unlike the difference of the whitened costs, S does not turn negative
+  // when the extension, fitted to the unweighted cost, overshoots in the
+  // whitened metric; and the whitening filter is the extension's, so it does
+  // not whiten away the effect under test.
   Significance s;
   const int k = parameters;
   if (std::isfinite(after.fit.cost) && after.fit.cost > 0 && std::isfinite(before.fit.cost) && k > 0) {
-    const Eigen::MatrixXd res_after = after.residual.reshaped(rows, N);
-    const Whitening wf = whitening(res_after, kWhiteningOrder);
-    const Eigen::MatrixXd wa = wf.apply(res_after), wb = wf.apply(before.residual.reshaped(rows, N));
-    const double ja = wa.squaredNorm(), jb = wb.squaredNorm();
-    const double tau = correlation_time(wa, cancel);
-    const double n_eff = static_cast<double>(wa.cols());
-    const double chi2 = ja > 0 && std::isfinite(jb) ? (jb - ja) * n_eff / (tau * ja) : 0.0;
-    s.p_value = chi2 > 0 ? chi_square_survival(chi2, k) : 1.0;
-    s.text = "χ² = " + fmt(chi2, 3) + " for " + std::to_string(k) + " parameter" + (k == 1 ? "" : "s") +
-             " on the residuals whitened by an AR(" + std::to_string(wf.order) + ") filter (" +
-             fmt(n_eff / tau, 3) + " effective samples, correlation time " + fmt(tau, 3) + "), p = " +
+    const MatchedStatistic m = matched_statistic(after, before, rows, N, cancel);
+    const double S = m.valid ? m.statistic : 0.0;
+    s.chi2 = S > 0 ? S * S : 0.0;
+    s.p_value = S > 0 ? chi_square_survival(s.chi2, k) : 1.0;
+    s.text = std::string(S > 0 ? "" : "the baseline's residual does not lie along the fitted change: ") +
+             "S = " + fmt(S, 3) + " along the fitted change, χ² = S² for " + std::to_string(k) + " parameter" +
+             (k == 1 ? "" : "s") + " on the residuals whitened by an AR(" + std::to_string(m.order) + ") filter (" +
+             fmt(m.samples / m.tau, 3) + " effective samples, correlation time " + fmt(m.tau, 3) + "), p = " +
              fmt(s.p_value, 2);
   } else if (!std::isfinite(before.fit.cost) && std::isfinite(after.fit.cost)) {
     s.p_value = 0.0;  // the baseline diverges, the extension does not
     s.text = "the baseline's simulation diverges on the identification data, the extension's does not";
   }
   return s;
+}
+
+HeldOut held_out_test(const Evaluation& after, const Evaluation& before, Eigen::Index rows, Eigen::Index N,
+                      double level, int fitted_here, const CancelToken* cancel) {
+  // On data the extension was not fitted to, S is N(0, 1) without the
+  // effect and N(√λ, 1) with it: one-sided p = 1 − Φ(S). The record can test
+  // the extension when the test has at least even odds of seeing it,
+  // √λ ≥ z (the one-sided normal quantile of `level`).
+  HeldOut h;
+  h.z_needed = normal_quantile_upper(level);
+  if (!(std::isfinite(after.fit.cost) && after.fit.cost > 0)) {
+    h.text = "the extension's simulation diverges on the validation data";
+    return h;
+  }
+  if (!std::isfinite(before.fit.cost)) {
+    h.p_value = 0.0;
+    h.testable = true;
+    h.lambda = kInf;
+    h.text = "the baseline's simulation diverges on the validation data, the extension's does not";
+    return h;
+  }
+  const MatchedStatistic m = matched_statistic(after, before, rows, N, cancel);
+  if (!m.valid) {
+    h.text = "the extension does not change the simulation of the validation data";
+    return h;
+  }
+  h.lambda = m.lambda;
+  h.statistic = m.statistic;
+  h.p_value = fitted_here > 0 ? (h.statistic > 0 ? chi_square_survival(h.statistic * h.statistic, fitted_here) : 1.0)
+                              : normal_upper_tail(h.statistic);
+  h.testable = std::sqrt(h.lambda) >= h.z_needed;
+  h.text = "held-out test along the predicted change: S = " + fmt(h.statistic, 3) + ", p = " + fmt(h.p_value, 2) +
+           " (the change it predicts is " + fmt(std::sqrt(h.lambda), 3) + " noise standard errors; " +
+           fmt(h.z_needed, 3) + " needed to test it at p <= " + fmt(level, 2) + ")" +
+           (fitted_here > 0 ? "; S² as χ² with the " + std::to_string(fitted_here) +
+                                  " coefficients estimated on these data"
+                            : "");
+  return h;
+}
+
+double normal_upper_tail(double z) { return 0.5 * std::erfc(z / std::sqrt(2.0)); }
+
+double normal_quantile_upper(double p) {
+  // Bisection on the upper tail (monotone), to 1e-12.
+  double lo = -40, hi = 40;
+  for (int i = 0; i < 200; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (normal_upper_tail(mid) > p ? lo : hi) = mid;
+  }
+  return 0.5 * (lo + hi);
 }
 
 BaselineResidual analyze_baseline_residual(const Dataset& ident, const ExtendedSignals& sim, bool closed,
@@ -158,7 +340,7 @@ BaselineResidual analyze_baseline_residual(const Dataset& ident, const ExtendedS
   }
   b.finite = eall.allFinite();
   if (b.finite) b.ra = analyze_residuals(b.ey, ident.u, max_lag, cancel);
-  if (b.finite) b.line = largest_line(eall, static_cast<int>(std::min<Eigen::Index>(N / 2, 1500)), cancel);
+  if (b.finite) b.line = largest_line(eall, cancel);
   std::ostringstream o;
   for (int i = 0; i < q && b.finite; ++i) {
     const double mu = b.ey.row(i).mean(), sd = channel_std(b.ey.row(i));

@@ -21,13 +21,26 @@ constexpr int kWhiteningOrder = 20;
 struct Spectrum {
   double omega = 0.0;      ///< rad/sample of the largest line
   double over_floor_db = 0.0;
-  double peak_width = 0.0; ///< bins where power is above half the peak
+  double peak_width = 0.0; ///< DFT bins (2π/N) of the contiguous run above half the peak (a line: about 1)
 };
 
-/// Periodogram of the rows of e (summed, each normalised), by a direct DFT on
-/// a grid of `bins` frequencies in (0, π); returns the largest line and its
-/// height over the median floor.
-Spectrum largest_line(const Eigen::MatrixXd& e, int bins, const CancelToken* cancel = nullptr);
+/// The smallest FFT length >= n whose prime factors are 2, 3 and 5.
+Eigen::Index fast_fft_size(Eigen::Index n);
+
+/// Periodogram of the rows of e (summed, each normalised by its energy) by an
+/// FFT zero-padded to at least 4N (bins 2π/(4N) apart), from one DFT bin
+/// 2π/N up to π; returns the largest line, its height over the median floor
+/// and its width in DFT bins.
+Spectrum largest_line(const Eigen::MatrixXd& e, const CancelToken* cancel = nullptr);
+
+/// Phase coherence of the component at ω (rad/sample) of the rows of e over
+/// `segments` equal parts of the record: with z_s,i = Σ_{k in part s}
+/// e_i(k) e^{−iωk} (absolute k, so a steady sinusoid keeps its phase),
+/// C = Σ_i |Σ_s z_s,i|² / (segments · Σ_i Σ_s |z_s,i|²) in [0, 1]. A
+/// sinusoid gives C near 1; noise (a resonance of the noise response too,
+/// once a part is longer than its coherence time) about 1/segments, with
+/// P(C > c) ≈ (1 − c)^(segments − 1).
+double line_coherence(const Eigen::MatrixXd& e, double omega, int segments);
 
 /// Integrated autocorrelation time of each row of a residual (q×N), averaged
 /// with the rows' energies as weights: 1 + 2 Σ ρ(l) over the initial positive
@@ -36,9 +49,9 @@ Spectrum largest_line(const Eigen::MatrixXd& e, int bins, const CancelToken* can
 double correlation_time(const Eigen::MatrixXd& e, const CancelToken* cancel = nullptr);
 
 /// Whitening filters of the rows of a residual (rows × N): per row the AR(p)
-/// prediction-error filter a(q) = 1 + a_1 q⁻¹ + … + a_p q⁻ᵖ by Yule–Walker
-/// (Levinson–Durbin on the biased autocorrelation, so a(q) is minimum phase),
-/// scaled by the inverse innovation standard deviation.
+/// prediction-error filter a(q) = 1 + a_1 q⁻¹ + … + a_p q⁻ᵖ by Burg's method
+/// (minimum phase; resolves lightly damped resonances of the noise), scaled
+/// by the inverse innovation standard deviation.
 struct Whitening {
   std::vector<Eigen::VectorXd> a;  ///< per row: 1, a_1 … a_p, times 1/σ
   int order = 0;
@@ -52,15 +65,59 @@ Whitening whitening(const Eigen::MatrixXd& e, int order);
 /// Significance of a candidate's cost reduction on the identification data.
 struct Significance {
   double p_value = 1.0;
+  double chi2 = 0.0;
   std::string text;  ///< the test and its figures, for the evidence (empty: not tested)
 };
 
+/// The matched-filter statistic of the baseline's residual along the change
+/// Δ of the simulation that an extension makes, both whitened by the
+/// extension's AR filter (see residuals.cpp).
+struct MatchedStatistic {
+  bool valid = false;      ///< Δ ≠ 0 and the figures are finite
+  double statistic = 0.0;  ///< S = ⟨e_before, Δ⟩ / (σ ‖Δ‖ √τ)
+  double lambda = 0.0;     ///< ‖Δ‖²/(σ²τ): S's mean squared with the effect
+  /// Effective correlation time of the whitened noise along Δ: its
+  /// smoothed spectral density weighted by |Δ(f)|², over σ² (1 if white).
+  double tau = 1.0;
+  double samples = 0.0;    ///< whitened samples per channel
+  int order = 0;           ///< of the whitening filter
+};
+MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& before, Eigen::Index rows,
+                                   Eigen::Index N, const CancelToken* cancel = nullptr);
+
 /// Tests `after` (the extension, `parameters` added) against `before` (the
 /// baseline), both evaluated on the identification data (`rows` stacked
-/// channels × N samples): χ² = ΔJ·N'/(τ·J) of the residuals whitened by the
-/// extension's AR filter, `parameters` degrees of freedom.
+/// channels × N samples): S² of matched_statistic as χ² with `parameters`
+/// degrees of freedom (S <= 0: p = 1).
 Significance significance(const Evaluation& after, const Evaluation& before, Eigen::Index rows, Eigen::Index N,
                           int parameters, const CancelToken* cancel = nullptr);
+
+/// The held-out test of a candidate: whether the validation data show the
+/// change of the simulation that the extension predicts.
+struct HeldOut {
+  double p_value = 1.0;    ///< one-sided, of the statistic below
+  double statistic = 0.0;  ///< S: N(0, 1) without the effect
+  double lambda = 0.0;     ///< ‖Δ‖²/(σ²τ): S's mean squared if the effect is real
+  double z_needed = 0.0;   ///< the normal quantile of the level
+  bool testable = false;   ///< √λ >= z_needed: the record can show the effect
+  std::string text;
+};
+
+/// Tests `after` against `before`, both evaluated on the validation data
+/// (`rows` stacked channels × N samples): the matched-filter statistic of
+/// the baseline's residual along the predicted change Δ, both whitened by
+/// the extension's AR filter (see residuals.cpp), at `level` (one-sided).
+/// `fitted_here` counts the extension's parameters estimated on these data
+/// themselves (the coefficients of a disturbance on a separate record): then
+/// S² is tested as χ² with that many degrees of freedom (the change lies in
+/// their span), else S one-sided as N(0, 1).
+HeldOut held_out_test(const Evaluation& after, const Evaluation& before, Eigen::Index rows, Eigen::Index N,
+                      double level, int fitted_here = 0, const CancelToken* cancel = nullptr);
+
+/// P(Z > z) of a standard normal Z.
+double normal_upper_tail(double z);
+/// z with P(Z > z) = p.
+double normal_quantile_upper(double p);
 
 /// The baseline's residual on the identification data.
 struct BaselineResidual {

@@ -58,6 +58,17 @@ class Diagnosis(ServiceTest):
         self.assertGreaterEqual(top["gain_percent"][0], 1.0, top)
         self.assertGreater(d["fit_percent_after"][0], d["fit_percent_before"][0])
         self.assertIn("cross-correlated", top["evidence"])
+        # Accepted by statistics: significant on the identification data and
+        # confirmed on the held-out data (levels 1e-3 both, docs/diagnosis.md).
+        self.assertEqual(top["status"], "confirmed", top)
+        self.assertNotIn("status_reason", top)
+        self.assertLessEqual(top["p_value"], 1e-3, top)
+        self.assertLessEqual(top["held_out_p_value"], 1e-3, top)
+        # The delay's 95 % set contains the estimate; seconds as an interval around it.
+        self.assertIn(top["parameters"]["samples"], top["parameter_intervals"]["samples"], top)
+        lo, hi = top["parameter_intervals"]["seconds"]
+        self.assertLessEqual(lo, top["parameters"]["seconds"] + 1e-12)
+        self.assertGreaterEqual(hi, top["parameters"]["seconds"] - 1e-12)
         ext = d["extended_model"]
         self.assertEqual(ext["input_delay_samples"], top["parameters"]["samples"])
         # The delay is realised as shift-register states: order 2 + delay.

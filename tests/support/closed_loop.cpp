@@ -1,5 +1,7 @@
 #include "support/closed_loop.hpp"
 
+#include <memory>
+
 #include <algorithm>
 #include <cmath>
 #include <sstream>
@@ -292,6 +294,14 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
     return v;
   };
 
+  std::unique_ptr<ControllerRunner> runner;
+  if (o.controller != nullptr) {
+    if (o.controller->num_references != m || o.controller->num_outputs != q)
+      throw std::invalid_argument("run_closed_loop: the controller must map m references and q outputs to m inputs");
+    if (running.D.size() > 0 && running.D.cwiseAbs().maxCoeff() > 0)
+      throw std::invalid_argument("run_closed_loop: a general controller needs a plant with D = 0");
+    runner = std::make_unique<ControllerRunner>(*o.controller, total);
+  }
   for (Eigen::Index s = 0; s < total; ++s) {
     const Eigen::Index k = s - o.burn_in;
     Eigen::VectorXd r(m);
@@ -305,10 +315,40 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
       r = prbs;
     }
     const StateSpace& p = (o.change_sample >= 0 && k >= o.change_sample) ? o.changed_plant : running;
-    const Eigen::VectorXd u = r - F * xh;
-    const Eigen::VectorXd up = o.input_transform ? o.input_transform(k, u, x) : u;
-    Eigen::VectorXd y = p.C * x + p.D * up;
     Eigen::VectorXd w = Eigen::VectorXd::Zero(nt), e = Eigen::VectorXd::Zero(q);
+    Eigen::VectorXd u, up, y;
+    if (runner) {
+      // A general controller: the measured y(k) first (D = 0), then u(k).
+      y = p.C * x;
+      if (!o.noise_free) {
+        if (innovations) {
+          e = Le * draw(q);
+          w = K * e;
+          y += e;
+        } else {
+          w = Lwt * draw(nt);
+          y += Lv * draw(q);
+        }
+      }
+      if (o.output_disturbance) y += o.output_disturbance(k);
+      if (o.output_transform) y = o.output_transform(k, y);
+      u = runner->feedforward(r) + runner->y_feedthrough() * y;
+      up = o.input_transform ? o.input_transform(k, u, x) : u;
+      runner->update(r, y, u);
+      if (k >= 0) {
+        ex.data.u.col(k) = o.record_applied_input ? up : u;
+        ex.data.y.col(k) = y;
+        ex.data.r.col(k) = r;
+        t.x.col(k) = x;
+        t.e.col(k) = e;
+        t.u_applied.col(k) = up;
+      }
+      x = p.A * x + p.B * up + w;
+      continue;
+    }
+    u = r - F * xh;
+    up = o.input_transform ? o.input_transform(k, u, x) : u;
+    y = p.C * x + p.D * up;
     if (!o.noise_free) {
       if (innovations) {
         e = Le * draw(q);
@@ -320,6 +360,7 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
       }
     }
     if (o.output_disturbance) y += o.output_disturbance(k);
+    if (o.output_transform) y = o.output_transform(k, y);
     if (k >= 0) {
       ex.data.u.col(k) = o.record_applied_input ? up : u;
       ex.data.y.col(k) = y;

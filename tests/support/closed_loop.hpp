@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "core/model/dataset.hpp"
+#include "core/model/controller.hpp"
 #include "core/model/state_space.hpp"
 
 namespace loopid {
@@ -128,6 +129,14 @@ struct ExperimentOptions {
   std::function<Eigen::VectorXd(Eigen::Index, const Eigen::VectorXd&, const Eigen::VectorXd&)> input_transform;
   /// Additive output disturbance d_y(k) (q-vector), seen by the controller too.
   std::function<Eigen::VectorXd(Eigen::Index)> output_disturbance;
+  /// The sensor: y_measured = output_transform(k, y) after noise and
+  /// disturbance (e.g. a clip); the controller sees the measured y.
+  std::function<Eigen::VectorXd(Eigen::Index, const Eigen::VectorXd&)> output_transform;
+  /// Another controller instead of the observer-based one (e.g. a PID in
+  /// state-space form, loopid::Controller from [r; y] to u), run by
+  /// loopid::ControllerRunner; its y feedthrough acts on the current
+  /// measured y, so the plant must have D = 0 when it has one.
+  const Controller* controller = nullptr;
   /// A plant change: from recorded sample `change_sample` on, the plant matrices
   /// of `changed_plant` are used (the controller keeps the nominal design).
   Eigen::Index change_sample = -1;

@@ -8,6 +8,7 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -29,43 +30,70 @@ std::optional<double> sign_correlation(const DiagnosisContext& c, int j) {
 }  // namespace
 
 std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
+  // The motion: each output's sample difference, simulated (lags when the
+  // model is wrong), measured (noisy: its sign flips at low speed, which
+  // biases the level down), or the measured difference over 3 samples
+  // (averages the noise, lags by one sample). Causal only: a later sample
+  // would let the extension predict the noise. The one whose fit costs
+  // least is kept.
   const ExtendedModel& base = c.base;
+  struct Motion {
+    bool measured;
+    int span;
+  };
+  const Motion motions[] = {{false, 0}, {true, 0}, {true, 3}};
   Fitted best;
+  Family best_family;
   int best_j = -1;
-  bool best_measured = false;
+  Motion best_motion{false, 0};
   for (int j = 0; j < c.q; ++j)
-    for (bool measured : {true, false}) {
+    for (const Motion& mo : motions) {
       Family f;
       f.cause = Cause::kFriction;
       f.theta0 = Eigen::VectorXd::Zero(c.m);
       f.typical = c.ustd;
-      f.make = [&base, j, measured](const Eigen::VectorXd& th) {
+      f.make = [&base, j, mo](const Eigen::VectorXd& th) {
         ExtendedModel e = base;
         e.friction = th.cwiseAbs();
         e.velocity_output = j;
-        e.velocity_measured = measured;
+        e.velocity_measured = mo.measured;
+        e.velocity_span = mo.span;
         return e;
       };
       Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
       if (r.cost < best.cost) {
         best = std::move(r);
+        best_family = f;
         best_j = j;
-        best_measured = measured;
+        best_motion = mo;
       }
       c.check();
     }
   if (best_j < 0) return {};
   const Eigen::VectorXd level = best.theta.cwiseAbs();
+  const std::string motion =
+      !best_motion.measured ? "simulated sample difference"
+      : best_motion.span == 0 ? "measured sample difference"
+                              : "measured difference over " + std::to_string(best_motion.span) + " samples";
   std::ostringstream ev;
   ev << "fitted Coulomb level [" << vec_list(level) << "] opposing the motion of " << c.out_name(best_j) << " (its "
-     << (best_measured ? "measured" : "simulated") << " sample difference)";
+     << motion << ")";
   if (c.residual.finite) {
     if (const std::optional<double> rho = sign_correlation(c, best_j))
       ev << "; residual correlation with the sign of the motion " << fmt(*rho, 2);
   }
-  return {Candidate{Cause::kFriction, best.model, best.cost, {{"level", to_vec(level)}},
-                    c.out_name(best_j) + (best_measured ? " difference (measured)" : " difference (simulated)"),
-                    ev.str()}};
+  Candidate cand{Cause::kFriction, best.model, best.cost, {{"level", to_vec(level)}},
+                 c.out_name(best_j) + (!best_motion.measured ? " difference (simulated)"
+                                       : best_motion.span == 0 ? " difference (measured)"
+                                                               : " difference over " +
+                                                                     std::to_string(best_motion.span) +
+                                                                     " samples (measured)"),
+                 ev.str()};
+  cand.search_multiplicity = 3.0 * c.q;  // the motion: each output, three ways
+  cand.intervals = family_intervals(c, best_family, best.theta, [](const Eigen::VectorXd& th) {
+    return std::map<std::string, std::vector<double>>{{"level", to_vec(th.cwiseAbs())}};
+  });
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

@@ -5,12 +5,14 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
 std::vector<Candidate> fit_gain_error(const DiagnosisContext& c) {
   const Eigen::VectorXd ones = Eigen::VectorXd::Ones(c.m);
-  const Fitted r = fit_part(c, Cause::kGainError, &ExtendedModel::input_gain, ones, ones);
+  const Family f = part_family(c, Cause::kGainError, &ExtendedModel::input_gain, ones, ones);
+  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
   std::ostringstream ev;
   ev << "fitted gain ratio (measured/model) [" << vec_list(r.theta) << "] per input";
   if (c.residual.finite) {
@@ -24,7 +26,11 @@ std::vector<Candidate> fit_gain_error(const DiagnosisContext& c) {
            << fmt(c.residual.ey.row(i).dot(s) / den);
     }
   }
-  return {Candidate{Cause::kGainError, r.model, r.cost, {{"ratio", to_vec(r.theta)}}, "", ev.str()}};
+  Candidate cand{Cause::kGainError, r.model, r.cost, {{"ratio", to_vec(r.theta)}}, "", ev.str()};
+  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+    return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}};
+  });
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

@@ -18,6 +18,7 @@
 
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -191,8 +192,44 @@ std::vector<Candidate> fit_input_delay(const DiagnosisContext& c) {
     samples[static_cast<size_t>(j)] = best.d(j);
     seconds[static_cast<size_t>(j)] = best.d(j) * c.dt;
   }
-  return {Candidate{Cause::kInputDelay, e, best.cost, {{"samples", samples}, {"seconds", seconds}}, "",
-                    delay_evidence(c, best, common_cost, e.per_input_delay())}};
+  Candidate cand{Cause::kInputDelay, e, best.cost, {{"samples", samples}, {"seconds", seconds}}, "",
+                 delay_evidence(c, best, common_cost, e.per_input_delay())};
+  // The delays are one point of the grid (max_d per input).
+  cand.search_multiplicity = std::pow(static_cast<double>(std::max(1, max_d)), m);
+  const Eigen::VectorXi d_best = best.d;
+  cand.intervals = [&c, d_best, max_d]() {
+    // Per input, the delays (the others at their best) whose cost excess
+    // stays within the threshold, stepping out from the best one.
+    const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
+    const Evaluation best_ev = evaluate(delayed(c.base, d_best), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+    std::map<std::string, ParameterInterval> out;
+    ParameterInterval& ps = out["samples"];
+    ps.method = "profile of the whitened simulation-error cost (the other inputs' delays at their best)";
+    for (Eigen::Index j = 0; j < d_best.size(); ++j) {
+      std::vector<double> set{static_cast<double>(d_best(j))};
+      for (int dir : {-1, 1})
+        for (int k = 1; k <= 5; ++k) {
+          Eigen::VectorXi d = d_best;
+          d(j) += dir * k;
+          if (d(j) < 0 || d(j) > max_d) break;
+          const Evaluation e = evaluate(delayed(c.base, d), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+          if (cost_excess(best_ev, e, rows, c.N) > kProfileThreshold) break;
+          set.push_back(d(j));
+        }
+      std::sort(set.begin(), set.end());
+      ps.sets.push_back(set);
+      ps.low.push_back(set.front());
+      ps.high.push_back(set.back());
+    }
+    ParameterInterval& pt = out["seconds"];
+    pt.method = ps.method;
+    for (size_t j = 0; j < ps.sets.size(); ++j) {
+      pt.low.push_back(ps.low[j] * c.dt);
+      pt.high.push_back(ps.high[j] * c.dt);
+    }
+    return out;
+  };
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

@@ -4,14 +4,19 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
 std::vector<Candidate> fit_input_offset(const DiagnosisContext& c) {
-  const Fitted r =
-      fit_part(c, Cause::kInputOffset, &ExtendedModel::input_offset, Eigen::VectorXd::Zero(c.m), c.ustd);
-  return {Candidate{Cause::kInputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
-                    "fitted input offset [" + vec_list(r.theta) + "]"}};
+  const Family f = part_family(c, Cause::kInputOffset, &ExtendedModel::input_offset, Eigen::VectorXd::Zero(c.m), c.ustd);
+  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  Candidate cand{Cause::kInputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
+                 "fitted input offset [" + vec_list(r.theta) + "]"};
+  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+    return std::map<std::string, std::vector<double>>{{"offset", to_vec(th)}};
+  });
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

@@ -5,6 +5,7 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -40,7 +41,20 @@ std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
     ev << "; commanded |" << c.in_name(j) << "| exceeds it on " << fmt(clipped, 3) << " % of the samples (max "
        << fmt(c.umax(j)) << ")";
   }
-  return {Candidate{Cause::kInputSaturation, r.model, r.cost, {{"limit", to_vec(lim)}}, "", ev.str()}};
+  Candidate cand{Cause::kInputSaturation, r.model, r.cost, {{"limit", to_vec(lim)}}, "", ev.str()};
+  // The validation record tests a limit only where its command reaches it.
+  std::ostringstream untested;
+  for (int j = 0; j < c.m; ++j) {
+    const double vmax = c.valid.u.row(j).cwiseAbs().maxCoeff();
+    if (vmax < lim(j))
+      untested << (j && untested.tellp() ? "; " : "") << "the commanded |" << c.in_name(j)
+               << "| of the validation data stays below the limit " << fmt(lim(j)) << " (max " << fmt(vmax) << ")";
+  }
+  cand.untestable_detail = untested.str();
+  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+    return std::map<std::string, std::vector<double>>{{"limit", to_vec(th.cwiseAbs())}};
+  });
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

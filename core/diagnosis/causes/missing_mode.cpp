@@ -13,6 +13,7 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -198,12 +199,15 @@ std::string mode_evidence(const DiagnosisContext& c, const Seed& seed, std::comp
 std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   const std::vector<Seed> all = seeds(c);
   Fitted best;
+  Family best_family;
   const Seed* best_seed = nullptr;
   for (const Seed& s : all) {
     // The added states change the basis: each fit computes its own.
-    Fitted r = fit_family(mode_family(c, s), c, c.options.max_iterations);
+    Family f = mode_family(c, s);
+    Fitted r = fit_family(f, c, c.options.max_iterations);
     if (r.cost < best.cost) {
       best = std::move(r);
+      best_family = std::move(f);
       best_seed = &s;
     }
     c.check();
@@ -220,9 +224,24 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   one.D = Eigen::MatrixXd::Zero(1, 1);
   const std::vector<Mode> mm = modes(one);
   const Mode& md = mm.back();
-  return {Candidate{Cause::kMissingMode, best.model, best.cost,
-                    {{"frequency_hz", {md.frequency_hz}}, {"damping_ratio", {md.damping_ratio}}}, "",
-                    mode_evidence(c, *best_seed, l, md)}};
+  Candidate cand{Cause::kMissingMode, best.model, best.cost,
+                 {{"frequency_hz", {md.frequency_hz}}, {"damping_ratio", {md.damping_ratio}}}, "",
+                 mode_evidence(c, *best_seed, l, md)};
+  // The seeds come from a scan of the whole band (N/2 independent frequencies).
+  cand.search_multiplicity = std::max(1.0, 0.5 * static_cast<double>(c.N));
+  const double dt = c.dt;
+  cand.intervals = family_intervals(c, best_family, best.theta, [real, dt](const Eigen::VectorXd& th) {
+    StateSpace m1;
+    m1.dt = dt;
+    m1.A = mode_block(pole_of(th, real), !real);
+    m1.B = Eigen::MatrixXd::Zero(m1.A.rows(), 1);
+    m1.C = Eigen::MatrixXd::Zero(1, m1.A.rows());
+    m1.D = Eigen::MatrixXd::Zero(1, 1);
+    const Mode mode = modes(m1).back();
+    return std::map<std::string, std::vector<double>>{{"frequency_hz", {mode.frequency_hz}},
+                                                      {"damping_ratio", {mode.damping_ratio}}};
+  });
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

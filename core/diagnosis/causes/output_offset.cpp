@@ -4,6 +4,7 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -11,9 +12,14 @@ std::vector<Candidate> fit_output_offset(const DiagnosisContext& c) {
   // From the residual's mean (linear in θ in open loop: LM converges in a step).
   const Eigen::VectorXd start =
       c.residual.finite ? Eigen::VectorXd(c.residual.ey.rowwise().mean()) : Eigen::VectorXd::Zero(c.q);
-  const Fitted r = fit_part(c, Cause::kOutputOffset, &ExtendedModel::output_offset, start, c.ystd);
-  return {Candidate{Cause::kOutputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
-                    "fitted output offset [" + vec_list(r.theta) + "]"}};
+  const Family f = part_family(c, Cause::kOutputOffset, &ExtendedModel::output_offset, start, c.ystd);
+  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  Candidate cand{Cause::kOutputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
+                 "fitted output offset [" + vec_list(r.theta) + "]"};
+  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+    return std::map<std::string, std::vector<double>>{{"offset", to_vec(th)}};
+  });
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

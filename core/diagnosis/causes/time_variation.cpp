@@ -9,6 +9,7 @@
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -88,11 +89,48 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   std::ostringstream ev;
   ev << "plant gain after t = " << fmt(t, 5) << " s (sample " << best.at << ") is [" << vec_list(best.fit.theta)
      << "]x the gain before";
-  return {Candidate{Cause::kTimeVariation, best.fit.model, best.fit.cost,
-                    {{"change_time_s", {t}},
-                     {"change_sample", {static_cast<double>(best.at)}},
-                     {"ratio", to_vec(best.fit.theta)}},
-                    "", ev.str()}};
+  Candidate cand{Cause::kTimeVariation, best.fit.model, best.fit.cost,
+                 {{"change_time_s", {t}},
+                  {"change_sample", {static_cast<double>(best.at)}},
+                  {"ratio", to_vec(best.fit.theta)}},
+                 "", ev.str()};
+  // The change time is one of the grid's (refined four times finer).
+  cand.search_multiplicity = 4.0 * std::max(4, c.options.change_grid);
+  const Eigen::Index at = best.at;
+  const Eigen::VectorXd ratio = best.fit.theta;
+  cand.intervals = [&c, at, ratio]() {
+    auto out = fisher_intervals(c, change_at(c, at, ratio).make, ratio, Eigen::VectorXd::Ones(c.m),
+                                [](const Eigen::VectorXd& th) {
+                                  return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}};
+                                });
+    // The change time: the profile set, the ratio held at its optimum,
+    // stepping out from the best sample until the cost excess passes the
+    // threshold (steps of N/400, at most 40 each way).
+    const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
+    const Evaluation best_ev = evaluate(change_at(c, at, ratio).make(ratio), c.ident, c.controller, 0, false,
+                                        &c.base_basis, c.cancel);
+    const Eigen::Index step = std::max<Eigen::Index>(1, c.N / 400);
+    Eigen::Index lo = at, hi = at;
+    for (int dir : {-1, 1})
+      for (int k = 1; k <= 40; ++k) {
+        const Eigen::Index s = at + dir * k * step;
+        if (s <= 0 || s >= c.N) break;
+        const Evaluation e =
+            evaluate(change_at(c, s, ratio).make(ratio), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+        if (cost_excess(best_ev, e, rows, c.N) > kProfileThreshold) break;
+        (dir < 0 ? lo : hi) = s;
+      }
+    ParameterInterval& ps = out["change_sample"];
+    ps.method = "profile of the whitened simulation-error cost (ratio at its optimum)";
+    ps.low = {static_cast<double>(lo)};
+    ps.high = {static_cast<double>(hi)};
+    ParameterInterval& pt = out["change_time_s"];
+    pt.method = ps.method;
+    pt.low = {c.ident.t0 + static_cast<double>(lo) * c.dt};
+    pt.high = {c.ident.t0 + static_cast<double>(hi) * c.dt};
+    return out;
+  };
+  return {cand};
 }
 
 }  // namespace loopid::diagnosis

@@ -1,0 +1,279 @@
+// Diagnosis on the broad hidden-effect family (tests/support/hidden_effects.hpp,
+// broad_hidden_case): every cause of the vocabulary on plants, controllers,
+// sample times, record lengths, noise levels, validation records and effect
+// sizes drawn from the seed. A case counts as right when the top finding
+// names the hidden cause with its parameters within the cause's tolerance
+// (tests/support/diagnosis_runs.cpp), confirmed with a gain on the held-out
+// data or unconfirmed. Rates are judged on the findable cases (the truth
+// model itself is significant on the data) and printed for all.
+//
+// Default: a bounded sample ("[broad]"). Long mode ("[broad-long]", hidden):
+// LOOPID_BROAD_SEEDS=a-b (default 1-30) per cause and plant kind,
+// LOOPID_CLEAN_SEEDS=N clean records per kind (default 60, i.e. 300),
+// LOOPID_EXPLORE_CAUSE=name,... a subset, LOOPID_SHARD=i/n every n-th case
+// from the i-th (to run n processes); prints a line per case, the confusion
+// matrix, the rates per cause and per plant kind, and the worst cases.
+
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <cstdlib>
+#include <iomanip>
+#include <iostream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "support/diagnosis_runs.hpp"
+#include "support/hidden_effects.hpp"
+
+using namespace loopid;
+using namespace loopid::testing;
+
+namespace {
+
+const std::vector<HiddenPlant> kKinds = {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo,
+                                         HiddenPlant::kMimoDeficient, HiddenPlant::kMimo3x2};
+
+bool cause_selected(Cause cause) {
+  const char* env = std::getenv("LOOPID_EXPLORE_CAUSE");
+  if (env == nullptr) return true;
+  std::istringstream in(env);
+  std::string item;
+  while (std::getline(in, item, ','))
+    if (item == to_string(cause)) return true;
+  return false;
+}
+
+struct Tally {
+  int cases = 0, findable = 0, right = 0, right_findable = 0, unconfirmed = 0;
+};
+
+// Interval checks of a run's findings: every numeric parameter of every
+// finding but `none` has an interval per entry that contains the estimate
+// (`complete`), and for the top finding when it names the hidden cause, the
+// entries whose true value is inside (`covered` of `judged`).
+struct IntervalCount {
+  int findings = 0, complete = 0, judged = 0, covered = 0;
+  std::string incomplete;
+};
+
+void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalCount* ic) {
+  for (const Finding& f : r.dx.findings) {
+    if (f.cause == Cause::kNone) continue;
+    ++ic->findings;
+    bool ok = true;
+    for (const auto& [key, values] : f.parameters) {
+      const auto it = f.parameter_intervals.find(key);
+      if (it == f.parameter_intervals.end() || it->second.low.size() != values.size()) {
+        ok = false;
+        ic->incomplete += std::string(to_string(f.cause)) + "." + key + " ";
+        continue;
+      }
+      for (size_t i = 0; i < values.size(); ++i)
+        if (std::isfinite(values[i]) && !(it->second.low[i] <= values[i] + 1e-9 * (1 + std::abs(values[i])) &&
+                                          values[i] <= it->second.high[i] + 1e-9 * (1 + std::abs(values[i])))) {
+          ok = false;
+          ic->incomplete += std::string(to_string(f.cause)) + "." + key + "(outside) ";
+        }
+    }
+    ic->complete += ok;
+  }
+  if (!v.cause || r.dx.findings.empty() || r.hc.causes.size() != 1) return;
+  const Finding& top = r.dx.findings.front();
+  for (const auto& [key, truth] : r.hc.parameters) {
+    const auto it = top.parameter_intervals.find(key);
+    if (it == top.parameter_intervals.end() || it->second.low.size() != truth.size()) continue;
+    for (size_t i = 0; i < truth.size(); ++i) {
+      ++ic->judged;
+      ic->covered += it->second.low[i] <= truth[i] && truth[i] <= it->second.high[i];
+    }
+  }
+}
+
+struct Board {
+  IntervalCount intervals;
+  std::map<std::string, std::map<std::string, int>> confusion;  // true cause -> top cause -> count
+  std::map<std::string, Tally> per_cause, per_kind;
+  Tally all, clean;
+  std::string misses;
+
+  void add(const DiagnosisRun& r, const DiagnosisVerdict& v) {
+    const std::string truth = to_string(r.hc.cause);
+    const bool right = v.cause && v.parameter && v.gain;
+    confusion[truth][v.top.empty() ? "?" : v.top] += 1;
+    for (Tally* t : {&per_cause[truth], &per_kind[to_string(r.hc.kind)], r.hc.cause == Cause::kNone ? &clean : &all}) {
+      ++t->cases;
+      t->findable += r.findable;
+      t->right += right;
+      t->right_findable += right && r.findable;
+      t->unconfirmed += !r.dx.findings.empty() && r.dx.findings.front().status == FindingStatus::kUnconfirmed &&
+                        r.dx.findings.front().cause != Cause::kNone;
+    }
+    if (!right && (r.findable || r.hc.cause == Cause::kNone)) misses += summary(r);
+    count_intervals(r, v, &intervals);
+  }
+
+  std::string table() const {
+    std::ostringstream o;
+    auto pct = [](int k, int n) {
+      std::ostringstream s;
+      s << k << "/" << n << " (" << std::fixed << std::setprecision(1) << (n ? 100.0 * k / n : 0.0) << " %)";
+      return s.str();
+    };
+    o << "confusion (rows: hidden cause, columns: top finding):\n";
+    std::vector<std::string> cols;
+    for (Cause c : all_causes()) cols.push_back(to_string(c));
+    for (const auto& [truth, row] : confusion) {
+      o << "  " << std::setw(20) << truth << ":";
+      for (const auto& [top, count] : row) o << " " << top << "=" << count;
+      o << "\n";
+    }
+    o << "per cause (right where findable | right of all | findable | top unconfirmed):\n";
+    for (const auto& [name, t] : per_cause)
+      o << "  " << std::setw(20) << name << ": " << pct(t.right_findable, t.findable) << " | " << pct(t.right, t.cases)
+        << " | " << t.findable << " | " << t.unconfirmed << "\n";
+    o << "per plant kind:\n";
+    for (const auto& [name, t] : per_kind)
+      o << "  " << std::setw(20) << name << ": " << pct(t.right_findable, t.findable) << " | " << pct(t.right, t.cases)
+        << "\n";
+    o << "effects: " << pct(all.right_findable, all.findable) << " right where findable, " << pct(all.right, all.cases)
+      << " of all\nclean records: " << pct(clean.cases - clean.right, clean.cases) << " false alarms\n"
+      << "intervals: " << pct(intervals.complete, intervals.findings) << " findings with an interval for every "
+      << "parameter containing the estimate; true value inside the top finding's 95 % interval: "
+      << pct(intervals.covered, intervals.judged) << (intervals.incomplete.empty() ? "" : "; incomplete: " + intervals.incomplete)
+      << "\n";
+    return o.str();
+  }
+};
+
+// Every n-th case from the i-th under LOOPID_SHARD=i/n.
+bool in_shard(int index) {
+  const char* env = std::getenv("LOOPID_SHARD");
+  if (env == nullptr) return true;
+  int i = 0, n = 1;
+  if (std::sscanf(env, "%d/%d", &i, &n) != 2 || n < 1) return true;
+  return index % n == i;
+}
+
+void run_board(const std::vector<std::uint64_t>& seeds, int clean_per_kind, Board* board, bool print_lines) {
+  int index = 0;
+  for (Cause cause : all_causes()) {
+    if (cause == Cause::kNone || !cause_selected(cause)) continue;
+    for (HiddenPlant kind : kKinds)
+      for (std::uint64_t seed : seeds) {
+        if (!in_shard(index++)) continue;
+        const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({cause}, kind, seed));
+        const DiagnosisVerdict v = judge(r);
+        board->add(r, v);
+        if (print_lines)
+          std::cout << "case " << to_string(cause) << " | " << to_string(kind) << " | seed " << seed << " | top "
+                    << v.top << " " << flags(v) << (r.findable ? "" : " (not findable)") << " | strength "
+                    << r.hc.strength << " | " << r.ms << " ms\n"
+                    << std::flush;
+      }
+  }
+  if (!cause_selected(Cause::kNone)) return;
+  for (HiddenPlant kind : kKinds)
+    for (int s = 0; s < clean_per_kind; ++s) {
+      if (!in_shard(index++)) continue;
+      const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({}, kind, 1000u + static_cast<std::uint64_t>(s)));
+      const DiagnosisVerdict v = judge(r);
+      board->add(r, v);
+      if (print_lines)
+        std::cout << "clean | " << to_string(kind) << " | seed " << 1000 + s << " | top " << v.top << "\n" << std::flush;
+    }
+}
+
+}  // namespace
+
+// A bounded sample: seed 1 of every cause and plant kind (55 cases) and two
+// clean records per kind. Over such a sample, 90 % of the findable cases
+// right (one or two misses in 30–55 allowed for noise, while the long mode
+// holds the 95 % goal) and no false alarm on the 10 clean records.
+TEST_CASE("diagnosis on the broad hidden-effect family: a bounded sample", "[diagnose][broad]") {
+  Board board;
+  run_board({1u}, 2, &board, false);
+  std::cout << board.table() << std::flush;
+  INFO(board.table() << "\nmissed:\n" << board.misses);
+  CHECK(board.all.cases >= 50);
+  CHECK(board.all.right_findable >= 0.9 * board.all.findable);
+  CHECK(board.clean.right == board.clean.cases);
+  // Every finding carries an interval for each parameter, around its estimate.
+  CHECK(board.intervals.complete == board.intervals.findings);
+}
+
+TEST_CASE("diagnosis on the broad hidden-effect family: long mode", "[.][broad-long]") {
+  const char* env = std::getenv("LOOPID_BROAD_SEEDS");
+  const char* clean = std::getenv("LOOPID_CLEAN_SEEDS");
+  Board board;
+  run_board(parse_seeds(env != nullptr ? env : "1-30"), clean != nullptr ? std::atoi(clean) : 60, &board, true);
+  std::cout << board.table() << "\nmissed where findable:\n" << board.misses << std::flush;
+  INFO(board.table());
+  if (std::getenv("LOOPID_SHARD") == nullptr) {
+    CHECK(board.all.right_findable >= 0.95 * board.all.findable);
+    CHECK(board.clean.cases - board.clean.right <= 0.02 * board.clean.cases);
+  }
+}
+
+// Two effects at once (rigs have more than one thing wrong): both named among
+// the findings, the top one first, the extended model carrying both.
+namespace {
+
+const std::vector<std::vector<Cause>> kPairs = {
+    {Cause::kInputDelay, Cause::kOutputOffset},
+    {Cause::kFriction, Cause::kInputSaturation},
+    {Cause::kMissingMode, Cause::kPeriodicDisturbance},
+    {Cause::kGainError, Cause::kInputDelay},
+};
+
+struct PairCount {
+  int cases = 0, findable = 0, both = 0, one = 0;
+  std::string misses;
+};
+
+PairCount run_pairs(const std::vector<HiddenPlant>& kinds, const std::vector<std::uint64_t>& seeds, bool print) {
+  PairCount pc;
+  int index = 0;
+  for (const std::vector<Cause>& pair : kPairs)
+    for (HiddenPlant kind : kinds)
+      for (std::uint64_t seed : seeds) {
+        if (!in_shard(index++)) continue;
+        const DiagnosisRun r = run_diagnosis_case(broad_hidden_case(pair, kind, seed));
+        const DiagnosisVerdict v = judge(r);
+        ++pc.cases;
+        pc.findable += r.findable;
+        pc.both += r.findable && v.both;
+        pc.one += r.findable && v.cause;
+        if (r.findable && !v.both) pc.misses += summary(r);
+        if (print)
+          std::cout << "pair " << to_string(pair[0]) << "+" << to_string(pair[1]) << " | " << to_string(kind)
+                    << " | seed " << seed << " | " << (v.both ? "both" : v.cause ? "one" : "neither") << " | top "
+                    << v.top << "\n"
+                    << std::flush;
+      }
+  return pc;
+}
+
+}  // namespace
+
+// Bounded: every pair on a stable SISO and a 2×2 plant, seed 1 (8 cases).
+TEST_CASE("diagnosis names two hidden effects at once: a bounded sample", "[diagnose][broad][pairs]") {
+  const PairCount pc = run_pairs({HiddenPlant::kSisoStable, HiddenPlant::kMimo}, {1u}, false);
+  std::cout << "two effects: both named in " << pc.both << "/" << pc.findable << " findable cases, one in " << pc.one
+            << "\n";
+  INFO(pc.misses);
+  CHECK(pc.cases == 8);
+  // The goal is 80 % (long mode); on 8 cases, at most two misses.
+  CHECK(pc.both >= pc.findable - 2);
+}
+
+TEST_CASE("diagnosis names two hidden effects at once: long mode", "[.][pairs-long]") {
+  const char* env = std::getenv("LOOPID_BROAD_SEEDS");
+  const PairCount pc = run_pairs(kKinds, parse_seeds(env != nullptr ? env : "1-10"), true);
+  std::cout << "two effects: both named in " << pc.both << "/" << pc.findable << " findable cases ("
+            << (pc.findable ? 100.0 * pc.both / pc.findable : 0.0) << " %), one of them on top in " << pc.one
+            << "\n\nmissed:\n"
+            << pc.misses << std::flush;
+  if (std::getenv("LOOPID_SHARD") == nullptr) CHECK(pc.both >= 0.8 * pc.findable);
+}
