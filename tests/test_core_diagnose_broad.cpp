@@ -9,7 +9,8 @@
 //
 // Default: a bounded sample ("[broad]"). Long mode ("[broad-long]", hidden):
 // LOOPID_BROAD_SEEDS=a-b (default 1-30) per cause and plant kind,
-// LOOPID_CLEAN_SEEDS=N clean records per kind (default 60, i.e. 300),
+// LOOPID_CLEAN_SEEDS=N clean records per kind and seed (default 2: 300 over
+// 30 seeds),
 // LOOPID_EXPLORE_CAUSE=name,... a subset, LOOPID_SHARD=i/n every n-th case
 // from the i-th (to run n processes); prints a line per case, the confusion
 // matrix, the rates per cause and per plant kind, and the worst cases.
@@ -156,12 +157,17 @@ bool in_shard(int index) {
   return index % n == i;
 }
 
-void run_board(const std::vector<std::uint64_t>& seeds, int clean_per_kind, Board* board, bool print_lines) {
+// Seed by seed (so that a run stopped early covers every cause and kind
+// evenly): every cause on every plant kind, then `clean_per_seed` clean
+// records per kind (seeds 1000 + clean_per_seed·s + j). With `print_lines`,
+// a line per case and the table after each seed.
+void run_board(const std::vector<std::uint64_t>& seeds, int clean_per_seed, Board* board, bool print_lines) {
   int index = 0;
-  for (Cause cause : all_causes()) {
-    if (cause == Cause::kNone || !cause_selected(cause)) continue;
-    for (HiddenPlant kind : kKinds)
-      for (std::uint64_t seed : seeds) {
+  for (size_t si = 0; si < seeds.size(); ++si) {
+    const std::uint64_t seed = seeds[si];
+    for (Cause cause : all_causes()) {
+      if (cause == Cause::kNone || !cause_selected(cause)) continue;
+      for (HiddenPlant kind : kKinds) {
         if (!in_shard(index++)) continue;
         const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({cause}, kind, seed));
         const DiagnosisVerdict v = judge(r);
@@ -172,17 +178,20 @@ void run_board(const std::vector<std::uint64_t>& seeds, int clean_per_kind, Boar
                     << r.hc.strength << " | " << r.ms << " ms\n"
                     << std::flush;
       }
-  }
-  if (!cause_selected(Cause::kNone)) return;
-  for (HiddenPlant kind : kKinds)
-    for (int s = 0; s < clean_per_kind; ++s) {
-      if (!in_shard(index++)) continue;
-      const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({}, kind, 1000u + static_cast<std::uint64_t>(s)));
-      const DiagnosisVerdict v = judge(r);
-      board->add(r, v);
-      if (print_lines)
-        std::cout << "clean | " << to_string(kind) << " | seed " << 1000 + s << " | top " << v.top << "\n" << std::flush;
     }
+    if (cause_selected(Cause::kNone))
+      for (HiddenPlant kind : kKinds)
+        for (int j = 0; j < clean_per_seed; ++j) {
+          if (!in_shard(index++)) continue;
+          const std::uint64_t clean_seed = 1000u + static_cast<std::uint64_t>(clean_per_seed) * si + static_cast<std::uint64_t>(j);
+          const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({}, kind, clean_seed));
+          const DiagnosisVerdict v = judge(r);
+          board->add(r, v);
+          if (print_lines)
+            std::cout << "clean | " << to_string(kind) << " | seed " << clean_seed << " | top " << v.top << "\n" << std::flush;
+        }
+    if (print_lines) std::cout << "after seed " << seed << ":\n" << board->table() << std::flush;
+  }
 }
 
 }  // namespace
@@ -207,7 +216,7 @@ TEST_CASE("diagnosis on the broad hidden-effect family: long mode", "[.][broad-l
   const char* env = std::getenv("LOOPID_BROAD_SEEDS");
   const char* clean = std::getenv("LOOPID_CLEAN_SEEDS");
   Board board;
-  run_board(parse_seeds(env != nullptr ? env : "1-30"), clean != nullptr ? std::atoi(clean) : 60, &board, true);
+  run_board(parse_seeds(env != nullptr ? env : "1-30"), clean != nullptr ? std::atoi(clean) : 2, &board, true);
   std::cout << board.table() << "\nmissed where findable:\n" << board.misses << std::flush;
   INFO(board.table());
   if (std::getenv("LOOPID_SHARD") == nullptr) {

@@ -387,9 +387,14 @@ void print_diagnosis(const json& r, std::ostream& os) {
     std::ostringstream params;
     for (auto it = f["parameters"].begin(); it != f["parameters"].end(); ++it) {
       params << it.key() << "=";
-      if (it.value().is_array()) params << fit_list(it.value());
-      else if (it.value().is_number()) params << it.value().get<double>();
-      else if (it.value().is_string()) params << it.value().get<std::string>();
+      if (it.value().is_array()) {
+        for (size_t i = 0; i < it.value().size(); ++i)
+          params << (i ? " " : "") << (it.value()[i].is_number() ? fmt(it.value()[i], 4) : std::string("-"));
+      } else if (it.value().is_number()) {
+        params << fmt(it.value(), 4);
+      } else if (it.value().is_string()) {
+        params << it.value().get<std::string>();
+      }
       if (f.contains("parameter_intervals") && f["parameter_intervals"].contains(it.key()))
         params << " " << interval_text(f["parameter_intervals"][it.key()]);
       params << " ";
