@@ -50,7 +50,9 @@ json parameters_json(const Finding& f) {
 // of values ([..] for a scalar, one set per entry otherwise).
 json intervals_json(const Finding& f) {
   json p = json::object();
-  for (const auto& [key, iv] : f.parameter_intervals) {
+  for (const auto& entry : f.parameter_intervals) {
+    const std::string& key = entry.first;
+    const ParameterInterval& iv = entry.second;  // (a structured binding cannot be captured in C++17)
     const bool scalar = is_scalar_parameter(key) && iv.low.size() == 1;
     auto one = [&](size_t i) {
       if (i < iv.sets.size()) {

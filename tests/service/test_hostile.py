@@ -456,8 +456,15 @@ class HostileRequests(ServiceTest):
     def test_41_over_cap_connection_503_with_retry_after(self):
         held = [Raw(self.server.port) for _ in range(6)]
         try:
-            time.sleep(0.3)
-            replies, _, closed = self.exchange(b"GET /livez HTTP/1.1\r\nHost: x\r\n\r\n", half_close=False)
+            # The server counts a connection once a thread has taken it: on a
+            # loaded machine that can take longer than a fixed pause, so the
+            # probe is repeated (at most 5 s) until the held ones are counted.
+            deadline = time.time() + 5
+            while True:
+                time.sleep(0.3)
+                replies, _, closed = self.exchange(b"GET /livez HTTP/1.1\r\nHost: x\r\n\r\n", half_close=False)
+                if replies and replies[0][0] == 503 or time.time() > deadline:
+                    break
             self.assertEqual(replies[0][0], 503)
             self.assertEqual(json.loads(replies[0][2])["type"], "urn:loopid:problem:too-many-connections")
             self.assertIn("retry-after", replies[0][1])
