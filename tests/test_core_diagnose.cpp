@@ -46,16 +46,6 @@ const std::vector<Cause> kAllCauses = {Cause::kNone,         Cause::kMissingMode
                                        Cause::kInputSaturation, Cause::kFriction,    Cause::kTimeVariation,
                                        Cause::kPeriodicDisturbance};
 
-// LOOPID_EXPLORE_CAUSE=name,name,... restricts the exploration tables to those causes.
-bool cause_selected(Cause cause) {
-  const char* env = std::getenv("LOOPID_EXPLORE_CAUSE");
-  if (env == nullptr) return true;
-  std::istringstream in(env);
-  std::string item;
-  while (std::getline(in, item, ','))
-    if (item == to_string(cause)) return true;
-  return false;
-}
 
 }  // namespace
 
@@ -260,16 +250,8 @@ TEST_CASE("diagnosis hit rate over many seeds per cause and plant kind", "[.][di
              << (v.top.empty() ? "?" : v.top) << " | " << flags(v) << " | gain " << (top ? top->rank_gain : 0.0)
              << " | after " << (top ? Eigen::VectorXd(top->fit_percent_after) : Eigen::VectorXd()).transpose()
              << " | truth " << r.truth_fit.fit_percent.transpose() << " (gain " << r.truth_gain << ") | p " << (top ? top->p_value : 1.0) << " |";
-        if (top != nullptr)
-          for (const auto& [k, val] : top->parameters) {
-            line << " " << k << "=";
-            for (double x : val) line << x << " ";
-          }
-        line << "| true";
-        for (const auto& [k, val] : r.hc.parameters) {
-          line << " " << k << "=";
-          for (double x : val) line << x << " ";
-        }
+        if (top != nullptr) line << parameter_text(top->parameters);
+        line << "| true" << parameter_text(r.hc.parameters);
         std::cout << line.str() << "\n" << std::flush;
         if (flags(v) != "CPGF") failures += summary(r);
       }

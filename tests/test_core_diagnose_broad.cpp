@@ -36,15 +36,6 @@ namespace {
 const std::vector<HiddenPlant> kKinds = {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo,
                                          HiddenPlant::kMimoDeficient, HiddenPlant::kMimo3x2};
 
-bool cause_selected(Cause cause) {
-  const char* env = std::getenv("LOOPID_EXPLORE_CAUSE");
-  if (env == nullptr) return true;
-  std::istringstream in(env);
-  std::string item;
-  while (std::getline(in, item, ','))
-    if (item == to_string(cause)) return true;
-  return false;
-}
 
 struct Tally {
   int cases = 0, findable = 0, right = 0, right_findable = 0, unconfirmed = 0;

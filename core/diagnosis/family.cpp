@@ -83,6 +83,35 @@ Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Extende
   return fit_family(part_family(cx, cause, field, theta0, typical), cx, cx.options.max_iterations, &cx.base_basis);
 }
 
+Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                          const Eigen::VectorXd& scale, const std::vector<double>& fractions,
+                          const Eigen::VectorXd& typical, Family* family) {
+  const ExtendedModel& base = cx.base;
+  double best = kInf, best_frac = fractions.empty() ? 1.0 : fractions.front();
+  for (double frac : fractions) {
+    ExtendedModel e = base;
+    e.*field = scale * frac;
+    const double cost = evaluate(e, cx.ident, cx.controller, 0, false, &cx.base_basis, cx.cancel).fit.cost;
+    if (cost < best) {
+      best = cost;
+      best_frac = frac;
+    }
+    cx.check();
+  }
+  Family f;
+  f.cause = cause;
+  f.theta0 = scale * best_frac;
+  f.typical = typical;
+  f.make = [&base, field](const Eigen::VectorXd& th) {
+    ExtendedModel e = base;
+    e.*field = th.cwiseAbs();
+    return e;
+  };
+  Fitted r = fit_family(f, cx, cx.options.max_iterations, &cx.base_basis);
+  if (family != nullptr) *family = std::move(f);
+  return r;
+}
+
 std::function<std::map<std::string, ParameterInterval>()> family_intervals(
     const DiagnosisContext& cx, const Family& f, const Eigen::VectorXd& theta,
     std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report) {

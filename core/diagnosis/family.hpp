@@ -44,6 +44,15 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
 Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                    const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical);
 
+/// The family "the baseline with one non-negative vector part set to |θ|" (a
+/// limit, a width) fitted from the best point of a grid θ = frac · scale
+/// (frac over `fractions`, one common to every entry), with the baseline's
+/// basis, `typical` as the parameters' scales and options.max_iterations.
+/// `family` (may be null) gets the family.
+Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
+                          const Eigen::VectorXd& scale, const std::vector<double>& fractions,
+                          const Eigen::VectorXd& typical, Family* family);
+
 /// The intervals of a family's reported parameters at its optimum `theta`
 /// (fisher_intervals, core/diagnosis/intervals.hpp), computed when called.
 /// `report` maps θ to the parameters; `cx` must outlive the result.

@@ -316,51 +316,35 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
     }
     const StateSpace& p = (o.change_sample >= 0 && k >= o.change_sample) ? o.changed_plant : running;
     Eigen::VectorXd w = Eigen::VectorXd::Zero(nt), e = Eigen::VectorXd::Zero(q);
-    Eigen::VectorXd u, up, y;
-    if (runner) {
-      // A general controller: the measured y(k) first (D = 0), then u(k).
-      y = p.C * x;
+    // The sensor: noise, the output disturbance, the output transform.
+    auto sense = [&](Eigen::VectorXd& yy) {
       if (!o.noise_free) {
         if (innovations) {
           e = Le * draw(q);
           w = K * e;
-          y += e;
+          yy += e;
         } else {
           w = Lwt * draw(nt);
-          y += Lv * draw(q);
+          yy += Lv * draw(q);
         }
       }
-      if (o.output_disturbance) y += o.output_disturbance(k);
-      if (o.output_transform) y = o.output_transform(k, y);
+      if (o.output_disturbance) yy += o.output_disturbance(k);
+      if (o.output_transform) yy = o.output_transform(k, yy);
+    };
+    Eigen::VectorXd u, up, y;
+    if (runner) {
+      // A general controller: the measured y(k) first (D = 0), then u(k).
+      y = p.C * x;
+      sense(y);
       u = runner->feedforward(r) + runner->y_feedthrough() * y;
       up = o.input_transform ? o.input_transform(k, u, x) : u;
       runner->update(r, y, u);
-      if (k >= 0) {
-        ex.data.u.col(k) = o.record_applied_input ? up : u;
-        ex.data.y.col(k) = y;
-        ex.data.r.col(k) = r;
-        t.x.col(k) = x;
-        t.e.col(k) = e;
-        t.u_applied.col(k) = up;
-      }
-      x = p.A * x + p.B * up + w;
-      continue;
+    } else {
+      u = r - F * xh;
+      up = o.input_transform ? o.input_transform(k, u, x) : u;
+      y = p.C * x + p.D * up;
+      sense(y);
     }
-    u = r - F * xh;
-    up = o.input_transform ? o.input_transform(k, u, x) : u;
-    y = p.C * x + p.D * up;
-    if (!o.noise_free) {
-      if (innovations) {
-        e = Le * draw(q);
-        w = K * e;
-        y += e;
-      } else {
-        w = Lwt * draw(nt);
-        y += Lv * draw(q);
-      }
-    }
-    if (o.output_disturbance) y += o.output_disturbance(k);
-    if (o.output_transform) y = o.output_transform(k, y);
     if (k >= 0) {
       ex.data.u.col(k) = o.record_applied_input ? up : u;
       ex.data.y.col(k) = y;
@@ -371,7 +355,7 @@ Experiment run_closed_loop(const StateSpace& plant, const ExperimentOptions& o, 
       t.u_applied.col(k) = up;
     }
     x = p.A * x + p.B * up + w;
-    xh = plant.A * xh + plant.B * u + t.L * (y - plant.C * xh - plant.D * u);
+    if (!runner) xh = plant.A * xh + plant.B * u + t.L * (y - plant.C * xh - plant.D * u);
   }
   ex.data.fill_default_names();
   return ex;

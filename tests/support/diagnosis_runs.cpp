@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <sstream>
 
 #include "core/diagnosis/residuals.hpp"
@@ -189,17 +190,27 @@ std::string summary(const DiagnosisRun& r) {
     << (r.findable ? "" : ", not findable") << "), " << r.ms << " ms\n";
   for (const Finding& f : r.dx.findings) {
     o << "  " << to_string(f.cause) << " [" << to_string(f.status) << "] gain " << f.rank_gain << " after "
-      << f.fit_percent_after.transpose() << " |";
-    for (const auto& [k, v] : f.parameters) {
-      o << " " << k << "=";
-      for (double x : v) o << x << " ";
-    }
-    o << "| true";
-    for (const auto& [k, v] : r.hc.parameters) {
-      o << " " << k << "=";
-      for (double x : v) o << x << " ";
-    }
-    o << "| " << f.evidence << (f.status_reason.empty() ? "" : " | " + f.status_reason) << "\n";
+      << f.fit_percent_after.transpose() << " |" << parameter_text(f.parameters) << "| true"
+      << parameter_text(r.hc.parameters) << "| " << f.evidence << (f.status_reason.empty() ? "" : " | " + f.status_reason) << "\n";
+  }
+  return o.str();
+}
+
+bool cause_selected(Cause cause) {
+  const char* env = std::getenv("LOOPID_EXPLORE_CAUSE");
+  if (env == nullptr) return true;
+  std::istringstream in(env);
+  std::string item;
+  while (std::getline(in, item, ','))
+    if (item == to_string(cause)) return true;
+  return false;
+}
+
+std::string parameter_text(const std::map<std::string, std::vector<double>>& parameters) {
+  std::ostringstream o;
+  for (const auto& [k, v] : parameters) {
+    o << " " << k << "=";
+    for (double x : v) o << x << " ";
   }
   return o.str();
 }

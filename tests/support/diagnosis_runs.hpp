@@ -5,6 +5,7 @@
 /// criteria it is judged by (the tolerances of docs/diagnosis.md "Tested").
 
 #include <cstdint>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -54,6 +55,13 @@ std::string summary(const DiagnosisRun& r);
 
 /// A seed list "a,b,c-d,..." (c-d: every seed from c to d).
 std::vector<std::uint64_t> parse_seeds(const std::string& text);
+
+/// LOOPID_EXPLORE_CAUSE=name,name,... restricts the long modes and
+/// exploration tables to those causes; true for every cause when unset.
+bool cause_selected(Cause cause);
+
+/// " key=v1 v2 ..." for each parameter.
+std::string parameter_text(const std::map<std::string, std::vector<double>>& parameters);
 
 /// Every cause of the vocabulary, `none` first.
 const std::vector<Cause>& all_causes();

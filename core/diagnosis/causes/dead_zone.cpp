@@ -15,28 +15,9 @@ namespace loopid::diagnosis {
 std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
   // A grid on the half-width common to every input (in input standard
   // deviations), then Levenberg–Marquardt per input from the best point.
-  const ExtendedModel& base = c.base;
-  double best = kInf, best_frac = 0.1;
-  for (double frac : {0.03, 0.08, 0.15, 0.25, 0.4, 0.6, 0.8}) {
-    ExtendedModel e = base;
-    e.dead_zone = c.ustd * frac;
-    const double cost = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
-    if (cost < best) {
-      best = cost;
-      best_frac = frac;
-    }
-    c.check();
-  }
   Family f;
-  f.cause = Cause::kDeadZone;
-  f.theta0 = c.ustd * best_frac;
-  f.typical = c.ustd;
-  f.make = [&base](const Eigen::VectorXd& th) {
-    ExtendedModel e = base;
-    e.dead_zone = th.cwiseAbs();
-    return e;
-  };
-  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Fitted r = fit_magnitude_part(c, Cause::kDeadZone, &ExtendedModel::dead_zone, c.ustd,
+                                      {0.03, 0.08, 0.15, 0.25, 0.4, 0.6, 0.8}, c.ustd, &f);
   const Eigen::VectorXd width = r.theta.cwiseAbs();
   std::ostringstream ev;
   ev << "fitted dead-zone half-width [" << vec_list(width) << "]";

@@ -11,28 +11,9 @@ namespace loopid::diagnosis {
 
 std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
   // A grid on the fraction of max|u|, then LM from the best point.
-  const ExtendedModel& base = c.base;
-  double best = kInf, best_frac = 1.0;
-  for (double frac : {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95}) {
-    ExtendedModel e = base;
-    e.saturation = c.umax * frac;
-    const double cost = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
-    if (cost < best) {
-      best = cost;
-      best_frac = frac;
-    }
-    c.check();
-  }
   Family f;
-  f.cause = Cause::kInputSaturation;
-  f.theta0 = c.umax * best_frac;
-  f.typical = c.ustd;
-  f.make = [&base](const Eigen::VectorXd& th) {
-    ExtendedModel e = base;
-    e.saturation = th.cwiseAbs();
-    return e;
-  };
-  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Fitted r = fit_magnitude_part(c, Cause::kInputSaturation, &ExtendedModel::saturation, c.umax,
+                                      {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95}, c.ustd, &f);
   const Eigen::VectorXd lim = r.theta.cwiseAbs();
   std::ostringstream ev;
   ev << "fitted limit [" << vec_list(lim) << "]";
