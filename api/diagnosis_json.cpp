@@ -146,6 +146,15 @@ json diagnosis_json(const DiagnosisResult& d, double dt) {
   j["fit_percent_after"] = vector_json(d.fit_percent_after);
   j["input_fit_percent_after"] = vector_json(d.input_fit_percent_after);
   j["residual"] = d.residual_summary;
+  if (d.screening.empty()) {
+    j["screening"] = nullptr;
+  } else {
+    json causes = json::array();
+    for (const DiagnosisResult::Screened& x : d.screening)
+      causes.push_back({{"cause", to_string(x.cause)}, {"test", x.test}, {"p_value", number_json(x.p_value)},
+                        {"passed", x.passed}});
+    j["screening"] = {{"samples", d.screen_samples}, {"causes", causes}};
+  }
   return j;
 }
 

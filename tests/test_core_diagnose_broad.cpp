@@ -203,6 +203,75 @@ TEST_CASE("diagnosis on the broad hidden-effect family: a bounded sample", "[dia
   CHECK(board.intervals.complete == board.intervals.findings);
 }
 
+// The screen of long records (DiagnosisOptions::screen_samples) keeps the
+// answers: on broad-family cases whose identification part is longer than
+// the screening window, the diagnosis with and without the screen is judged
+// alike. The screen may only drop causes the window shows no trace of, so a
+// case the unscreened diagnosis gets right and the screened one wrong is a
+// fault of the screen (none allowed); the top finding's cause and status
+// agree in at least 90 % of the cases (a cause the screen drops can reorder
+// findings the unscreened diagnosis ranked by a hair).
+struct ScreenBoard {
+  int compared = 0, same_top = 0, lost = 0, gained = 0;
+  double ms_screened = 0, ms_full = 0;
+  std::ostringstream lines;
+  void compare(const HiddenCase& hc) {
+    if (hc.ident.samples() <= DiagnosisOptions().screen_samples) return;
+    const DiagnosisRun screened = run_diagnosis_case(hc);
+    const DiagnosisRun full = run_diagnosis_case(hc, 0);
+    const DiagnosisVerdict vs = judge(screened), vf = judge(full);
+    ++compared;
+    same_top += screened.dx.findings.front().cause == full.dx.findings.front().cause &&
+                screened.dx.findings.front().status == full.dx.findings.front().status;
+    const bool right_s = vs.cause && vs.parameter, right_f = vf.cause && vf.parameter;
+    lost += right_f && !right_s;
+    gained += right_s && !right_f;
+    ms_screened += screened.ms;
+    ms_full += full.ms;
+    lines << hc.description << ": screened " << vs.top << " " << flags(vs) << " (" << screened.ms << " ms), full "
+          << vf.top << " " << flags(vf) << " (" << full.ms << " ms)\n";
+  }
+  std::string text() const {
+    std::ostringstream os;
+    os << "screen: " << compared << " cases compared, top finding alike in " << same_top
+       << ", right only without the screen " << lost << ", only with it " << gained << "; time "
+       << ms_screened / 1000 << " s screened, " << ms_full / 1000 << " s without\n";
+    return os.str();
+  }
+  void check() const {
+    INFO(lines.str());
+    CHECK(lost == 0);
+    CHECK(same_top >= 0.9 * compared);
+  }
+};
+
+// Default: seed 2, each cause on one plant kind (in turn), one clean record per kind.
+TEST_CASE("diagnosis screen of long records keeps the answers", "[diagnose][broad][screen]") {
+  ScreenBoard b;
+  int index = 0;
+  for (Cause cause : all_causes())
+    if (cause != Cause::kNone) b.compare(broad_hidden_case({cause}, kKinds[static_cast<size_t>(index++) % kKinds.size()], 2));
+  for (HiddenPlant kind : kKinds) b.compare(broad_hidden_case({}, kind, 2000));
+  std::cout << b.text() << std::flush;
+  CHECK(b.compared >= 8);
+  b.check();
+}
+
+// Long mode: every cause on every plant kind for the seeds of
+// LOOPID_SCREEN_SEEDS (default 2-4), and as many clean records per kind.
+TEST_CASE("diagnosis screen of long records keeps the answers: long mode", "[.][screen-long]") {
+  const char* env = std::getenv("LOOPID_SCREEN_SEEDS");
+  ScreenBoard b;
+  for (std::uint64_t seed : parse_seeds(env != nullptr ? env : "2-4")) {
+    for (Cause cause : all_causes())
+      if (cause != Cause::kNone)
+        for (HiddenPlant kind : kKinds) b.compare(broad_hidden_case({cause}, kind, seed));
+    for (HiddenPlant kind : kKinds) b.compare(broad_hidden_case({}, kind, 2000 + seed));
+    std::cout << "after seed " << seed << ": " << b.text() << std::flush;
+  }
+  b.check();
+}
+
 TEST_CASE("diagnosis on the broad hidden-effect family: long mode", "[.][broad-long]") {
   const char* env = std::getenv("LOOPID_BROAD_SEEDS");
   const char* clean = std::getenv("LOOPID_CLEAN_SEEDS");

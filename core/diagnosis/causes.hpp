@@ -43,6 +43,19 @@ struct Candidate {
   std::function<std::map<std::string, ParameterInterval>()> intervals = {};
 };
 
+/// A small change of the baseline in one direction of a cause (a unit
+/// offset on one channel, a one-sample delay, a clip of the largest 2 % of a
+/// command), for the screen of long records (core/diagnosis/screen.hpp).
+struct Probe {
+  ExtendedModel model;
+  /// Alternatives this one probe stands for beyond itself (frequencies
+  /// scanned to place it): its p-value is multiplied by them.
+  double looks = 1.0;
+};
+
+/// The `share` quantile of |s| (share in [0, 1]).
+double magnitude_quantile(const Eigen::RowVectorXd& s, double share);
+
 /// What the fit functions share. Built by diagnose() once per call; the
 /// references point to diagnose()'s arguments.
 struct DiagnosisContext {
@@ -94,6 +107,9 @@ struct DiagnosisContext {
 /// Cancelled (call check() between expensive steps).
 using CauseFit = std::vector<Candidate> (*)(const DiagnosisContext&);
 
+/// A cause's probes on the context's data (the screening window).
+using CauseProbes = std::vector<Probe> (*)(const DiagnosisContext&);
+
 struct CauseEntry {
   Cause cause;
   const char* name;  ///< the docs/api.md name, to_string(cause)
@@ -102,6 +118,13 @@ struct CauseEntry {
   /// and grid-searched ones count as one): the degrees of freedom of the
   /// significance test and the parsimony tie-break of the ranking.
   int (*parameters)(int m, int q);
+  /// The screen's probes; null: the cause is screened by `screen`, or else
+  /// by its own fit on the screening window (a fit that is cheap there, or
+  /// quits early).
+  CauseProbes probes = nullptr;
+  /// A direct screen: the p-value of the cause's trace in the context's
+  /// baseline residual (core/diagnosis/screen.hpp); used when `probes` is null.
+  double (*screen)(const DiagnosisContext&) = nullptr;
 };
 
 /// Every cause, in evaluation order (which is also the order of equally
@@ -122,5 +145,16 @@ std::vector<Candidate> fit_periodic_disturbance(const DiagnosisContext& c);
 std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c);
 std::vector<Candidate> fit_output_saturation(const DiagnosisContext& c);
 std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c);
+
+std::vector<Probe> probe_output_offset(const DiagnosisContext& c);
+std::vector<Probe> probe_input_offset(const DiagnosisContext& c);
+std::vector<Probe> probe_gain_error(const DiagnosisContext& c);
+std::vector<Probe> probe_input_delay(const DiagnosisContext& c);
+std::vector<Probe> probe_input_saturation(const DiagnosisContext& c);
+std::vector<Probe> probe_dead_zone(const DiagnosisContext& c);
+std::vector<Probe> probe_friction(const DiagnosisContext& c);
+std::vector<Probe> probe_time_variation(const DiagnosisContext& c);
+double screen_periodic_disturbance(const DiagnosisContext& c);
+std::vector<Probe> probe_missing_mode(const DiagnosisContext& c);
 
 }  // namespace loopid::diagnosis

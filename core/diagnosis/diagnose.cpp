@@ -10,6 +10,7 @@
 
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/format.hpp"
+#include "core/diagnosis/screen.hpp"
 #include "core/model/checks.hpp"
 
 namespace loopid {
@@ -36,6 +37,9 @@ bool DiagnosisOptions::is_valid(std::string* why) const {
   check.that(held_out_level > 0 && held_out_level <= 0.5, "held_out_level", held_out_level, "in (0, 0.5]");
   check.that(min_unconfirmed_reduction >= 0 && min_unconfirmed_reduction < 1, "min_unconfirmed_reduction",
              min_unconfirmed_reduction, "in [0, 1)");
+  check.that(screen_samples == 0 || screen_samples >= 500, "screen_samples", static_cast<double>(screen_samples),
+             "0 or >= 500");
+  check.that(screen_level > 0 && screen_level <= 1, "screen_level", screen_level, "in (0, 1]");
   check.at_least("max_lag", max_lag, 1);
   check.at_least("max_iterations", max_iterations, 1);
   return check.result(why);
@@ -385,7 +389,7 @@ std::vector<Finding> fit_and_assess(const DiagnosisContext& cx, const Evaluation
 // validation data against the first extension) becomes the second finding;
 // its model carries both, and the result's extended model and fits after
 // are that combined model's. Its gain is measured over the first extension.
-void add_second_effect(const DiagnosisContext& first, DiagnosisResult* res) {
+void add_second_effect(const DiagnosisContext& first, const std::vector<Cause>& screened_out, DiagnosisResult* res) {
   const Finding top = res->findings.front();
   DiagnosisContext cx(first.ident, first.valid, first.valid_offset, first.controller, first.baseline, first.identified,
                       first.options, first.cancel);
@@ -396,7 +400,9 @@ void add_second_effect(const DiagnosisContext& first, DiagnosisResult* res) {
   ExtendedModel on_validation = cx.base;
   if (on_validation.disturbance_omega > 0 && cx.options.validation_continues) on_validation.disturbance_known = true;
   const Evaluation before_val = evaluate(on_validation, cx.valid, cx.controller, cx.valid_offset, false, nullptr, cx.cancel);
-  std::vector<Finding> second = fit_and_assess(cx, before_val, {top.cause});
+  std::vector<Cause> skip = screened_out;
+  skip.push_back(top.cause);
+  std::vector<Finding> second = fit_and_assess(cx, before_val, skip);
   const Finding* best = nullptr;
   for (const Finding& f : second)
     if (verdict(cx.options, f) == Verdict::kConfirmed && (best == nullptr || f.rank_gain > best->rank_gain)) best = &f;
@@ -409,6 +415,50 @@ void add_second_effect(const DiagnosisContext& first, DiagnosisResult* res) {
   res->extended_model = f.model;
   res->fit_percent_after = f.fit_percent_after;
   res->input_fit_percent_after = f.input_fit_percent_after;
+}
+
+// The baseline plant of every context (K and F removed).
+ExtendedModel baseline_extension(const StateSpace& baseline) {
+  ExtendedModel base;
+  base.plant = baseline;
+  base.plant.K.resize(0, 0);
+  base.plant.F.resize(0, 0);
+  return base;
+}
+
+// The screen of a long record (core/diagnosis/screen.hpp): the baseline
+// analysed on `window`, every cause screened there. Into res->screening;
+// returns the causes it screens out. `none` (may be null) gets the `none`
+// finding of the window when no cause passes.
+std::vector<Cause> screen_window(const Dataset& window, const Dataset& valid_window, Eigen::Index valid_offset,
+                                 const Controller* controller, const StateSpace& baseline,
+                                 const StateSpace* identified, const DiagnosisOptions& options,
+                                 const CancelToken* cancel, DiagnosisResult* res) {
+  DiagnosisContext sc(window, valid_window, valid_offset, controller, baseline, identified, options, cancel);
+  sc.base = baseline_extension(baseline);
+  analyse_baseline(&sc);
+  analyse_residual(&sc);
+  std::vector<Cause> out;
+  res->screen_samples = window.samples();
+  for (const CauseEntry& entry : cause_table()) {
+    res->screening.push_back(screen_cause(sc, entry));
+    if (!res->screening.back().passed) out.push_back(entry.cause);
+  }
+  if (out.size() == cause_table().size()) {
+    // Nothing to fit: the result is the window's.
+    const Evaluation before_val = evaluate(sc.base, valid_window, controller, valid_offset, false, nullptr, cancel);
+    res->fit_percent_before = res->fit_percent_after = before_val.fit.fit_percent;
+    res->input_fit_percent_before = res->input_fit_percent_after = before_val.fit.input_fit_percent;
+    res->residual_summary = sc.residual.summary;
+    Finding none = none_finding(sc, *res);
+    double best_p = 1.0;
+    for (const DiagnosisResult::Screened& x : res->screening) best_p = std::min(best_p, x.p_value);
+    none.evidence += "; no cause passed the screen of the first " + std::to_string(window.samples()) +
+                     " samples (smallest p = " + fmt(best_p, 2) + ", level " + fmt(options.screen_level, 2) + ")";
+    res->findings = {none};
+    res->extended_model = none.model;
+  }
+  return out;
 }
 
 }  // namespace
@@ -448,19 +498,30 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
     res.message = choice.message;
     return res;
   }
+  // A long record is screened on its first screen_samples samples (and the
+  // simulation chosen there).
+  const bool screen = options.screen_samples > 0 && identification.samples() > options.screen_samples;
+  const Dataset id_window = screen ? identification.segment(0, options.screen_samples) : Dataset();
   SimulationChoice chosen = choice;
   if (options.simulation == SimulationMode::kAuto && choice.mode == SimulationMode::kOpenLoop && have_r &&
       controller != nullptr && !controller->empty())
-    chosen = prefer_closed_loop(baseline, identification, *controller, choice, cancel);
+    chosen = prefer_closed_loop(baseline, screen ? id_window : identification, *controller, choice, cancel);
   res.simulation = chosen.mode;
   res.simulation_reason = chosen.reason;
   const bool closed = chosen.mode == SimulationMode::kClosedLoop;
+  std::vector<Cause> screened_out;
+  if (screen) {
+    const Dataset valid_window = validation.segment(0, std::min(validation.samples(), options.screen_samples));
+    screened_out = screen_window(id_window, valid_window, validation_offset, closed ? controller : nullptr, baseline,
+                                 identified, options, cancel, &res);
+    if (screened_out.size() == cause_table().size()) {
+      res.status = Status::kSuccess;
+      return res;
+    }
+  }
   DiagnosisContext cx(identification, validation, validation_offset, closed ? controller : nullptr, baseline,
                       identified, options, cancel);
-
-  cx.base.plant = baseline;
-  cx.base.plant.K.resize(0, 0);
-  cx.base.plant.F.resize(0, 0);
+  cx.base = baseline_extension(baseline);
   analyse_baseline(&cx);
   const Evaluation before_val = evaluate(cx.base, validation, cx.controller, validation_offset, false, nullptr, cancel);
   res.fit_percent_before = before_val.fit.fit_percent;
@@ -470,13 +531,13 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   res.residual_summary = cx.residual.summary;
 
   // Every cause, in table order, measured on the validation data; ranked.
-  res.findings = fit_and_assess(cx, before_val, {});
+  res.findings = fit_and_assess(cx, before_val, screened_out);
   rank(cx, &res);
   res.extended_model = res.findings.front().model;
   res.fit_percent_after = res.findings.front().fit_percent_after;
   res.input_fit_percent_after = res.findings.front().input_fit_percent_after;
   if (res.findings.front().cause != Cause::kNone && res.findings.front().status == FindingStatus::kConfirmed)
-    add_second_effect(cx, &res);
+    add_second_effect(cx, screened_out, &res);
   res.status = Status::kSuccess;
   return res;
 }

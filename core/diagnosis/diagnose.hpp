@@ -192,6 +192,16 @@ struct DiagnosisOptions {
   /// a periodic disturbance keeps its fitted amplitude and phase there. False
   /// for a separate validation file (its coefficients are then estimated like x0).
   bool validation_continues = true;
+  /// Screening of long records: when the identification data have more than
+  /// this many samples, every cause is first tested on their first
+  /// `screen_samples` samples by a cheap test (small probes of the cause, or
+  /// its fit there: core/diagnosis/screen.hpp), and only the causes it passes
+  /// at `screen_level` are fitted and tested on the whole data. 0 = no
+  /// screening (every cause fitted on the whole data); else >= 500.
+  Eigen::Index screen_samples = 5000;
+  /// Level of the screen (a lenient one: the screen only saves the fits of
+  /// causes the window shows no trace of). In (0, 1].
+  double screen_level = 0.05;
 
   /// Checks every field's range; `why` (may be null) gets the violations,
   /// e.g. "max_delay = -1, must be >= 0; ".
@@ -264,6 +274,16 @@ struct DiagnosisResult {
   ExtendedModel extended_model;     ///< the best finding's model (the baseline for `none`)
   Eigen::VectorXd fit_percent_after, input_fit_percent_after;
   std::string residual_summary;     ///< whiteness, independence, mean of the baseline residual
+  /// The screen of a long record (DiagnosisOptions::screen_samples): per
+  /// cause its p-value on the screening window and whether it was fitted.
+  struct Screened {
+    Cause cause = Cause::kNone;
+    double p_value = 1.0;
+    bool passed = true;
+    std::string test;  ///< how it was screened ("probes" or "fit")
+  };
+  std::vector<Screened> screening;  ///< empty: no screen (every cause fitted)
+  Eigen::Index screen_samples = 0;  ///< the screening window's length (0: none)
 };
 
 /// Diagnoses `baseline`: which cause of the vocabulary (Cause) explains what

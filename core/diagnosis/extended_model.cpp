@@ -178,7 +178,7 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
       if (has_D) yk.noalias() += P.D * ua;
       measure(yk);
     } else {
-      ff = runner->feedforward(r.col(k));
+      runner->feedforward_into(r.col(k).data(), ff);
       if (!algebraic) {
         if (all_delayed) {
           // y does not depend on the current command.

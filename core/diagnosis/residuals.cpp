@@ -65,6 +65,37 @@ Spectrum largest_line(const Eigen::MatrixXd& e, const CancelToken* cancel) {
   return s;
 }
 
+double line_screen_p_value(const Eigen::MatrixXd& e, double omega) {
+  const Eigen::Index N = e.cols();
+  if (N < 64 || !(omega > 0)) return 1.0;
+  const Eigen::Index M = fast_fft_size(N);
+  Eigen::FFT<double> fft;
+  std::vector<double> buf(static_cast<size_t>(M), 0.0);
+  std::vector<std::complex<double>> spec;
+  const double bin = 2 * M_PI / static_cast<double>(M);
+  const Eigen::Index at = static_cast<Eigen::Index>(std::lround(omega / bin));
+  double best = 1.0;
+  for (Eigen::Index i = 0; i < e.rows(); ++i) {
+    const double mu = e.row(i).mean();
+    std::fill(buf.begin(), buf.end(), 0.0);
+    for (Eigen::Index k = 0; k < N; ++k) buf[static_cast<size_t>(k)] = e(i, k) - mu;
+    fft.fwd(spec, buf);
+    auto power = [&](Eigen::Index b) { return std::norm(spec[static_cast<size_t>(((b % M) + M) % M)]); };
+    const double peak = std::max({power(at - 1), power(at), power(at + 1)});
+    std::vector<double> local;
+    for (Eigen::Index d = 3; d <= 24; ++d) {
+      local.push_back(power(at - d));
+      local.push_back(power(at + d));
+    }
+    std::nth_element(local.begin(), local.begin() + static_cast<std::ptrdiff_t>(local.size() / 2), local.end());
+    const double median = local[local.size() / 2];
+    if (!(median > 0)) continue;
+    // peak/median = E/ln 2 for E ~ Exp(1): P(> t) = 2^−t (three bins looked at).
+    best = std::min(best, std::exp2(-peak / median) * 3.0);
+  }
+  return std::min(1.0, best * static_cast<double>(e.rows()) * 0.5 * static_cast<double>(N));
+}
+
 double line_coherence(const Eigen::MatrixXd& e, double omega, int segments) {
   const Eigen::Index N = e.cols();
   if (segments < 2 || N < 2 * segments) return 0.0;
@@ -163,7 +194,7 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
 }
 
 MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& before, Eigen::Index rows,
-                                   Eigen::Index N, const CancelToken* cancel) {
+                                   Eigen::Index N, const CancelToken* cancel, const Whitening* filter) {
   // Whitened by the extension's residual filter (AR prediction-error filter
   // per channel, unit innovation variance), e_before = n + Δ if the effect
   // is real and n if not, with Δ = ŝ_after − ŝ_before the change of the
@@ -181,7 +212,7 @@ MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& be
   // τ = Var / (σ² ‖Δ‖²) is reported as the effective correlation time.
   MatchedStatistic m;
   const Eigen::MatrixXd ra = after.residual.reshaped(rows, N), rb = before.residual.reshaped(rows, N);
-  const Whitening wf = whitening(ra, kWhiteningOrder);
+  const Whitening wf = filter != nullptr ? *filter : whitening(ra, kWhiteningOrder);
   m.order = wf.order;
   const Eigen::MatrixXd wa = wf.apply(ra), wb = wf.apply(rb);
   const Eigen::MatrixXd delta = wb - wa;

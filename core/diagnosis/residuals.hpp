@@ -33,6 +33,14 @@ Eigen::Index fast_fft_size(Eigen::Index n);
 /// and its width in DFT bins.
 Spectrum largest_line(const Eigen::MatrixXd& e, const CancelToken* cancel = nullptr);
 
+/// The screen of a line at ω (rad/sample) in the rows of e: per row the
+/// periodogram at ω (the largest of the DFT bins within one bin) over the
+/// median of the bins 3..24 away on either side, x_i. Without a line a
+/// periodogram ordinate is exponential, so P(x > t) = 2^−t; the p-value is the
+/// smallest row's, times the rows and N/2 frequencies (the line is the
+/// largest of the band's).
+double line_screen_p_value(const Eigen::MatrixXd& e, double omega);
+
 /// Phase coherence of the component at ω (rad/sample) of the rows of e over
 /// `segments` equal parts of the record: with z_s,i = Σ_{k in part s}
 /// e_i(k) e^{−iωk} (absolute k, so a steady sinusoid keeps its phase),
@@ -82,8 +90,12 @@ struct MatchedStatistic {
   double samples = 0.0;    ///< whitened samples per channel
   int order = 0;           ///< of the whitening filter
 };
+/// `filter` (may be null): the whitening filter to use instead of one fitted
+/// on after's residual (the screen's probes, whose change is small, share
+/// the baseline's).
 MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& before, Eigen::Index rows,
-                                   Eigen::Index N, const CancelToken* cancel = nullptr);
+                                   Eigen::Index N, const CancelToken* cancel = nullptr,
+                                   const Whitening* filter = nullptr);
 
 /// Tests `after` (the extension, `parameters` added) against `before` (the
 /// baseline), both evaluated on the identification data (`rows` stacked

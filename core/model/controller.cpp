@@ -2,6 +2,7 @@
 
 #include <sstream>
 
+
 #include "core/model/status.hpp"
 
 namespace loopid {
@@ -96,6 +97,46 @@ Controller arx_controller(const std::vector<Eigen::MatrixXd>& d, const std::vect
   return k;
 }
 
+Eigen::MatrixXd closed_loop_matrix(const StateSpace& p, const Controller& k) {
+  const Eigen::Index n = p.order(), m = p.num_inputs(), q = p.num_outputs();
+  const Eigen::MatrixXd D = p.D.size() ? p.D : Eigen::MatrixXd::Zero(q, m);
+  if (k.form == Controller::Form::kStateSpace) {
+    const Eigen::Index nc = k.Ac.rows();
+    const Eigen::MatrixXd Dy = k.Dc.rightCols(q), Bcy = k.Bc.rightCols(q);
+    // u = M (Cc xc + Dy C x), M = (I − Dy D)⁻¹.
+    const Eigen::FullPivLU<Eigen::MatrixXd> lu(Eigen::MatrixXd::Identity(m, m) - Dy * D);
+    if (!lu.isInvertible()) return Eigen::MatrixXd();
+    const Eigen::MatrixXd M = lu.inverse();
+    const Eigen::MatrixXd Ux = M * Dy * p.C, Uc = M * k.Cc;  // u in terms of x and xc
+    Eigen::MatrixXd T(n + nc, n + nc);
+    T.topLeftCorner(n, n) = p.A + p.B * Ux;
+    T.topRightCorner(n, nc) = p.B * Uc;
+    T.bottomLeftCorner(nc, n) = Bcy * (p.C + D * Ux);
+    T.bottomRightCorner(nc, nc) = k.Ac + Bcy * D * Uc;
+    return T;
+  }
+  if (k.form != Controller::Form::kArx) return Eigen::MatrixXd();
+  // u(k) = H z(k) over the histories, y(k) = C x(k) + D u(k).
+  const Eigen::Index P = static_cast<Eigen::Index>(k.arx_d.size());
+  const Eigen::Index hu = n, hy = n + P * m, N = n + P * (m + q);
+  Eigen::MatrixXd H = Eigen::MatrixXd::Zero(m, N);
+  for (Eigen::Index i = 0; i < P; ++i) {
+    H.block(0, hu + i * m, m, m) = k.arx_d[static_cast<size_t>(i)];
+    H.block(0, hy + i * q, m, q) = k.arx_c[static_cast<size_t>(i)];
+  }
+  Eigen::MatrixXd T = Eigen::MatrixXd::Zero(N, N);
+  T.topLeftCorner(n, n) = p.A;
+  T.topRows(n) += p.B * H;
+  if (P > 0) {
+    T.block(hu, 0, m, N) = H;  // the newest u
+    for (Eigen::Index i = 1; i < P; ++i) T.block(hu + i * m, hu + (i - 1) * m, m, m).setIdentity();
+    T.block(hy, 0, q, n) = p.C;  // the newest y
+    T.block(hy, 0, q, N) += D * H;
+    for (Eigen::Index i = 1; i < P; ++i) T.block(hy + i * q, hy + (i - 1) * q, q, q).setIdentity();
+  }
+  return T;
+}
+
 ControllerRunner::ControllerRunner(const Controller& controller, Eigen::Index samples, const Eigen::VectorXd& xc0)
     : c_(controller) {
   LOOPID_THROW_UNLESS(!controller.empty(), "no controller to close the loop with");
@@ -114,30 +155,48 @@ ControllerRunner::ControllerRunner(const Controller& controller, Eigen::Index sa
     ry_.resize(m + q);
   } else {
     Dy_ = Eigen::MatrixXd::Zero(m, q);
-    u_hist_.setZero(m, samples);
-    y_hist_.setZero(q, samples);
+    p_ = static_cast<Eigen::Index>(controller.arx_d.size());
+    theta_.resize(m, p_ * (m + q));
+    for (Eigen::Index i = 1; i <= p_; ++i) {
+      const Eigen::Index col = (p_ - i) * (m + q);
+      theta_.block(0, col, m, m) = controller.arx_d[static_cast<size_t>(i - 1)];
+      theta_.block(0, col + m, m, q) = controller.arx_c[static_cast<size_t>(i - 1)];
+    }
+    hist_.setZero(m + q, p_ + samples);
   }
 }
 
 Eigen::VectorXd ControllerRunner::feedforward(const Eigen::VectorXd& r) const {
-  if (c_.form == Controller::Form::kStateSpace) return c_.Cc * xc_ + Dr_ * r;
-  Eigen::VectorXd u = r;
-  const Eigen::Index p = static_cast<Eigen::Index>(c_.arx_d.size());
-  for (Eigen::Index i = 1; i <= p && i <= k_; ++i) {
-    u.noalias() += c_.arx_d[i - 1] * u_hist_.col(k_ - i);
-    u.noalias() += c_.arx_c[i - 1] * y_hist_.col(k_ - i);
-  }
+  Eigen::VectorXd u(c_.num_references);
+  feedforward_into(r.data(), u);
   return u;
+}
+
+void ControllerRunner::feedforward_into(const double* r, Eigen::VectorXd& u) const {
+  const Eigen::Index m = c_.num_references;
+  if (u.size() != m) u.resize(m);
+  if (c_.form == Controller::Form::kStateSpace) {
+    u.noalias() = c_.Cc * xc_;
+    u.noalias() += Dr_ * Eigen::Map<const Eigen::VectorXd>(r, Dr_.cols());
+    return;
+  }
+  u = Eigen::Map<const Eigen::VectorXd>(r, m);
+  // Columns k .. k+p−1 of hist_ are samples k−p .. k−1.
+  if (p_ > 0) u.noalias() += theta_ * Eigen::Map<const Eigen::VectorXd>(hist_.data() + k_ * hist_.rows(), theta_.cols());
 }
 
 void ControllerRunner::update(const Eigen::VectorXd& r, const Eigen::VectorXd& y, const Eigen::VectorXd& u) {
   if (c_.form == Controller::Form::kStateSpace) {
     ry_ << r, y;
-    xc_ = c_.Ac * xc_ + c_.Bc * ry_;
+    xn_.resize(xc_.size());
+    xn_.noalias() = c_.Ac * xc_;
+    xn_.noalias() += c_.Bc * ry_;
+    xc_.swap(xn_);
   } else {
-    LOOPID_THROW_UNLESS(k_ < u_hist_.cols(), "controller stepped past its sample count");
-    u_hist_.col(k_) = u;
-    y_hist_.col(k_) = y;
+    LOOPID_THROW_UNLESS(p_ + k_ < hist_.cols(), "controller stepped past its sample count");
+    const Eigen::Index m = u.size();
+    hist_.col(p_ + k_).head(m) = u;
+    hist_.col(p_ + k_).tail(hist_.rows() - m) = y;
   }
   ++k_;
 }

@@ -52,6 +52,12 @@ Controller state_space_controller(const Eigen::MatrixXd& A, const Eigen::MatrixX
 /// `d[i−1]` is d_i (m×m), `c[i−1]` is c_i (m×q).
 Controller arx_controller(const std::vector<Eigen::MatrixXd>& d, const std::vector<Eigen::MatrixXd>& c);
 
+/// The state transition of the loop `plant` + `controller` with r = 0, on
+/// the state [x; xc] (kStateSpace) or [x; u(k−1) … u(k−p); y(k−1) … y(k−p)]
+/// (kArx): its eigenvalues are the closed-loop poles. Empty when the loop is
+/// algebraic and I − Dy D is singular.
+Eigen::MatrixXd closed_loop_matrix(const StateSpace& plant, const Controller& controller);
+
 /// Runs a controller sample by sample (both forms), so every closed-loop
 /// simulation (linear or with an input nonlinearity) steps it the same way:
 ///   u(k) = feedforward(r(k)) + Dy y(k);   then update(r(k), y(k), u(k)).
@@ -64,14 +70,20 @@ class ControllerRunner {
   /// the ARX form starts with a zero history.
   ControllerRunner(const Controller& controller, Eigen::Index samples, const Eigen::VectorXd& xc0 = Eigen::VectorXd());
   Eigen::VectorXd feedforward(const Eigen::VectorXd& r) const;
+  /// The same into `u` (m entries, allocated by the caller: no allocation per sample).
+  void feedforward_into(const double* r, Eigen::VectorXd& u) const;
   const Eigen::MatrixXd& y_feedthrough() const { return Dy_; }
   void update(const Eigen::VectorXd& r, const Eigen::VectorXd& y, const Eigen::VectorXd& u);
 
  private:
   const Controller& c_;
   Eigen::MatrixXd Dr_, Dy_;
-  Eigen::VectorXd xc_, ry_;
-  Eigen::MatrixXd u_hist_, y_hist_;  ///< ARX form: past samples, column k
+  Eigen::VectorXd xc_, ry_, xn_;
+  /// ARX form: theta_ = [d_p c_p … d_1 c_1] (m × p(m+q)) and the history
+  /// [u; y] column by column after p zero columns (the rig at rest), so the
+  /// last p samples are one contiguous vector: u(k) = r(k) + theta_ · hist.
+  Eigen::MatrixXd theta_, hist_;
+  Eigen::Index p_ = 0;
   Eigen::Index k_ = 0;
 };
 

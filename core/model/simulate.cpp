@@ -1,5 +1,6 @@
 #include "core/model/simulate.hpp"
 
+
 #include <algorithm>
 #include <cmath>
 #include <functional>
@@ -223,7 +224,7 @@ ClosedLoopSignals simulate_closed_loop(const StateSpace& plant, const Controller
     // u = ff + Dy (C x + D u)  =>  (I − Dy D) u = ff + Dy C x.
     rk = r.col(k);
     Cx.noalias() = plant.C * x;
-    uk = runner.feedforward(rk);
+    runner.feedforward_into(rk.data(), uk);
     uk.noalias() += Dy * Cx;
     if (algebraic) uk = loop.solve(uk);
     yk = Cx;

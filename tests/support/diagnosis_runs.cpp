@@ -101,7 +101,7 @@ const std::vector<Cause>& all_causes() {
   return causes;
 }
 
-DiagnosisRun run_diagnosis_case(HiddenCase hc) {
+DiagnosisRun run_diagnosis_case(HiddenCase hc, Eigen::Index screen_samples) {
   DiagnosisRun r;
   r.hc = std::move(hc);
   const Dataset& ident = r.hc.ident;
@@ -112,6 +112,7 @@ DiagnosisRun run_diagnosis_case(HiddenCase hc) {
   const StateSpace* identified = id.status == Status::kSuccess ? &id.model : nullptr;
   DiagnosisOptions dopt;
   dopt.validation_continues = r.hc.validation_continues;
+  if (screen_samples >= 0) dopt.screen_samples = screen_samples;
   r.dx = diagnose(r.hc.nominal, "prior", ident, valid, ident.samples(), &r.hc.controller, identified, dopt);
   r.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   const Controller* ctrl = r.dx.simulation == SimulationMode::kClosedLoop ? &r.hc.controller : nullptr;

@@ -34,7 +34,9 @@ struct DiagnosisRun {
 };
 
 /// Runs `hc` (identify on hc.ident, then diagnose the nominal prior).
-DiagnosisRun run_diagnosis_case(HiddenCase hc);
+/// `screen_samples` >= 0 replaces DiagnosisOptions::screen_samples (0: no
+/// screen); negative keeps the default.
+DiagnosisRun run_diagnosis_case(HiddenCase hc, Eigen::Index screen_samples = -1);
 
 /// The judgement of one run.
 struct DiagnosisVerdict {

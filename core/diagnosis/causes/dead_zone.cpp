@@ -32,4 +32,17 @@ std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
   return {cand};
 }
 
+std::vector<Probe> probe_dead_zone(const DiagnosisContext& c) {
+  // A dead zone over the smallest 5 % and 30 % of each command.
+  std::vector<Probe> out;
+  for (int j = 0; j < c.m; ++j)
+    for (double share : {0.05, 0.3}) {
+      Probe p{c.base};
+      p.model.dead_zone = Eigen::VectorXd::Zero(c.m);
+      p.model.dead_zone(j) = magnitude_quantile(c.ident.u.row(j), share);
+      out.push_back(std::move(p));
+    }
+  return out;
+}
+
 }  // namespace loopid::diagnosis

@@ -96,4 +96,19 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
   return {cand};
 }
 
+std::vector<Probe> probe_friction(const DiagnosisContext& c) {
+  // A level of 5 % of each command's spread against the simulated motion of
+  // each output (the measured motion carries the noise the residual carries,
+  // so a probe along it would correlate with any residual).
+  std::vector<Probe> out;
+  for (int o = 0; o < c.q; ++o)
+    for (int j = 0; j < c.m; ++j) {
+      Probe p{c.base};
+      p.model.friction = 0.05 * c.ustd(j) * Eigen::VectorXd::Unit(c.m, j);
+      p.model.velocity_output = o;
+      out.push_back(std::move(p));
+    }
+  return out;
+}
+
 }  // namespace loopid::diagnosis

@@ -232,4 +232,20 @@ std::vector<Candidate> fit_input_delay(const DiagnosisContext& c) {
   return {cand};
 }
 
+std::vector<Probe> probe_input_delay(const DiagnosisContext& c) {
+  // One sample (the direction of any small delay: the command's difference)
+  // and a quarter of the grid (a long dead time), per input.
+  std::vector<Probe> out;
+  const int max_d = static_cast<int>(std::min<Eigen::Index>(c.options.max_delay, c.N / 4 - 1));
+  if (max_d < 1) return out;
+  for (int j = 0; j < c.m; ++j)
+    for (int d : {1, std::max(2, max_d / 4)}) {
+      if (d > max_d) continue;
+      Eigen::VectorXi dj = Eigen::VectorXi::Zero(c.m);
+      dj(j) = d;
+      out.push_back(Probe{delayed(c.base, dj)});
+    }
+  return out;
+}
+
 }  // namespace loopid::diagnosis

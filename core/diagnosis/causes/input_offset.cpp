@@ -19,4 +19,14 @@ std::vector<Candidate> fit_input_offset(const DiagnosisContext& c) {
   return {cand};
 }
 
+std::vector<Probe> probe_input_offset(const DiagnosisContext& c) {
+  std::vector<Probe> out;
+  for (int j = 0; j < c.m; ++j) {
+    Probe p{c.base};
+    p.model.input_offset = 0.1 * c.ustd(j) * Eigen::VectorXd::Unit(c.m, j);
+    out.push_back(std::move(p));
+  }
+  return out;
+}
+
 }  // namespace loopid::diagnosis

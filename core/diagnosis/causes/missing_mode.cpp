@@ -196,6 +196,18 @@ std::string mode_evidence(const DiagnosisContext& c, const Seed& seed, std::comp
 
 }  // namespace
 
+std::vector<Probe> probe_missing_mode(const DiagnosisContext& c) {
+  // Each seed as its fit starts (the identified modes the baseline lacks
+  // with their own input matrix, a lightly damped mode at the residual's
+  // line), the search of the band counted.
+  std::vector<Probe> out;
+  for (const Seed& s : seeds(c)) {
+    const Family f = mode_family(c, s);
+    out.push_back(Probe{f.make(f.theta0), std::max(1.0, 0.5 * static_cast<double>(c.N))});
+  }
+  return out;
+}
+
 std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   const std::vector<Seed> all = seeds(c);
   Fitted best;

@@ -22,4 +22,14 @@ std::vector<Candidate> fit_output_offset(const DiagnosisContext& c) {
   return {cand};
 }
 
+std::vector<Probe> probe_output_offset(const DiagnosisContext& c) {
+  std::vector<Probe> out;
+  for (int i = 0; i < c.q; ++i) {
+    Probe p{c.base};
+    p.model.output_offset = 0.1 * c.ystd(i) * Eigen::VectorXd::Unit(c.q, i);
+    out.push_back(std::move(p));
+  }
+  return out;
+}
+
 }  // namespace loopid::diagnosis

@@ -23,28 +23,15 @@ constexpr int kSegments = 8;
 constexpr double kMinCoherence = 0.5;
 
 // The poles that shape the residual's noise spectrum: the plant's, and in a
-// closed-loop simulation with a state-space controller those of the loop
-// (plant and controller, u = Cc xc + Dr r + Dy y solved for y = C x + D u).
+// closed-loop simulation those of the loop (closed_loop_matrix).
 std::vector<std::complex<double>> noise_poles(const DiagnosisContext& c) {
-  const StateSpace& p = c.baseline;
   std::vector<std::complex<double>> poles;
-  const Eigen::VectorXcd ev = p.A.eigenvalues();
+  const Eigen::VectorXcd ev = c.baseline.A.eigenvalues();
   for (Eigen::Index i = 0; i < ev.size(); ++i) poles.push_back(ev(i));
-  const Controller* k = c.controller;
-  if (k == nullptr || k->form != Controller::Form::kStateSpace) return poles;
-  const Eigen::Index n = p.order(), m = c.m, q = c.q, nc = k->Ac.rows();
-  const Eigen::MatrixXd Dy = k->Dc.rightCols(q), Bcy = k->Bc.rightCols(q);
-  const Eigen::MatrixXd D = p.D.size() ? p.D : Eigen::MatrixXd::Zero(q, m);
-  // u = M (Cc xc + Dy C x), M = (I − Dy D)⁻¹.
-  const Eigen::MatrixXd M = (Eigen::MatrixXd::Identity(m, m) - Dy * D).inverse();
-  const Eigen::MatrixXd Ux = M * Dy * p.C, Uc = M * k->Cc;  // u in terms of x and xc
-  Eigen::MatrixXd Acl(n + nc, n + nc);
-  Acl.topLeftCorner(n, n) = p.A + p.B * Ux;
-  Acl.topRightCorner(n, nc) = p.B * Uc;
-  Acl.bottomLeftCorner(nc, n) = Bcy * (p.C + D * Ux);
-  Acl.bottomRightCorner(nc, nc) = k->Ac + Bcy * D * Uc;
-  if (!Acl.allFinite()) return poles;
-  const Eigen::VectorXcd evc = Acl.eigenvalues();
+  if (c.controller == nullptr) return poles;
+  const Eigen::MatrixXd T = closed_loop_matrix(c.baseline, *c.controller);
+  if (T.size() == 0 || !T.allFinite()) return poles;
+  const Eigen::VectorXcd evc = T.eigenvalues();
   for (Eigen::Index i = 0; i < evc.size(); ++i) poles.push_back(evc(i));
   return poles;
 }
@@ -64,35 +51,57 @@ const std::complex<double>* resonance_at(const std::vector<std::complex<double>>
   }
   return hit;
 }
+
+
+// The baseline with a sinusoid at ω (rad/sample) whose coefficients are
+// fitted with the initial state.
+ExtendedModel with_line(const DiagnosisContext& c, double w) {
+  ExtendedModel e = c.base;
+  e.disturbance_omega = w;
+  return e;
+}
+
+// A sinusoid is a line, no wider than the main lobe of the record's window
+// (about one DFT bin at half height); a wider peak is coloured noise (a
+// resonance of the loop's noise response), not a periodic disturbance.
+bool narrow_line(const DiagnosisContext& c) {
+  const Spectrum& line = c.residual.line;
+  return c.residual.finite && line.omega > 0 && line.peak_width <= kMaxLineWidth;
+}
+
+// A disturbance independent of the input is a steady sinusoid: the same
+// phase throughout the record. A lightly damped resonance of the noise
+// response also gives a narrow peak, but its phase wanders (its coherence
+// time is 1/(ζω)), so its coherence over parts of the record is low; and a
+// line on a lightly damped pole of the noise spectrum cannot be told from
+// it. The coherence at ω, or −1 when ω fails either test.
+double steady_line(const DiagnosisContext& c, double w) {
+  const double coherence = line_coherence(c.residual.ey, w, kSegments);
+  if (coherence < kMinCoherence) return -1.0;
+  if (resonance_at(noise_poles(c), w, c.N) != nullptr) return -1.0;
+  return coherence;
+}
 }  // namespace
+
+double screen_periodic_disturbance(const DiagnosisContext& c) {
+  // The residual's largest line, if it passes the fit's tests of a steady
+  // line, against its neighbourhood of the periodogram.
+  if (!narrow_line(c) || steady_line(c, c.residual.line.omega) < 0) return 1.0;
+  return line_screen_p_value(c.residual.ey, c.residual.line.omega);
+}
 
 std::vector<Candidate> fit_periodic_disturbance(const DiagnosisContext& c) {
   const Spectrum& line = c.residual.line;
-  if (!(c.residual.finite && line.omega > 0)) return {};
-  // A sinusoid is a line, no wider than the main lobe of the record's
-  // window (about one DFT bin at half height); a wider peak is coloured
-  // noise (a resonance of the loop's noise response), not a periodic
-  // disturbance.
-  if (line.peak_width > kMaxLineWidth) return {};
-  auto make = [&c](double w) {
-    ExtendedModel e = c.base;
-    e.disturbance_omega = w;
-    return e;
-  };
+  if (!narrow_line(c)) return {};
+  auto make = [&c](double w) { return with_line(c, w); };
   // The frequency refined within ±1.5 DFT bins of the line (the amplitudes
   // are part of the initial state, fitted by least squares at each ω).
   const double dw = 2 * M_PI / static_cast<double>(c.N);
   const double w = golden(
       [&](double om) { return evaluate(make(om), c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost; },
       std::max(line.omega - 1.5 * dw, 1e-6), std::min(line.omega + 1.5 * dw, M_PI - 1e-6), 24);
-  // A disturbance independent of the input is a steady sinusoid: the same
-  // phase throughout the record. A lightly damped resonance of the noise
-  // response also gives a narrow peak, but its phase wanders (its coherence
-  // time is 1/(ζω)), so its coherence over parts of the record is low.
-  const double coherence = line_coherence(c.residual.ey, w, kSegments);
-  if (coherence < kMinCoherence) return {};
-  const std::vector<std::complex<double>> poles = noise_poles(c);
-  if (resonance_at(poles, w, c.N) != nullptr) return {};
+  const double coherence = steady_line(c, w);
+  if (coherence < 0) return {};
   ExtendedModel e = make(w);
   const Evaluation ev_id = evaluate(e, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
   const Eigen::Index n = e.plant.order(), nc = c.closed ? controller_states(c.controller) : 0;

@@ -133,4 +133,18 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   return {cand};
 }
 
+std::vector<Probe> probe_time_variation(const DiagnosisContext& c) {
+  // A 5 % change of each input gain at a quarter, half and three quarters
+  // of the window.
+  std::vector<Probe> out;
+  for (double at : {0.25, 0.5, 0.75})
+    for (int j = 0; j < c.m; ++j) {
+      Probe p{c.base};
+      p.model.change_sample = static_cast<Eigen::Index>(at * static_cast<double>(c.N));
+      p.model.change_ratio = Eigen::VectorXd::Ones(c.m) + 0.05 * Eigen::VectorXd::Unit(c.m, j);
+      out.push_back(std::move(p));
+    }
+  return out;
+}
+
 }  // namespace loopid::diagnosis
