@@ -777,6 +777,22 @@ components:
         input_fit_percent_after: {type: array, items: {type: number, nullable: true}}
         residual: {type: string}
         samples: {type: object}
+        screening:
+          type: object
+          nullable: true
+          description: The screen of a long record (null when the identification part is no longer than
+            the window), docs/diagnosis.md "Long records". Only the causes that passed were fitted.
+          properties:
+            samples: {type: integer, description: 'the screening window: the first samples of the identification part'}
+            causes:
+              type: array
+              items:
+                type: object
+                properties:
+                  cause: {type: string}
+                  test: {type: string, enum: [probes, residual, fit]}
+                  p_value: {type: number, nullable: true}
+                  passed: {type: boolean}
     Dataset:
       type: object
       required: [id, sha256, samples, dt, columns]

@@ -122,12 +122,12 @@ def main():
           os.environ.get("OCTAVE_VERSION", ""))
     print("times in seconds; Octave times are read + estimate measured inside Octave (start-up excluded);")
     print("loopid whole = the `loopid identify --no-diagnose` process (start, read CSV, identify, validate, write JSON),")
-    print("best of repeats; default CLI = one run without --no-diagnose (the diagnosis runs when the residual tests fail;")
-    print("'diag' marks that it ran);")
+    print("best of repeats; default CLI = the same without --no-diagnose, best of repeats (the diagnosis runs when the")
+    print("residual tests fail; 'diag' marks that it ran), and its ratio to loopid whole;")
     print("(cpu) = its user + system CPU time; no huge pages = the same with LOOPID_HUGE_PAGES=0 and ERA only = the same")
     print("with --refine off (both best of repeats too); read+parse/identify/arx/validation/refine = bench_core (in-process, best of repeats)")
     print()
-    hdr = ("N", "loopid whole", "(cpu)", "no huge pages", "ERA only", "default CLI", "read+parse", "identify",
+    hdr = ("N", "loopid whole", "(cpu)", "no huge pages", "ERA only", "default CLI", "default/whole", "read+parse", "identify",
            "identify ERA only", "arx",
            "validation", "refine", "oct n4sid", "oct arx", "n4sid/whole", "arx/whole", "n4sid/ERA only", "arx/ERA only",
            "eig err loopid", "ERA only", "eig err n4sid", "eig err arx", "peak MB", "csv MB")
@@ -145,6 +145,7 @@ def main():
             "%.3f" % nothp[0] if nothp else "-",
             "%.3f" % era[0] if era else "-",
             ("%.3f%s" % (diag[0], " diag" if diag_ran else "")) if diag else "-",
+            "%.2fx" % (diag[0] / wall) if diag else "-",
             "%.3f" % ((float(core.get("read_ms", "0")) + float(core["parse_ms"])) / 1e3),
             "%.3f" % (float(core["identify_ms"]) / 1e3),
             "%.3f" % (float(core.get("identify_era_ms", "nan")) / 1e3),

@@ -81,9 +81,11 @@ for n in $SIZES; do
     "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose
   best_run "$OUT/loopid_era_time_$n.txt" "$OUT/loopid_era_$n.json" env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
     --method ocid --markov-order 20 --no-diagnose --refine off
-  # The default command line: the diagnosis runs when the residual tests fail.
-  /usr/bin/time -v "$LOOPID" identify "$OUT/cl_$n.csv" --method ocid --markov-order 20 \
-    --out "$OUT/loopid_diag_$n.json" --quiet 2>"$OUT/loopid_diag_time_$n.txt"
+  # The default command line: the diagnosis runs when the residual tests fail
+  # (best of REPEATS too; the table prints its ratio to --no-diagnose).
+  best_run "$OUT/loopid_diag_time_$n.txt" "$OUT/loopid_diag_$n.json" env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
+    --method ocid --markov-order 20
+  echo "   loopid identify (default, diagnosis when the residual tests fail): best ${best} s"
   "$CORE" synth "$OUT/cl_$n.csv" 20 "$REPEATS" >"$OUT/core_$n.txt"
   echo "   core: $(cut -d' ' -f1-5 "$OUT/core_$n.txt")"
   if [ -z "${SKIP_OCTAVE:-}" ]; then

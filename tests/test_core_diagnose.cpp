@@ -161,6 +161,29 @@ TEST_CASE("diagnosis raises no false alarm on clean data over 150 seeds", "[.][f
   check_false_alarms(50);
 }
 
+// The limit behind the known gap below is the record's, not the optimiser's:
+// on seeds 11-13 the extension the diagnosis fits reaches the truth model's
+// identification cost (at most 1 % above it; seed 11: 15 % below), and its
+// frequency is within 5 % of the truth's. (Measured: identification cost
+// truth / found 1148 / 979, 50.83 / 50.67, 26.18 / 26.14; validation cost
+// 400 / 520, 22.22 / 22.28, 10.54 / 10.56.)
+TEST_CASE("diagnosis of a mode missing from an unstable plant reaches the truth's identification cost",
+          "[diagnose]") {
+  for (std::uint64_t seed : {11u, 12u, 13u}) {
+    const Run r = run_case(Cause::kMissingMode, HiddenPlant::kSisoUnstable, seed);
+    INFO(summary(r));
+    REQUIRE_FALSE(r.dx.findings.empty());
+    REQUIRE(r.dx.findings.front().cause == Cause::kMissingMode);
+    const Controller* ctrl = r.dx.simulation == SimulationMode::kClosedLoop ? &r.hc.controller : nullptr;
+    const double c_truth = evaluate_extended(r.hc.truth, r.hc.ident, ctrl, 0).cost;
+    const double c_found = evaluate_extended(r.dx.extended_model, r.hc.ident, ctrl, 0).cost;
+    CHECK(c_found <= 1.01 * c_truth);
+    const double f_true = r.hc.parameters.at("frequency_hz").at(0);
+    const double f_found = r.dx.findings.front().parameters.at("frequency_hz").at(0);
+    CHECK(std::abs(f_found - f_true) <= 0.05 * f_true);
+  }
+}
+
 // Known gap: the mode found (frequency within 5 %), but its closed-loop fit
 // stops short of the truth's (seed 11: 37.7 % vs 45.4 %). Not an optimiser
 // failure: the extension's cost on the identification data is below the
