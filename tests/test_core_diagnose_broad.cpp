@@ -228,9 +228,13 @@ struct ScreenBoard {
     gained += right_s && !right_f;
     ms_screened += screened.ms;
     ms_full += full.ms;
-    lines << hc.description << ": screened " << vs.top << " " << flags(vs) << " (" << screened.ms << " ms), full "
-          << vf.top << " " << flags(vf) << " (" << full.ms << " ms)\n";
+    std::ostringstream line;
+    line << hc.description << ": screened " << vs.top << " " << flags(vs) << " (" << screened.ms << " ms), full "
+         << vf.top << " " << flags(vf) << " (" << full.ms << " ms)\n";
+    lines << line.str();
+    if (print) std::cout << line.str() << std::flush;
   }
+  bool print = false;
   std::string text() const {
     std::ostringstream os;
     os << "screen: " << compared << " cases compared, top finding alike in " << same_top
@@ -262,11 +266,13 @@ TEST_CASE("diagnosis screen of long records keeps the answers", "[diagnose][broa
 TEST_CASE("diagnosis screen of long records keeps the answers: long mode", "[.][screen-long]") {
   const char* env = std::getenv("LOOPID_SCREEN_SEEDS");
   ScreenBoard b;
+  b.print = true;
   for (std::uint64_t seed : parse_seeds(env != nullptr ? env : "2-4")) {
     for (Cause cause : all_causes())
-      if (cause != Cause::kNone)
+      if (cause != Cause::kNone && cause_selected(cause))
         for (HiddenPlant kind : kKinds) b.compare(broad_hidden_case({cause}, kind, seed));
-    for (HiddenPlant kind : kKinds) b.compare(broad_hidden_case({}, kind, 2000 + seed));
+    if (cause_selected(Cause::kNone))
+      for (HiddenPlant kind : kKinds) b.compare(broad_hidden_case({}, kind, 2000 + seed));
     std::cout << "after seed " << seed << ": " << b.text() << std::flush;
   }
   b.check();

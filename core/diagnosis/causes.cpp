@@ -27,7 +27,7 @@ const std::vector<CauseEntry>& cause_table() {
       {Cause::kFriction, "friction", fit_friction, [](int m, int) { return m + 1; }, probe_friction},
       // A ratio per input, and the change time.
       {Cause::kTimeVariation, "time_variation", fit_time_variation, [](int m, int) { return m + 1; },
-       probe_time_variation},
+       probe_time_variation, nullptr, true},
       // The frequency, and a cosine and a sine coefficient per output.
       {Cause::kPeriodicDisturbance, "periodic_disturbance", fit_periodic_disturbance,
        [](int, int q) { return 1 + 2 * q; }, nullptr,

@@ -51,6 +51,11 @@ struct Probe {
   /// Alternatives this one probe stands for beyond itself (frequencies
   /// scanned to place it): its p-value is multiplied by them.
   double looks = 1.0;
+  /// The cause changes the simulation only the probe's way (a clip, a dead
+  /// zone, friction, a delay: any size of it correlates positively with the
+  /// probe's change): the test is one-sided. Else two-sided (an offset or a
+  /// ratio of either sign).
+  bool one_sided = false;
 };
 
 /// The `share` quantile of |s| (share in [0, 1]).
@@ -125,6 +130,10 @@ struct CauseEntry {
   /// A direct screen: the p-value of the cause's trace in the context's
   /// baseline residual (core/diagnosis/screen.hpp); used when `probes` is null.
   double (*screen)(const DiagnosisContext&) = nullptr;
+  /// The cause need not show in the first window (a change later in the
+  /// record): it is screened on the last window of the identification data
+  /// too, the smaller p-value kept (times 2).
+  bool screen_last_window = false;
 };
 
 /// Every cause, in evaluation order (which is also the order of equally

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 #include <sstream>
 
 #include "core/diagnosis/causes.hpp"
@@ -138,6 +139,7 @@ Finding assess(const DiagnosisContext& c, const Candidate& cand, const Evaluatio
   if (looks > 1 && !f.significance.empty())
     f.significance += ", x " + fmt(looks, 3) + " alternatives searched: p = " + fmt(f.p_value, 2);
   f.cause = cand.cause;
+  f.search_multiplicity = looks;
   f.parameters = cand.parameters;
   f.velocity_from = cand.velocity_from;
   f.identification_cost = cand.ident_cost;
@@ -180,18 +182,39 @@ Finding assess(const DiagnosisContext& c, const Candidate& cand, const Evaluatio
   return f;
 }
 
+// Whether finding `a` explains significantly more of the identification
+// data than finding `b`: the matched-filter statistic of b's residual along
+// the change from b's simulation to a's, S² as χ² with a's extra parameters
+// (at least one), times the alternatives a's fit searched, at max_p_value.
+// (A change late in the record predicts the validation data as a gain error
+// fitted over the whole record does; the identification data, which hold
+// both sides of the change, tell them apart.)
+bool significantly_better(const DiagnosisContext& c, const Finding& a, const Finding& b) {
+  const Evaluation ea = evaluate(a.model, c.ident, c.controller, 0, false, nullptr, c.cancel);
+  const Evaluation eb = evaluate(b.model, c.ident, c.controller, 0, false, nullptr, c.cancel);
+  const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
+  const int extra = std::max(1, parameter_count(a.cause, c.m, c.q) - parameter_count(b.cause, c.m, c.q));
+  const Significance s = significance(ea, eb, rows, c.N, extra, c.cancel);
+  return s.p_value * std::max(1.0, a.search_multiplicity) <= c.options.max_p_value;
+}
+
 // Parsimony: among findings whose gains tie (within 0.5 point or 3 %), the
 // one with fewer parameters comes first (a change at the first sample is a
-// gain error, a mode that only rescales is a gain error, ...).
+// gain error, a mode that only rescales is a gain error, ...), unless the
+// first one, both significant on the identification data, explains them
+// significantly better (significantly_better).
 void prefer_simpler(const DiagnosisContext& c, std::vector<Finding>* findings) {
   std::vector<Finding>& fs = *findings;
   auto complexity = [&](const Finding& f) { return parameter_count(f.cause, c.m, c.q); };
+  auto significant = [&](const Finding& f) { return f.p_value <= c.options.max_p_value; };
   for (size_t i = 0; i + 1 < fs.size(); ++i) {
     // Within the tie band of finding i, move the simplest to position i.
     const double band = std::max(0.5, 0.03 * std::abs(fs[i].rank_gain));
     size_t pick = i;
     for (size_t k = i + 1; k < fs.size(); ++k)
-      if (fs[k].rank_gain >= fs[i].rank_gain - band && complexity(fs[k]) < complexity(fs[pick])) pick = k;
+      if (fs[k].rank_gain >= fs[i].rank_gain - band && complexity(fs[k]) < complexity(fs[pick]) &&
+          !(significant(fs[i]) && significant(fs[k]) && significantly_better(c, fs[i], fs[k])))
+        pick = k;
     if (pick != i)
       std::rotate(fs.begin() + static_cast<std::ptrdiff_t>(i), fs.begin() + static_cast<std::ptrdiff_t>(pick),
                   fs.begin() + static_cast<std::ptrdiff_t>(pick) + 1);
@@ -427,22 +450,39 @@ ExtendedModel baseline_extension(const StateSpace& baseline) {
 }
 
 // The screen of a long record (core/diagnosis/screen.hpp): the baseline
-// analysed on `window`, every cause screened there. Into res->screening;
-// returns the causes it screens out. `none` (may be null) gets the `none`
-// finding of the window when no cause passes.
-std::vector<Cause> screen_window(const Dataset& window, const Dataset& valid_window, Eigen::Index valid_offset,
-                                 const Controller* controller, const StateSpace& baseline,
-                                 const StateSpace* identified, const DiagnosisOptions& options,
-                                 const CancelToken* cancel, DiagnosisResult* res) {
+// analysed on `window` (the first samples of `ident`), every cause screened
+// there, and those of CauseEntry::screen_last_window on the last as many
+// samples of `ident` too. Into res->screening; returns the causes it screens
+// out. When none passes, res gets the `none` finding of the window.
+std::vector<Cause> screen_window(const Dataset& ident, const Dataset& window, const Dataset& valid_window,
+                                 Eigen::Index valid_offset, const Controller* controller,
+                                 const StateSpace& baseline, const StateSpace* identified,
+                                 const DiagnosisOptions& options, const CancelToken* cancel, DiagnosisResult* res) {
   DiagnosisContext sc(window, valid_window, valid_offset, controller, baseline, identified, options, cancel);
   sc.base = baseline_extension(baseline);
   analyse_baseline(&sc);
   analyse_residual(&sc);
   std::vector<Cause> out;
   res->screen_samples = window.samples();
+  const Dataset last = ident.segment(ident.samples() - window.samples(), window.samples());
+  std::unique_ptr<DiagnosisContext> lc;  // the last window's, when a cause needs it
   for (const CauseEntry& entry : cause_table()) {
-    res->screening.push_back(screen_cause(sc, entry));
-    if (!res->screening.back().passed) out.push_back(entry.cause);
+    DiagnosisResult::Screened s = screen_cause(sc, entry);
+    if (entry.screen_last_window) {
+      if (!lc) {
+        lc = std::make_unique<DiagnosisContext>(last, valid_window, valid_offset, controller, baseline, identified,
+                                                options, cancel);
+        lc->base = baseline_extension(baseline);
+        analyse_baseline(lc.get());
+        analyse_residual(lc.get());
+      }
+      const DiagnosisResult::Screened s2 = screen_cause(*lc, entry);
+      s.p_value = std::min(1.0, 2.0 * std::min(s.p_value, s2.p_value));
+      s.passed = s.p_value <= options.screen_level;
+      s.test += " (first and last windows)";
+    }
+    res->screening.push_back(s);
+    if (!s.passed) out.push_back(entry.cause);
   }
   if (out.size() == cause_table().size()) {
     // Nothing to fit: the result is the window's.
@@ -512,7 +552,7 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   std::vector<Cause> screened_out;
   if (screen) {
     const Dataset valid_window = validation.segment(0, std::min(validation.samples(), options.screen_samples));
-    screened_out = screen_window(id_window, valid_window, validation_offset, closed ? controller : nullptr, baseline,
+    screened_out = screen_window(identification, id_window, valid_window, validation_offset, closed ? controller : nullptr, baseline,
                                  identified, options, cancel, &res);
     if (screened_out.size() == cause_table().size()) {
       res.status = Status::kSuccess;

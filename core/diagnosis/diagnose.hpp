@@ -201,7 +201,7 @@ struct DiagnosisOptions {
   Eigen::Index screen_samples = 5000;
   /// Level of the screen (a lenient one: the screen only saves the fits of
   /// causes the window shows no trace of). In (0, 1].
-  double screen_level = 0.05;
+  double screen_level = 0.01;
 
   /// Checks every field's range; `why` (may be null) gets the violations,
   /// e.g. "max_delay = -1, must be >= 0; ".
@@ -228,6 +228,8 @@ const char* to_string(FindingStatus status);
 
 struct Finding {
   Cause cause = Cause::kNone;
+  /// The alternatives its fit searched (Candidate::search_multiplicity).
+  double search_multiplicity = 1.0;
   FindingStatus status = FindingStatus::kConfirmed;
   /// Why a finding is unconfirmed (empty when confirmed).
   std::string status_reason;

@@ -193,8 +193,75 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
   return wf;
 }
 
+namespace {
+
+// Σ_{f < x} P[f mod M] for any x, from the running sums `cum` of P over one
+// period (whole periods plus a prefix).
+double circular_prefix(const std::vector<double>& cum, Eigen::Index M, Eigen::Index x) {
+  const double total = cum[static_cast<size_t>(M)];
+  const Eigen::Index q = x >= 0 ? x / M : -((-x + M - 1) / M);
+  return static_cast<double>(q) * total + cum[static_cast<size_t>(x - q * M)];
+}
+
+}  // namespace
+
+NoiseDensity noise_density(const Eigen::MatrixXd& w, const CancelToken* cancel) {
+  // The periodogram |W|²/L of each row zero-padded to M >= 2L (so that a
+  // sum against it is the linear, not circular, correlation), then two
+  // estimates per frequency, the larger kept: the mean over ±8 DFT bins of
+  // the record, and the mean without the bins within ±2 of f. An extension
+  // removes power near its own frequencies (a fitted line leaves a hole in
+  // the residual's spectrum), which would make the noise look smaller
+  // exactly where its change is; and a peak the whitening left (a slow
+  // drift at DC) must count.
+  NoiseDensity d;
+  d.L = w.cols();
+  d.M = fast_fft_size(2 * d.L);
+  d.sigma2 = w.size() > 0 ? w.squaredNorm() / static_cast<double>(w.size()) : 0.0;
+  const Eigen::Index M = d.M, L = d.L;
+  const Eigen::Index half_width = std::max<Eigen::Index>(1, 8 * M / L);
+  const Eigen::Index gap = 2 * M / L;
+  const double count_all = static_cast<double>(2 * half_width + 1),
+               count_out = static_cast<double>(2 * (half_width - gap));
+  CancelPoller poller(cancel, "noise density");
+  Eigen::FFT<double> fft;
+  std::vector<double> buf(static_cast<size_t>(M));
+  std::vector<std::complex<double>> W;
+  for (Eigen::Index i = 0; i < w.rows(); ++i) {
+    poller.work(5.0 * static_cast<double>(M) * std::log2(static_cast<double>(M)));
+    std::fill(buf.begin(), buf.end(), 0.0);
+    for (Eigen::Index k = 0; k < L; ++k) buf[static_cast<size_t>(k)] = w(i, k);
+    fft.fwd(W, buf);
+    std::vector<double> cum(static_cast<size_t>(M) + 1, 0.0);
+    for (Eigen::Index f = 0; f < M; ++f)
+      cum[static_cast<size_t>(f) + 1] =
+          cum[static_cast<size_t>(f)] + std::norm(W[static_cast<size_t>(f)]) / static_cast<double>(L);
+    auto window_sum = [&](Eigen::Index lo, Eigen::Index hi) {
+      return circular_prefix(cum, M, hi + 1) - circular_prefix(cum, M, lo);
+    };
+    std::vector<double> sf(static_cast<size_t>(M));
+    for (Eigen::Index f = 0; f < M; ++f) {
+      const double all = window_sum(f - half_width, f + half_width) / count_all;
+      const double out = (window_sum(f - half_width, f - gap - 1) + window_sum(f + gap + 1, f + half_width)) / count_out;
+      sf[static_cast<size_t>(f)] = std::max(all, out);
+    }
+    d.density.push_back(std::move(sf));
+  }
+  return d;
+}
+
+SharedWhitening shared_whitening(const Evaluation& before, Eigen::Index rows, Eigen::Index N,
+                                 const CancelToken* cancel) {
+  SharedWhitening s;
+  const Eigen::MatrixXd rb = before.residual.reshaped(rows, N);
+  s.filter = whitening(rb, kWhiteningOrder);
+  s.whitened_before = s.filter.apply(rb);
+  s.noise = noise_density(s.whitened_before, cancel);
+  return s;
+}
+
 MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& before, Eigen::Index rows,
-                                   Eigen::Index N, const CancelToken* cancel, const Whitening* filter) {
+                                   Eigen::Index N, const CancelToken* cancel, const SharedWhitening* shared) {
   // Whitened by the extension's residual filter (AR prediction-error filter
   // per channel, unit innovation variance), e_before = n + Δ if the effect
   // is real and n if not, with Δ = ŝ_after − ŝ_before the change of the
@@ -202,66 +269,45 @@ MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& be
   // whitened noise, estimated by the whitened e_after. The statistic is the
   // matched filter S = ⟨e_before, Δ⟩ / √Var⟨n, Δ⟩.
   //
-  // The variance is taken where Δ lives: Var⟨n, Δ⟩ = Σ_f |Δ(f)|² s(f) / M
-  // (DFT of length M ≥ 2N, zero-padded, so that the sum is the linear, not
-  // circular, correlation), with s(f) the spectral density of the whitened
-  // noise estimated by the periodogram of the whitened e_after averaged over
-  // ±8 DFT bins (see below). For white noise this is σ²‖Δ‖²; where the whitening left
-  // power (a slow drift an AR filter under-fits, which an offset or a gain
-  // change lives on), the variance grows with it, and S is not inflated.
-  // τ = Var / (σ² ‖Δ‖²) is reported as the effective correlation time.
+  // The variance is taken where Δ lives: Var⟨n, Δ⟩ = Σ_f |Δ(f)|² s(f) / M,
+  // with s(f) the smoothed spectral density of the whitened noise
+  // (noise_density). For white noise this is σ²‖Δ‖²; where the whitening
+  // left power (a slow drift an AR filter under-fits, which an offset or a
+  // gain change lives on), the variance grows with it, and S is not
+  // inflated. τ = Var / (σ² ‖Δ‖²) is reported as the effective correlation
+  // time. With `shared` the filter, e_before whitened and the noise are the
+  // baseline's (a small change: the screen's probes).
   MatchedStatistic m;
-  const Eigen::MatrixXd ra = after.residual.reshaped(rows, N), rb = before.residual.reshaped(rows, N);
-  const Whitening wf = filter != nullptr ? *filter : whitening(ra, kWhiteningOrder);
+  const Eigen::MatrixXd ra = after.residual.reshaped(rows, N);
+  Whitening own_filter;
+  if (shared == nullptr) own_filter = whitening(ra, kWhiteningOrder);
+  const Whitening& wf = shared != nullptr ? shared->filter : own_filter;
   m.order = wf.order;
-  const Eigen::MatrixXd wa = wf.apply(ra), wb = wf.apply(rb);
+  const Eigen::MatrixXd wa = wf.apply(ra);
+  const Eigen::MatrixXd wb = shared != nullptr ? shared->whitened_before : wf.apply(before.residual.reshaped(rows, N));
   const Eigen::MatrixXd delta = wb - wa;
   const Eigen::Index L = wa.cols();
   m.samples = static_cast<double>(L);
-  const double n_eff = static_cast<double>(wa.size());
-  const double sigma2 = n_eff > 0 ? wa.squaredNorm() / n_eff : 0.0;
+  NoiseDensity own_noise;
+  if (shared == nullptr && L >= 16) own_noise = noise_density(wa, cancel);
+  const NoiseDensity& noise = shared != nullptr ? shared->noise : own_noise;
+  const double sigma2 = noise.sigma2;
   const double dd = delta.squaredNorm();
-  if (!(sigma2 > 0) || !(dd > 0) || !std::isfinite(dd) || L < 16) return m;
+  if (!(sigma2 > 0) || !(dd > 0) || !std::isfinite(dd) || L < 16 || noise.L != L) return m;
   CancelPoller poller(cancel, "matched statistic");
-  const Eigen::Index M = fast_fft_size(2 * L);
-  const Eigen::Index half_width = std::max<Eigen::Index>(1, 8 * M / L);  // ±8 DFT bins of the record
+  const Eigen::Index M = noise.M;
   Eigen::FFT<double> fft;
   std::vector<double> buf(static_cast<size_t>(M));
-  std::vector<std::complex<double>> W, D;
+  std::vector<std::complex<double>> D;
   double var = 0;
   for (Eigen::Index i = 0; i < rows; ++i) {
-    poller.work(10.0 * static_cast<double>(M) * std::log2(static_cast<double>(M)));
-    std::fill(buf.begin(), buf.end(), 0.0);
-    for (Eigen::Index k = 0; k < L; ++k) buf[static_cast<size_t>(k)] = wa(i, k);
-    fft.fwd(W, buf);
+    poller.work(5.0 * static_cast<double>(M) * std::log2(static_cast<double>(M)));
     std::fill(buf.begin(), buf.end(), 0.0);
     for (Eigen::Index k = 0; k < L; ++k) buf[static_cast<size_t>(k)] = delta(i, k);
     fft.fwd(D, buf);
-    // Periodogram |W|²/L, then its running mean over ±half_width bins
-    // (circular: the spectrum is periodic).
-    std::vector<double> P(static_cast<size_t>(M)), cum(static_cast<size_t>(M) + 1, 0.0);
-    for (Eigen::Index f = 0; f < M; ++f) P[static_cast<size_t>(f)] = std::norm(W[static_cast<size_t>(f)]) / static_cast<double>(L);
-    for (Eigen::Index f = 0; f < M; ++f) cum[static_cast<size_t>(f) + 1] = cum[static_cast<size_t>(f)] + P[static_cast<size_t>(f)];
-    // Σ_{f < x} P[f mod M] for any x (whole periods plus a prefix).
-    const double total = cum[static_cast<size_t>(M)];
-    auto prefix = [&](Eigen::Index x) {
-      const Eigen::Index q = x >= 0 ? x / M : -((-x + M - 1) / M);
-      return static_cast<double>(q) * total + cum[static_cast<size_t>(x - q * M)];
-    };
-    auto window_sum = [&](Eigen::Index lo, Eigen::Index hi) { return prefix(hi + 1) - prefix(lo); };
-    // Two estimates, the larger kept: the mean over ±8 bins, and the mean
-    // without the bins within ±2 of f. The extension removed power near
-    // its own frequencies (a fitted line leaves a hole in the residual's
-    // spectrum), which would make the noise look smaller exactly where Δ
-    // is; and a peak the whitening left (a slow drift at DC) must count.
-    const Eigen::Index gap = 2 * M / L;
-    const double count_all = static_cast<double>(2 * half_width + 1), count_out = static_cast<double>(2 * (half_width - gap));
-    for (Eigen::Index f = 0; f < M; ++f) {
-      const double all = window_sum(f - half_width, f + half_width) / count_all;
-      const double out = (window_sum(f - half_width, f - gap - 1) + window_sum(f + gap + 1, f + half_width)) / count_out;
-      const double sf = std::max(all, out);
-      var += std::norm(D[static_cast<size_t>(f)]) * sf / static_cast<double>(M);
-    }
+    const std::vector<double>& sf = noise.density[static_cast<size_t>(i)];
+    for (Eigen::Index f = 0; f < M; ++f)
+      var += std::norm(D[static_cast<size_t>(f)]) * sf[static_cast<size_t>(f)] / static_cast<double>(M);
   }
   if (!(var > 0) || !std::isfinite(var)) return m;
   // At least white along Δ: the whitening aims at a flat unit spectrum, and

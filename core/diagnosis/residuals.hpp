@@ -90,12 +90,31 @@ struct MatchedStatistic {
   double samples = 0.0;    ///< whitened samples per channel
   int order = 0;           ///< of the whitening filter
 };
-/// `filter` (may be null): the whitening filter to use instead of one fitted
-/// on after's residual (the screen's probes, whose change is small, share
-/// the baseline's).
+/// The smoothed spectral density of whitened noise w (rows × L) that the
+/// matched statistic's variance is taken from (residuals.cpp).
+struct NoiseDensity {
+  Eigen::Index M = 0, L = 0;  ///< FFT length (>= 2L) and samples
+  std::vector<std::vector<double>> density;  ///< per row, M values
+  double sigma2 = 0.0;        ///< mean square of w
+};
+NoiseDensity noise_density(const Eigen::MatrixXd& w, const CancelToken* cancel = nullptr);
+
+/// The baseline's whitening, shared by many small changes of it (the
+/// screen's probes): its filter, its whitened residual and that residual's
+/// noise density.
+struct SharedWhitening {
+  Whitening filter;
+  Eigen::MatrixXd whitened_before;
+  NoiseDensity noise;
+};
+SharedWhitening shared_whitening(const Evaluation& before, Eigen::Index rows, Eigen::Index N,
+                                 const CancelToken* cancel = nullptr);
+
+/// `shared` (may be null): the baseline's whitening, used instead of a filter
+/// and a noise estimate from after's residual.
 MatchedStatistic matched_statistic(const Evaluation& after, const Evaluation& before, Eigen::Index rows,
                                    Eigen::Index N, const CancelToken* cancel = nullptr,
-                                   const Whitening* filter = nullptr);
+                                   const SharedWhitening* shared = nullptr);
 
 /// Tests `after` (the extension, `parameters` added) against `before` (the
 /// baseline), both evaluated on the identification data (`rows` stacked

@@ -26,13 +26,18 @@ DiagnosisResult::Screened screen_cause(const DiagnosisContext& c, const CauseEnt
   if (entry.probes != nullptr) {
     s.test = "probes";
     const std::vector<Probe> probes = entry.probes(c);
-    // A probe's change is small: the baseline's whitening filter serves.
-    const Whitening filter = whitening(c.before.residual.reshaped(rows, c.N), kWhiteningOrder);
+    // A probe's change is small: the baseline's whitening serves.
+    const SharedWhitening shared = shared_whitening(c.before, rows, c.N, c.cancel);
     for (const Probe& p : probes) {
       const Evaluation e = evaluate(p.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-      const MatchedStatistic ms = matched_statistic(e, c.before, rows, c.N, c.cancel, &filter);
-      if (ms.valid && std::isfinite(ms.statistic))
-        best = std::min(best, 2.0 * normal_upper_tail(std::abs(ms.statistic)) * std::max(1.0, p.looks));
+      // A probe whose simulation diverges (a delay or a clip that
+      // destabilises the loop) tells nothing.
+      if (!std::isfinite(e.fit.cost)) continue;
+      const MatchedStatistic ms = matched_statistic(e, c.before, rows, c.N, c.cancel, &shared);
+      if (ms.valid && std::isfinite(ms.statistic)) {
+        const double tail = p.one_sided ? normal_upper_tail(ms.statistic) : 2.0 * normal_upper_tail(std::abs(ms.statistic));
+        best = std::min(best, tail * std::max(1.0, p.looks));
+      }
       c.check();
     }
     best *= static_cast<double>(std::max<size_t>(1, probes.size()));

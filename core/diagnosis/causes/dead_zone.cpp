@@ -40,6 +40,7 @@ std::vector<Probe> probe_dead_zone(const DiagnosisContext& c) {
       Probe p{c.base};
       p.model.dead_zone = Eigen::VectorXd::Zero(c.m);
       p.model.dead_zone(j) = magnitude_quantile(c.ident.u.row(j), share);
+      p.one_sided = true;
       out.push_back(std::move(p));
     }
   return out;

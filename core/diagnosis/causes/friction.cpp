@@ -106,6 +106,7 @@ std::vector<Probe> probe_friction(const DiagnosisContext& c) {
       Probe p{c.base};
       p.model.friction = 0.05 * c.ustd(j) * Eigen::VectorXd::Unit(c.m, j);
       p.model.velocity_output = o;
+      p.one_sided = true;
       out.push_back(std::move(p));
     }
   return out;

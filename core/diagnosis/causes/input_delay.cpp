@@ -243,7 +243,7 @@ std::vector<Probe> probe_input_delay(const DiagnosisContext& c) {
       if (d > max_d) continue;
       Eigen::VectorXi dj = Eigen::VectorXi::Zero(c.m);
       dj(j) = d;
-      out.push_back(Probe{delayed(c.base, dj)});
+      out.push_back(Probe{delayed(c.base, dj), 1.0, true});
     }
   return out;
 }

@@ -46,6 +46,7 @@ std::vector<Probe> probe_input_saturation(const DiagnosisContext& c) {
       Probe p{c.base};
       p.model.saturation = Eigen::VectorXd::Constant(c.m, 1e300);
       p.model.saturation(j) = magnitude_quantile(c.ident.u.row(j), 1.0 - share);
+      p.one_sided = true;
       out.push_back(std::move(p));
     }
   return out;
