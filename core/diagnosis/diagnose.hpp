@@ -194,13 +194,14 @@ struct DiagnosisOptions {
   bool validation_continues = true;
   /// Screening of long records: when the identification data have more than
   /// this many samples, every cause is first tested on their first
-  /// `screen_samples` samples by a cheap test (small probes of the cause, or
-  /// its fit there: core/diagnosis/screen.hpp), and only the causes it passes
-  /// at `screen_level` are fitted and tested on the whole data. 0 = no
+  /// `screen_samples` samples by a cheap test (small probes of the cause, a
+  /// periodogram test of the line, or its own fit there:
+  /// core/diagnosis/screen.hpp), and only the causes that pass at
+  /// `screen_level` are fitted and tested on the whole data. 0 = no
   /// screening (every cause fitted on the whole data); else >= 500.
   Eigen::Index screen_samples = 5000;
-  /// Level of the screen (a lenient one: the screen only saves the fits of
-  /// causes the window shows no trace of). In (0, 1].
+  /// Level of the screen: a cause whose screen p-value exceeds it is not
+  /// fitted. In (0, 1].
   double screen_level = 0.01;
 
   /// Checks every field's range; `why` (may be null) gets the violations,
