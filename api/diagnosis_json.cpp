@@ -151,7 +151,10 @@ json diagnosis_json(const DiagnosisResult& d, double dt) {
   } else {
     json causes = json::array();
     for (const DiagnosisResult::Screened& x : d.screening)
-      causes.push_back({{"cause", to_string(x.cause)}, {"test", x.test}, {"p_value", number_json(x.p_value)},
+      causes.push_back({{"cause", to_string(x.cause)},
+                        {"test", x.test},
+                        {"windows", x.last_window ? json::array({"first", "last"}) : json::array({"first"})},
+                        {"p_value", number_json(x.p_value)},
                         {"passed", x.passed}});
     j["screening"] = {{"samples", d.screen_samples}, {"causes", causes}};
   }

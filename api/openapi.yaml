@@ -791,6 +791,10 @@ components:
                 properties:
                   cause: {type: string}
                   test: {type: string, enum: [probes, residual, fit]}
+                  windows:
+                    type: array
+                    description: the windows screened (a change of the plant is screened on the last one too; the p-value is then the smaller times 2)
+                    items: {type: string, enum: [first, last]}
                   p_value: {type: number, nullable: true}
                   passed: {type: boolean}
     Dataset:

@@ -479,7 +479,7 @@ std::vector<Cause> screen_window(const Dataset& ident, const Dataset& window, co
       const DiagnosisResult::Screened s2 = screen_cause(*lc, entry);
       s.p_value = std::min(1.0, 2.0 * std::min(s.p_value, s2.p_value));
       s.passed = s.p_value <= options.screen_level;
-      s.test += " (first and last windows)";
+      s.last_window = true;
     }
     res->screening.push_back(s);
     if (!s.passed) out.push_back(entry.cause);

@@ -283,7 +283,8 @@ struct DiagnosisResult {
     Cause cause = Cause::kNone;
     double p_value = 1.0;
     bool passed = true;
-    std::string test;  ///< how it was screened ("probes" or "fit")
+    std::string test;  ///< how it was screened ("probes", "residual" or "fit")
+    bool last_window = false;  ///< screened on the last window too (CauseEntry::screen_last_window)
   };
   std::vector<Screened> screening;  ///< empty: no screen (every cause fitted)
   Eigen::Index screen_samples = 0;  ///< the screening window's length (0: none)
