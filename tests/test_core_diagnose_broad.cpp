@@ -89,6 +89,7 @@ struct Board {
   std::map<std::string, Tally> per_cause, per_kind;
   Tally all, clean;
   std::string misses;
+  int skipped = 0;  ///< cases the generator could not draw (no well-behaved loop)
 
   void add(const DiagnosisRun& r, const DiagnosisVerdict& v) {
     const std::string truth = to_string(r.hc.cause);
@@ -135,6 +136,7 @@ struct Board {
       << "parameter containing the estimate; true value inside the top finding's 95 % interval: "
       << pct(intervals.covered, intervals.judged) << (intervals.incomplete.empty() ? "" : "; incomplete: " + intervals.incomplete)
       << "\n";
+    if (skipped > 0) o << "skipped: " << skipped << " cases the generator could not draw\n";
     return o.str();
   }
 };
@@ -160,7 +162,18 @@ void run_board(const std::vector<std::uint64_t>& seeds, int clean_per_seed, Boar
       if (cause == Cause::kNone || !cause_selected(cause)) continue;
       for (HiddenPlant kind : kKinds) {
         if (!in_shard(index++)) continue;
-        const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({cause}, kind, seed));
+        HiddenCase hc;
+        try {
+          hc = broad_hidden_case({cause}, kind, seed);
+        } catch (const std::exception& e) {
+          // The generator found no well-behaved draw (the loop with the
+          // effect diverges): no case, said so.
+          std::cout << "skip " << to_string(cause) << " | " << to_string(kind) << " | seed " << seed
+                    << " | no case: " << e.what() << "\n" << std::flush;
+          ++board->skipped;
+          continue;
+        }
+        const DiagnosisRun r = run_diagnosis_case(std::move(hc));
         const DiagnosisVerdict v = judge(r);
         board->add(r, v);
         if (print_lines)
@@ -174,7 +187,9 @@ void run_board(const std::vector<std::uint64_t>& seeds, int clean_per_seed, Boar
       for (HiddenPlant kind : kKinds)
         for (int j = 0; j < clean_per_seed; ++j) {
           if (!in_shard(index++)) continue;
-          const std::uint64_t clean_seed = 1000u + static_cast<std::uint64_t>(clean_per_seed) * si + static_cast<std::uint64_t>(j);
+          // By the seed's value, so that a run of a later range of seeds continues the same clean records.
+          const std::uint64_t clean_seed =
+              1000u + static_cast<std::uint64_t>(clean_per_seed) * (seed - 1) + static_cast<std::uint64_t>(j);
           const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({}, kind, clean_seed));
           const DiagnosisVerdict v = judge(r);
           board->add(r, v);
