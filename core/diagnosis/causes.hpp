@@ -61,6 +61,12 @@ struct Probe {
 /// The `share` quantile of |s| (share in [0, 1]).
 double magnitude_quantile(const Eigen::RowVectorXd& s, double share);
 
+/// One probe per entry j of a vector part of `start` (an offset, a gain, a
+/// limit): the part set to `rest` with entry j set to value(j).
+std::vector<Probe> entry_probes(const ExtendedModel& start, Eigen::VectorXd ExtendedModel::*field,
+                                const Eigen::VectorXd& rest, const std::function<double(Eigen::Index)>& value,
+                                bool one_sided = false);
+
 /// What the fit functions share. Built by diagnose() once per call; the
 /// references point to diagnose()'s arguments.
 struct DiagnosisContext {

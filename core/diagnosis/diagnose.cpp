@@ -70,6 +70,15 @@ double mean_or(const Eigen::VectorXd& v, double fallback) {
   return n ? s / n : fallback;
 }
 
+// The baseline plant of every context (K and F removed).
+ExtendedModel baseline_extension(const StateSpace& baseline) {
+  ExtendedModel base;
+  base.plant = baseline;
+  base.plant.K.resize(0, 0);
+  base.plant.F.resize(0, 0);
+  return base;
+}
+
 // Under `simulation: auto`, a stable baseline on closed-loop data: the
 // measured u carries the controller's response to the disturbances, and a
 // free run on it reproduces the disturbances' open-loop effect, which the
@@ -79,10 +88,7 @@ double mean_or(const Eigen::VectorXd& v, double fallback) {
 // closed loop, where the residual is the disturbance as the loop shaped it.
 SimulationChoice prefer_closed_loop(const StateSpace& baseline, const Dataset& ident, const Controller& controller,
                                     const SimulationChoice& open, const CancelToken* cancel) {
-  ExtendedModel base;
-  base.plant = baseline;
-  base.plant.K.resize(0, 0);
-  base.plant.F.resize(0, 0);
+  const ExtendedModel base = baseline_extension(baseline);
   const Evaluation eo = evaluate(base, ident, nullptr, 0, false, nullptr, cancel);
   const Evaluation ec = evaluate(base, ident, &controller, 0, false, nullptr, cancel);
   const double fo = mean_or(eo.fit.fit_percent, -kInf), fc = mean_or(ec.fit.fit_percent, -kInf);
@@ -438,15 +444,6 @@ void add_second_effect(const DiagnosisContext& first, const std::vector<Cause>& 
   res->extended_model = f.model;
   res->fit_percent_after = f.fit_percent_after;
   res->input_fit_percent_after = f.input_fit_percent_after;
-}
-
-// The baseline plant of every context (K and F removed).
-ExtendedModel baseline_extension(const StateSpace& baseline) {
-  ExtendedModel base;
-  base.plant = baseline;
-  base.plant.K.resize(0, 0);
-  base.plant.F.resize(0, 0);
-  return base;
 }
 
 // The screen of a long record (core/diagnosis/screen.hpp): the baseline

@@ -18,6 +18,20 @@ double magnitude_quantile(const Eigen::RowVectorXd& s, double share) {
   return *at;
 }
 
+std::vector<Probe> entry_probes(const ExtendedModel& start, Eigen::VectorXd ExtendedModel::*field,
+                                const Eigen::VectorXd& rest, const std::function<double(Eigen::Index)>& value,
+                                bool one_sided) {
+  std::vector<Probe> out;
+  for (Eigen::Index j = 0; j < rest.size(); ++j) {
+    Probe p{start};
+    p.model.*field = rest;
+    (p.model.*field)(j) = value(j);
+    p.one_sided = one_sided;
+    out.push_back(std::move(p));
+  }
+  return out;
+}
+
 DiagnosisResult::Screened screen_cause(const DiagnosisContext& c, const CauseEntry& entry) {
   DiagnosisResult::Screened s;
   s.cause = entry.cause;

@@ -35,14 +35,11 @@ std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
 std::vector<Probe> probe_dead_zone(const DiagnosisContext& c) {
   // A dead zone over the smallest 5 % and 30 % of each command.
   std::vector<Probe> out;
-  for (int j = 0; j < c.m; ++j)
-    for (double share : {0.05, 0.3}) {
-      Probe p{c.base};
-      p.model.dead_zone = Eigen::VectorXd::Zero(c.m);
-      p.model.dead_zone(j) = magnitude_quantile(c.ident.u.row(j), share);
-      p.one_sided = true;
+  for (double share : {0.05, 0.3})
+    for (Probe& p : entry_probes(c.base, &ExtendedModel::dead_zone, Eigen::VectorXd::Zero(c.m),
+                                 [&c, share](Eigen::Index j) { return magnitude_quantile(c.ident.u.row(j), share); },
+                                 true))
       out.push_back(std::move(p));
-    }
   return out;
 }
 

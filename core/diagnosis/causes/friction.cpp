@@ -101,14 +101,13 @@ std::vector<Probe> probe_friction(const DiagnosisContext& c) {
   // each output (the measured motion carries the noise the residual carries,
   // so a probe along it would correlate with any residual).
   std::vector<Probe> out;
-  for (int o = 0; o < c.q; ++o)
-    for (int j = 0; j < c.m; ++j) {
-      Probe p{c.base};
-      p.model.friction = 0.05 * c.ustd(j) * Eigen::VectorXd::Unit(c.m, j);
-      p.model.velocity_output = o;
-      p.one_sided = true;
+  for (int o = 0; o < c.q; ++o) {
+    ExtendedModel start = c.base;
+    start.velocity_output = o;
+    for (Probe& p : entry_probes(start, &ExtendedModel::friction, Eigen::VectorXd::Zero(c.m),
+                                 [&c](Eigen::Index j) { return 0.05 * c.ustd(j); }, true))
       out.push_back(std::move(p));
-    }
+  }
   return out;
 }
 

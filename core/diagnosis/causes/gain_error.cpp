@@ -34,13 +34,9 @@ std::vector<Candidate> fit_gain_error(const DiagnosisContext& c) {
 }
 
 std::vector<Probe> probe_gain_error(const DiagnosisContext& c) {
-  std::vector<Probe> out;
-  for (int j = 0; j < c.m; ++j) {
-    Probe p{c.base};
-    p.model.input_gain = Eigen::VectorXd::Ones(c.m) + 0.05 * Eigen::VectorXd::Unit(c.m, j);
-    out.push_back(std::move(p));
-  }
-  return out;
+  // 5 % more gain on each input.
+  return entry_probes(c.base, &ExtendedModel::input_gain, Eigen::VectorXd::Ones(c.m),
+                      [](Eigen::Index) { return 1.05; });
 }
 
 }  // namespace loopid::diagnosis

@@ -20,13 +20,9 @@ std::vector<Candidate> fit_input_offset(const DiagnosisContext& c) {
 }
 
 std::vector<Probe> probe_input_offset(const DiagnosisContext& c) {
-  std::vector<Probe> out;
-  for (int j = 0; j < c.m; ++j) {
-    Probe p{c.base};
-    p.model.input_offset = 0.1 * c.ustd(j) * Eigen::VectorXd::Unit(c.m, j);
-    out.push_back(std::move(p));
-  }
-  return out;
+  // A tenth of each input's spread on that input.
+  return entry_probes(c.base, &ExtendedModel::input_offset, Eigen::VectorXd::Zero(c.m),
+                      [&c](Eigen::Index j) { return 0.1 * c.ustd(j); });
 }
 
 }  // namespace loopid::diagnosis

@@ -41,14 +41,13 @@ std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
 std::vector<Probe> probe_input_saturation(const DiagnosisContext& c) {
   // A limit that clips the largest 2 % and 20 % of each command.
   std::vector<Probe> out;
-  for (int j = 0; j < c.m; ++j)
-    for (double share : {0.02, 0.2}) {
-      Probe p{c.base};
-      p.model.saturation = Eigen::VectorXd::Constant(c.m, 1e300);
-      p.model.saturation(j) = magnitude_quantile(c.ident.u.row(j), 1.0 - share);
-      p.one_sided = true;
+  for (double share : {0.02, 0.2})
+    for (Probe& p : entry_probes(c.base, &ExtendedModel::saturation, Eigen::VectorXd::Constant(c.m, 1e300),
+                                 [&c, share](Eigen::Index j) {
+                                   return magnitude_quantile(c.ident.u.row(j), 1.0 - share);
+                                 },
+                                 true))
       out.push_back(std::move(p));
-    }
   return out;
 }
 

@@ -23,13 +23,9 @@ std::vector<Candidate> fit_output_offset(const DiagnosisContext& c) {
 }
 
 std::vector<Probe> probe_output_offset(const DiagnosisContext& c) {
-  std::vector<Probe> out;
-  for (int i = 0; i < c.q; ++i) {
-    Probe p{c.base};
-    p.model.output_offset = 0.1 * c.ystd(i) * Eigen::VectorXd::Unit(c.q, i);
-    out.push_back(std::move(p));
-  }
-  return out;
+  // A tenth of each output's spread on that output.
+  return entry_probes(c.base, &ExtendedModel::output_offset, Eigen::VectorXd::Zero(c.q),
+                      [&c](Eigen::Index i) { return 0.1 * c.ystd(i); });
 }
 
 }  // namespace loopid::diagnosis

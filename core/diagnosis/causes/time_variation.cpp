@@ -137,13 +137,13 @@ std::vector<Probe> probe_time_variation(const DiagnosisContext& c) {
   // A 5 % change of each input gain at a quarter, half and three quarters
   // of the window.
   std::vector<Probe> out;
-  for (double at : {0.25, 0.5, 0.75})
-    for (int j = 0; j < c.m; ++j) {
-      Probe p{c.base};
-      p.model.change_sample = static_cast<Eigen::Index>(at * static_cast<double>(c.N));
-      p.model.change_ratio = Eigen::VectorXd::Ones(c.m) + 0.05 * Eigen::VectorXd::Unit(c.m, j);
+  for (double at : {0.25, 0.5, 0.75}) {
+    ExtendedModel start = c.base;
+    start.change_sample = static_cast<Eigen::Index>(at * static_cast<double>(c.N));
+    for (Probe& p : entry_probes(start, &ExtendedModel::change_ratio, Eigen::VectorXd::Ones(c.m),
+                                 [](Eigen::Index) { return 1.05; }))
       out.push_back(std::move(p));
-    }
+  }
   return out;
 }
 
