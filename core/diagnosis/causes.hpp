@@ -105,7 +105,18 @@ struct DiagnosisContext {
   BaselineResidual residual;  ///< residual analysis of `before`
   Eigen::VectorXd ustd, ystd;  ///< std of each measured input / output (at least 1e-12): typical scales
   Eigen::VectorXd umax;        ///< max |u_j| of each measured input (at least 1e-12)
+  /// max |u_j| of the command the baseline's simulation applies (at least
+  /// 1e-12): the measured u in open loop; in closed loop the loop's simulated
+  /// command, which an input nonlinearity of the extension acts on (the
+  /// measured u also carries the controller's response to the noise, and
+  /// can reach far beyond it).
+  Eigen::VectorXd command_max;
 
+  /// The command the baseline's simulation applies (see command_max).
+  const Eigen::MatrixXd& command() const {
+    return closed && before.fit.signals.u.rows() == m && before.fit.signals.u.cols() == N ? before.fit.signals.u
+                                                                                          : ident.u;
+  }
 
   /// Throws Cancelled when the cancel token is set.
   void check() const { check_cancel(cancel); }

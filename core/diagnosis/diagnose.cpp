@@ -122,9 +122,12 @@ void analyse_residual(DiagnosisContext* c) {
   c->ustd.resize(c->m);
   c->ystd.resize(c->q);
   c->umax.resize(c->m);
+  c->command_max.resize(c->m);
   for (int j = 0; j < c->m; ++j) {
     c->ustd(j) = std::max(channel_std(c->ident.u.row(j)), 1e-12);
     c->umax(j) = std::max(c->ident.u.row(j).cwiseAbs().maxCoeff(), 1e-12);
+    const double cmax = c->command().row(j).cwiseAbs().maxCoeff();
+    c->command_max(j) = std::isfinite(cmax) ? std::max(cmax, 1e-12) : c->umax(j);
   }
   for (int i = 0; i < c->q; ++i) c->ystd(i) = std::max(channel_std(c->ident.y.row(i)), 1e-12);
 }

@@ -4,11 +4,52 @@
 
 #include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/intervals.hpp"
 
 namespace loopid::diagnosis {
+
+namespace {
+
+// The damped Gauss–Newton step Aug·s = g of a family, with the entries of a
+// non-negative family that sit on their bound 0 and would step below it held
+// there (removed from the system, which is solved again for the others): a
+// projected step. Without it, a step that asks one entry to go negative (two
+// inputs through one direction of a rank-deficient B, with opposite signs)
+// is folded by |θ| into a change the linearisation did not predict, every try
+// is rejected, and the fit stays at θ0.
+Eigen::VectorXd bounded_step(const Eigen::MatrixXd& Aug, const Eigen::VectorXd& g, const Eigen::VectorXd& theta,
+                             bool nonnegative) {
+  const Eigen::Index P = g.size();
+  std::vector<Eigen::Index> free(static_cast<size_t>(P));
+  for (Eigen::Index i = 0; i < P; ++i) free[static_cast<size_t>(i)] = i;
+  Eigen::VectorXd step = Eigen::VectorXd::Zero(P);
+  while (!free.empty()) {
+    const Eigen::Index F = static_cast<Eigen::Index>(free.size());
+    Eigen::MatrixXd A(F, F);
+    Eigen::VectorXd b(F);
+    for (Eigen::Index a = 0; a < F; ++a) {
+      b(a) = g(free[static_cast<size_t>(a)]);
+      for (Eigen::Index c = 0; c < F; ++c) A(a, c) = Aug(free[static_cast<size_t>(a)], free[static_cast<size_t>(c)]);
+    }
+    const Eigen::VectorXd s = A.ldlt().solve(b);
+    step.setZero();
+    std::vector<Eigen::Index> keep;
+    for (Eigen::Index a = 0; a < F; ++a) {
+      const Eigen::Index i = free[static_cast<size_t>(a)];
+      step(i) = s(a);
+      if (!(nonnegative && theta(i) <= 0.0 && s(a) < 0.0)) keep.push_back(i);
+    }
+    if (keep.size() == free.size() || !step.allFinite()) break;
+    free = std::move(keep);
+    if (free.empty()) step.setZero();
+  }
+  return step;
+}
+
+}  // namespace
 
 Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iterations, const StateBasis* shared) {
   Fitted best;
@@ -40,9 +81,10 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
     for (int tries = 0; tries < 8 && !improved; ++tries) {
       Eigen::MatrixXd Aug = JtJ;
       for (Eigen::Index i = 0; i < P; ++i) Aug(i, i) += lambda * std::max(JtJ(i, i), 1e-12);
-      const Eigen::VectorXd step = Aug.ldlt().solve(g);
+      const Eigen::VectorXd step = bounded_step(Aug, g, best.theta, f.nonnegative);
       if (!step.allFinite()) break;
-      const Eigen::VectorXd th = best.theta + step;
+      Eigen::VectorXd th = best.theta + step;
+      if (f.nonnegative) th = th.cwiseMax(0.0);
       ExtendedModel mdl = f.make(th);
       Evaluation e = evaluate(mdl, cx.ident, cx.controller, 0, false, basis, cx.cancel);
       if (e.fit.cost < best.cost) {
@@ -84,24 +126,27 @@ Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Extende
 }
 
 Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
-                          const Eigen::VectorXd& scale, const std::vector<double>& fractions,
+                          const std::vector<Eigen::VectorXd>& scales, const std::vector<double>& fractions,
                           const Eigen::VectorXd& typical, Family* family) {
   const ExtendedModel& base = cx.base;
-  double best = kInf, best_frac = fractions.empty() ? 1.0 : fractions.front();
-  for (double frac : fractions) {
-    ExtendedModel e = base;
-    e.*field = scale * frac;
-    const double cost = evaluate(e, cx.ident, cx.controller, 0, false, &cx.base_basis, cx.cancel).fit.cost;
-    if (cost < best) {
-      best = cost;
-      best_frac = frac;
+  double best = kInf;
+  Eigen::VectorXd start = scales.front() * (fractions.empty() ? 1.0 : fractions.front());
+  for (const Eigen::VectorXd& scale : scales)
+    for (double frac : fractions) {
+      ExtendedModel e = base;
+      e.*field = scale * frac;
+      const double cost = evaluate(e, cx.ident, cx.controller, 0, false, &cx.base_basis, cx.cancel).fit.cost;
+      if (cost < best) {
+        best = cost;
+        start = scale * frac;
+      }
+      cx.check();
     }
-    cx.check();
-  }
   Family f;
   f.cause = cause;
-  f.theta0 = scale * best_frac;
+  f.theta0 = start;
   f.typical = typical;
+  f.nonnegative = true;
   f.make = [&base, field](const Eigen::VectorXd& th) {
     ExtendedModel e = base;
     e.*field = th.cwiseAbs();

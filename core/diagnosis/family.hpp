@@ -9,7 +9,8 @@
 /// point (variable projection). The damping λ starts at 1e-3, is divided by 4
 /// on an accepted step and multiplied by 8 on a rejected one (8 tries per
 /// iteration); the fit stops when no step is accepted or the relative cost
-/// decrease falls below 1e-7.
+/// decrease falls below 1e-7. A non-negative family (Family::nonnegative)
+/// takes projected steps.
 
 #include <Eigen/Dense>
 #include <functional>
@@ -24,6 +25,10 @@ struct Family {
   Cause cause = Cause::kNone;
   Eigen::VectorXd theta0;
   Eigen::VectorXd typical;  ///< scale of each parameter (finite-difference steps)
+  /// Every entry of θ is a magnitude (a level, a width, a limit): θ0 ≥ 0, and
+  /// the fit keeps θ ≥ 0 by projected steps (an entry on 0 that would step
+  /// below it is held there and the step solved for the others).
+  bool nonnegative = false;
   std::function<ExtendedModel(const Eigen::VectorXd&)> make;
 };
 
@@ -44,13 +49,13 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
 Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                    const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical);
 
-/// The family "the baseline with one non-negative vector part set to |θ|" (a
+/// The family "the baseline with one non-negative vector part set to θ" (a
 /// limit, a width) fitted from the best point of a grid θ = frac · scale
-/// (frac over `fractions`, one common to every entry), with the baseline's
-/// basis, `typical` as the parameters' scales and options.max_iterations.
-/// `family` (may be null) gets the family.
+/// (scale over `scales`, frac over `fractions`, one common to every entry),
+/// with the baseline's basis, `typical` as the parameters' scales and
+/// options.max_iterations. `family` (may be null) gets the family.
 Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
-                          const Eigen::VectorXd& scale, const std::vector<double>& fractions,
+                          const std::vector<Eigen::VectorXd>& scales, const std::vector<double>& fractions,
                           const Eigen::VectorXd& typical, Family* family);
 
 /// The intervals of a family's reported parameters at its optimum `theta`

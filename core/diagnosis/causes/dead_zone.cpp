@@ -16,7 +16,7 @@ std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
   // A grid on the half-width common to every input (in input standard
   // deviations), then Levenberg–Marquardt per input from the best point.
   Family f;
-  const Fitted r = fit_magnitude_part(c, Cause::kDeadZone, &ExtendedModel::dead_zone, c.ustd,
+  const Fitted r = fit_magnitude_part(c, Cause::kDeadZone, &ExtendedModel::dead_zone, {c.ustd},
                                       {0.03, 0.08, 0.15, 0.25, 0.4, 0.6, 0.8}, c.ustd, &f);
   const Eigen::VectorXd width = r.theta.cwiseAbs();
   std::ostringstream ev;
@@ -33,11 +33,12 @@ std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
 }
 
 std::vector<Probe> probe_dead_zone(const DiagnosisContext& c) {
-  // A dead zone over the smallest 5 % and 30 % of each command.
+  // A dead zone over the smallest 5 % and 30 % of each command the
+  // simulation applies.
   std::vector<Probe> out;
   for (double share : {0.05, 0.3})
     for (Probe& p : entry_probes(c.base, &ExtendedModel::dead_zone, Eigen::VectorXd::Zero(c.m),
-                                 [&c, share](Eigen::Index j) { return magnitude_quantile(c.ident.u.row(j), share); },
+                                 [&c, share](Eigen::Index j) { return magnitude_quantile(c.command().row(j), share); },
                                  true))
       out.push_back(std::move(p));
   return out;

@@ -52,6 +52,7 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       f.cause = Cause::kFriction;
       f.theta0 = Eigen::VectorXd::Zero(c.m);
       f.typical = c.ustd;
+      f.nonnegative = true;
       f.make = [&base, j, mo](const Eigen::VectorXd& th) {
         ExtendedModel e = base;
         e.friction = th.cwiseAbs();
