@@ -15,6 +15,7 @@
 #include <algorithm>
 #include <nlohmann/json.hpp>
 
+#include "api/diagnosis_plots.hpp"
 #include "api/job.hpp"
 #include "api/model_json.hpp"
 #include "core/diagnosis/diagnose.hpp"
@@ -179,16 +180,12 @@ json run_diagnosis(const JobSpec& spec, const Dataset& identification, const Dat
   const Eigen::Index n_id = std::min(identification.samples(), kMaxSamples);
   const Eigen::Index n_val = std::min(validation.samples(), kMaxSamples);
   const Dataset id_part = identification.segment(0, n_id), val_part = validation.segment(0, n_val);
-  DiagnosisResult d;
-  if (prior) {
-    d = diagnose(baseline, "prior", id_part, val_part, identification.samples(), controller, &result.model, options,
-                 cancel);
-  } else {
-    const Dataset id = remove_means(id_part, result.operating_point);
-    const Dataset val = remove_means(val_part, result.operating_point);
-    d = diagnose(baseline, "identified", id, val, identification.samples(), controller, &result.model, options,
-                 cancel);
-  }
+  // The prior is simulated on the raw signals, the identified model on the
+  // deviations from the operating point.
+  const Dataset id = prior ? id_part : remove_means(id_part, result.operating_point);
+  const Dataset val = prior ? val_part : remove_means(val_part, result.operating_point);
+  const DiagnosisResult d = diagnose(baseline, prior ? "prior" : "identified", id, val, identification.samples(),
+                                     controller, &result.model, options, cancel);
   if (d.status != Status::kSuccess) {
     ErrorDetail detail;
     detail.field = "simulation";
@@ -196,6 +193,7 @@ json run_diagnosis(const JobSpec& spec, const Dataset& identification, const Dat
     throw InputError("diagnosis not possible", {detail}, 422);
   }
   json j = diagnosis_json(d, identification.dt);
+  j["plots"] = diagnosis_plots(d, baseline, val, controller, identification.samples(), 1000, cancel);
   j["samples"] = {{"identification", n_id}, {"validation", n_val},
                   {"note", n_id < identification.samples() || n_val < validation.samples()
                                ? "fitted and measured on the first " + std::to_string(kMaxSamples) +

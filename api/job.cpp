@@ -647,6 +647,8 @@ json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, 
   }
   out["diagnosis"] = diagnosis;
   out["diagnosis_requested"] = wanted;
+  // The prior as given (the report draws its poles, zeros and Bode plots).
+  out["prior_model"] = spec.prior ? model_json(*spec.prior) : json(nullptr);
 
   const double identify_ms = res.timings_ms.count("total") ? res.timings_ms.at("total") : 0.0;
   out["timings_ms"]["identify"] = number_json(identify_ms);

@@ -241,17 +241,49 @@ paths:
       - $ref: '#/components/parameters/JobId'
     get:
       operationId: getJobReport
-      summary: Human report (HTML)
-      description: Status, method, order, Hankel singular values, fits, modes, diagnosis.
+      summary: The engineer's report (HTML)
+      description: |
+        One self-contained page (no script, no external asset; docs/report.md):
+        the validation data against the prior's, the identified and the
+        extended model's simulations, the diagnosis with its evidence plots,
+        the Hankel singular values, the residual tests, poles and zeros,
+        Bode plots, the recursive parameter trajectory, the model. For a
+        failed job, why it stopped; for a running one, its progress.
       responses:
         '200':
-          description: HTML page.
+          description: HTML page, served with a script-free Content-Security-Policy.
           content:
             text/html: {schema: {type: string}}
         '400': {$ref: '#/components/responses/BadRequest'}
         '401': {$ref: '#/components/responses/Unauthorized'}
         '404': {$ref: '#/components/responses/NotFound'}
         '408': {$ref: '#/components/responses/RequestTimeout'}
+        '500': {$ref: '#/components/responses/Internal'}
+        '503': {$ref: '#/components/responses/StoreUnavailable'}
+  /v1/jobs/{id}/model:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      operationId: getJobModel
+      summary: The identified model alone
+      description: |
+        `result.model` in the model JSON format that `prior_model` and
+        `loopid simulate` accept.
+      responses:
+        '200':
+          description: The model.
+          content:
+            application/json:
+              schema: {type: object}
+        '400': {$ref: '#/components/responses/BadRequest'}
+        '401': {$ref: '#/components/responses/Unauthorized'}
+        '404': {$ref: '#/components/responses/NotFound'}
+        '408': {$ref: '#/components/responses/RequestTimeout'}
+        '409':
+          description: '`no-result`: the job has not succeeded.'
+          content:
+            application/problem+json:
+              schema: {$ref: '#/components/schemas/Problem'}
         '500': {$ref: '#/components/responses/Internal'}
         '503': {$ref: '#/components/responses/StoreUnavailable'}
   /v1/datasets:
@@ -562,6 +594,7 @@ components:
             self: {type: string}
             result: {type: string}
             report: {type: string}
+            model: {type: string}
     JobSpec:
       type: object
       additionalProperties: false
@@ -657,6 +690,7 @@ components:
         method_reason: {type: string}
         warnings: {type: array, items: {$ref: '#/components/schemas/Warning'}, description: 'what the user must know about this result (every method; empty when nothing was found)'}
         model: {type: object}
+        prior_model: {type: object, nullable: true, description: 'the prior model as given (MODEL, discrete), null without one'}
         hankel_singular_values: {type: array, items: {type: number, nullable: true}}
         hankel: {type: object, description: 'Hankel size and Markov sequence that chose the order'}
         order_selection: {type: object}
@@ -797,6 +831,29 @@ components:
                     items: {type: string, enum: [first, last]}
                   p_value: {type: number, nullable: true}
                   passed: {type: boolean}
+        plots:
+          type: object
+          description: |
+            What the report draws for the diagnosis, on its validation data and in its frame
+            (raw units for a prior baseline, deviations from the operating point for the
+            identified one): traces t, measured, baseline, extended (closed loop: input_*),
+            residual_before; per finding (order of findings) residual_after and signature
+            (a plot {title, x_label, y_label, x, series [{name, y}], x_rules, y_rules, log_y});
+            residual_tests {before, after} like validation.residuals. Traces are min/max
+            envelopes of at most 1000 points (decimation, envelope).
+          properties:
+            t: {type: array, items: {type: number, nullable: true}}
+            decimation: {type: integer}
+            envelope: {type: string, enum: [none, min_max]}
+            residual_tests: {type: object}
+            findings:
+              type: array
+              items:
+                type: object
+                properties:
+                  cause: {type: string}
+                  residual_after: {type: array, nullable: true, items: {type: array, items: {type: number, nullable: true}}}
+                  signature: {type: object, nullable: true}
     Dataset:
       type: object
       required: [id, sha256, samples, dt, columns]

@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "api/model_json.hpp"
+#include "api/series_json.hpp"
 
 namespace loopid::api {
 
@@ -38,6 +39,8 @@ json matrices_json(const std::vector<Eigen::MatrixXd>& seq, std::size_t first, i
   return a;
 }
 
+}  // namespace
+
 json residuals_json(const ResidualAnalysis& r) {
   json j;
   j["max_lag"] = r.max_lag;
@@ -54,6 +57,8 @@ json residuals_json(const ResidualAnalysis& r) {
   j["cross_correlation"] = std::move(cross);
   return j;
 }
+
+namespace {
 
 json fits_json(const ValidationResult& v) {
   json j;
@@ -80,24 +85,37 @@ json step_response_json(const IdentifyResult& res, const ResultJsonOptions& opti
   const Eigen::VectorXd& y_mean = reference_point(res).y_mean;
   const Eigen::VectorXd& u_mean = reference_point(res).u_mean;
   if (res.has_validation) {
+    // Min/max envelopes (api/series_json.hpp), so a long record's peaks stay.
     const ValidationResult& v = res.validation;
     const Eigen::Index N = v.simulated_y.cols();
-    const auto idx = decimation(N, options.max_points);
+    const Decimation dec = decimate(N, options.max_points);
     const double dt = options.validation ? options.validation->dt : res.model.dt;
     const double t0 = options.validation ? options.validation->t0 : 0.0;
-    json t = json::array();
-    for (Eigen::Index k : idx) t.push_back(number_json(t0 + static_cast<double>(k) * dt));
     s["kind"] = "validation";
-    s["t"] = std::move(t);
-    s["decimation"] = idx.size() > 1 ? idx[1] - idx[0] : 1;
-    s["measured"] = options.validation ? traces(options.validation->y, idx, Eigen::VectorXd()) : json(nullptr);
-    s["identified"] = traces(v.simulated_y, idx, y_mean);
-    s["prior"] = res.has_prior ? traces(res.prior_validation.simulated_y, idx, y_mean) : json(nullptr);
+    s["t"] = decimated_times(dec, t0, dt);
+    describe_decimation(dec, &s);
+    const Dataset* data = options.validation;
+    const bool measured = data != nullptr && data->y.cols() >= N && data->y.rows() == v.simulated_y.rows();
+    auto with_mean = [](const Eigen::MatrixXd& sim, const Eigen::VectorXd& mean) {
+      Eigen::MatrixXd out = sim;
+      if (mean.size() == out.rows()) out.colwise() += mean;
+      return out;
+    };
+    const Eigen::MatrixXd identified = with_mean(v.simulated_y, y_mean);
+    s["measured"] = measured ? decimated_traces(data->y.leftCols(N), dec) : json(nullptr);
+    s["identified"] = decimated_traces(identified, dec);
+    s["error_identified"] = measured ? decimated_traces(data->y.leftCols(N) - identified, dec) : json(nullptr);
+    const bool prior = res.has_prior && res.prior_validation.simulated_y.rows() == identified.rows() &&
+                       res.prior_validation.simulated_y.cols() == N;
+    s["prior"] = res.has_prior ? decimated_traces(with_mean(res.prior_validation.simulated_y, y_mean), dec) : json(nullptr);
+    s["error_prior"] = prior && measured
+                           ? decimated_traces(data->y.leftCols(N) - with_mean(res.prior_validation.simulated_y, y_mean), dec)
+                           : json(nullptr);
     if (v.simulation == SimulationMode::kClosedLoop) {
-      s["input_measured"] = options.validation ? traces(options.validation->u, idx, Eigen::VectorXd()) : json(nullptr);
-      s["input_identified"] = traces(v.simulated_u, idx, u_mean);
+      s["input_measured"] = data ? decimated_traces(data->u.leftCols(std::min(N, data->u.cols())), dec) : json(nullptr);
+      s["input_identified"] = decimated_traces(with_mean(v.simulated_u, u_mean), dec);
       if (res.has_prior && res.prior_validation.simulated_u.size() > 0)
-        s["input_prior"] = traces(res.prior_validation.simulated_u, idx, u_mean);
+        s["input_prior"] = decimated_traces(with_mean(res.prior_validation.simulated_u, u_mean), dec);
     }
     return s;
   }

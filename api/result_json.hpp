@@ -50,6 +50,10 @@ nlohmann::json parameter_change_json(const ParameterChange& c);
 /// unknowns, rows).
 nlohmann::json frequency_json(const FrequencyIdentifyResult& r, int max_points = 2000);
 
+/// The residual tests as `validation.residuals` writes them (max_lag,
+/// confidence_95, p-values, auto- and cross-correlations).
+nlohmann::json residuals_json(const ResidualAnalysis& r);
+
 /// Modes as [{eigenvalue: [re, im], frequency_hz, damping_ratio, stable}].
 nlohmann::json modes_json(const std::vector<Mode>& modes);
 

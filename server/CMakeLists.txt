@@ -31,7 +31,6 @@ add_library(loopid_server STATIC
   log.cpp
   metrics.cpp
   problem.cpp
-  report.cpp
   sha256.cpp
   upload.cpp
   sqlite_store.cpp

@@ -19,7 +19,7 @@
 #include "server/connections.hpp"
 #include "server/log.hpp"
 #include "server/problem.hpp"
-#include "server/report.hpp"
+#include "api/report.hpp"
 #include "server/sha256.hpp"
 #include "server/upload.hpp"
 #include "server/util.hpp"
@@ -138,6 +138,7 @@ std::string route_of(const std::string& path) {
   if (job.size() == 1 && !job[0].empty()) return "/v1/jobs/{id}";
   if (job.size() == 2 && !job[0].empty() && job[1] == "result") return "/v1/jobs/{id}/result";
   if (job.size() == 2 && !job[0].empty() && job[1] == "report") return "/v1/jobs/{id}/report";
+  if (job.size() == 2 && !job[0].empty() && job[1] == "model") return "/v1/jobs/{id}/model";
   const auto dataset = segments_after("/v1/datasets/");
   if (dataset.size() == 1 && !dataset[0].empty()) return "/v1/datasets/{id}";
   return "unmatched";
@@ -177,7 +178,7 @@ void reject_unknown_params(const std::map<std::string, std::string>& params, std
 
 json job_links(const std::string& id) {
   const std::string self = "/v1/jobs/" + id;
-  return {{"self", self}, {"result", self + "/result"}, {"report", self + "/report"}};
+  return {{"self", self}, {"result", self + "/result"}, {"report", self + "/report"}, {"model", self + "/model"}};
 }
 
 json optional_time(const std::optional<std::int64_t>& ms) {
@@ -1031,17 +1032,43 @@ struct HttpApi::Impl {
 
   void get_report(const httplib::Request& req, httplib::Response& res) {
     reject_unknown_params(query_map(req), {});
-    const JobRecord job = load_job(req.matches[1]);
-    std::optional<json> result;
+    JobRecord job = load_job(req.matches[1]);
+    if (auto live = jobs.live_progress(job.id)) job.progress = std::max(job.progress, *live);
+    json result;
     if (job.state == JobState::kSucceeded) {
       if (auto text = store.get_result(job.id)) result = json::parse(*text, nullptr, false);
+      if (result.is_discarded()) result = nullptr;
     }
     json error;
     if (!job.error.empty()) error = json::parse(job.error, nullptr, false);
+    if (error.is_discarded()) error = nullptr;
+    api::ReportJob page;
+    page.id = job.id;
+    page.title = "job " + job.id;
+    page.status = to_string(job.state);
+    page.attempt = job.attempt;
+    page.created_at = rfc3339(job.created_at);
+    page.status_href = "/v1/jobs/" + job.id;
+    if (result.is_object()) {
+      page.result_href = "/v1/jobs/" + job.id + "/result";
+      page.model_href = "/v1/jobs/" + job.id + "/model";
+    }
     res.status = 200;
-    res.set_header("Content-Security-Policy", "default-src 'none'; style-src 'unsafe-inline'");
-    res.set_content(render_report(job.id, to_string(job.state), job.attempt, rfc3339(job.created_at), result, error),
+    res.set_header("Content-Security-Policy", api::kReportContentSecurityPolicy);
+    res.set_content(api::render_report(page, result, error, job.state == JobState::kSucceeded ? 1.0 : job.progress),
                     "text/html; charset=utf-8");
+  }
+
+  // The identified model alone, in the model JSON format (`--prior`, `loopid simulate`).
+  void get_model(const httplib::Request& req, httplib::Response& res) {
+    reject_unknown_params(query_map(req), {});
+    const JobRecord job = load_job(req.matches[1]);
+    json result;
+    if (job.state == JobState::kSucceeded)
+      if (auto text = store.get_result(job.id)) result = json::parse(*text, nullptr, false);
+    if (!result.is_object() || !result.contains("model"))
+      fail(409, "no-result", "No model", "job '" + job.id + "' is " + to_string(job.state) + ": no model yet");
+    send_json(res, 200, result["model"]);
   }
 
   void readyz(httplib::Response& res) {
@@ -1107,6 +1134,7 @@ struct HttpApi::Impl {
     server.Delete(R"(/v1/jobs/([^/]+))", wrap([this](const httplib::Request& q, httplib::Response& s) { delete_job(q, s); }));
     server.Get(R"(/v1/jobs/([^/]+)/result)", wrap([this](const httplib::Request& q, httplib::Response& s) { get_result(q, s); }));
     server.Get(R"(/v1/jobs/([^/]+)/report)", wrap([this](const httplib::Request& q, httplib::Response& s) { get_report(q, s); }));
+    server.Get(R"(/v1/jobs/([^/]+)/model)", wrap([this](const httplib::Request& q, httplib::Response& s) { get_model(q, s); }));
     server.Post("/v1/datasets", wrap_upload([this](const httplib::Request& q, const Upload& u, httplib::Response& s) {
       post_dataset(q, u, s);
     }));

@@ -8,6 +8,7 @@
 
 #include "api/job.hpp"
 #include "support/input_error.hpp"
+#include "support/signals_json.hpp"
 #include "api/model_json.hpp"
 #include "api/result_json.hpp"
 #include "matchers.hpp"
@@ -50,21 +51,7 @@ std::string csv_text(int n) {
   return s;
 }
 
-json signals_json(const loopid::Dataset& d) {
-  json j;
-  j["dt"] = d.dt;
-  auto put = [&](const Eigen::MatrixXd& M, const char* prefix) {
-    for (Eigen::Index i = 0; i < M.rows(); ++i) {
-      std::vector<double> v(static_cast<std::size_t>(M.cols()));
-      for (Eigen::Index k = 0; k < M.cols(); ++k) v[static_cast<std::size_t>(k)] = M(i, k);
-      j["signals"][prefix + std::to_string(i + 1)] = v;
-    }
-  };
-  put(d.r, "r");
-  put(d.u, "u");
-  put(d.y, "y");
-  return j;
-}
+using loopid::testing::signals_json;
 
 }  // namespace
 

@@ -13,6 +13,7 @@
 #include "matchers.hpp"
 #include "support/closed_loop.hpp"
 #include "support/input_error.hpp"
+#include "support/signals_json.hpp"
 
 namespace lt = loopid::testing;
 using loopid::StateSpace;
@@ -23,25 +24,7 @@ namespace {
 
 using loopid::testing::expect_input_error;
 
-/// The JSON dataset form of a closed-loop experiment.
-json signals_json(const loopid::Dataset& d) {
-  json s;
-  for (int i = 0; i < d.num_inputs(); ++i) {
-    json u = json::array(), r = json::array();
-    for (Eigen::Index k = 0; k < d.samples(); ++k) {
-      u.push_back(d.u(i, k));
-      r.push_back(d.r(i, k));
-    }
-    s["u" + std::to_string(i + 1)] = u;
-    s["r" + std::to_string(i + 1)] = r;
-  }
-  for (int i = 0; i < d.num_outputs(); ++i) {
-    json y = json::array();
-    for (Eigen::Index k = 0; k < d.samples(); ++k) y.push_back(d.y(i, k));
-    s["y" + std::to_string(i + 1)] = y;
-  }
-  return {{"dt", d.dt}, {"signals", s}};
-}
+using loopid::testing::signals_json;
 
 /// Exact FRF CSV of `P` at `count` frequencies in (0, Nyquist), 17 digits.
 std::string frf_csv(const StateSpace& P, int count, double f_scale = 1.0) {

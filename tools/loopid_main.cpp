@@ -24,6 +24,7 @@
 #include "api/csv.hpp"
 #include "api/errors.hpp"
 #include "api/job.hpp"
+#include "api/report.hpp"
 #include "api/mode_summary.hpp"
 #include "api/model_json.hpp"
 #include "api/platform.hpp"
@@ -80,6 +81,7 @@ const char* kUsage =
     "  --weighting relative|absolute  frequency: errors relative to |G| (default) or absolute (times w)\n"
     "  --allow-unstable               frequency: the refinement may place poles outside the unit circle\n"
     "  --out RESULT.json              write the result JSON (the same as the service's; '-' = stdout)\n"
+    "  --report REPORT.html           write the report page (the service's /report; also for a failed run)\n"
     "  --quiet                        print nothing but errors\n"
     "  --no-diagnose                  identify: skip the diagnosis that runs by default when a prior is\n"
     "                                 given or the identified model fails its residual tests\n"
@@ -188,6 +190,13 @@ json name_list(const std::string& value) {
 }
 
 /// Moves prior/validation field errors onto the file they came from.
+// A bad-input error as the report's problem object (its located messages).
+json input_problem(const InputError& e) {
+  json details = json::array();
+  for (const std::string& line : e.describe_lines()) details.push_back({{"message", line}});
+  return {{"title", "bad input"}, {"detail", e.what()}, {"errors", details}};
+}
+
 InputError relocate(const InputError& e, const std::string& data, const std::string& prior, const std::string& validate) {
   std::vector<ErrorDetail> details = e.details();
   for (ErrorDetail& d : details) {
@@ -469,7 +478,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
                                {"method", "order", "markov-order", "degree", "refine", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
                                 "alpha-poles", "memory", "model-from", "instruments", "form", "segment-length",
-                                "sk-iterations", "refine-iterations", "weighting"},
+                                "sk-iterations", "refine-iterations", "weighting", "report"},
                                {"quiet", "no-diagnose", "allow-unstable"});
   if (args.positional.size() != 1)
     throw UsageError{args.positional.empty() ? "missing DATA.csv" : "more than one data file given"};
@@ -528,6 +537,16 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     if (!freq.empty()) spec["frequency"] = freq;
   }
 
+  // The report page (--report): the result's, or why the run stopped.
+  auto write_report = [&args, &data_path, quiet](const json& result, const json& error) {
+    if (!args.has("report")) return;
+    loopid::api::ReportJob page;
+    page.title = data_path;
+    page.status = result.is_object() ? "succeeded" : "failed";
+    if (args.has("out") && args.get("out") != "-") page.result_href = args.get("out");
+    write_text(args.get("report"), loopid::api::render_report(page, result, error));
+    if (!quiet) std::cout << "  report      " << args.get("report") << "\n";
+  };
   loopid::api::JobSpec job;
   double parse_ms = 0.0;
   try {
@@ -541,13 +560,20 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     job = loopid::api::parse_job_spec(spec, resolve);
     parse_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - parse_start).count();
   } catch (const InputError& e) {
-    throw relocate(e, data_path, prior_path, validate_path);
+    const InputError where = relocate(e, data_path, prior_path, validate_path);
+    write_report(nullptr, input_problem(where));
+    throw where;
   }
   json result;
   try {
     result = loopid::api::run_job(std::move(job));
   } catch (const InputError& e) {
-    throw relocate(e, data_path, prior_path, validate_path);
+    const InputError where = relocate(e, data_path, prior_path, validate_path);
+    write_report(nullptr, input_problem(where));
+    throw where;
+  } catch (const loopid::api::IdentificationFailed& e) {
+    write_report(nullptr, {{"title", "identification failed (" + e.status() + ")"}, {"detail", e.what()}});
+    throw;
   }
   result["timings_ms"]["parse"] = parse_ms;  // reading and checking the files (before the job's total)
   if (!quiet) {
@@ -559,6 +585,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
     write_text(args.get("out"), result.dump(2) + "\n");
     if (!quiet && args.get("out") != "-") std::cout << "  result      " << args.get("out") << "\n";
   }
+  write_report(result, nullptr);
   return kExitOk;
 }
 

@@ -16,6 +16,14 @@
 
 namespace loopid {
 
+ExtendedModel baseline_extension(const StateSpace& baseline) {
+  ExtendedModel base;
+  base.plant = baseline;
+  base.plant.K.resize(0, 0);
+  base.plant.F.resize(0, 0);
+  return base;
+}
+
 const char* to_string(Cause cause) {
   const diagnosis::CauseEntry* entry = diagnosis::find_cause(cause);
   return entry != nullptr ? entry->name : "none";
@@ -68,15 +76,6 @@ double mean_or(const Eigen::VectorXd& v, double fallback) {
       ++n;
     }
   return n ? s / n : fallback;
-}
-
-// The baseline plant of every context (K and F removed).
-ExtendedModel baseline_extension(const StateSpace& baseline) {
-  ExtendedModel base;
-  base.plant = baseline;
-  base.plant.K.resize(0, 0);
-  base.plant.F.resize(0, 0);
-  return base;
 }
 
 // Under `simulation: auto`, a stable baseline on closed-loop data: the

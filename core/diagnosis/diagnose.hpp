@@ -148,6 +148,10 @@ struct ExtendedFit {
   double cost = 0.0;  ///< Σ of squared scaled errors (outputs, and inputs in closed loop)
 };
 
+/// The baseline plant as the diagnosis simulates it, and every cause extends
+/// it: `baseline` without K and F.
+ExtendedModel baseline_extension(const StateSpace& baseline);
+
 /// Fits z0 (see simulate_extended) by least squares and returns the fits.
 /// `x0_at_rest` fixes the plant and controller state at zero (the
 /// disturbance coefficients are still fitted). `cancel` (may be null) is

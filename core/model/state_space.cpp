@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <sstream>
+#include <Eigen/Eigenvalues>
 #include <unsupported/Eigen/MatrixFunctions>
 
 #include "core/model/status.hpp"
@@ -85,6 +86,28 @@ Eigen::MatrixXd StateSpace::dc_gain() const {
   Eigen::FullPivLU<Eigen::MatrixXd> lu(M);
   LOOPID_THROW_UNLESS(lu.isInvertible(), "A has an eigenvalue at 1: no DC gain");
   return C * lu.solve(B) + D;
+}
+
+std::vector<std::complex<double>> invariant_zeros(const StateSpace& model) {
+  const Eigen::Index n = model.order(), m = model.num_inputs(), q = model.num_outputs();
+  std::vector<std::complex<double>> zeros;
+  if (m != q || n == 0) return zeros;
+  Eigen::MatrixXd M = Eigen::MatrixXd::Zero(n + m, n + m), E = Eigen::MatrixXd::Zero(n + m, n + m);
+  M.topLeftCorner(n, n) = model.A;
+  M.topRightCorner(n, m) = model.B;
+  M.bottomLeftCorner(q, n) = model.C;
+  M.bottomRightCorner(q, m) = model.D.size() ? model.D : Eigen::MatrixXd::Zero(q, m);
+  E.topLeftCorner(n, n).setIdentity();
+  Eigen::GeneralizedEigenSolver<Eigen::MatrixXd> ges(M, E);
+  if (ges.info() != Eigen::Success) return zeros;
+  const double scale = std::max(1.0, M.norm());
+  for (Eigen::Index k = 0; k < ges.alphas().size(); ++k) {
+    const double beta = ges.betas()(k);
+    if (std::abs(beta) <= 1e-9 * scale) continue;
+    const std::complex<double> z = ges.alphas()(k) / beta;
+    if (std::isfinite(z.real()) && std::isfinite(z.imag()) && std::abs(z) < 1e6) zeros.push_back(z);
+  }
+  return zeros;
 }
 
 StateSpace c2d_zoh(const StateSpace& c, double dt) {

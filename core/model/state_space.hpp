@@ -46,6 +46,11 @@ struct StateSpace {
   Eigen::MatrixXd dc_gain() const;
 };
 
+/// Invariant zeros of a square model (m = q): the finite generalized
+/// eigenvalues λ of the Rosenbrock pencil [A − λI, B; C, D] (infinite ones,
+/// |β| ≤ 1e-9·‖pencil‖, dropped). Empty for a non-square model.
+std::vector<std::complex<double>> invariant_zeros(const StateSpace& model);
+
 /// Zero-order-hold discretization of a continuous model (A, B, C, D) at dt
 /// via the matrix exponential of [[A B],[0 0]]·dt.
 StateSpace c2d_zoh(const StateSpace& continuous, double dt);

@@ -1,12 +1,11 @@
 // Known-answer tests of the server's SHA-256 (FIPS 180-4 examples and
 // NIST CAVP byte-oriented vectors), the constant-time compare, and the
-// encodings used for page tokens, and HTML escaping of the report page.
+// encodings used for page tokens, and HTML escaping.
 
 #include <cstdio>
 #include <string>
 #include <vector>
 
-#include "server/report.hpp"
 #include "server/sha256.hpp"
 #include "server/util.hpp"
 
@@ -73,22 +72,6 @@ int main() {
   expect_eq("html escape", loopid::server::html_escape("<a href=\"x\">&'</a>"),
             "&lt;a href=&quot;x&quot;&gt;&amp;&#39;&lt;/a&gt;");
   expect_eq("rfc3339", loopid::server::rfc3339(1700000000123), "2023-11-14T22:13:20.123Z");
-  {
-    // The report escapes everything taken from the job or result.
-    const nlohmann::json result = {{"method", "<script>alert(1)</script>"},
-                                   {"model", {{"order", 2}, {"dt", 0.01}}},
-                                   {"hankel_singular_values", {1.5, 0.25}},
-                                   {"validation", {{"fit_percent", {93.5}}, {"simulation", "open_loop"}}}};
-    const nlohmann::json error = {{"title", "x\" onload=\"y"}, {"detail", "<img src=x>"}};
-    const std::string html = loopid::server::render_report("job_<b>", "succeeded", 1, "2024-01-01T00:00:00.000Z",
-                                                           result, error);
-    expect("report escapes script", html.find("<script>") == std::string::npos);
-    expect("report keeps escaped text", html.find("&lt;script&gt;alert(1)&lt;/script&gt;") != std::string::npos);
-    expect("report escapes attributes", html.find("\" onload=") == std::string::npos);
-    expect("report escapes tags", html.find("<img") == std::string::npos && html.find("<b>") == std::string::npos);
-    expect("report shows order and HSV", html.find("Hankel singular values") != std::string::npos &&
-                                             html.find("0.25") != std::string::npos);
-  }
   if (failures == 0) std::printf("all server unit checks passed\n");
   return failures == 0 ? 0 : 1;
 }

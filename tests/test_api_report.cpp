@@ -1,0 +1,202 @@
+// The report page (api/report.hpp) from real jobs: every section, plots that
+// hold data, the printed numbers equal to the result JSON's at the printed
+// precision, escaping of user strings, and the size of a long record's page.
+
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <regex>
+#include <string>
+
+#include "api/job.hpp"
+#include "api/model_json.hpp"
+#include "api/report.hpp"
+#include "api/svg_chart.hpp"
+#include "support/closed_loop.hpp"
+#include "support/signals_json.hpp"
+
+using nlohmann::json;
+using loopid::testing::signals_json;
+
+namespace {
+
+size_t count(const std::string& s, const std::string& what) {
+  size_t n = 0;
+  for (size_t at = s.find(what); at != std::string::npos; at = s.find(what, at + 1)) ++n;
+  return n;
+}
+
+// Every number the page prints from the result (class="num") against the
+// JSON value at its data-path: within half a unit of the last printed digit.
+// Returns the count checked; a mismatch fails a CHECK naming the path.
+int check_numbers(const std::string& html, const json& result) {
+  const std::regex span(
+      "<span class=\"num\" data-path=\"([^\"]*)\" data-digits=\"([0-9]+)\" data-format=\"(fixed|general)\">([^<]*)</span>");
+  int checked = 0;
+  for (auto it = std::sregex_iterator(html.begin(), html.end(), span); it != std::sregex_iterator(); ++it) {
+    const std::string path = (*it)[1], format = (*it)[3], printed = (*it)[4];
+    const int digits = std::stoi((*it)[2]);
+    INFO("data-path " << path << " printed '" << printed << "'");
+    const json& value = result.at(json::json_pointer(path));
+    REQUIRE(value.is_number());
+    const double v = value.get<double>(), p = std::stod(printed);
+    // %.{d}f rounds to 10^-d; %.{d}g to d significant digits.
+    const double tol = format == "fixed" ? 0.5 * std::pow(10.0, -digits) * (1 + 1e-9)
+                                         : 0.5 * std::pow(10.0, 1 - digits) * std::abs(v) * (1 + 1e-9) + 1e-300;
+    CHECK(std::abs(p - v) <= tol);
+    ++checked;
+  }
+  return checked;
+}
+
+// Every series drawn holds points; returns the number of series.
+int check_series(const std::string& html) {
+  const std::regex g("<g class=\"series\" data-name=\"[^\"]*\" data-points=\"([0-9]+)\">");
+  int n = 0;
+  for (auto it = std::sregex_iterator(html.begin(), html.end(), g); it != std::sregex_iterator(); ++it) {
+    CHECK(std::stoi((*it)[1]) > 0);
+    ++n;
+  }
+  CHECK(count(html, "no finite data") == 0);
+  return n;
+}
+
+json job_result(const json& spec) { return loopid::api::run_job(loopid::api::parse_job_spec(spec)); }
+
+std::string page(const json& result) {
+  loopid::api::ReportJob job;
+  job.title = "test";
+  job.status = "succeeded";
+  return loopid::api::render_report(job, result, nullptr);
+}
+
+void check_page(const std::string& html, const json& r, int min_series) {
+  for (const char* id : {"compare", "diagnosis", "order", "residuals", "poles", "frequency", "model"})
+    CHECK(html.find(std::string("<section id=\"") + id + "\"") != std::string::npos);
+  CHECK(html.find("<script") == std::string::npos);
+  CHECK(html.find("http://") == html.find("http://www.w3.org/2000/svg"));  // no remote reference but the SVG namespace
+  CHECK(html.find("https://") == std::string::npos);
+  CHECK(check_series(html) >= min_series);
+  CHECK(check_numbers(html, r) >= 3);
+}
+
+}  // namespace
+
+TEST_CASE("report page: SISO closed loop with a prior and its diagnosis", "[api][report]") {
+  // A prior whose input gain is 20 % low: the diagnosis names gain_error and
+  // the page draws its evidence (residual before/after, the signature).
+  loopid::testing::ExperimentOptions eo;
+  eo.samples = 4000;
+  eo.process_noise = 0.02;
+  eo.measurement_noise = 0.02;
+  const auto ex = loopid::testing::make_experiment(loopid::testing::siso_stable(4), eo, 21);
+  loopid::StateSpace prior = ex.truth.plant;
+  prior.B *= 0.8;
+  const json r = job_result({{"dataset", signals_json(ex.data)}, {"prior_model", {{"model", loopid::api::model_json(prior)}}}});
+  REQUIRE(r["diagnosis"].is_object());
+  const std::string html = page(r);
+  check_page(html, r, 12);
+  CHECK(html.find(">prior (fit ") != std::string::npos);
+  CHECK(html.find(">extended (fit ") != std::string::npos);
+  CHECK(html.find("before and after the ") != std::string::npos);
+  // The findings table lists every finding of the JSON, in order.
+  size_t at = html.find("<table class=\"findings\">");
+  for (const json& f : r["diagnosis"]["findings"]) {
+    at = html.find("<td class=\"cause\">" + f["cause"].get<std::string>() + "</td>", at);
+    CHECK(at != std::string::npos);
+  }
+  // The plots of the diagnosis are min/max envelopes of at most 1000 points.
+  CHECK(r["diagnosis"]["plots"]["t"].size() <= 1000);
+}
+
+TEST_CASE("report page: 2x2, unstable, recursive and frequency jobs", "[api][report]") {
+  loopid::testing::ExperimentOptions eo;
+  eo.samples = 3000;
+  const auto mimo = loopid::testing::make_experiment(loopid::testing::mimo_2x2(4), eo, 5);
+  const auto unstable = loopid::testing::make_experiment(loopid::testing::siso_unstable(4), eo, 6);
+  struct Case {
+    const char* name;
+    json spec;
+    int min_series;
+  };
+  const Case cases[] = {
+      {"2x2", {{"dataset", signals_json(mimo.data)}}, 20},
+      {"unstable", {{"dataset", signals_json(unstable.data)}}, 8},
+      {"recursive", {{"dataset", signals_json(unstable.data)}, {"method", "recursive"}}, 8},
+      {"frequency", {{"dataset", signals_json(mimo.data)}, {"method", "frequency"}}, 20},
+  };
+  for (const Case& c : cases) {
+    INFO(c.name);
+    const json r = job_result(c.spec);
+    const std::string html = page(r);
+    check_page(html, r, c.min_series);
+    if (std::string(c.name) == "recursive") CHECK(html.find("Recursive estimate of the parameters") != std::string::npos);
+    if (std::string(c.name) == "frequency") CHECK(html.find("FRF data (fit ") != std::string::npos);
+    if (std::string(c.name) == "2x2") CHECK(count(html, "aria-label=\"Magnitude, ") == 4);
+  }
+}
+
+TEST_CASE("report page escapes every string from the user", "[api][report]") {
+  const std::string evil = "<script>alert(1)</script>";
+  json r = {{"method", evil},
+            {"method_reason", "\" onload=\"x"},
+            {"model", {{"order", 1}, {"dt", 0.1}, {"A", {{0.5}}}, {"B", {{1.0}}}, {"C", {{1.0}}}, {"D", {{0.0}}}}},
+            {"hankel_singular_values", {1.5, 0.25}},
+            {"data", {{"validation", {{"outputs", {evil}}, {"inputs", {"<img src=x>"}}}}}},
+            {"validation",
+             {{"fit_percent", {93.5}},
+              {"simulation", "open_loop"},
+              {"step_response", {{"kind", "validation"}, {"t", {0, 0.1, 0.2}}, {"measured", {{1, 2, 3}}},
+                                 {"identified", {{1, 2, 2.5}}}, {"error_identified", {{0, 0, 0.5}}}}}}}};
+  loopid::api::ReportJob job;
+  job.id = "job_<b>";
+  job.title = evil;
+  job.status = "succeeded";
+  const std::string html = loopid::api::render_report(job, r, {{"title", "x\" onload=\"y"}, {"detail", "<img src=x>"}});
+  CHECK(html.find("<script") == std::string::npos);
+  CHECK(html.find("&lt;script&gt;alert(1)&lt;/script&gt;") != std::string::npos);
+  CHECK(html.find("\" onload=") == std::string::npos);
+  CHECK(html.find("<img") == std::string::npos);
+  CHECK(html.find("<b>") == std::string::npos);
+  // A failed job says why it stopped.
+  job.status = "failed";
+  const std::string failed = loopid::api::render_report(
+      job, nullptr, {{"title", "Bad input"}, {"detail", "no excitation"}, {"errors", {{{"field", "u1"}, {"line", 3}, {"message", "constant"}}}}});
+  CHECK(failed.find("Why the job stopped") != std::string::npos);
+  CHECK(failed.find("no excitation") != std::string::npos);
+  CHECK(failed.find("line 3") != std::string::npos);
+}
+
+TEST_CASE("report page of a 1e6-sample job stays under 2 MB and keeps the peaks", "[api][report][long]") {
+  // 1e6 samples of a 2-state SISO loop; one sample of the output is raised by
+  // 50 standard deviations: the min/max envelope must keep it in the trace.
+  loopid::testing::ExperimentOptions eo;
+  eo.samples = 1000000;
+  auto ex = loopid::testing::make_experiment(loopid::testing::siso_stable(2), eo, 3);
+  const Eigen::Index spike = 987654;  // in the held-out 30 %
+  const double sd = std::sqrt((ex.data.y.array() - ex.data.y.mean()).square().mean());
+  ex.data.y(0, spike) += 50 * sd;
+  const json r = job_result({{"dataset", signals_json(ex.data)}, {"diagnose", false}});
+  const json& sr = r["validation"]["step_response"];
+  CHECK(sr["envelope"] == "min_max");
+  double peak = -1e300;
+  for (const json& v : sr["measured"][0])
+    if (v.is_number()) peak = std::max(peak, v.get<double>());
+  CHECK(peak == Approx(ex.data.y(0, spike)).epsilon(1e-12));
+  const std::string html = page(r);
+  INFO("page bytes " << html.size());
+  CHECK(html.size() < 2u * 1024u * 1024u);
+  check_page(html, r, 6);
+}
+
+TEST_CASE("svg chart: a long series is drawn from its per-column extremes", "[api][report]") {
+  std::vector<double> x(100000), y(100000);
+  for (size_t k = 0; k < x.size(); ++k) {
+    x[k] = static_cast<double>(k);
+    y[k] = std::sin(0.001 * static_cast<double>(k));
+  }
+  y[54321] = 9.0;
+  const std::vector<size_t> keep = loopid::api::svg::column_envelope(x, y, 700, false);
+  CHECK(keep.size() <= 4 * 701);
+  CHECK(std::find(keep.begin(), keep.end(), size_t{54321}) != keep.end());
+  CHECK(std::is_sorted(keep.begin(), keep.end()));
+}
