@@ -3,6 +3,7 @@
 #include <charconv>
 #include <chrono>
 #include <cmath>
+#include <map>
 #include <optional>
 #include <set>
 
@@ -550,11 +551,53 @@ bool diagnosis_wanted(const JobSpec& spec, const IdentifyResult& result) {
 
 namespace {
 
+}  // namespace
+
+const std::vector<JobStage>& job_stages() {
+  static const std::vector<JobStage> stages = {{"parse", 0.0},       {"arx", 0.05},       {"markov", 0.3},
+                                               {"era", 0.4},         {"refinement", 0.5}, {"validation", 0.7},
+                                               {"diagnosis", 0.85},  {"report", 0.97},    {"done", 1.0}};
+  return stages;
+}
+
+namespace {
+
+// The fraction a stage of job_stages starts at.
+double stage_start(const char* name) {
+  for (const JobStage& s : job_stages())
+    if (std::string(name) == s.name) return s.starts_at;
+  return 0.0;
+}
+
+}  // namespace
+
+const char* stage_at(double progress) {
+  const char* name = job_stages().front().name;
+  for (const JobStage& s : job_stages())
+    if (progress >= s.starts_at) name = s.name;
+  return name;
+}
+
+double stage_fraction(const std::string& timer_stage) {
+  static const std::map<std::string, std::string> names = {
+      {"detrend", "parse"},   {"arx", "arx"},        {"recursive", "arx"}, {"welch", "arx"},
+      {"markov", "markov"},   {"era", "era"},        {"order_run", "era"}, {"ssfd", "era"},
+      {"controller_run", "era"}, {"refine", "refinement"}, {"validation", "validation"}};
+  const auto it = names.find(timer_stage);
+  return it == names.end() ? -1.0 : stage_start(it->second.c_str());
+}
+
+namespace {
+
 /// run_job's body; with `own` (the same object as `spec`) the datasets are
 /// moved out of the spec instead of copied.
 json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, const Progress& progress) {
   const auto start = Clock::now();
+  // Each stage once, never backwards (a method may time a stage twice).
+  double reported = -1.0;
   auto report = [&](double f) {
+    if (f <= reported) return;
+    reported = f;
     if (progress) progress(f);
   };
   report(0.0);
@@ -578,17 +621,22 @@ json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, 
                         " % of the samples";
   }
   check_cancel(cancel);
-  report(0.05);
+  report(stage_start("arx"));
 
   const StateSpace* prior = spec.prior ? &*spec.prior : nullptr;
   const Controller* controller = spec.prior_controller ? &*spec.prior_controller : nullptr;
+  IdentifyOptions options = spec.options;
+  options.on_stage = [&report](const std::string& stage) {
+    const double f = stage_fraction(stage);
+    if (f >= 0) report(f);
+  };
   IdentifyResult res;
   json method_field;  // the `recursive` or `frequency` field
   const char* method_key = nullptr;
   try {
     if (spec.options.method == Method::kRecursive) {
       RecursiveIdentifyResult rr =
-          identify_recursive(identification, &validation, spec.options, spec.recursive, prior, controller, cancel);
+          identify_recursive(identification, &validation, options, spec.recursive, prior, controller, cancel);
       res = std::move(rr.result);
       if (res.status == Status::kSuccess) {
         method_field = recursive_json(rr.recursive, identification.t0, identification.dt);
@@ -597,15 +645,15 @@ json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, 
       method_key = "recursive";
     } else if (spec.options.method == Method::kFrequency) {
       FrequencyIdentifyResult fr =
-          spec.frf ? identify_frequency_frf(*spec.frf, spec.validation ? &validation : nullptr, spec.options,
+          spec.frf ? identify_frequency_frf(*spec.frf, spec.validation ? &validation : nullptr, options,
                                             spec.frequency, prior, controller, cancel)
-                   : identify_frequency_data(identification, &validation, spec.options, spec.frequency, spec.welch, prior,
+                   : identify_frequency_data(identification, &validation, options, spec.frequency, spec.welch, prior,
                                              controller, cancel);
       res = std::move(fr.result);
       if (res.status == Status::kSuccess) method_field = frequency_json(fr);
       method_key = "frequency";
     } else {
-      res = identify(identification, &validation, spec.options, prior, controller, cancel);
+      res = identify(identification, &validation, options, prior, controller, cancel);
     }
   } catch (const std::invalid_argument& e) {
     ErrorDetail d;
@@ -622,7 +670,6 @@ json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, 
     throw InputError("validation not possible", {d}, 422);
   }
   check_cancel(cancel);
-  report(0.8);
 
   ResultJsonOptions ro;
   ro.validation = res.has_validation ? &validation : nullptr;
@@ -642,9 +689,10 @@ json run_job_impl(const JobSpec& spec, JobSpec* own, const CancelToken* cancel, 
   const bool wanted = diagnosis_wanted(spec, res);
   json diagnosis = nullptr;
   if (wanted) {
-    report(0.85);
+    report(stage_start("diagnosis"));
     diagnosis = run_diagnosis(spec, identification, validation, res, cancel);
   }
+  report(stage_start("report"));
   out["diagnosis"] = diagnosis;
   out["diagnosis_requested"] = wanted;
   // The prior as given (the report draws its poles, zeros and Bode plots).

@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <vector>
 #include <string_view>
 #include <utility>
 
@@ -75,8 +76,29 @@ JobSpec parse_job_spec(const nlohmann::json& spec, const DatasetResolver& resolv
 /// Unknown parameters are rejected. Throws InputError.
 nlohmann::json spec_from_query(const std::string& csv, const std::map<std::string, std::string>& query);
 
-/// Progress callback in [0, 1].
+/// Progress callback in [0, 1]. The job reports the fraction at which each
+/// stage starts (job_stages), so the fraction names the stage (stage_at).
 using Progress = std::function<void(double)>;
+
+/// The stages of a job (docs/api.md "Job status", `stage`) in order, with the
+/// progress fraction each starts at: parse 0, arx 0.05, markov 0.3, era 0.4,
+/// refinement 0.5, validation 0.7, diagnosis 0.85, report 0.97, done 1.
+/// (`queued` precedes them; `uncertainty` is reserved.) The recursive and
+/// frequency methods report their first estimate (the recursive regression,
+/// the FRF) as arx and their realisation as era.
+struct JobStage {
+  const char* name;
+  double starts_at;
+};
+const std::vector<JobStage>& job_stages();
+
+/// The stage a running job at `progress` is in (the last one started).
+const char* stage_at(double progress);
+
+/// The fraction of the stage an identification timer names (detrend, arx,
+/// markov, era, refine, validation, recursive, welch, ssfd, ...), or a
+/// negative number when it names none.
+double stage_fraction(const std::string& timer_stage);
 
 /// Runs the job: identification, validation, diagnosis when asked. Returns the
 /// result JSON. Throws IdentificationFailed (status string from core), or

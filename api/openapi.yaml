@@ -563,14 +563,22 @@ components:
               description: the error of a failed or cancelled job
     JobStatus:
       type: object
-      required: [id, status, created_at, started_at, finished_at, progress, attempt, error, result, links]
+      required: [id, status, created_at, started_at, finished_at, progress, stage, attempt, error, result, links]
       properties:
         id: {type: string}
         status: {$ref: '#/components/schemas/State'}
         created_at: {type: string, format: date-time}
         started_at: {type: string, format: date-time, nullable: true, description: start of the latest attempt}
         finished_at: {type: string, format: date-time, nullable: true}
-        progress: {type: number, minimum: 0, maximum: 1}
+        progress: {type: number, minimum: 0, maximum: 1, description: 'the fraction the current stage started at'}
+        stage:
+          type: string
+          enum: [queued, parse, arx, markov, era, refinement, validation, diagnosis, uncertainty, report, done]
+          description: |
+            The stage the job is in (done once it ended). Stages start at fixed fractions of
+            progress (parse 0, arx 0.05, markov 0.3, era 0.4, refinement 0.5, validation 0.7,
+            diagnosis 0.85, report 0.97); the recursive and frequency methods report their first
+            estimate as arx and their realisation as era.
         attempt: {type: integer, minimum: 1, description: 'run attempt; > 1 after a worker died or a node drained'}
         error:
           type: object

@@ -10,8 +10,14 @@
 
 namespace loopid::api {
 
-const char* const kReportContentSecurityPolicy =
-    "default-src 'none'; style-src 'unsafe-inline'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
+namespace {
+// The page's own policy (a <meta> element cannot carry frame-ancestors).
+#define LOOPID_REPORT_CSP "default-src 'none'; style-src 'unsafe-inline'; base-uri 'none'; form-action 'none'"
+const char* const kMetaPolicy = LOOPID_REPORT_CSP;
+}  // namespace
+
+const char* const kReportContentSecurityPolicy = LOOPID_REPORT_CSP "; frame-ancestors 'none'";
+#undef LOOPID_REPORT_CSP
 
 namespace report {
 
@@ -218,7 +224,7 @@ std::string render_report(const ReportJob& job, const nlohmann::json& result, co
   std::string o;
   o.reserve(1 << 18);
   o += "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n";
-  o += std::string("<meta http-equiv=\"Content-Security-Policy\" content=\"") + kReportContentSecurityPolicy +
+  o += std::string("<meta http-equiv=\"Content-Security-Policy\" content=\"") + kMetaPolicy +
        "\">\n<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n";
   o += "<title>loopid report: " + esc(job.title) + "</title>\n<style>" + kStyle + "</style>\n</head><body>\n";
   header(o, job, result, error, progress, stage);

@@ -43,8 +43,9 @@ struct ReportJob {
   std::string status_href; ///< link to the job status (empty: none)
 };
 
-/// The Content-Security-Policy the page is served with (and carries in a
-/// <meta> element for a copy opened from disk): nothing but inline style.
+/// The Content-Security-Policy the page is served with: nothing but inline
+/// style, no framing. The page carries the same (but frame-ancestors, which
+/// a <meta> element cannot set) for a copy opened from disk.
 extern const char* const kReportContentSecurityPolicy;
 
 /// The page. `result` may be null (job not succeeded); `error` the job's

@@ -194,6 +194,9 @@ json job_status(const JobRecord& job) {
                  {"started_at", optional_time(job.started_at)},
                  {"finished_at", optional_time(job.finished_at)},
                  {"progress", job.state == JobState::kSucceeded ? 1.0 : job.progress},
+                 {"stage", job.state == JobState::kQueued    ? "queued"
+                           : job.state == JobState::kRunning ? api::stage_at(job.progress)
+                                                             : "done"},
                  {"attempt", job.attempt},
                  {"error", nullptr},
                  {"result", nullptr},
@@ -1055,7 +1058,8 @@ struct HttpApi::Impl {
     }
     res.status = 200;
     res.set_header("Content-Security-Policy", api::kReportContentSecurityPolicy);
-    res.set_content(api::render_report(page, result, error, job.state == JobState::kSucceeded ? 1.0 : job.progress),
+    res.set_content(api::render_report(page, result, error, job.state == JobState::kSucceeded ? 1.0 : job.progress,
+                                       job.state == JobState::kRunning ? api::stage_at(job.progress) : ""),
                     "text/html; charset=utf-8");
   }
 

@@ -395,6 +395,13 @@ TEST_CASE("run_job: the result JSON has every field of docs/api.md", "[api][job]
   REQUIRE(progress.size() >= 3);
   CHECK(progress.front() == 0.0);
   CHECK(progress.back() == 1.0);
+  // Progress advances stage by stage, never backwards; an OCID job with a
+  // prior passes every stage of docs/api.md but the reserved uncertainty.
+  CHECK(std::is_sorted(progress.begin(), progress.end()));
+  std::vector<std::string> stages;
+  for (double f : progress) stages.push_back(loopid::api::stage_at(f));
+  CHECK(stages == std::vector<std::string>{"parse", "arx", "markov", "era", "refinement", "validation", "diagnosis",
+                                           "report", "done"});
   CHECK(std::is_sorted(progress.begin(), progress.end()));
 
   // Serialises to valid JSON and back.

@@ -21,6 +21,8 @@
 #include <string>
 #include <vector>
 
+#include <unistd.h>
+
 #include "api/csv.hpp"
 #include "api/errors.hpp"
 #include "api/job.hpp"
@@ -190,6 +192,20 @@ json name_list(const std::string& value) {
 }
 
 /// Moves prior/validation field errors onto the file they came from.
+// A progress bar with the stage's name on standard error, only when it is a
+// terminal (and not --quiet); cleared when the job ends.
+loopid::api::Progress progress_bar(bool quiet) {
+  if (quiet || !isatty(STDERR_FILENO)) return {};
+  return [](double f) {
+    const int width = 30, filled = static_cast<int>(std::lround(f * width));
+    std::fprintf(stderr, "\r[%s%s] %3d %% %-12s", std::string(static_cast<size_t>(filled), '#').c_str(),
+                 std::string(static_cast<size_t>(width - filled), '.').c_str(), static_cast<int>(std::lround(100 * f)),
+                 loopid::api::stage_at(f));
+    if (f >= 1.0) std::fprintf(stderr, "\r%*s\r", width + 20, "");
+    std::fflush(stderr);
+  };
+}
+
 // A bad-input error as the report's problem object (its located messages).
 json input_problem(const InputError& e) {
   json details = json::array();
@@ -566,7 +582,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   }
   json result;
   try {
-    result = loopid::api::run_job(std::move(job));
+    result = loopid::api::run_job(std::move(job), nullptr, progress_bar(quiet));
   } catch (const InputError& e) {
     const InputError where = relocate(e, data_path, prior_path, validate_path);
     write_report(nullptr, input_problem(where));

@@ -247,8 +247,9 @@ def encode_multipart(parts):
     return b"".join(chunks), "multipart/form-data; boundary=" + boundary
 
 
-def summary(job, result=None):
-    """A few human lines about a finished job."""
+def summary(job, result=None, report_url=None):
+    """A few human lines about a finished job: the model, the fits (the
+    prior's too), the diagnosis findings and the report's URL."""
     lines = ["job %s: %s (attempt %s)" % (job["id"], job["status"], job.get("attempt"))]
     if job.get("error"):
         err = job["error"]
@@ -267,13 +268,42 @@ def summary(job, result=None):
                 lines.append("prediction fit [%%]: %s" % _numbers(val.get("prediction_fit_percent")))
             if val.get("input_fit_percent") is not None:
                 lines.append("input fit [%%]: %s" % _numbers(val.get("input_fit_percent")))
+            prior = val.get("prior") or {}
+            if prior:
+                lines.append("prior fit [%%]: %s (%s simulation)" % (_numbers(prior.get("fit_percent")), prior.get("simulation")))
         for mode in summary_modes(result.get("modes"))[:8]:
             lines.append("mode: %.4g Hz, damping %.4g%s%s" % (mode.get("frequency_hz") or 0.0, mode.get("damping_ratio") or 0.0,
                                                             " (complex pair)" if mode["pair"] else "",
                                                             "" if mode.get("stable", True) else ", unstable"))
         for w in result.get("warnings") or []:
             lines.append("warning: %s: %s" % (w.get("code"), w.get("detail")))
+        diagnosis = result.get("diagnosis") or {}
+        if diagnosis:
+            lines.append("diagnosis (baseline %s, fit before %s %%):" % (diagnosis.get("baseline"),
+                                                                      _numbers(diagnosis.get("fit_percent_before"))))
+            for f in diagnosis.get("findings") or []:
+                params = ", ".join("%s=%s" % (k, _numbers(v, "%.4g")) for k, v in sorted((f.get("parameters") or {}).items()))
+                lines.append("  %-20s %-11s gain %s points%s" % (f.get("cause"), f.get("status"),
+                                                                 _numbers(f.get("gain_percent")),
+                                                                 "  " + params if params else ""))
+    if report_url:
+        lines.append("report: %s" % report_url)
     return "\n".join(lines)
+
+
+def progress_bar(job):
+    """Draws the job's progress and stage on standard error (a terminal only)."""
+    if not sys.stderr.isatty():
+        return
+    done = job.get("status") in TERMINAL_STATES
+    fraction = 1.0 if done else float(job.get("progress") or 0.0)
+    width = 30
+    filled = int(round(fraction * width))
+    sys.stderr.write("\r[%s%s] %3d %% %-12s" % ("#" * filled, "." * (width - filled), round(100 * fraction),
+                                               job.get("stage") or job.get("status")))
+    if done:
+        sys.stderr.write("\r%s\r" % (" " * (width + 20)))
+    sys.stderr.flush()
 
 
 def summary_modes(modes):
@@ -383,12 +413,12 @@ def main(argv=None):
             print("url %s" % client.job_url(job["id"]))
             if not args.wait:
                 return 0
-            job = client.wait(job["id"], args.timeout)
-            print(summary(job))
+            job = client.wait(job["id"], args.timeout, on_progress=progress_bar)
+            print(summary(job, report_url=client.job_url(job["id"]) + "/report"))
             return _exit_for(job)
         if args.command == "wait":
-            job = client.wait(args.job_id, args.timeout)
-            print(summary(job))
+            job = client.wait(args.job_id, args.timeout, on_progress=progress_bar)
+            print(summary(job, report_url=client.job_url(job["id"]) + "/report"))
             return _exit_for(job)
         if args.command == "status":
             print(json.dumps(client.status(args.job_id), indent=2))

@@ -278,7 +278,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
-  });
+  }, options.on_stage);
   return res;
 }
 

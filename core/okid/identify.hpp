@@ -13,6 +13,7 @@
 /// rig's estimator is the Kalman filter, so it is not the default.
 
 #include <map>
+#include <functional>
 #include <string>
 
 #include "core/okid/arx.hpp"
@@ -69,6 +70,11 @@ struct IdentifyOptions {
   Refinement refine = Refinement::kAuto;
   PemOptions pem;                 ///< settings of the refinement
   ValidationOptions validation;   ///< validation of the identified and the prior model
+  /// Told the name of each stage as it starts (the timers' names: detrend,
+  /// arx, markov, era, refine, validation; recursive, welch, ssfd, ... for the
+  /// other methods); empty: nobody listens. For progress reports: it runs on
+  /// the identification's thread and must be quick.
+  std::function<void(const std::string& stage)> on_stage;
   /// True when every field is in its range, the nested options included;
   /// otherwise `why` (may be null) gets one message per violation, nested
   /// ones under their field's name ("arx.markov_order = -3, must be >= 0"),

@@ -21,6 +21,7 @@
 ///     });
 
 #include <chrono>
+#include <functional>
 #include <map>
 #include <string>
 #include <utility>
@@ -39,10 +40,14 @@ namespace loopid {
 class PipelineClock {
  public:
   using Clock = std::chrono::steady_clock;
-  explicit PipelineClock(std::map<std::string, double>* timings) : timings_(timings), stage_start_(Clock::now()) {}
+  /// `on_stage` (may be null or empty) is told the name of each stage as it starts.
+  explicit PipelineClock(std::map<std::string, double>* timings,
+                         const std::function<void(const std::string&)>* on_stage = nullptr)
+      : timings_(timings), on_stage_(on_stage), stage_start_(Clock::now()) {}
   /// Starts timing `stage` (one stage at a time; a new start ends nothing).
   void start(std::string stage) {
     stage_ = std::move(stage);
+    if (on_stage_ != nullptr && *on_stage_) (*on_stage_)(stage_);
     stage_start_ = Clock::now();
   }
   /// Records the stage started last as timings_ms[stage] (overwriting an
@@ -55,6 +60,7 @@ class PipelineClock {
 
  private:
   std::map<std::string, double>* timings_;
+  const std::function<void(const std::string&)>* on_stage_;
   std::string stage_;
   Clock::time_point stage_start_;
 };
@@ -116,12 +122,14 @@ void validate_identified(IdentifyResult* res, const Dataset* validation, const V
 /// Runs one identification: checks `options.is_valid` (kInvalidInput with its
 /// message), calls `body(clock)` (which returns the final status: kSuccess, or
 /// the status it set with `fail`), turns a cancellation into kCancelled, and
-/// records timings_ms["total"]. Contract errors (std::invalid_argument) pass
+/// records timings_ms["total"]. `on_stage` (IdentifyOptions::on_stage) is
+/// told each stage the body starts. Contract errors (std::invalid_argument) pass
 /// through to the caller.
 template <class Options, class Body>
-void run_pipeline(IdentifyResult* res, const Options& options, Body&& body) {
+void run_pipeline(IdentifyResult* res, const Options& options, Body&& body,
+                  const std::function<void(const std::string&)>& on_stage = {}) {
   const auto t0 = PipelineClock::Clock::now();
-  PipelineClock clock(&res->timings_ms);
+  PipelineClock clock(&res->timings_ms, &on_stage);
   if (check_options(options, res)) {
     try {
       res->status = body(clock);

@@ -19,7 +19,7 @@ add_test(NAME server.sqlite_store COMMAND loopid_store_test)
 set_tests_properties(server.sqlite_store PROPERTIES LABELS service)
 
 find_package(Python3 COMPONENTS Interpreter REQUIRED)
-foreach(name api bad_input auth lifecycle load client container diagnosis hostile)
+foreach(name api bad_input auth lifecycle load client container diagnosis hostile report_browser)
   add_test(NAME service.${name}
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/test_${name}.py)
   set_tests_properties(service.${name} PROPERTIES

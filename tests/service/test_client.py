@@ -35,7 +35,8 @@ class ClientEndToEnd(ServiceTest):
         modes = done["result"]["modes"]
         distinct = sum(1 for m in modes if m["eigenvalue"][1] >= 0)
         self.assertEqual(text.count("\nmode: "), min(distinct, 8), text)
-        self.assertEqual(c.report(job["id"]).count(" Hz, damping "), distinct)
+        modes_table = c.report(job["id"]).split('<table class="modes">')[1].split("</table>")[0]
+        self.assertEqual(modes_table.count("<tr><td>"), distinct, modes_table)
 
         spec_job = c.submit({"dataset": gen_data.closed_loop_signals(400, seed=42), "method": "okid"},
                             idempotency_key="client-key-1")
@@ -59,6 +60,21 @@ class ClientEndToEnd(ServiceTest):
         with self.assertRaises(loopid_client.LoopidError) as ctx:
             c.status("job_00000000000000000000000000000000")
         self.assertEqual(ctx.exception.status, 404)
+
+    def test_summary_of_a_diagnosed_job(self):
+        # The prior's fit, each finding (cause, status, gain, parameters) and the report's URL.
+        job = {"id": "job_x", "status": "succeeded", "attempt": 1,
+               "result": {"method": "ocid", "model": {"order": 2}, "hankel_singular_values": [1.0, 0.5],
+                          "validation": {"fit_percent": [90.0], "simulation": "open_loop",
+                                         "prior": {"fit_percent": [61.25], "simulation": "open_loop"}},
+                          "diagnosis": {"baseline": "prior", "fit_percent_before": [61.25],
+                                        "findings": [{"cause": "input_delay", "status": "confirmed",
+                                                      "gain_percent": [28.5], "parameters": {"samples": 3}}]}}}
+        text = loopid_client.summary(job, report_url="http://h/v1/jobs/job_x/report")
+        self.assertIn("prior fit [%]: 61.25 (open_loop simulation)", text)
+        self.assertIn("diagnosis (baseline prior, fit before 61.25 %):", text)
+        self.assertRegex(text, r"input_delay +confirmed +gain 28.50 points +samples=3")
+        self.assertIn("report: http://h/v1/jobs/job_x/report", text)
 
     def test_summary_modes(self):
         # Pairs (in either order), a real mode, a lone complex eigenvalue whose
@@ -92,6 +108,8 @@ class ClientEndToEnd(ServiceTest):
             self.assertIn("order:", p.stdout)
             job_id = p.stdout.split()[1]
             self.assertIn("url %s/v1/jobs/%s" % (self.server.url, job_id), p.stdout)
+            self.assertIn("report: %s/v1/jobs/%s/report" % (self.server.url, job_id), p.stdout)
+            self.assertNotIn("\r[", p.stderr)  # no progress bar when standard error is not a terminal
 
             p = self.cli("wait", job_id)
             self.assertEqual(p.returncode, 0, p.stderr)

@@ -106,7 +106,7 @@ FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const D
     }
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
-  });
+  }, options.on_stage);
   return out;
 }
 
@@ -155,7 +155,7 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
-  });
+  }, options.on_stage);
   return out;
 }
 

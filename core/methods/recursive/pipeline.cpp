@@ -148,7 +148,7 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     return Status::kSuccess;
-  });
+  }, options.on_stage);
   return out;
 }
 
