@@ -97,6 +97,19 @@ for n in $SIZES; do
   fi
 done
 
+# The report page of the largest record: its size and the time Chromium takes
+# to open it (docs/report.md; needs scripts/install-test-deps.sh).
+last=$(echo $SIZES | awk '{print $NF}')
+echo "== report page (N = $last)"
+"$LOOPID" identify "$OUT/cl_$last.csv" --method ocid --markov-order 20 --report "$OUT/report_$last.html" --quiet
+if [ -d "$ROOT/tests/.node/node_modules/puppeteer-core" ] && [ -x "${LOOPID_CHROMIUM:-/usr/bin/chromium}" ]; then
+  echo "bytes=$(stat -c %s "$OUT/report_$last.html") $(node "$ROOT/bench/report_open.js" "$OUT/report_$last.html" 3)" \
+    >"$OUT/report_page.txt"
+else
+  echo "bytes=$(stat -c %s "$OUT/report_$last.html") load_ms=n/a (no chromium or puppeteer-core)" >"$OUT/report_page.txt"
+fi
+echo "   $(cat "$OUT/report_page.txt")"
+
 echo "== DaISy"
 "$CORE" daisy "$REAL" >"$OUT/daisy_loopid.txt"
 if [ -z "${SKIP_OCTAVE:-}" ]; then
