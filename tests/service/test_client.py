@@ -2,6 +2,9 @@
 
 import json
 import os
+import pty
+import select
+import subprocess
 import tempfile
 
 from service_common import ROOT, ServiceTest, gen_data, main, run_script, small_csv
@@ -113,6 +116,30 @@ class ClientEndToEnd(ServiceTest):
 
             p = self.cli("wait", job_id)
             self.assertEqual(p.returncode, 0, p.stderr)
+            # On a terminal, `wait` draws the progress bar with the stage on standard error.
+            master, slave = pty.openpty()
+            try:
+                q = run_script(CLIENT, ["submit", data, "--method", "ocid", "--wait"], stdout=subprocess.PIPE,
+                               stderr=slave, text=True, timeout=120, env=dict(os.environ, LOOPID_URL=self.server.url))
+                os.close(slave)
+                slave = None
+                drawn = b""
+                while select.select([master], [], [], 0.5)[0]:
+                    try:
+                        chunk = os.read(master, 65536)
+                    except OSError:
+                        break
+                    if not chunk:
+                        break
+                    drawn += chunk
+            finally:
+                if slave is not None:
+                    os.close(slave)
+                os.close(master)
+            self.assertEqual(q.returncode, 0, q.stdout)
+            self.assertIn(b"\r[", drawn)
+            self.assertRegex(drawn.decode(errors="replace"), r"\] +(\d+) % (queued|parse|arx|markov|era|refinement|"
+                                                             r"validation|diagnosis|report|done|succeeded)")
             out = os.path.join(d, "result.json")
             p = self.cli("result", job_id, "--out", out)
             self.assertEqual(p.returncode, 0, p.stderr)
