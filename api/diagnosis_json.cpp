@@ -193,7 +193,7 @@ json run_diagnosis(const JobSpec& spec, const Dataset& identification, const Dat
     throw InputError("diagnosis not possible", {detail}, 422);
   }
   json j = diagnosis_json(d, identification.dt);
-  j["plots"] = diagnosis_plots(d, baseline, val, controller, identification.samples(), 1000, cancel);
+  j["plots"] = diagnosis_plots(d, baseline, val, controller, identification.samples(), 2000, cancel);
   j["samples"] = {{"identification", n_id}, {"validation", n_val},
                   {"note", n_id < identification.samples() || n_val < validation.samples()
                                ? "fitted and measured on the first " + std::to_string(kMaxSamples) +

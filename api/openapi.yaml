@@ -848,7 +848,7 @@ components:
             residual_before; per finding (order of findings) residual_after and signature
             (a plot {title, x_label, y_label, x, series [{name, y}], x_rules, y_rules, log_y});
             residual_tests {before, after} like validation.residuals. Traces are min/max
-            envelopes of at most 1000 points (decimation, envelope).
+            envelopes of at most 2000 points (decimation, envelope).
           properties:
             t: {type: array, items: {type: number, nullable: true}}
             decimation: {type: integer}

@@ -182,7 +182,10 @@ void compare_section(std::string& o, const json& r) {
     o += "</section>\n";
     return;
   }
-  const json& dx = at(r, {"diagnosis", "plots"});
+  // The extended model only when the diagnosis found something.
+  const bool found = at(r, {"diagnosis", "findings"}).is_array() && !r["diagnosis"]["findings"].empty() &&
+                     r["diagnosis"]["findings"][0].value("cause", "none") != "none";
+  const json& dx = found ? at(r, {"diagnosis", "plots"}) : at(r, {"no such field"});
   const json& prior_fit = at(r, {"validation", "prior", "fit_percent"});
   o += "<p class=\"note\">Validation data (" + text(at(r, {"data", "validation_source"})) + ", " +
        text(at(r, {"validation", "simulation"})) + " simulation: " + text(at(r, {"validation", "simulation_reason"})) +
@@ -208,6 +211,23 @@ void compare_section(std::string& o, const json& r) {
       c.series.push_back(std::move(e));
     }
     o += svg::render(c);
+    // A detail of the first tenth of the record (at least 100 samples), where
+    // the eye can follow each curve (not for envelopes: their points are
+    // placed at their bucket's times, which a detail would show).
+    const size_t n = t.is_array() ? t.size() : 0;
+    if (n > 400 && at(sr, {"envelope"}) != "min_max" && (!dx.is_object() || at(dx, {"envelope"}) != "min_max")) {
+      svg::Chart detail = c;
+      detail.title = "Output " + ys[i] + ": the first tenth of the validation data";
+      detail.height = 220;
+      const double t_end = numbers(t)[std::max<size_t>(100, n / 10)];
+      for (svg::Series& s : detail.series) {
+        size_t keep = 0;
+        while (keep < s.x.size() && !(s.x[keep] > t_end)) ++keep;
+        s.x.resize(keep);
+        s.y.resize(std::min(keep, s.y.size()));
+      }
+      o += svg::render(detail);
+    }
     const bool prior = at(sr, {"error_prior"}).is_array();
     svg::Chart err;
     err.title = std::string("Error of the ") + (prior ? "prior" : "identified model") + " (measured − simulated), " + ys[i];

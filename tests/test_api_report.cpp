@@ -104,8 +104,8 @@ TEST_CASE("report page: SISO closed loop with a prior and its diagnosis", "[api]
     at = html.find("<td class=\"cause\">" + f["cause"].get<std::string>() + "</td>", at);
     CHECK(at != std::string::npos);
   }
-  // The plots of the diagnosis are min/max envelopes of at most 1000 points.
-  CHECK(r["diagnosis"]["plots"]["t"].size() <= 1000);
+  // The plots of the diagnosis are min/max envelopes of at most 2000 points.
+  CHECK(r["diagnosis"]["plots"]["t"].size() <= 2000);
 }
 
 TEST_CASE("report page: 2x2, unstable, recursive and frequency jobs", "[api][report]") {
