@@ -16,6 +16,17 @@ namespace {
 
 std::string idx(size_t i) { return std::to_string(i); }
 
+// Phase in degrees made continuous along the frequency axis (each step
+// within ±180°), the first point in (−180°, 180°].
+void unwrap_degrees(std::vector<double>* phase) {
+  double shift = 0;
+  for (size_t k = 1; k < phase->size(); ++k) {
+    const double step = (*phase)[k] + shift - (*phase)[k - 1];
+    shift -= 360.0 * std::round(step / 360.0);
+    (*phase)[k] += shift;
+  }
+}
+
 // "name (fit 12.34 %)" for a legend, or the name alone.
 std::string with_fit(const std::string& name, const json& fits, size_t i) {
   if (!fits.is_array() || i >= fits.size() || !fits[i].is_number()) return name;
@@ -459,20 +470,14 @@ void frequency_section(std::string& o, const json& r) {
           a.name = p.name = name;
           a.color = p.color = colour;
           a.dashed = p.dashed = dashed;
-          double last = 0, unwrap = 0;
           for (size_t k = 0; k < f.size(); ++k) {
             const std::complex<double> g = model.frequency_response(f[k])(i, j);
             a.x.push_back(f[k]);
             p.x.push_back(f[k]);
             a.y.push_back(20.0 * std::log10(std::max(std::abs(g), 1e-300)));
-            double deg = std::arg(g) * 180.0 / M_PI;
-            if (k > 0) {
-              while (deg + unwrap - last > 180) unwrap -= 360;
-              while (deg + unwrap - last < -180) unwrap += 360;
-            }
-            last = deg + unwrap;
-            p.y.push_back(last);
+            p.y.push_back(std::arg(g) * 180.0 / M_PI);
           }
+          unwrap_degrees(&p.y);
           mag.series.push_back(a);
           ph.series.push_back(p);
         };
@@ -494,6 +499,7 @@ void frequency_section(std::string& o, const json& r) {
             a.y.push_back(20.0 * std::log10(std::max(std::abs(g), 1e-300)));
             p.y.push_back(std::arg(g) * 180.0 / M_PI);
           }
+          unwrap_degrees(&p.y);
           mag.series.insert(mag.series.begin(), a);
           ph.series.insert(ph.series.begin(), p);
         }

@@ -121,6 +121,14 @@ def main():
         check(len(x["f"]) == 200 and x["welch"] is None, "200 data frequencies, no Welch")
         check(x["fit_percent"][0] > 99.999, "FRF fit %r" % x["fit_percent"])
         check(len(x["measured"]["re"]) == 1 and len(x["fitted"]["im"][0]) == 200, "FRF traces")
+        # The report of FRF data (no validation data): unit steps, the FRF
+        # data with its fit on the Bode plots, the residual tests said absent.
+        expect(loopid, 0, "identify", "frf.csv", "--method", "frequency", "--dt", "0.01", "--order", "2",
+               "--report", "f.html", "--quiet")
+        html = open("f.html", encoding="utf-8").read()
+        check("<script" not in html and "Unit step response" in html and "FRF data (fit 100.00 %)" in html,
+              "FRF report")
+        check("No validation residuals" in html and "no finite data" not in html, "FRF report without validation")
         # Exact FRF (12 significant digits in the file): poles to 1e-6.
         check_poles(r, 1e-6)
         check(r["model"]["dt"] == 0.01, "model dt")
