@@ -4,7 +4,6 @@
 
 #include <catch2/catch.hpp>
 #include <cmath>
-#include <regex>
 #include <string>
 
 #include "api/job.hpp"
@@ -25,16 +24,28 @@ size_t count(const std::string& s, const std::string& what) {
   return n;
 }
 
+// The value of attribute `name` in the tag that starts at `tag` (empty when absent).
+std::string attribute(const std::string& html, size_t tag, const std::string& name) {
+  const size_t end = html.find('>', tag);
+  const size_t at = html.find(" " + name + "=\"", tag);
+  if (at == std::string::npos || at > end) return "";
+  const size_t from = at + name.size() + 3;
+  return html.substr(from, html.find('"', from) - from);
+}
+
 // Every number the page prints from the result (class="num") against the
 // JSON value at its data-path: within half a unit of the last printed digit.
 // Returns the count checked; a mismatch fails a CHECK naming the path.
+// (Plain string search: std::regex trips GCC 12's maybe-uninitialized
+// warning in the sanitizer build.)
 int check_numbers(const std::string& html, const json& result) {
-  const std::regex span(
-      "<span class=\"num\" data-path=\"([^\"]*)\" data-digits=\"([0-9]+)\" data-format=\"(fixed|general)\">([^<]*)</span>");
   int checked = 0;
-  for (auto it = std::sregex_iterator(html.begin(), html.end(), span); it != std::sregex_iterator(); ++it) {
-    const std::string path = (*it)[1], format = (*it)[3], printed = (*it)[4];
-    const int digits = std::stoi((*it)[2]);
+  const std::string open = "<span class=\"num\"";
+  for (size_t at = html.find(open); at != std::string::npos; at = html.find(open, at + 1)) {
+    const std::string path = attribute(html, at, "data-path"), format = attribute(html, at, "data-format");
+    const int digits = std::stoi(attribute(html, at, "data-digits"));
+    const size_t text = html.find('>', at) + 1;
+    const std::string printed = html.substr(text, html.find('<', text) - text);
     INFO("data-path " << path << " printed '" << printed << "'");
     const json& value = result.at(json::json_pointer(path));
     REQUIRE(value.is_number());
@@ -50,10 +61,10 @@ int check_numbers(const std::string& html, const json& result) {
 
 // Every series drawn holds points; returns the number of series.
 int check_series(const std::string& html) {
-  const std::regex g("<g class=\"series\" data-name=\"[^\"]*\" data-points=\"([0-9]+)\">");
   int n = 0;
-  for (auto it = std::sregex_iterator(html.begin(), html.end(), g); it != std::sregex_iterator(); ++it) {
-    CHECK(std::stoi((*it)[1]) > 0);
+  const std::string open = "<g class=\"series\"";
+  for (size_t at = html.find(open); at != std::string::npos; at = html.find(open, at + 1)) {
+    CHECK(std::stoi(attribute(html, at, "data-points")) > 0);
     ++n;
   }
   CHECK(count(html, "no finite data") == 0);
