@@ -64,6 +64,34 @@ std::vector<double> shifted(const json& values, const json& r, size_t i, const c
   return v;
 }
 
+// One channel of the validation data: measured, prior (dashed, when the
+// result has it), identified, and the diagnosis's extended model (when it
+// found something), each named with its fit where the result gives one.
+// `key` is the step_response trace ("" for outputs, "input_" for inputs),
+// `fits` the identified model's, `point` the operating-point key the
+// diagnosis's traces are shifted by.
+svg::Chart channel_chart(const json& r, const json& dx, const std::string& key, size_t i, const std::string& title,
+                         const std::string& y_label, int height, const json& fits, const json& prior_fits,
+                         const json& extended_fits, const char* point) {
+  const json& sr = at(r, {"validation", "step_response"});
+  const json& t = at(sr, {"t"});
+  svg::Chart c;
+  c.title = title;
+  c.x_label = "t [s]";
+  c.y_label = y_label;
+  c.height = height;
+  c.series.push_back(series("measured", t, row(at(sr, {(key + "measured").c_str()}), i), kMeasured));
+  if (at(sr, {(key + "prior").c_str()}).is_array())
+    c.series.push_back(series(with_fit("prior", prior_fits, i), t, row(sr[key + "prior"], i), kPrior, true));
+  c.series.push_back(series(with_fit("identified", fits, i), t, row(at(sr, {(key + "identified").c_str()}), i), kIdentified));
+  if (dx.is_object() && at(dx, {(key + "extended").c_str()}).is_array()) {
+    svg::Series e = series(with_fit("extended", extended_fits, i), at(dx, {"t"}), json::array(), kExtended);
+    e.y = shifted(row(dx[key + "extended"], i), r, i, point);
+    c.series.push_back(std::move(e));
+  }
+  return c;
+}
+
 void correlation_charts(std::string& o, const json& res, const std::string& what, const std::vector<std::string>& ys,
                         const std::vector<std::string>& us) {
   if (!res.is_object()) return;
@@ -205,22 +233,9 @@ void compare_section(std::string& o, const json& r) {
                                                : std::string()) +
        ".</p>\n";
   for (size_t i = 0; i < q; ++i) {
-    svg::Chart c;
-    c.title = "Output " + ys[i] + ": measured and simulated";
-    c.x_label = "t [s]";
-    c.y_label = ys[i];
-    c.height = 280;
-    c.series.push_back(series("measured", t, row(at(sr, {"measured"}), i), kMeasured));
-    if (at(sr, {"prior"}).is_array())
-      c.series.push_back(series(with_fit("prior", prior_fit, i), t, row(sr["prior"], i), kPrior, true));
-    c.series.push_back(series(with_fit("identified", at(r, {"validation", "fit_percent"}), i), t,
-                              row(at(sr, {"identified"}), i), kIdentified));
-    if (dx.is_object() && at(dx, {"extended"}).is_array()) {
-      svg::Series e = series(with_fit("extended", at(r, {"diagnosis", "fit_percent_after"}), i), at(dx, {"t"}),
-                             json::array(), kExtended);
-      e.y = shifted(row(dx["extended"], i), r, i, "y0");
-      c.series.push_back(std::move(e));
-    }
+    const svg::Chart c = channel_chart(r, dx, "", i, "Output " + ys[i] + ": measured and simulated", ys[i], 280,
+                                       at(r, {"validation", "fit_percent"}), prior_fit,
+                                       at(r, {"diagnosis", "fit_percent_after"}), "y0");
     o += svg::render(c);
     // A detail of the first tenth of the record (at least 100 samples), where
     // the eye can follow each curve (not for envelopes: their points are
@@ -254,20 +269,9 @@ void compare_section(std::string& o, const json& r) {
     const size_t m = sr["input_measured"].size();
     const std::vector<std::string> us = names(at(r, {"data", "validation", "inputs"}), m, "u");
     for (size_t j = 0; j < m; ++j) {
-      svg::Chart c;
-      c.title = "Control signal " + us[j] + ": measured and simulated in closed loop";
-      c.x_label = "t [s]";
-      c.y_label = us[j];
-      c.height = 220;
-      c.series.push_back(series("measured", t, row(sr["input_measured"], j), kMeasured));
-      if (at(sr, {"input_prior"}).is_array()) c.series.push_back(series("prior", t, row(sr["input_prior"], j), kPrior, true));
-      c.series.push_back(series(with_fit("identified", at(r, {"validation", "input_fit_percent"}), j), t,
-                                row(at(sr, {"input_identified"}), j), kIdentified));
-      if (dx.is_object() && at(dx, {"input_extended"}).is_array()) {
-        svg::Series e = series("extended", at(dx, {"t"}), json::array(), kExtended);
-        e.y = shifted(row(dx["input_extended"], j), r, j, "u0");
-        c.series.push_back(std::move(e));
-      }
+      const svg::Chart c = channel_chart(r, dx, "input_", j,
+                                         "Control signal " + us[j] + ": measured and simulated in closed loop", us[j],
+                                         220, at(r, {"validation", "input_fit_percent"}), json(), json(), "u0");
       o += svg::render(c);
     }
   }

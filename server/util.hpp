@@ -18,8 +18,6 @@ std::string rfc3339(std::int64_t ms);
 std::string random_hex(std::size_t bytes);
 std::string base64url_encode(std::string_view data);
 std::optional<std::string> base64url_decode(std::string_view text);
-/// HTML escaping of &, <, >, ", '.
-std::string html_escape(std::string_view text);
 /// Parses a whole string as a finite double / non-negative integer.
 std::optional<double> parse_double(const std::string& text);
 std::optional<long long> parse_int(const std::string& text);

@@ -199,6 +199,10 @@ TEST_CASE("report page of a 1e6-sample job stays under 2 MB and keeps the peaks"
   check_page(html, r, 6);
 }
 
+TEST_CASE("svg chart: escaping of text and attribute values", "[api][report]") {
+  CHECK(loopid::api::svg::escape("<a href=\"x\">&'</a>") == "&lt;a href=&quot;x&quot;&gt;&amp;&#39;&lt;/a&gt;");
+}
+
 TEST_CASE("svg chart: a long series is drawn from its per-column extremes", "[api][report]") {
   std::vector<double> x(100000), y(100000);
   for (size_t k = 0; k < x.size(); ++k) {

@@ -233,6 +233,16 @@ class ServiceTest(unittest.TestCase):
         finally:
             server.cleanup()
 
+    def succeeded(self, response, timeout=60):
+        """The status of the job a submission (`submit_*`'s answer) created,
+        once it ended: accepted (202), succeeded, at stage done."""
+        code, _, doc = response
+        self.assertEqual(code, 202, doc)
+        done = self.server.wait_job(doc["id"], timeout=timeout)
+        self.assertEqual(done["status"], "succeeded", done)
+        self.assertEqual(done["stage"], "done", done)
+        return done
+
     def assertProblem(self, response, status, text=None):
         code, headers, doc = response
         self.assertEqual(code, status, doc)

@@ -1,6 +1,6 @@
 // Known-answer tests of the server's SHA-256 (FIPS 180-4 examples and
 // NIST CAVP byte-oriented vectors), the constant-time compare, and the
-// encodings used for page tokens, and HTML escaping.
+// encodings used for page tokens.
 
 #include <cstdio>
 #include <string>
@@ -69,8 +69,6 @@ int main() {
     expect("base64url round trip of " + loopid::server::base64url_encode(s), round && *round == s);
   }
   expect("base64url rejects", !loopid::server::base64url_decode("!!!"));
-  expect_eq("html escape", loopid::server::html_escape("<a href=\"x\">&'</a>"),
-            "&lt;a href=&quot;x&quot;&gt;&amp;&#39;&lt;/a&gt;");
   expect_eq("rfc3339", loopid::server::rfc3339(1700000000123), "2023-11-14T22:13:20.123Z");
   if (failures == 0) std::printf("all server unit checks passed\n");
   return failures == 0 ? 0 : 1;

@@ -36,16 +36,9 @@ PRIOR = {"model": {"dt": DT, "A": [[1.5, 1.0], [-0.7, 0.0]], "B": [[1.0], [0.5]]
 
 
 class Diagnosis(ServiceTest):
-    def finished(self, response):
-        code, headers, doc = response
-        self.assertEqual(code, 202, doc)
-        done = self.server.wait_job(doc["id"], timeout=120)
-        self.assertEqual(done["status"], "succeeded", done)
-        return done["result"]
-
     def test_hidden_delay_is_found(self):
         spec = {"dataset": {"csv": delayed_csv()}, "prior_model": PRIOR}
-        r = self.finished(self.server.submit_spec(spec))
+        r = self.succeeded(self.server.submit_spec(spec), timeout=120)["result"]
         d = r["diagnosis"]
         self.assertIsInstance(d, dict, r.get("diagnosis_requested"))
         self.assertEqual(d["baseline"], "prior")
@@ -77,7 +70,7 @@ class Diagnosis(ServiceTest):
 
     def test_diagnose_switch(self):
         spec = {"dataset": {"csv": delayed_csv(1500)}, "prior_model": PRIOR, "diagnose": False}
-        r = self.finished(self.server.submit_spec(spec))
+        r = self.succeeded(self.server.submit_spec(spec), timeout=120)["result"]
         self.assertIsNone(r["diagnosis"])
         self.assertFalse(r["diagnosis_requested"])
 

@@ -24,15 +24,8 @@ def frf_csv(count=150):
 
 
 class Methods(ServiceTest):
-    def finished(self, response):
-        code, headers, doc = response
-        self.assertEqual(code, 202, doc)
-        done = self.server.wait_job(doc["id"], timeout=60)
-        self.assertEqual(done["status"], "succeeded", done)
-        return done["result"]
-
     def test_recursive_csv(self):
-        r = self.finished(self.server.submit_csv(small_csv(2000), "method=recursive"))
+        r = self.succeeded(self.server.submit_csv(small_csv(2000), "method=recursive"))["result"]
         self.assertEqual(r["method"], "recursive")
         x = r["recursive"]
         for key in ("t", "theta", "innovation_variance", "observability_indices", "alpha"):
@@ -48,13 +41,13 @@ class Methods(ServiceTest):
     def test_recursive_spec_options(self):
         spec = {"dataset": {"csv": small_csv(2000)}, "method": "recursive", "order": 2,
                 "recursive": {"alpha_poles": [0.6, 0.6], "memory": "inf"}}
-        r = self.finished(self.server.submit_spec(spec))
+        r = self.succeeded(self.server.submit_spec(spec))["result"]
         self.assertEqual(r["recursive"]["alpha_poles"], [0.6, 0.6])
         self.assertEqual(r["recursive"]["memory_samples"], "inf")
         self.assertEqual(r["spec"]["recursive"]["memory"], "inf")
 
     def test_frequency_frf_body(self):
-        r = self.finished(self.server.submit_csv(frf_csv(), "method=frequency&dt=0.01&order=2"))
+        r = self.succeeded(self.server.submit_csv(frf_csv(), "method=frequency&dt=0.01&order=2"))["result"]
         self.assertEqual(r["method"], "frequency")
         x = r["frequency"]
         self.assertEqual(len(x["f"]), 150)
@@ -68,11 +61,11 @@ class Methods(ServiceTest):
             self.assertIn(key, x)
 
     def test_frequency_degree(self):
-        r = self.finished(self.server.submit_csv(frf_csv(), "method=frequency&dt=0.01&degree=2"))
+        r = self.succeeded(self.server.submit_csv(frf_csv(), "method=frequency&dt=0.01&degree=2"))["result"]
         self.assertEqual(r["frequency"]["degree"], 2)
         self.assertEqual(r["spec"]["frequency"]["degree"], 2)
-        r = self.finished(self.server.submit_spec({"dataset": {"csv": frf_csv()}, "method": "frequency", "dt": 0.01,
-                                                   "markov_order": 2}))
+        r = self.succeeded(self.server.submit_spec({"dataset": {"csv": frf_csv()}, "method": "frequency", "dt": 0.01,
+                                                   "markov_order": 2}))["result"]
         self.assertEqual(r["frequency"]["degree"], 2)
         doc = self.assertProblem(self.server.submit_spec({"dataset": {"csv": frf_csv()}, "method": "frequency",
                                                           "dt": 0.01, "markov_order": 3, "frequency": {"degree": 2}}),
@@ -80,7 +73,7 @@ class Methods(ServiceTest):
         self.assertEqual(doc["errors"][0]["field"], "frequency.degree")
 
     def test_frequency_time_data(self):
-        r = self.finished(self.server.submit_csv(small_csv(4000), "method=frequency&order=2"))
+        r = self.succeeded(self.server.submit_csv(small_csv(4000), "method=frequency&order=2"))["result"]
         self.assertIsInstance(r["frequency"]["welch"], dict)
         self.assertIn("segment_length", r["frequency"]["welch"])
         self.assertIsNotNone(r["validation"]["fit_percent"])

@@ -29,14 +29,6 @@ def example(name):
 
 
 class ReportInBrowser(ServiceTest):
-    def finished(self, response):
-        code, _, doc = response
-        self.assertEqual(code, 202, doc)
-        done = self.server.wait_job(doc["id"], timeout=180)
-        self.assertEqual(done["status"], "succeeded", done)
-        self.assertEqual(done["stage"], "done")
-        return done
-
     def test_reports_in_chromium(self):
         self.assertTrue(os.path.isdir(NODE_TOOL), "puppeteer-core missing: run scripts/install-test-deps.sh")
         chromium = os.environ.get("LOOPID_CHROMIUM", "/usr/bin/chromium")
@@ -56,7 +48,7 @@ class ReportInBrowser(ServiceTest):
         os.makedirs(out, exist_ok=True)
         cases = []
         for name, response, min_charts, text in jobs:
-            done = self.finished(response)
+            done = self.succeeded(response, timeout=180)
             result_file = os.path.join(out, name + ".json")
             with open(result_file, "w", encoding="utf-8") as f:
                 json.dump(done["result"], f)
