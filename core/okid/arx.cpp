@@ -317,6 +317,9 @@ void solve_by_cholesky(const ArxOptions& options, const ArxLayout& l, Eigen::Ind
   const Eigen::MatrixXd Lpm = ne.L.topLeftCorner(len, len);
   const Eigen::MatrixXd z = Lpm.triangularView<Eigen::Lower>().solve(ne.PYs.topRows(len));
   sol->theta_y = ne.sinv.head(len).asDiagonal() * Lpm.triangularView<Eigen::Lower>().transpose().solve(z);
+  // G⁻¹ = S⁻¹ L⁻ᵀ L⁻¹ S⁻¹ (Gs = S⁻¹ G S⁻¹ = L Lᵀ).
+  res->coefficient_root = ne.sinv.head(len).asDiagonal() *
+                          Lpm.triangularView<Eigen::Lower>().transpose().solve(Eigen::MatrixXd::Identity(len, len));
   res->residual_covariance = (ne.YY - ne.PY.topRows(len).transpose() * sol->theta_y) / static_cast<double>(M);
   if (!res->has_feedback) return;
   const Eigen::Index lf = len - l.md;
@@ -391,6 +394,8 @@ void solve_by_qr(const Dataset& data, const Eigen::MatrixXd& uf_in, const ArxCen
 void unpack_coefficients(const ArxSolution& sol, const ArxLayout& l, int p, ArxResult* res) {
   const Eigen::MatrixXd& theta_y = sol.theta_y;
   const Eigen::MatrixXd& theta_f = sol.theta_f;
+  res->feedthrough_rows = static_cast<int>(l.md);
+  res->offset_rows = static_cast<int>(l.c0);
   res->D = l.md > 0 ? Eigen::MatrixXd(theta_y.topRows(l.md).transpose()) : Eigen::MatrixXd::Zero(l.q, l.m);
   res->offset = l.c0 > 0 ? Eigen::VectorXd(theta_y.row(l.md).transpose()) : Eigen::VectorXd::Zero(l.q);
   if (res->has_feedback)
@@ -461,6 +466,21 @@ Status fit_arx_stages(const Dataset& data, const ArxOptions& options, const Canc
 }
 
 }  // namespace
+
+ArxResult perturbed_arx(const ArxResult& arx, const Eigen::MatrixXd& delta) {
+  ArxResult out = arx;
+  const int m = arx.num_inputs, q = arx.num_outputs, md = arx.feedthrough_rows, c0 = arx.offset_rows;
+  LOOPID_THROW_UNLESS(delta.cols() == q && delta.rows() == md + c0 + arx.markov_order * (m + q),
+                      "perturbed_arx: delta must be regressors x outputs");
+  if (md > 0) out.D += delta.topRows(md).transpose();
+  if (c0 > 0) out.offset += delta.row(md).transpose();
+  for (int i = 0; i < arx.markov_order; ++i) {
+    const Eigen::Index off = md + c0 + static_cast<Eigen::Index>(i) * (m + q);
+    out.alpha[static_cast<size_t>(i)] += delta.middleRows(off, m).transpose();
+    out.beta[static_cast<size_t>(i)] += delta.middleRows(off + m, q).transpose();
+  }
+  return out;
+}
 
 ArxResult fit_arx(const Dataset& data, const ArxOptions& options, const CancelToken* cancel, const DetrendInfo* center,
                   bool estimate_feedthrough) {

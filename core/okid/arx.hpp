@@ -126,7 +126,18 @@ struct ArxResult {
   /// loss (the regression then has N − p − 1 rows).
   bool rank_probe = false;
   int threads = 0;                ///< threads used for the Gram accumulation
+  /// R with R Rᵀ = G⁻¹, G = Σ φφᵀ of the y equation (regressors × regressors,
+  /// lower-triangular times the column scaling): the coefficients of output
+  /// i have covariance residual_covariance(i, i) R Rᵀ, and jointly
+  /// Σ_ε ⊗ G⁻¹. Empty when the y equation was solved by QR (rank-deficient).
+  Eigen::MatrixXd coefficient_root;
+  int feedthrough_rows = 0, offset_rows = 0;  ///< leading regressor rows: u(k) (m or 0), the constant (1 or 0)
 };
+
+/// `arx` with its y-equation coefficients moved by `delta` (regressors × q,
+/// in the regressor order [u(k); 1; u(k−1); y(k−1); …], so that the
+/// coefficients of y_i move by delta.col(i)): D, the offset, α_i and β_i.
+ArxResult perturbed_arx(const ArxResult& arx, const Eigen::MatrixXd& delta);
 
 /// Normal equations of the ARX least squares over the rows k = P … N−1, with
 /// the regressor φ(k) = [u(k) (if feedthrough); 1 (if offset); v(k−1); …;

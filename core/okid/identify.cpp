@@ -59,7 +59,19 @@ bool IdentifyOptions::is_valid(std::string* why) const {
              static_cast<int>(refine), "auto, on or off");
   check.nested("pem", pem);
   check.nested("validation", validation);
+  check.nested("uncertainty", uncertainty);
   return check.result(why);
+}
+
+EraOptions candidate_era_options(const EraOptions& given, const ArxResult& arx) {
+  EraOptions eo = given;
+  // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
+  // Hankel gap is structural, not the plant's, unless p was limited by the
+  // regressor's rank (noise-free data, minimal deadbeat observer).
+  // Keep the candidates to at most half of it, so the plant order sits well
+  // inside the ARX-implied one.
+  if (!arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (arx.markov_order * arx.num_outputs) / 2));
+  return eo;
 }
 
 namespace {
@@ -119,19 +131,13 @@ int markov_count(int p, int m, int q, const EraOptions& era_options) {
 /// ERA on [Y_k Z_k] at the order chosen from the system Markov parameters Y_k
 /// alone, and the model (A, B, K, C from ERA, D from the ARX).
 Status realize(const IdentifyOptions& options, double dt, int count, IdentifyResult* res) {
-  const int m = res->arx.num_inputs, q = res->arx.num_outputs, p = res->arx.markov_order;
+  const int m = res->arx.num_inputs, q = res->arx.num_outputs;
   std::vector<Eigen::MatrixXd> stacked(count + 1);
   for (int k = 0; k <= count; ++k) {
     stacked[k].resize(q, m + q);
     stacked[k] << res->markov.system[k], res->markov.kalman[k];
   }
-  EraOptions eo = options.era;
-  // The ARX-implied Markov sequence has McMillan degree ≤ p·q: its last
-  // Hankel gap is structural, not the plant's, unless p was limited by the
-  // regressor's rank (noise-free data, minimal deadbeat observer).
-  // Keep the candidates to at most half of it, so the plant order sits well
-  // inside the ARX-implied one.
-  if (!res->arx.rank_limited) eo.max_order = std::max(1, std::min(eo.max_order, (p * q) / 2));
+  const EraOptions eo = candidate_era_options(options.era, res->arx);
   // Order from the Hankel singular values of the system Markov parameters
   // alone (the deterministic part: the Kalman part's HSV carry the noise
   // model and blur the gap); realisation of that order from [Y Z].
@@ -277,6 +283,7 @@ IdentifyResult identify(const Dataset& identification, const Dataset* validation
     res.modes = modes(res.model);
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    estimate_uncertainty(&res, identification, validation, options, prior_controller, count, cancel, &clock);
     return Status::kSuccess;
   }, options.on_stage);
   return res;

@@ -23,6 +23,7 @@
 #include "core/okid/markov.hpp"
 #include "core/okid/pem.hpp"
 #include "core/model/state_space.hpp"
+#include "core/okid/uncertainty.hpp"
 #include "core/okid/validate.hpp"
 
 namespace loopid {
@@ -70,6 +71,7 @@ struct IdentifyOptions {
   Refinement refine = Refinement::kAuto;
   PemOptions pem;                 ///< settings of the refinement
   ValidationOptions validation;   ///< validation of the identified and the prior model
+  UncertaintyOptions uncertainty; ///< the model's covariance and its propagation (core/okid/uncertainty.hpp)
   /// Told the name of each stage as it starts (the timers' names: detrend,
   /// arx, markov, era, refine, validation; recursive, welch, ssfd, ... for the
   /// other methods); empty: nobody listens. For progress reports: it runs on
@@ -116,6 +118,8 @@ struct IdentifyResult {
   /// Unit step responses (identified, prior) used when no validation data exist.
   std::vector<Eigen::MatrixXd> step_identified, step_prior;
   bool step_closed_loop = false;
+  /// How far to trust the model: covariance, bands, the order's confidence.
+  ModelUncertainty uncertainty;
   std::map<std::string, double> timings_ms;
   /// What the user must know about a successful result (core/model/status.hpp
   /// `ResultWarning`): the method's assumptions the data do not meet

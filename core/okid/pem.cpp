@@ -12,6 +12,7 @@
 #include <thread>
 
 #include "core/model/checks.hpp"
+#include "core/model/simulate.hpp"
 #include "core/okid/pem_passes.hpp"
 
 namespace loopid {
@@ -65,55 +66,37 @@ Status stable_start(StateSpace* cur, std::string* start, PemResult* res) {
   return Status::kSuccess;
 }
 
-/// Output weights: the inverse RMS of the one-step error of `s` from x̂(0) = 0
-/// per output of the N samples of `d` (leaving out the first quarter, where
-/// x̂(0) = 0 is still felt).
-Eigen::VectorXd output_weights(const StateSpace& s, const Dataset& d, Eigen::Index N, const CancelToken* cancel) {
-  Eigen::VectorXd w = Eigen::VectorXd::Ones(s.num_outputs());
-  Eigen::VectorXd x = Eigen::VectorXd::Zero(s.order()), ss = Eigen::VectorXd::Zero(s.num_outputs()), e;
-  CancelPoller poller(cancel, "output weights");
-  CancelStride stride(poller, static_cast<double>((s.order() + s.num_outputs()) *
-                                                  (s.order() + s.num_inputs() + s.num_outputs())));
-  for (Eigen::Index k = 0; k < N; ++k) {
-    stride.at(k);
-    e = d.y.col(k) - s.C * x - s.D * d.u.col(k);
-    if (4 * k >= N) ss += e.cwiseAbs2();
-    x = s.A * x + s.B * d.u.col(k) + s.K * e;
-  }
-  const double tail = static_cast<double>(N - (N + 3) / 4);
-  for (Eigen::Index i = 0; i < w.size(); ++i) {
-    const double rms = std::sqrt(ss(i) / tail);
-    if (rms > 0 && std::isfinite(rms)) w(i) = 1.0 / rms;
-  }
-  return w;
-}
-
-/// The cost over the whole record, taken as the mean over its two halves,
-/// each predicted from x̂ = 0 (the restart's transient is negligible at this
-/// length, and the halves can run on two threads), and its gradient (θ
-/// without x̂(0)) by the adjoint pass.
+/// The cost over the whole record, taken as the mean over its two halves
+/// (which can run on two threads): the first predicted from x̂(0) (the
+/// window's estimate; the window is the record's start), the second from
+/// x̂ = 0 at W samples before its first, those W run but not counted
+/// (ρ^W ≤ 1e-8 with ρ the predictor's radius, at most the first half:
+/// without the warm-up a slow predictor's restart transient biases the
+/// whole-record optimum); and its gradient (θ without x̂(0)) by the adjoint pass.
 class WholeRecord {
  public:
   WholeRecord(const Dataset& data, const Eigen::VectorXd& w, const DetrendInfo* op, const Layout& layout,
               const CancelToken* cancel)
-      : data_(data), w_(w), op_(op), layout_(layout), cancel_(cancel), zero_(Eigen::VectorXd::Zero(layout.n)),
-        half_(data.samples() / 2) {}
+      : data_(data), w_(w), op_(op), layout_(layout), cancel_(cancel), half_(data.samples() / 2) {}
 
-  double cost(const StateSpace& model, bool two_threads) const {
+  double cost(const StateSpace& model, const Eigen::VectorXd& x0, bool two_threads) const {
     if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
     return over_halves(
-        [&](Eigen::Index begin, Eigen::Index count, int) {
-          return cost_pass(model, zero_, data_, w_, op_, cancel_, begin, count);
+        model, x0,
+        [&](Eigen::Index begin, Eigen::Index count, int, const Eigen::VectorXd& start, Eigen::Index warm) {
+          return cost_pass(model, start, data_, w_, op_, cancel_, begin, count, warm);
         },
         two_threads);
   }
 
-  double gradient(const StateSpace& model, Eigen::VectorXd* gradient, bool two_threads) const {
+  double gradient(const StateSpace& model, const Eigen::VectorXd& x0, Eigen::VectorXd* gradient,
+                  bool two_threads) const {
     if (!(predictor_radius(model) < 1.0)) return std::numeric_limits<double>::infinity();
     Eigen::VectorXd parts[2];
     const double c = over_halves(
-        [&](Eigen::Index begin, Eigen::Index count, int part) {
-          return adjoint_pass(model, data_, w_, op_, layout_, begin, count, &parts[part], cancel_);
+        model, x0,
+        [&](Eigen::Index begin, Eigen::Index count, int part, const Eigen::VectorXd& start, Eigen::Index warm) {
+          return adjoint_pass(model, data_, w_, op_, layout_, begin, count, &parts[part], cancel_, start, warm);
         },
         two_threads);
     if (std::isfinite(c)) *gradient = parts[0] + parts[1];
@@ -121,23 +104,29 @@ class WholeRecord {
   }
 
  private:
-  // f(begin, count, part) over the two halves, on two threads when allowed:
-  // the mean weighted by their lengths.
+  // f(begin, count, part, start, warm-up) over the two halves, on two
+  // threads when allowed: the mean weighted by their counted lengths.
   template <class F>
-  double over_halves(const F& f, bool two_threads) const {
+  double over_halves(const StateSpace& model, const Eigen::VectorXd& x0, const F& f, bool two_threads) const {
     const Eigen::Index total = data_.samples();
+    const double rho = predictor_radius(model);
+    Eigen::Index warm = half_;
+    if (rho < 1.0 && rho > 0.0) warm = std::min<Eigen::Index>(half_, static_cast<Eigen::Index>(std::ceil(std::log(1e-8) / std::log(rho))));
+    if (rho == 0.0) warm = std::min<Eigen::Index>(half_, model.order());
+    const Eigen::VectorXd zero;
     double a = 0.0, b = 0.0;
+    auto second = [&] { return f(half_ - warm, total - half_ + warm, 1, zero, warm); };
     if (two_threads) {
       std::exception_ptr error;
       std::thread other([&] {
         try {
-          b = f(half_, total - half_, 1);
+          b = second();
         } catch (...) {
           error = std::current_exception();
         }
       });
       try {
-        a = f(0, half_, 0);
+        a = f(0, half_, 0, x0, 0);
       } catch (...) {
         other.join();
         throw;
@@ -145,8 +134,8 @@ class WholeRecord {
       other.join();
       if (error) std::rethrow_exception(error);
     } else {
-      a = f(0, half_, 0);
-      b = f(half_, total - half_, 1);
+      a = f(0, half_, 0, x0, 0);
+      b = second();
     }
     return (a * static_cast<double>(half_) + b * static_cast<double>(total - half_)) / static_cast<double>(total);
   }
@@ -156,7 +145,6 @@ class WholeRecord {
   const DetrendInfo* op_;
   const Layout& layout_;
   const CancelToken* cancel_;
-  const Eigen::VectorXd zero_;
   const Eigen::Index half_;
 };
 
@@ -278,7 +266,7 @@ int whole_record_steps(const WholeRecord& whole, Eigen::Index window, Eigen::Ind
       if (!t.allFinite()) break;
       unpack(t, layout, &trial, &trial_x0);
       Eigen::VectorXd next_grad;
-      const double c2 = last ? whole.cost(trial, two) : whole.gradient(trial, &next_grad, two);
+      const double c2 = last ? whole.cost(trial, trial_x0, two) : whole.gradient(trial, trial_x0, &next_grad, two);
       if (c2 < *c1) {
         ok = true;
         it->model = trial;
@@ -301,13 +289,15 @@ int whole_record_steps(const WholeRecord& whole, Eigen::Index window, Eigen::Ind
 /// is negligible over a record this long), after the whole-record steps.
 /// Appends the costs to `note`.
 bool better_on_whole_record(const WholeRecord& whole, BackgroundValue* start_cost, const StateSpace& start_model,
+                            const Eigen::VectorXd& start_x0,
                             Eigen::Index window, Eigen::Index samples, const Layout& layout,
                             const PemOptions& options, const CancelToken* cancel, Iterate* it,
                             std::ostringstream* note) {
   const bool two = options.threads != 1;
   Eigen::VectorXd grad;
-  double c1 = options.whole_record_steps > 0 ? whole.gradient(it->model, &grad, two) : whole.cost(it->model, two);
-  const double c0 = start_cost->get([&] { return whole.cost(start_model, false); });
+  double c1 = options.whole_record_steps > 0 ? whole.gradient(it->model, it->x0, &grad, two)
+                                              : whole.cost(it->model, it->x0, two);
+  const double c0 = start_cost->get([&] { return whole.cost(start_model, start_x0, false); });
   *note << "; on all " << samples << " samples " << c0 << " -> " << c1;
   // The steps start from the window result even when it predicts the
   // record worse than the start model: they may still bring it below.
@@ -365,14 +355,18 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   const bool judge_whole = data.samples() > N;
   const WholeRecord whole(data, w, operating_point, layout, cancel);
   BackgroundValue start_cost;
-  if (judge_whole && options.threads != 1) start_cost.start([&] { return whole.cost(start_model, false); });
+  // The start model's x̂(0) on the window, so both are judged from their own.
+  const Eigen::VectorXd start_x0 =
+      judge_whole ? estimate_initial_state_predictor(start_model, d.u, d.y, cancel) : Eigen::VectorXd();
+  if (judge_whole && options.threads != 1)
+    start_cost.start([&] { return whole.cost(start_model, start_x0, false); });
   levenberg_marquardt(d, w, layout, options, cancel, &it, &res);
   res.cost_after = it.cost;
   res.status = Status::kSuccess;
   bool better = it.cost < res.cost_before;
   std::ostringstream full;
   if (better && judge_whole)
-    better = better_on_whole_record(whole, &start_cost, start_model, N, data.samples(), layout, options, cancel, &it,
+    better = better_on_whole_record(whole, &start_cost, start_model, start_x0, N, data.samples(), layout, options, cancel, &it,
                                     &full);
   if (better) {
     it.model.F = model->F;

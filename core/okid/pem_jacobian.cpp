@@ -142,7 +142,7 @@ class ChunkedGram {
 
 double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                       Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g,
-                      const CancelToken* cancel, int threads, Eigen::MatrixXd* jt) {
+                      const CancelToken* cancel, int threads, Eigen::MatrixXd* jt, Eigen::VectorXd* weighted_errors) {
   using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   const Eigen::Index N = data.samples(), n = s.order(), q = s.num_outputs(), m = s.num_inputs();
   Eigen::VectorXd x = x0, e(q), xn(n);
@@ -215,6 +215,7 @@ double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Data
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
   if (jac) gram->finish(H, g, poller);
+  if (jac && weighted_errors != nullptr) *weighted_errors = we;
   const Eigen::Index counted = std::max<Eigen::Index>(1, N - transient);
   return cost / static_cast<double>(counted * q);
 }

@@ -52,6 +52,26 @@ Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op) {
   return d;
 }
 
+Eigen::VectorXd output_weights(const StateSpace& s, const Dataset& d, Eigen::Index N, const CancelToken* cancel) {
+  Eigen::VectorXd w = Eigen::VectorXd::Ones(s.num_outputs());
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(s.order()), ss = Eigen::VectorXd::Zero(s.num_outputs()), e;
+  CancelPoller poller(cancel, "output weights");
+  CancelStride stride(poller, static_cast<double>((s.order() + s.num_outputs()) *
+                                                  (s.order() + s.num_inputs() + s.num_outputs())));
+  for (Eigen::Index k = 0; k < N; ++k) {
+    stride.at(k);
+    e = d.y.col(k) - s.C * x - s.D * d.u.col(k);
+    if (4 * k >= N) ss += e.cwiseAbs2();
+    x = s.A * x + s.B * d.u.col(k) + s.K * e;
+  }
+  const double tail = static_cast<double>(N - (N + 3) / 4);
+  for (Eigen::Index i = 0; i < w.size(); ++i) {
+    const double rms = std::sqrt(ss(i) / tail);
+    if (rms > 0 && std::isfinite(rms)) w(i) = 1.0 / rms;
+  }
+  return w;
+}
+
 namespace {
 
 /// Calls f(std::integral_constant<int, N>{}) with N = n for n ≤ 8 (the
@@ -161,20 +181,23 @@ void adjoint_block(const Eigen::MatrixXd& AbarT, const Eigen::MatrixXd& Ct, cons
 /// (BlockPredictor), from x̂(0) = x0; the operating point `op` is removed
 /// on the fly. Samples [begin, begin + count) of `data` (count < 0: to the end).
 double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
-                 const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin, Eigen::Index count) {
+                 const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin, Eigen::Index count,
+                 Eigen::Index transient) {
   const Eigen::Index N = count < 0 ? data.samples() - begin : count, q = s.num_outputs();
   constexpr Eigen::Index kBlock = 4096;
   BlockPredictor bp(s, op);
-  Eigen::VectorXd x = x0;
+  Eigen::VectorXd x = x0.size() == s.order() ? x0 : Eigen::VectorXd(Eigen::VectorXd::Zero(s.order()));
   double cost = 0.0;
   CancelPoller poller(cancel, "prediction cost");
   for (Eigen::Index k0 = 0; k0 < N; k0 += kBlock) {
-    poller.work(bp.units(std::min(kBlock, N - k0)));
-    bp.run(data, begin + k0, std::min(kBlock, N - k0), &x);
-    cost += (w.asDiagonal() * bp.E).squaredNorm();
+    const Eigen::Index L = std::min(kBlock, N - k0);
+    poller.work(bp.units(L));
+    bp.run(data, begin + k0, L, &x);
+    const Eigen::Index skip = std::clamp<Eigen::Index>(transient - k0, 0, L);
+    cost += (w.asDiagonal() * bp.E.rightCols(L - skip)).squaredNorm();
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
   }
-  return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
+  return cost / static_cast<double>(std::max<Eigen::Index>(1, N - transient) * q);
 }
 
 /// Cost and gradient over samples [begin, begin + count) of `data`, predicted
@@ -191,7 +214,7 @@ double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& 
 /// cost_pass does (the mean of ‖W e‖² over samples and outputs).
 double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::VectorXd& w, const DetrendInfo* op,
                     const Layout& layout, Eigen::Index begin, Eigen::Index count, Eigen::VectorXd* gradient,
-                    const CancelToken* cancel) {
+                    const CancelToken* cancel, const Eigen::VectorXd& x_start, Eigen::Index transient) {
   const Eigen::Index N = count, n = s.order(), q = s.num_outputs(), m = s.num_inputs();
   BlockPredictor bp(s, op);
   const Eigen::MatrixXd AbarT = bp.Abar.transpose();
@@ -209,13 +232,15 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
     bp.run(data, begin + k0, std::min(kBlock, N - k0), &x);
   };
   double cost = 0.0;
-  starts.col(0).setZero();
+  if (x_start.size() == n) starts.col(0) = x_start;
+  else starts.col(0).setZero();
   CancelPoller poller(cancel, "adjoint gradient");
   auto block_units = [&](Eigen::Index b) { return bp.units(std::min(kBlock, N - b * kBlock)); };
   for (Eigen::Index b = 0; b < blocks; ++b) {
     poller.work(block_units(b));
     block(b);
-    cost += (w.asDiagonal() * E).squaredNorm();
+    const Eigen::Index skip = std::clamp<Eigen::Index>(transient - b * kBlock, 0, E.cols());
+    cost += (w.asDiagonal() * E.rightCols(E.cols() - skip)).squaredNorm();
     if (!std::isfinite(cost)) return std::numeric_limits<double>::infinity();
     if (b + 1 < blocks) starts.col(b + 1) = x;
   }
@@ -226,8 +251,17 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
     // The block again, its backward recursion and the two gradient products.
     poller.work(block_units(b) + static_cast<double>(std::min(kBlock, N - b * kBlock) * (n + q) * (2 * n + m + q)));
     block(b);
+    // The errors of the warm-up samples are not counted: no W² e there (the
+    // states still carry the parameters' effect into the counted ones).
+    const Eigen::Index skip = std::clamp<Eigen::Index>(transient - b * kBlock, 0, E.cols());
+    Eigen::MatrixXd counted;
+    if (skip > 0) {
+      counted = E;
+      counted.leftCols(skip).setZero();
+    }
+    const Eigen::MatrixXd& Ec = skip > 0 ? counted : E;
     with_order(n, [&](auto order) {
-      adjoint_block<decltype(order)::value>(AbarT, bp.Ct, s.K, w2, E, &lam, &Lam, &M);
+      adjoint_block<decltype(order)::value>(AbarT, bp.Ct, s.K, w2, Ec, &lam, &Lam, &M);
     });
     Z.resize(n + m + q, X.cols());
     Z.topRows(n) = X;
@@ -244,7 +278,7 @@ double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::Vecto
   gradient->segment(layout.c, q * n) = gC.reshaped();
   gradient->segment(layout.k, n * q) = gK.reshaped();
   if (layout.with_d()) gradient->segment(layout.d, q * m) = gD.reshaped();
-  return cost / static_cast<double>(std::max<Eigen::Index>(1, N) * q);
+  return cost / static_cast<double>(std::max<Eigen::Index>(1, N - transient) * q);
 }
 
 }  // namespace pem_detail

@@ -45,22 +45,32 @@ double predictor_radius(const StateSpace& s);
 /// where a blocked matrix product costs more in packing than in arithmetic.
 /// Jᵀ is stored column by column (one column per weighted output sample), in
 /// `jt` when given (kept between passes: P × N q doubles, whose fresh pages
-/// would be faulted in again on every pass).
+/// would be faulted in again on every pass). `weighted_errors` (may be null)
+/// gets W e of the counted samples, q per sample, in the order of Jᵀ's columns.
 double predictor_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
                       Eigen::Index transient, const Layout* layout, Eigen::MatrixXd* H, Eigen::VectorXd* g,
-                      const CancelToken* cancel = nullptr, int threads = 1, Eigen::MatrixXd* jt = nullptr);
+                      const CancelToken* cancel = nullptr, int threads = 1, Eigen::MatrixXd* jt = nullptr,
+                      Eigen::VectorXd* weighted_errors = nullptr);
+
+/// Output weights: the inverse RMS of the one-step error of `s` from x̂(0) = 0
+/// per output over the first N samples of `d` (deviation signals), leaving
+/// out the first quarter, where x̂(0) = 0 is still felt; 1 where the RMS is 0.
+Eigen::VectorXd output_weights(const StateSpace& s, const Dataset& d, Eigen::Index N, const CancelToken* cancel);
 
 /// The first `count` samples as deviation signals (the operating point removed).
 Dataset head(const Dataset& data, Eigen::Index count, const DetrendInfo* op);
 
 /// The cost of predictor_pass without the Jacobian, over blocks of samples
-/// (BlockPredictor), from x̂(0) = x0; the operating point `op` is removed
-/// on the fly. Samples [begin, begin + count) of `data` (count < 0: to the end).
+/// (BlockPredictor), from x̂(0) = x0 (empty: zero); the operating point `op`
+/// is removed on the fly. Samples [begin, begin + count) of `data` (count <
+/// 0: to the end), the first `transient` of them run but not counted.
 double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& data, const Eigen::VectorXd& w,
-                 const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin = 0, Eigen::Index count = -1);
+                 const DetrendInfo* op, const CancelToken* cancel, Eigen::Index begin = 0, Eigen::Index count = -1,
+                 Eigen::Index transient = 0);
 
 /// Cost and gradient over samples [begin, begin + count) of `data`, predicted
-/// from x̂ = 0, by the adjoint of the innovations predictor. With
+/// from x̂ = x_start (empty: 0) with the first `transient` samples run but
+/// not counted (a warm-up: their errors inject nothing, μ = Kᵀλ there), by the adjoint of the innovations predictor. With
 /// V = ½ Σ_k ‖W e(k)‖², x̂(k+1) = A x̂(k) + B u(k) + K e(k),
 /// e(k) = y(k) − C x̂(k) − D u(k), the multipliers run backwards from λ(N) = 0:
 ///   μ(k) = W² e(k) + Kᵀ λ(k+1),   λ(k) = Aᵀ λ(k+1) − Cᵀ μ(k) = Āᵀ λ(k+1) − Cᵀ W² e(k),
@@ -73,7 +83,8 @@ double cost_pass(const StateSpace& s, const Eigen::VectorXd& x0, const Dataset& 
 /// cost_pass does (the mean of ‖W e‖² over samples and outputs).
 double adjoint_pass(const StateSpace& s, const Dataset& data, const Eigen::VectorXd& w, const DetrendInfo* op,
                     const Layout& layout, Eigen::Index begin, Eigen::Index count, Eigen::VectorXd* gradient,
-                    const CancelToken* cancel);
+                    const CancelToken* cancel, const Eigen::VectorXd& x_start = Eigen::VectorXd(),
+                    Eigen::Index transient = 0);
 
 }  // namespace pem_detail
 }  // namespace loopid

@@ -29,15 +29,19 @@ void check_prior(const StateSpace* prior, int inputs, int outputs, double dt, co
                                                                     std::to_string(dt));
 }
 
+const Controller* validation_controller(const IdentifyResult& res, const Controller* prior_controller) {
+  if (prior_controller != nullptr && !prior_controller->empty()) return prior_controller;
+  if (!res.identified_controller.empty()) return &res.identified_controller;
+  return nullptr;
+}
+
 void validate_identified(IdentifyResult* res, const Dataset* validation, const ValidationOptions& options,
                          const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel,
                          PipelineClock* clock) {
   if (clock != nullptr) clock->start("validation");
   const StateSpace& model = res->model;
   const int m = model.num_inputs(), q = model.num_outputs();
-  const Controller* loop_controller = nullptr;
-  if (prior_controller != nullptr && !prior_controller->empty()) loop_controller = prior_controller;
-  else if (!res->identified_controller.empty()) loop_controller = &res->identified_controller;
+  const Controller* loop_controller = validation_controller(*res, prior_controller);
   res->has_prior = prior != nullptr;
   if (validation != nullptr) {
     validation->check_consistent();

@@ -119,6 +119,25 @@ void validate_identified(IdentifyResult* res, const Dataset* validation, const V
                          const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel,
                          PipelineClock* clock = nullptr);
 
+/// The controller that closes the loop in validation: the given one when
+/// non-empty, else the identified one (OCID), else null.
+const Controller* validation_controller(const IdentifyResult& res, const Controller* prior_controller);
+
+/// The candidate orders of the automatic choice for the ARX fit `arx`: the
+/// given options with max_order at most p·q/2 unless p was rank-limited.
+EraOptions candidate_era_options(const EraOptions& given, const ArxResult& arx);
+
+/// The uncertainty of the identified model (core/okid/uncertainty.hpp) into
+/// `res->uncertainty`, when `options.uncertainty.enabled`: the parameter
+/// covariance where the prediction-error refinement ran, propagated to the
+/// modes, DC gain, Markov parameters, frequency and step responses and the
+/// validation band; the order bootstrap from `res->arx` with `markov_count`
+/// Markov parameters (0: not run). Otherwise the section's reason says why.
+/// Times itself as the "uncertainty" stage when `clock` is given.
+void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, const Dataset* validation,
+                          const IdentifyOptions& options, const Controller* prior_controller, int markov_count,
+                          const CancelToken* cancel, PipelineClock* clock = nullptr);
+
 /// Runs one identification: checks `options.is_valid` (kInvalidInput with its
 /// message), calls `body(clock)` (which returns the final status: kSuccess, or
 /// the status it set with `fail`), turns a cancellation into kCancelled, and

@@ -291,6 +291,32 @@ SimulationChoice choose_simulation(SimulationMode requested, bool stable, const 
   return c;
 }
 
+SimulatedResponse simulate_as_validation(const StateSpace& model, const Dataset& data, const Controller* controller,
+                                         SimulationMode mode, double input_weight, const CancelToken* cancel) {
+  SimulatedResponse out;
+  if (mode == SimulationMode::kClosedLoop) {
+    LOOPID_THROW_UNLESS(controller != nullptr && !controller->empty(), "a closed-loop simulation needs a controller");
+    Eigen::MatrixXd derived_r;
+    if (!data.has_reference()) derived_r = data.reference();
+    const Eigen::MatrixXd& r = data.has_reference() ? data.r : derived_r;
+    const Eigen::VectorXd z0 =
+        estimate_initial_state_closed_loop(model, *controller, r, data.y, data.u, input_weight, cancel);
+    const Eigen::Index n = model.order();
+    out.x0 = z0.head(n);
+    ClosedLoopSignals s = simulate_closed_loop(
+        model, *controller, r, out.x0, z0.size() > n ? Eigen::VectorXd(z0.tail(z0.size() - n)) : Eigen::VectorXd(),
+        cancel);
+    out.y = std::move(s.y);
+    out.u = std::move(s.u);
+    out.diverged = s.diverged;
+    return out;
+  }
+  out.x0 = estimate_initial_state(model, data.u, data.y, cancel);
+  out.y = simulate(model, data.u, out.x0, cancel);
+  out.diverged = !out.y.allFinite();
+  return out;
+}
+
 ValidationResult validate(const StateSpace& model, const Dataset& data, const Controller* controller,
                           const ValidationOptions& options, const CancelToken* cancel) {
   ValidationResult v;
@@ -320,19 +346,11 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
   v.simulation = mode;
   if (mode == SimulationMode::kClosedLoop) {
     v.controller_origin = controller->origin;
-    Eigen::MatrixXd derived_r;
-    if (!data.has_reference()) derived_r = data.reference();
-    const Eigen::MatrixXd& r = data.has_reference() ? data.r : derived_r;
-    const Eigen::VectorXd z0 = estimate_initial_state_closed_loop(model, *controller, r, data.y, data.u,
-                                                                  options.closed_loop_input_weight, cancel);
-    const Eigen::Index n = model.order();
-    v.x0 = z0.head(n);
-    ClosedLoopSignals s = simulate_closed_loop(model, *controller, r, v.x0,
-                                               z0.size() > n ? Eigen::VectorXd(z0.tail(z0.size() - n)) : Eigen::VectorXd(),
-                                               cancel);
-    v.simulated_y = s.y;
-    v.simulated_u = s.u;
-    v.input_fit_percent = model_fit(data.u, s.u);
+    SimulatedResponse s = simulate_as_validation(model, data, controller, mode, options.closed_loop_input_weight, cancel);
+    v.x0 = std::move(s.x0);
+    v.simulated_y = std::move(s.y);
+    v.simulated_u = std::move(s.u);
+    v.input_fit_percent = model_fit(data.u, v.simulated_u);
     if (s.diverged) v.message = "closed-loop simulation diverged";
   }
   // The one-step predictor is independent of the simulation: on a long
@@ -355,8 +373,9 @@ ValidationResult validate(const StateSpace& model, const Dataset& data, const Co
     });
   if (mode != SimulationMode::kClosedLoop) {
     try {
-      v.x0 = estimate_initial_state(model, data.u, data.y, cancel);
-      v.simulated_y = simulate(model, data.u, v.x0, cancel);
+      SimulatedResponse s = simulate_as_validation(model, data, nullptr, mode, 0.0, cancel);
+      v.x0 = std::move(s.x0);
+      v.simulated_y = std::move(s.y);
     } catch (...) {
       if (predictor.joinable()) predictor.join();
       throw;

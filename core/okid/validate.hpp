@@ -104,6 +104,20 @@ struct ValidationResult {
   ResidualAnalysis residuals;    ///< of the one-step prediction errors (or simulation errors without K)
 };
 
+/// The simulation validate() runs, alone: in `mode` (open or closed loop,
+/// as chosen by choose_simulation), x0 (and the controller state) fitted by
+/// least squares as validate() fits them (`input_weight`: the closed-loop
+/// weight of u). Closed loop needs a non-empty `controller` and r (or u, u_f)
+/// in `data`.
+struct SimulatedResponse {
+  Eigen::VectorXd x0;
+  Eigen::MatrixXd y;  ///< q×N
+  Eigen::MatrixXd u;  ///< m×N (closed loop only)
+  bool diverged = false;
+};
+SimulatedResponse simulate_as_validation(const StateSpace& model, const Dataset& data, const Controller* controller,
+                                         SimulationMode mode, double input_weight, const CancelToken* cancel = nullptr);
+
 /// Validates `model` on `data`. `controller` (may be null/empty) closes the
 /// loop when the simulation is closed loop; it needs r (or u and u_f) in data.
 /// `cancel` (may be null) is polled inside the simulations, the initial-state

@@ -1,0 +1,208 @@
+// The covariance of the refined innovations-form parameters and the delta
+// method (core/okid/uncertainty.hpp).
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+#include "core/model/checks.hpp"
+#include "core/model/simulate.hpp"
+#include "core/okid/pem_passes.hpp"
+#include "core/okid/uncertainty.hpp"
+
+namespace loopid {
+
+using pem_detail::Layout;
+
+const char* to_string(CovarianceForm form) { return form == CovarianceForm::kGaussian ? "gaussian" : "sandwich"; }
+
+bool parse_covariance_form(const std::string& name, CovarianceForm* form) {
+  for (CovarianceForm f : {CovarianceForm::kSandwich, CovarianceForm::kGaussian})
+    if (name == to_string(f)) {
+      *form = f;
+      return true;
+    }
+  return false;
+}
+
+bool UncertaintyOptions::is_valid(std::string* why) const {
+  OptionCheck check;
+  check.that(form == CovarianceForm::kSandwich || form == CovarianceForm::kGaussian, "form", static_cast<int>(form),
+             "sandwich or gaussian");
+  check.at_least("lags", lags, -1);
+  check.at_least("frequency_points", frequency_points, 2);
+  check.at_least("band_samples", band_samples, Eigen::Index{1});
+  check.at_least("order_draws", order_draws, 0);
+  return check.result(why);
+}
+
+StateSpace ParameterCovariance::along(Eigen::Index j, double t) const {
+  const Layout l(model.order(), model.num_inputs(), model.num_outputs(), with_feedthrough);
+  StateSpace s = model;
+  Eigen::VectorXd x;
+  unpack(pack(model, x0, l) + t * factor.col(j), l, &s, &x);
+  return s;
+}
+
+namespace {
+
+/// Columns: the similarity tangent directions at (model, x0), one per entry
+/// X = e_a e_bᵀ of the generator.
+Eigen::MatrixXd similarity_tangent(const StateSpace& s, const Eigen::VectorXd& x0, const Layout& l) {
+  const Eigen::Index n = l.n;
+  Eigen::MatrixXd T(l.total, n * n);
+  StateSpace d = s;
+  for (Eigen::Index b = 0; b < n; ++b)
+    for (Eigen::Index a = 0; a < n; ++a) {
+      Eigen::MatrixXd X = Eigen::MatrixXd::Zero(n, n);
+      X(a, b) = 1.0;
+      d.A = X * s.A - s.A * X;
+      d.B = X * s.B;
+      d.C = -s.C * X;
+      d.K = X * s.K;
+      d.D.setZero();
+      T.col(b * n + a) = pack(d, X * x0, l);
+    }
+  return T;
+}
+
+/// M = Σ_{|l|≤L} w_l Σ_k s_k s_{k−l}ᵀ with Bartlett weights, the scores as
+/// columns of S (P × N): S S̃ᵀ with S̃ the scores smoothed by the kernel,
+/// symmetrised.
+Eigen::MatrixXd long_run_covariance(const Eigen::MatrixXd& S, int L) {
+  if (L <= 0) return S * S.transpose();
+  const Eigen::Index N = S.cols();
+  Eigen::MatrixXd Ss = S;
+  for (int lag = 1; lag <= L; ++lag) {
+    const double w = 1.0 - static_cast<double>(lag) / (L + 1.0);
+    if (lag >= N) break;
+    Ss.rightCols(N - lag) += w * S.leftCols(N - lag);
+    Ss.leftCols(N - lag) += w * S.rightCols(N - lag);
+  }
+  Eigen::MatrixXd M = S * Ss.transpose();
+  return 0.5 * (M + M.transpose());
+}
+
+Status fail_cov(ParameterCovariance* c, Status s, const std::string& why) {
+  c->status = s;
+  c->message = why;
+  return s;
+}
+
+}  // namespace
+
+ParameterCovariance prediction_error_covariance(const Dataset& data, const StateSpace& model, Eigen::Index window,
+                                                const UncertaintyOptions& options, bool estimate_feedthrough,
+                                                const DetrendInfo* operating_point, const CancelToken* cancel) {
+  ParameterCovariance out;
+  out.form = options.form;
+  out.model = model;
+  out.with_feedthrough = estimate_feedthrough;
+  model.check_consistent();
+  LOOPID_THROW_UNLESS(model.has_kalman_gain(), "the parameter covariance needs the Kalman gain K");
+  const Eigen::Index n = model.order(), q = model.num_outputs();
+  const Layout l(n, model.num_inputs(), q, estimate_feedthrough);
+  out.parameters = l.total;
+  const Eigen::Index N = std::min(data.samples(), std::max<Eigen::Index>(window, 1));
+  out.window = N;
+  out.samples = data.samples();
+  if (!(pem_detail::predictor_radius(model) < 1.0)) {
+    fail_cov(&out, Status::kUnstable, "the predictor A - K C is not stable");
+    return out;
+  }
+  if (N * q < 2 * l.total) {
+    fail_cov(&out, Status::kNotEnoughData, "fewer than two samples per parameter");
+    return out;
+  }
+  const Dataset d = pem_detail::head(data, N, operating_point);
+  const Eigen::VectorXd w = pem_detail::output_weights(model, d, N, cancel);
+  out.x0 = estimate_initial_state_predictor(model, d.u, d.y, cancel);
+  Eigen::MatrixXd H, jt;
+  Eigen::VectorXd g, we;
+  const double cost = pem_detail::predictor_pass(model, out.x0, d, w, 0, &l, &H, &g, cancel, 1, &jt, &we);
+  if (!std::isfinite(cost) || !H.allFinite()) {
+    fail_cov(&out, Status::kUnstable, "the one-step prediction errors are not finite");
+    return out;
+  }
+  check_cancel(cancel, "parameter covariance");
+  // The complement of the similarity orbit.
+  const Eigen::MatrixXd T = similarity_tangent(model, out.x0, l);
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(T);
+  qr.setThreshold(1e-10);
+  const Eigen::Index rank_t = qr.rank();
+  const Eigen::MatrixXd Q = qr.householderQ();
+  const Eigen::MatrixXd Z = Q.rightCols(l.total - rank_t);
+  const Eigen::Index r = Z.cols();
+  out.free_parameters = r;
+  const Eigen::MatrixXd Hr = Z.transpose() * H * Z;
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> he(0.5 * (Hr + Hr.transpose()));
+  const Eigen::VectorXd hv = he.eigenvalues();
+  if (!(hv.size() > 0 && hv(0) > 1e-10 * hv(hv.size() - 1))) {
+    std::ostringstream s;
+    s << "the information matrix restricted to the " << r
+      << " basis-free directions is singular (condition " << (hv.size() ? hv(hv.size() - 1) / std::max(hv(0), 1e-300) : 0)
+      << "): some combination of parameters is not determined by the data";
+    fail_cov(&out, Status::kRankDeficient, s.str());
+    return out;
+  }
+  const Eigen::MatrixXd Hinv = he.eigenvectors() * hv.cwiseInverse().asDiagonal() * he.eigenvectors().transpose();
+  Eigen::MatrixXd cov_r;
+  if (options.form == CovarianceForm::kGaussian) {
+    const double dof = std::max<double>(1.0, static_cast<double>(we.size() - r));
+    cov_r = (we.squaredNorm() / dof) * Hinv;
+  } else {
+    // Scores per sample: s_k = Σ_i J_{k,i}ᵀ ε_{k,i}, in the restricted coordinates.
+    Eigen::MatrixXd S = Eigen::MatrixXd::Zero(l.total, N);
+    for (Eigen::Index k = 0; k < N; ++k)
+      for (Eigen::Index i = 0; i < q; ++i) S.col(k).noalias() += jt.col(k * q + i) * we(k * q + i);
+    const Eigen::MatrixXd Sr = Z.transpose() * S;
+    out.lags = options.lags >= 0 ? options.lags
+                                 : static_cast<int>(std::floor(4.0 * std::pow(static_cast<double>(N) / 100.0, 2.0 / 9.0)));
+    const Eigen::MatrixXd M = long_run_covariance(Sr, out.lags);
+    // Small-sample correction N/(N − r) of the scores' covariance.
+    const double corr = static_cast<double>(we.size()) / std::max<double>(1.0, static_cast<double>(we.size() - r));
+    cov_r = corr * Hinv * M * Hinv;
+  }
+  if (out.samples > N) {
+    out.scale = static_cast<double>(N) / static_cast<double>(out.samples);
+    cov_r *= out.scale;
+  }
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> ce(0.5 * (cov_r + cov_r.transpose()));
+  const Eigen::VectorXd cv = ce.eigenvalues().cwiseMax(0.0);
+  out.factor = Z * ce.eigenvectors() * cv.cwiseSqrt().asDiagonal();
+  std::ostringstream s;
+  s << to_string(options.form) << " covariance of " << l.total << " parameters (" << r
+    << " free of the state basis) from the one-step prediction errors of " << N << " samples";
+  if (options.form == CovarianceForm::kSandwich) s << ", Newey-West lags " << out.lags;
+  if (out.samples > N) s << ", scaled by " << N << "/" << out.samples << " for the whole record";
+  out.message = s.str();
+  out.status = Status::kSuccess;
+  return out;
+}
+
+Eigen::MatrixXd propagate(const ParameterCovariance& cov, const std::function<Eigen::VectorXd(const StateSpace&)>& g,
+                          Eigen::VectorXd* value) {
+  const Eigen::VectorXd g0 = g(cov.model);
+  if (value != nullptr) *value = g0;
+  Eigen::MatrixXd D(g0.size(), cov.directions());
+  constexpr double h = 1e-3;
+  for (Eigen::Index j = 0; j < cov.directions(); ++j) {
+    const Eigen::VectorXd gp = g(cov.along(j, h)), gm = g(cov.along(j, -h));
+    D.col(j) = gp.size() == g0.size() && gm.size() == g0.size()
+                   ? Eigen::VectorXd((gp - gm) / (2 * h))
+                   : Eigen::VectorXd::Constant(g0.size(), std::numeric_limits<double>::infinity());
+  }
+  return D * D.transpose();
+}
+
+Interval interval(double value, double variance) {
+  Interval i;
+  i.value = value;
+  i.std = std::isfinite(variance) && variance >= 0 ? std::sqrt(variance) : std::numeric_limits<double>::infinity();
+  i.low = value - 1.959963984540054 * i.std;
+  i.high = value + 1.959963984540054 * i.std;
+  return i;
+}
+
+}  // namespace loopid

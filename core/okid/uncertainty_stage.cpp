@@ -1,0 +1,220 @@
+// estimate_uncertainty of core/okid/pipeline.hpp: the covariance of the
+// identified model propagated to what the result reports, and the order
+// bootstrap (core/okid/uncertainty.hpp).
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <random>
+#include <sstream>
+
+#include "core/model/simulate.hpp"
+#include "core/okid/pipeline.hpp"
+
+namespace loopid {
+
+namespace {
+
+Eigen::VectorXd flat(const std::vector<Eigen::MatrixXd>& seq) {
+  Eigen::Index size = 0;
+  for (const auto& M : seq) size += M.size();
+  Eigen::VectorXd v(size);
+  Eigen::Index at = 0;
+  for (const auto& M : seq) {
+    v.segment(at, M.size()) = M.reshaped();
+    at += M.size();
+  }
+  return v;
+}
+
+/// Standard deviations of a sequence of matrices from the covariance of its flattening.
+std::vector<Eigen::MatrixXd> stds_like(const std::vector<Eigen::MatrixXd>& seq, const Eigen::MatrixXd& cov) {
+  std::vector<Eigen::MatrixXd> out;
+  Eigen::Index at = 0;
+  for (const auto& M : seq) {
+    Eigen::MatrixXd s(M.rows(), M.cols());
+    for (Eigen::Index k = 0; k < M.size(); ++k, ++at) s.reshaped()(k) = std::sqrt(std::max(0.0, cov(at, at)));
+    out.push_back(std::move(s));
+  }
+  return out;
+}
+
+/// The model's Markov parameters D, CB, CAB, … (count + 1 of them).
+std::vector<Eigen::MatrixXd> model_markov(const StateSpace& s, int count) {
+  std::vector<Eigen::MatrixXd> out{s.D};
+  Eigen::MatrixXd AkB = s.B;
+  for (int k = 1; k <= count; ++k) {
+    out.push_back(s.C * AkB);
+    AkB = s.A * AkB;
+  }
+  return out;
+}
+
+/// The validation band: the identified model's simulation on the first
+/// samples of the validation data, ± 1.96 std from forward differences along
+/// each direction (x0 refitted for each, as validation fits it).
+void validation_band(const IdentifyResult& res, const Dataset& validation, const Controller* controller,
+                     const IdentifyOptions& options, const CancelToken* cancel, ModelUncertainty* u) {
+  const ValidationResult& v = res.validation;
+  if (v.status != Status::kSuccess || v.simulated_y.cols() == 0 || !v.simulated_y.allFinite()) return;
+  const Dataset val = remove_means(validation, res.operating_point);
+  const Eigen::Index N = std::min(val.samples(), options.uncertainty.band_samples);
+  Dataset head = val;
+  head.u = val.u.leftCols(N);
+  head.y = val.y.leftCols(N);
+  if (head.r.cols() > 0) head.r = val.r.leftCols(N);
+  if (head.uf.cols() > 0) head.uf = val.uf.leftCols(N);
+  const ParameterCovariance& cov = u->covariance;
+  const double w = options.validation.closed_loop_input_weight;
+  const Eigen::MatrixXd y0 = simulate_as_validation(cov.model, head, controller, v.simulation, w, cancel).y;
+  Eigen::MatrixXd var = Eigen::MatrixXd::Zero(y0.rows(), N);
+  constexpr double h = 1e-3;
+  for (Eigen::Index j = 0; j < cov.directions(); ++j) {
+    check_cancel(cancel, "validation band");
+    const SimulatedResponse s = simulate_as_validation(cov.along(j, h), head, controller, v.simulation, w, cancel);
+    if (s.diverged) return;
+    var += ((s.y - y0) / h).cwiseAbs2();
+  }
+  const Eigen::MatrixXd half = 1.959963984540054 * var.cwiseSqrt();
+  u->band_low = v.simulated_y.leftCols(N) - half;
+  u->band_high = v.simulated_y.leftCols(N) + half;
+}
+
+void propagate_model(const IdentifyResult& res, const Dataset* validation, const Controller* controller,
+                     const IdentifyOptions& options, const CancelToken* cancel, ModelUncertainty* u) {
+  const ParameterCovariance& cov = u->covariance;
+  const StateSpace& model = cov.model;
+  u->modes = mode_uncertainty(cov, res.modes);
+  check_cancel(cancel, "mode uncertainty");
+  const Eigen::MatrixXd IA = Eigen::MatrixXd::Identity(model.order(), model.order()) - model.A;
+  if (Eigen::FullPivLU<Eigen::MatrixXd>(IA).isInvertible()) {
+    Eigen::VectorXd value;
+    const Eigen::MatrixXd c = propagate(cov, [](const StateSpace& s) { return Eigen::VectorXd(s.dc_gain().reshaped()); },
+                                        &value);
+    u->has_dc_gain = true;
+    u->dc_gain = value.reshaped(model.num_outputs(), model.num_inputs());
+    u->dc_gain_std = c.diagonal().cwiseMax(0.0).cwiseSqrt().reshaped(model.num_outputs(), model.num_inputs());
+  }
+  const int count = std::max<int>(1, std::min<int>(100, static_cast<int>(res.markov.system.size()) - 1));
+  u->markov_std = stds_like(model_markov(model, count),
+                            propagate(cov, [count](const StateSpace& s) { return flat(model_markov(s, count)); }));
+  check_cancel(cancel, "Markov parameter uncertainty");
+  u->frequency_response = frequency_response_band(cov, bode_grid(model.dt, options.uncertainty.frequency_points));
+  check_cancel(cancel, "frequency response uncertainty");
+  // The step response as the result shows it without validation data.
+  const int steps = 200;
+  const bool closed = !model.is_stable(1e-6) && controller != nullptr;
+  if (model.is_stable(1e-6) || closed) {
+    auto step = [&](const StateSpace& s) {
+      return closed ? closed_loop_step_response(s, *controller, steps) : step_response(s, steps);
+    };
+    u->step_std = stds_like(step(model), propagate(cov, [&](const StateSpace& s) { return flat(step(s)); }));
+  }
+  if (validation != nullptr && res.has_validation) validation_band(res, *validation, controller, options, cancel, u);
+}
+
+/// The parametric bootstrap of the order choice (OrderUncertainty).
+OrderUncertainty order_bootstrap(const IdentifyResult& res, const IdentifyOptions& options, int markov_count,
+                                 const CancelToken* cancel) {
+  OrderUncertainty o;
+  o.chosen = res.era_system.order;
+  o.method = "parametric bootstrap of the ARX coefficients";
+  const ArxResult& arx = res.arx;
+  if (options.era.order > 0) {
+    o.reason = "the order was given";
+    return o;
+  }
+  if (options.uncertainty.order_draws <= 0 || markov_count <= 0) {
+    o.reason = "not run (order_draws = 0)";
+    return o;
+  }
+  if (arx.coefficient_root.size() == 0 || arx.rank_limited) {
+    o.reason = "the ARX regressor lost rank (noise-free data): the Markov parameters, and the order, are exact";
+    return o;
+  }
+  const Eigen::Index len = arx.coefficient_root.rows();
+  const int q = arx.num_outputs;
+  Eigen::LLT<Eigen::MatrixXd> ce(arx.residual_covariance);
+  if (ce.info() != Eigen::Success) {
+    o.reason = "the ARX residual covariance is not positive definite";
+    return o;
+  }
+  const Eigen::MatrixXd Ce = ce.matrixL();
+  const EraOptions eo = candidate_era_options(options.era, arx);
+  std::mt19937_64 rng(options.uncertainty.seed);
+  std::normal_distribution<double> normal;
+  const Eigen::Index lead = std::min<Eigen::Index>(res.era_system.hankel_singular_values.size(), 2 * o.chosen + 2);
+  Eigen::VectorXd sum = Eigen::VectorXd::Zero(lead), sum2 = Eigen::VectorXd::Zero(lead);
+  int valid = 0;
+  for (int b = 0; b < options.uncertainty.order_draws; ++b) {
+    check_cancel(cancel, "order bootstrap");
+    Eigen::MatrixXd Z(len, q);
+    for (Eigen::Index i = 0; i < Z.size(); ++i) Z.data()[i] = normal(rng);
+    const ArxResult draw = perturbed_arx(arx, arx.coefficient_root * Z * Ce.transpose());
+    const MarkovParameters mp = recover_markov(draw, markov_count);
+    const EraResult e = era(std::vector<Eigen::MatrixXd>(mp.system.begin(), mp.system.end()), eo);
+    if (e.status != Status::kSuccess) continue;
+    ++valid;
+    ++o.counts[e.order];
+    const Eigen::Index k = std::min<Eigen::Index>(lead, e.hankel_singular_values.size());
+    sum.head(k) += e.hankel_singular_values.head(k);
+    sum2.head(k) += e.hankel_singular_values.head(k).cwiseAbs2();
+  }
+  o.draws = valid;
+  if (valid < 2) {
+    o.reason = "the ERA failed on the bootstrap draws";
+    return o;
+  }
+  o.frequency = static_cast<double>(o.counts[o.chosen]) / valid;
+  const Eigen::VectorXd mean = sum / valid;
+  o.hsv_std = ((sum2 / valid - mean.cwiseAbs2()).cwiseMax(0.0) * (valid / (valid - 1.0))).cwiseSqrt();
+  o.status = Status::kSuccess;
+  std::ostringstream s;
+  s << valid << " draws of the ARX coefficients from their least-squares covariance; order " << o.chosen
+    << " chosen in " << o.counts[o.chosen];
+  o.reason = s.str();
+  return o;
+}
+
+}  // namespace
+
+void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, const Dataset* validation,
+                          const IdentifyOptions& options, const Controller* prior_controller, int markov_count,
+                          const CancelToken* cancel, PipelineClock* clock) {
+  ModelUncertainty& u = res->uncertainty;
+  if (!options.uncertainty.enabled) {
+    u.reason = "not requested (uncertainty off)";
+    return;
+  }
+  const auto t0 = PipelineClock::Clock::now();
+  if (clock != nullptr) clock->start("uncertainty");
+  if (markov_count > 0) u.order = order_bootstrap(*res, options, markov_count, cancel);
+  if (options.refine == Refinement::kOff) {
+    u.reason = "refine off: the covariance is that of the prediction-error estimate, which did not run";
+  } else if (res->refinement.status != Status::kSuccess) {
+    u.reason = "the prediction-error refinement did not run (" + res->refinement.message + ")";
+  } else if (!res->model.has_kalman_gain()) {
+    u.reason = "the model has no Kalman gain";
+  } else {
+    const Eigen::Index window = std::min(identification.samples(), options.pem.max_samples);
+    u.covariance = prediction_error_covariance(identification, res->model, window, options.uncertainty,
+                                               options.estimate_feedthrough, &res->operating_point, cancel);
+    if (u.covariance.status == Status::kSuccess) {
+      u.covariance.model.F = res->model.F;
+      propagate_model(*res, validation, validation_controller(*res, prior_controller), options, cancel, &u);
+      u.status = Status::kSuccess;
+      u.method = to_string(options.uncertainty.form);
+      u.reason = u.covariance.message;
+      if (!res->refinement.applied)
+        u.reason += "; the refinement kept the initial model, so the covariance is that of the prediction-error "
+                    "estimate at it";
+    } else {
+      u.status = u.covariance.status;
+      u.reason = u.covariance.message;
+    }
+  }
+  if (clock != nullptr) clock->stop();
+  u.ms = PipelineClock::ms_since(t0);
+}
+
+}  // namespace loopid

@@ -1,0 +1,49 @@
+#pragma once
+/// \file coverage.hpp
+/// Coverage runs of the model uncertainty (core/okid/uncertainty.hpp): a
+/// seeded closed-loop experiment from a family, identified with the default
+/// options, and for each true quantity whether the 95 % interval of the
+/// identified model contains it. Identified modes are matched to the true
+/// ones by the minimum-distance assignment of their eigenvalues (one entry
+/// per complex pair or real pole).
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace loopid::testing {
+
+/// A coverage family: SISO or 2×2, stable or with an unstable real pole,
+/// white (innovations form, small K) or coloured noise (the standard form
+/// with process noise dominant: the output noise takes the plant's
+/// dynamics), record lengths log-uniform in [min_samples, max_samples].
+struct CoverageFamily {
+  std::string name;
+  int outputs = 1;
+  bool unstable = false;
+  bool coloured = false;
+  long min_samples = 2000, max_samples = 50000;
+};
+const std::vector<CoverageFamily>& coverage_families();
+
+/// The quantities judged.
+struct CoverageCount {
+  int judged = 0, covered = 0;
+};
+
+struct CoverageRun {
+  bool identified = false;     ///< identify succeeded with an uncertainty section
+  bool order_right = false;    ///< the identified order equals the true one
+  std::string note;            ///< what failed, or the run's description
+  long samples = 0;
+  /// Quantity → counts: frequency_hz, damping_ratio, dc_gain, frf_magnitude.
+  std::map<std::string, CoverageCount> counts;
+  /// The largest |estimate − truth| / std over the judged quantities, and which.
+  double worst_z = 0.0;
+  std::string worst;
+};
+
+CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed);
+
+}  // namespace loopid::testing
