@@ -48,7 +48,7 @@ int auto_or_int(const json& j, const std::string& field, int minimum) {
 const std::set<std::string> kSpecFields = {"dataset",    "columns",     "dt",       "method",
                                            "order",      "markov_order", "validation", "prior_model",
                                            "diagnose",   "simulation",  "timeout_s", "recursive",
-                                           "frequency",  "refine"};
+                                           "frequency",  "refine",      "uncertainty"};
 
 std::string join(const std::set<std::string>& s) {
   std::string out;
@@ -339,6 +339,13 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
     if (!spec["refine"].is_string() || !parse_refinement(spec["refine"].get<std::string>(), &job.options.refine))
       fail("refine", "must be \"auto\", \"on\" or \"off\"");
   }
+  if (spec.contains("uncertainty") && !spec["uncertainty"].is_null()) {
+    const json& u = spec["uncertainty"];
+    CovarianceForm form = CovarianceForm::kSandwich;
+    if (u.is_string() && u.get<std::string>() == "off") job.options.uncertainty.enabled = false;
+    else if (u.is_string() && parse_covariance_form(u.get<std::string>(), &form)) job.options.uncertainty.form = form;
+    else fail("uncertainty", "must be \"sandwich\", \"gaussian\" or \"off\"");
+  }
   if (spec.contains("simulation")) {
     if (!spec["simulation"].is_string()) fail("simulation", "must be a string");
     job.options.validation.simulation = parse_simulation(spec["simulation"].get<std::string>(), "simulation");
@@ -463,6 +470,8 @@ JobSpec parse_job_spec(const json& spec, const DatasetResolver& resolve) {
   normalized["diagnose"] = job.diagnose ? json(*job.diagnose) : json("default");
   normalized["simulation"] = to_string(job.options.validation.simulation);
   normalized["refine"] = to_string(job.options.refine);
+  normalized["uncertainty"] =
+      job.options.uncertainty.enabled ? json(to_string(job.options.uncertainty.form)) : json("off");
   normalized["timeout_s"] = job.timeout_s;
   job.normalized = std::move(normalized);
   return job;
@@ -500,7 +509,7 @@ json spec_from_query(const std::string& csv, const std::map<std::string, std::st
   for (const auto& [raw_key, value] : query) {
     std::string key = raw_key;
     if (key.rfind("columns.", 0) == 0) key = key.substr(8);
-    if (key == "method" || key == "simulation" || key == "refine") {
+    if (key == "method" || key == "simulation" || key == "refine" || key == "uncertainty") {
       spec[key] = value;
     } else if (key == "order" || key == "markov_order" || key == "degree") {
       json v = "auto";
@@ -556,7 +565,7 @@ namespace {
 const std::vector<JobStage>& job_stages() {
   static const std::vector<JobStage> stages = {{"parse", 0.0},       {"arx", 0.05},       {"markov", 0.3},
                                                {"era", 0.4},         {"refinement", 0.5}, {"validation", 0.7},
-                                               {"diagnosis", 0.85},  {"report", 0.97},    {"done", 1.0}};
+                                               {"uncertainty", 0.78}, {"diagnosis", 0.85},  {"report", 0.97},    {"done", 1.0}};
   return stages;
 }
 
@@ -582,7 +591,8 @@ double stage_fraction(const std::string& timer_stage) {
   static const std::map<std::string, std::string> names = {
       {"detrend", "parse"},   {"arx", "arx"},        {"recursive", "arx"}, {"welch", "arx"},
       {"markov", "markov"},   {"era", "era"},        {"order_run", "era"}, {"ssfd", "era"},
-      {"controller_run", "era"}, {"refine", "refinement"}, {"validation", "validation"}};
+      {"controller_run", "era"}, {"refine", "refinement"}, {"validation", "validation"},
+      {"uncertainty", "uncertainty"}};
   const auto it = names.find(timer_stage);
   return it == names.end() ? -1.0 : stage_start(it->second.c_str());
 }

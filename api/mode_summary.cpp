@@ -38,6 +38,7 @@ std::vector<SummaryMode> summary_modes(const nlohmann::json& modes) {
     s.real = re[i];
     s.imag = has_conjugate ? std::abs(im[i]) : im[i];
     s.pair = has_conjugate;
+    s.index = i;
     if (m.is_object()) {
       s.frequency_hz = number(m.value("frequency_hz", nlohmann::json()));
       s.damping_ratio = number(m.value("damping_ratio", nlohmann::json()));

@@ -16,6 +16,7 @@ struct SummaryMode {
   bool pair = false;       ///< a complex-conjugate pair (imag > 0)
   double frequency_hz = 0.0, damping_ratio = 0.0;  ///< NaN where the JSON has null
   bool stable = true;
+  std::size_t index = 0;   ///< the entry of `modes` it comes from (uncertainty.modes matches it)
 };
 
 /// The modes of a result's `modes` array (entries {eigenvalue: [re, im],

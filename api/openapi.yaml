@@ -635,6 +635,7 @@ components:
             older spelling of `frequency.degree`: accepted for it; both given and
             different is 400 naming both fields. Echoed in `result.spec` as null
             for method frequency.
+        uncertainty: {type: string, enum: [sandwich, gaussian, "off"], description: 'covariance of the refined model (docs/uncertainty.md): sandwich (default, robust to coloured residuals), gaussian, or off'}
         refine: {type: string, enum: [auto, "on", "off"], description: 'prediction-error refinement of the ERA model, and with method frequency on time data of the model fitted to the Welch FRF (auto: kept when it lowers the one-step cost, and for OKID and frequency on open-loop data also the simulation error on the identification data); not run on FRF data'}
         validation:
           type: object
@@ -721,6 +722,7 @@ components:
           nullable: true
           allOf: [{$ref: '#/components/schemas/Diagnosis'}]
         diagnosis_requested: {type: boolean, description: whether the diagnosis ran}
+        uncertainty: {$ref: '#/components/schemas/Uncertainty'}
         data: {type: object, description: dataset summaries and validation_source}
         spec: {type: object, description: 'the spec as understood, defaults filled in'}
         timings_ms: {type: object}
@@ -766,6 +768,69 @@ components:
             ([{p, score}], empty when the degree was given), solver, rank, unknowns (real
             unknowns over all columns), rows (real equations: 2 x frequencies x inputs
             for the LMFD, x outputs for the RMFD).
+    Interval:
+      type: object
+      description: a 95 % interval, value +- 1.96 std (std null when not determined)
+      required: [value, std, interval]
+      properties:
+        value: {type: number, nullable: true}
+        std: {type: number, nullable: true}
+        interval: {type: array, minItems: 2, maxItems: 2, items: {type: number, nullable: true}}
+    Uncertainty:
+      type: object
+      description: |
+        docs/uncertainty.md. The covariance of the refined innovations-form parameters
+        (sandwich or gaussian) propagated by the delta method. `method` null with a
+        `reason` when no covariance is given (refine off, methods recursive and
+        frequency, refinement not run); `order` is given whenever the order was chosen
+        automatically by OKID/OCID.
+      required: [method, reason, covariance_of, order]
+      properties:
+        method: {type: string, nullable: true, enum: [sandwich, gaussian, null]}
+        reason: {type: string}
+        covariance_of: {type: string}
+        parameters: {type: integer}
+        free_parameters: {type: integer, description: 'parameters less the n^2 directions of the state basis'}
+        samples: {type: integer}
+        window: {type: integer, description: 'samples the covariance was computed on; scaled by window/samples for a longer record'}
+        lags: {type: integer, nullable: true, description: 'Newey-West lags of the sandwich'}
+        ms: {type: number, nullable: true}
+        modes:
+          type: array
+          description: entry for entry with `modes`
+          items:
+            type: object
+            properties:
+              frequency_hz: {$ref: '#/components/schemas/Interval'}
+              damping_ratio: {$ref: '#/components/schemas/Interval'}
+        dc_gain:
+          type: object
+          nullable: true
+          properties:
+            value: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+            std: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+            low: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+            high: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+        markov_parameters: {type: object, description: 'system_std: std of the model Markov parameters D, CB, CAB, ... (the impulse-response band)'}
+        frequency_response:
+          type: object
+          properties:
+            f: {type: array, items: {type: number}}
+            channels: {type: string}
+            magnitude_db_interval: {type: array, items: {type: array, items: {type: array, items: {type: number, nullable: true}}}}
+            phase_deg_interval: {type: array, items: {type: array, items: {type: array, items: {type: number, nullable: true}}}}
+        step_response: {type: object, nullable: true, description: 'kind and std (per input, outputs x steps) of the unit step response'}
+        validation_band: {type: object, nullable: true, description: 'samples, t, low, high (outputs x points, min/max envelopes like validation.step_response), decimation, envelope'}
+        order:
+          type: object
+          properties:
+            method: {type: string, nullable: true}
+            reason: {type: string}
+            chosen: {type: integer}
+            draws: {type: integer}
+            frequency: {type: number, nullable: true, description: 'fraction of bootstrap draws choosing the same order'}
+            counts: {type: object, additionalProperties: {type: integer}}
+            hankel_singular_value_std: {type: array, nullable: true, items: {type: number, nullable: true}}
     Diagnosis:
       type: object
       description: |

@@ -5,6 +5,7 @@
 
 #include "api/model_json.hpp"
 #include "api/series_json.hpp"
+#include "api/uncertainty_json.hpp"
 
 namespace loopid::api {
 
@@ -297,6 +298,7 @@ json result_json(const IdentifyResult& res, const ResultJsonOptions& options) {
   j["arx"] = ran_arx ? arx_json(res.arx) : json(nullptr);
 
   j["diagnosis"] = nullptr;
+  j["uncertainty"] = uncertainty_json(res, options.validation, options.max_points);
   json timings = json::object();
   for (const auto& [name, ms] : res.timings_ms) timings[name] = number_json(ms);
   j["timings_ms"] = std::move(timings);

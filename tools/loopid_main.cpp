@@ -312,7 +312,7 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
   for (std::size_t i = 0; i < hsv.size() && i < 12; ++i) os << " " << fmt(hsv[i], 4);
   if (hsv.size() > 12) os << " ... (" << hsv.size() << ")";
   os << "\n";
-  os << "  modes       " << std::left << std::setw(28) << "eigenvalue" << std::setw(12) << "Hz" << std::setw(12)
+  os << "  modes       " << std::left << std::setw(28) << "eigenvalue" << std::setw(22) << "Hz" << std::setw(22)
      << "damping"
      << "stable\n";
   for (const loopid::api::SummaryMode& m : loopid::api::summary_modes(r["modes"])) {
@@ -321,10 +321,40 @@ void print_summary(const json& r, const std::string& data_path, std::ostream& os
     if (m.pair) ev << " +/- " << m.imag << "i";
     else if (m.imag != 0.0) ev << (m.imag < 0 ? " - " : " + ") << std::abs(m.imag) << "i";  // no conjugate listed
     const auto num = [](double x) { return std::isnan(x) ? json() : json(x); };  // null in the JSON: "n/a"
-    os << "              " << std::setw(28) << ev.str() << std::setw(12) << fmt(num(m.frequency_hz), 4) << std::setw(12)
-       << fmt(num(m.damping_ratio), 4) << (m.stable ? "yes" : "NO") << "\n";
+    // "value ± std" where the uncertainty section has the mode.
+    const json& um = r.contains("uncertainty") && r["uncertainty"].is_object() ? r["uncertainty"].value("modes", json())
+                                                                                : json();
+    auto pm = [&](double x, const char* key) {
+      std::string out = fmt(num(x), 4);
+      if (um.is_array() && m.index < um.size() && um[m.index].contains(key) && um[m.index][key]["std"].is_number())
+        out += " +- " + fmt(um[m.index][key]["std"], 2);
+      return out;
+    };
+    os << "              " << std::setw(28) << ev.str() << std::setw(22) << pm(m.frequency_hz, "frequency_hz")
+       << std::setw(22) << pm(m.damping_ratio, "damping_ratio") << (m.stable ? "yes" : "NO") << "\n";
   }
   os << std::right;
+  if (r.contains("uncertainty") && r["uncertainty"].is_object()) {
+    const json& u = r["uncertainty"];
+    os << "  uncertainty ";
+    if (u["method"].is_string()) {
+      os << u["method"].get<std::string>() << " covariance (95 % intervals: value +- 1.96 std)";
+      if (u["dc_gain"].is_object()) {
+        os << "; DC gain";
+        const json& val = u["dc_gain"]["value"];
+        const json& sd = u["dc_gain"]["std"];
+        for (std::size_t i = 0; i < val.size(); ++i)
+          for (std::size_t j = 0; j < val[i].size(); ++j) os << " " << fmt(val[i][j], 4) << " +- " << fmt(sd[i][j], 2);
+      }
+    } else {
+      os << "none: " << u.value("reason", "");
+    }
+    os << "\n";
+    const json& o = u["order"];
+    if (o.is_object() && o["frequency"].is_number())
+      os << "              order " << o["chosen"] << " chosen in " << fmt(json(100.0 * o["frequency"].get<double>()), 3)
+         << " % of " << o["draws"] << " bootstrap draws\n";
+  }
   const json& v = r["validation"];
   const json& outs = id["outputs"];
   const json& ins = id["inputs"];

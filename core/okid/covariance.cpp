@@ -94,7 +94,8 @@ Status fail_cov(ParameterCovariance* c, Status s, const std::string& why) {
 
 ParameterCovariance prediction_error_covariance(const Dataset& data, const StateSpace& model, Eigen::Index window,
                                                 const UncertaintyOptions& options, bool estimate_feedthrough,
-                                                const DetrendInfo* operating_point, const CancelToken* cancel) {
+                                                const DetrendInfo* operating_point, const CancelToken* cancel,
+                                                const PemLinearisation* linearisation) {
   ParameterCovariance out;
   out.form = options.form;
   out.model = model;
@@ -115,19 +116,32 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
     fail_cov(&out, Status::kNotEnoughData, "fewer than two samples per parameter");
     return out;
   }
-  const Dataset d = pem_detail::head(data, N, operating_point);
-  const Eigen::VectorXd w = pem_detail::output_weights(model, d, N, cancel);
-  out.x0 = estimate_initial_state_predictor(model, d.u, d.y, cancel);
-  Eigen::MatrixXd H, jt;
-  Eigen::VectorXd g, we;
-  const double cost = pem_detail::predictor_pass(model, out.x0, d, w, 0, &l, &H, &g, cancel, 1, &jt, &we);
-  if (!std::isfinite(cost) || !H.allFinite()) {
-    fail_cov(&out, Status::kUnstable, "the one-step prediction errors are not finite");
-    return out;
+  const bool reuse = linearisation != nullptr && linearisation->with_feedthrough == estimate_feedthrough &&
+                     linearisation->H.rows() == l.total && linearisation->model.order() == n;
+  Eigen::MatrixXd own_H, own_jt;
+  Eigen::VectorXd own_we;
+  const StateSpace& at = reuse ? linearisation->model : model;
+  if (reuse) {
+    out.x0 = linearisation->x0;
+    out.window = linearisation->samples;
+  } else {
+    const Dataset d = pem_detail::head(data, N, operating_point);
+    const Eigen::VectorXd w = pem_detail::output_weights(model, d, N, cancel);
+    out.x0 = estimate_initial_state_predictor(model, d.u, d.y, cancel);
+    Eigen::VectorXd g;
+    const double cost = pem_detail::predictor_pass(model, out.x0, d, w, 0, &l, &own_H, &g, cancel, 1, &own_jt, &own_we);
+    if (!std::isfinite(cost) || !own_H.allFinite()) {
+      fail_cov(&out, Status::kUnstable, "the one-step prediction errors are not finite");
+      return out;
+    }
   }
+  const Eigen::MatrixXd& H = reuse ? linearisation->H : own_H;
+  const Eigen::MatrixXd& jt = reuse ? linearisation->jt : own_jt;
+  const Eigen::VectorXd& we = reuse ? linearisation->weighted_errors : own_we;
+  const Eigen::Index Nw = out.window;
   check_cancel(cancel, "parameter covariance");
   // The complement of the similarity orbit.
-  const Eigen::MatrixXd T = similarity_tangent(model, out.x0, l);
+  const Eigen::MatrixXd T = similarity_tangent(at, out.x0, l);
   Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(T);
   qr.setThreshold(1e-10);
   const Eigen::Index rank_t = qr.rank();
@@ -153,19 +167,26 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
     cov_r = (we.squaredNorm() / dof) * Hinv;
   } else {
     // Scores per sample: s_k = Σ_i J_{k,i}ᵀ ε_{k,i}, in the restricted coordinates.
-    Eigen::MatrixXd S = Eigen::MatrixXd::Zero(l.total, N);
-    for (Eigen::Index k = 0; k < N; ++k)
-      for (Eigen::Index i = 0; i < q; ++i) S.col(k).noalias() += jt.col(k * q + i) * we(k * q + i);
+    // Output i's columns of Jᵀ are every q-th one from column i.
+    using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::OuterStride<>>;
+    using StridedRow = Eigen::Map<const Eigen::RowVectorXd, 0, Eigen::InnerStride<>>;
+    Eigen::MatrixXd S(l.total, Nw);
+    for (Eigen::Index i = 0; i < q; ++i) {
+      const Strided Ji(jt.data() + i * l.total, l.total, Nw, Eigen::OuterStride<>(q * l.total));
+      const StridedRow wi(we.data() + i, Nw, Eigen::InnerStride<>(q));
+      if (i == 0) S.array() = Ji.array().rowwise() * wi.array();
+      else S.array() += Ji.array().rowwise() * wi.array();
+    }
     const Eigen::MatrixXd Sr = Z.transpose() * S;
     out.lags = options.lags >= 0 ? options.lags
-                                 : static_cast<int>(std::floor(4.0 * std::pow(static_cast<double>(N) / 100.0, 2.0 / 9.0)));
+                                 : static_cast<int>(std::floor(4.0 * std::pow(static_cast<double>(Nw) / 100.0, 2.0 / 9.0)));
     const Eigen::MatrixXd M = long_run_covariance(Sr, out.lags);
     // Small-sample correction N/(N − r) of the scores' covariance.
     const double corr = static_cast<double>(we.size()) / std::max<double>(1.0, static_cast<double>(we.size() - r));
     cov_r = corr * Hinv * M * Hinv;
   }
-  if (out.samples > N) {
-    out.scale = static_cast<double>(N) / static_cast<double>(out.samples);
+  if (out.samples > Nw) {
+    out.scale = static_cast<double>(Nw) / static_cast<double>(out.samples);
     cov_r *= out.scale;
   }
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> ce(0.5 * (cov_r + cov_r.transpose()));
@@ -173,9 +194,10 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
   out.factor = Z * ce.eigenvectors() * cv.cwiseSqrt().asDiagonal();
   std::ostringstream s;
   s << to_string(options.form) << " covariance of " << l.total << " parameters (" << r
-    << " free of the state basis) from the one-step prediction errors of " << N << " samples";
+    << " free of the state basis) from the one-step prediction errors of " << Nw << " samples";
+  if (reuse) s << " (the refinement's last linearisation)";
   if (options.form == CovarianceForm::kSandwich) s << ", Newey-West lags " << out.lags;
-  if (out.samples > N) s << ", scaled by " << N << "/" << out.samples << " for the whole record";
+  if (out.samples > Nw) s << ", scaled by " << Nw << "/" << out.samples << " for the whole record";
   out.message = s.str();
   out.status = Status::kSuccess;
   return out;

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <exception>
 #include <limits>
+#include <memory>
 #include <sstream>
 #include <thread>
 
@@ -187,8 +188,10 @@ class BackgroundValue {
 /// cost at the model and the damping λ.
 struct Iterate {
   StateSpace model;
-  Eigen::VectorXd x0, theta, g;
+  Eigen::VectorXd x0, theta, g, we;
   Eigen::MatrixXd H, jt;
+  StateSpace lin_model;  ///< where H, jt, we were computed
+  Eigen::VectorXd lin_x0;
   double cost = 0.0, lambda = 1e-3;
 };
 
@@ -232,7 +235,10 @@ void levenberg_marquardt(const Dataset& d, const Eigen::VectorXd& w, const Layou
       it->cost = new_cost;  // the last step: its cost, no Jacobian needed
       break;
     }
-    it->cost = predictor_pass(it->model, it->x0, d, w, 0, &layout, &it->H, &it->g, cancel, options.threads, &it->jt);
+    it->cost = predictor_pass(it->model, it->x0, d, w, 0, &layout, &it->H, &it->g, cancel, options.threads, &it->jt,
+                              &it->we);
+    it->lin_model = it->model;
+    it->lin_x0 = it->x0;
   }
 }
 
@@ -344,7 +350,9 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
   const Eigen::VectorXd w = output_weights(it.model, d, N, cancel);
   const StateSpace start_model = it.model;
   it.theta = pack(it.model, it.x0, layout);
-  it.cost = predictor_pass(it.model, it.x0, d, w, 0, &layout, &it.H, &it.g, cancel, options.threads, &it.jt);
+  it.cost = predictor_pass(it.model, it.x0, d, w, 0, &layout, &it.H, &it.g, cancel, options.threads, &it.jt, &it.we);
+  it.lin_model = it.model;
+  it.lin_x0 = it.x0;
   res.cost_before = it.cost;
   if (!std::isfinite(it.cost)) {
     fail(&res, Status::kUnstable, "the initial one-step prediction error is not finite");
@@ -372,6 +380,18 @@ PemResult refine_prediction_error(const Dataset& data, StateSpace* model, const 
     it.model.F = model->F;
     *model = it.model;
     res.applied = true;
+    if (options.keep_linearisation) {
+      auto lin = std::make_shared<PemLinearisation>();
+      lin->model = std::move(it.lin_model);
+      lin->x0 = std::move(it.lin_x0);
+      lin->weights = w;
+      lin->weighted_errors = std::move(it.we);
+      lin->H = std::move(it.H);
+      lin->jt = std::move(it.jt);
+      lin->samples = N;
+      lin->with_feedthrough = estimate_feedthrough;
+      res.linearisation = std::move(lin);
+    }
   }
   std::ostringstream s;
   s << "one-step prediction cost " << res.cost_before << " -> " << res.cost_after << " (weighted, " << N

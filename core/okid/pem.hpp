@@ -24,6 +24,7 @@
 /// with Ā = A − K C, B̄ = B − K D.
 
 #include <Eigen/Dense>
+#include <memory>
 #include <string>
 
 #include "core/model/dataset.hpp"
@@ -51,10 +52,26 @@ struct PemOptions {
   /// second thread beside the iterations; 1: everything on this thread (a
   /// busy service). The result is the same. >= 0.
   int threads = 0;
+  /// Keep the last linearisation of the iterations in the result
+  /// (PemResult::linearisation: P × N q doubles), for the parameter
+  /// covariance (core/okid/uncertainty.hpp).
+  bool keep_linearisation = false;
   /// True when every field is in its range; otherwise `why` (may be null)
   /// gets one message per violation ("max_samples = 0, must be >= 1"),
   /// joined by "; ".
   bool is_valid(std::string* why) const;
+};
+
+/// The iterations' last linearisation on the window: the model and x̂(0) it
+/// was computed at (the last accepted step's start; at convergence that step
+/// is below the relative tolerance), the output weights, the weighted
+/// one-step errors W e (q per sample), H = JᵀJ and Jᵀ (P × N q).
+struct PemLinearisation {
+  StateSpace model;
+  Eigen::VectorXd x0, weights, weighted_errors;
+  Eigen::MatrixXd H, jt;
+  Eigen::Index samples = 0;
+  bool with_feedthrough = true;
 };
 
 struct PemResult {
@@ -67,6 +84,8 @@ struct PemResult {
   /// Samples of the window the iterations ran on (x̂(0) estimated with the
   /// other parameters).
   Eigen::Index samples = 0;
+  /// With PemOptions::keep_linearisation and `applied`; else null.
+  std::shared_ptr<const PemLinearisation> linearisation;
 };
 
 /// Mean weighted squared one-step prediction error of `model` on `data`

@@ -104,12 +104,17 @@ void refinement_stage(const Dataset& identification, const IdentifyOptions& opti
                       const CancelToken* cancel, IdentifyResult* res) {
   StateSpace& model = res->model;
   const StateSpace era_model = model;
-  res->refinement = refine_prediction_error(identification, &model, options.pem, cancel, &res->operating_point,
+  PemOptions po = options.pem;
+  po.keep_linearisation = po.keep_linearisation || options.uncertainty.enabled;
+  res->refinement = refine_prediction_error(identification, &model, po, cancel, &res->operating_point,
                                             options.estimate_feedthrough);
-  // B and D of the refined model refitted to the simulation error as well.
+  // B and D of the refined model refitted to the simulation error as well
+  // (the linearisation is then not the model's).
   if (res->refinement.applied && refit &&
-      refit_input_matrices(identification, res->operating_point, options.estimate_feedthrough, &model, cancel))
+      refit_input_matrices(identification, res->operating_point, options.estimate_feedthrough, &model, cancel)) {
     res->refinement.message += "; B, D then refitted to the simulation error";
+    res->refinement.linearisation.reset();
+  }
   if (!(res->refinement.applied && open_loop && options.refine == Refinement::kAuto)) return;
   // Open-loop data: the simulation error is a consistent criterion too,
   // and the one the B, D refit above minimised; keep the refined model
@@ -124,6 +129,7 @@ void refinement_stage(const Dataset& identification, const IdentifyOptions& opti
   if (!(c1 < c0)) {
     model = era_model;
     res->refinement.applied = false;
+    res->refinement.linearisation.reset();
     s << ": kept the initial model (open-loop data, auto)";
   }
   res->refinement.message += s.str();

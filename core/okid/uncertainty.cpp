@@ -3,6 +3,8 @@
 
 #include "core/okid/uncertainty.hpp"
 
+#include "core/okid/pem_passes.hpp"
+
 #include <cmath>
 #include <complex>
 #include <limits>
@@ -48,8 +50,6 @@ Eigen::VectorXcd match(const Eigen::VectorXcd& base, const Eigen::VectorXcd& per
   return out;
 }
 
-double wrap_pi(double a) { return std::remainder(a, 2.0 * M_PI); }
-
 }  // namespace
 
 std::vector<ModeUncertainty> mode_uncertainty(const ParameterCovariance& cov, const std::vector<Mode>& modes) {
@@ -84,45 +84,46 @@ Eigen::VectorXd bode_grid(double dt, int points) {
 }
 
 ResponseBand frequency_response_band(const ParameterCovariance& cov, const Eigen::VectorXd& f) {
+  using cd = std::complex<double>;
   const StateSpace& model = cov.model;
-  const Eigen::Index q = model.num_outputs(), m = model.num_inputs(), F = f.size(), ch = q * m;
-  std::vector<Eigen::MatrixXcd> g0(static_cast<size_t>(F));
-  for (Eigen::Index k = 0; k < F; ++k) g0[static_cast<size_t>(k)] = model.frequency_response(f(k));
-  // g: per channel and frequency, log-magnitude (dB) and the phase change
-  // against θ̂'s (radians, wrapped), so the derivative never crosses a cut.
-  auto g = [&](const StateSpace& s) {
-    Eigen::VectorXd v(2 * ch * F);
-    for (Eigen::Index k = 0; k < F; ++k) {
-      const Eigen::MatrixXcd G = s.frequency_response(f(k));
-      for (Eigen::Index c = 0; c < ch; ++c) {
-        const std::complex<double> x = G(c / m, c % m), x0 = g0[static_cast<size_t>(k)](c / m, c % m);
-        v(2 * (k * ch + c)) = 20.0 * std::log10(std::max(std::abs(x), 1e-300));
-        v(2 * (k * ch + c) + 1) = wrap_pi(std::arg(x) - std::arg(x0));
-      }
-    }
-    return v;
-  };
-  Eigen::VectorXd value;
-  const Eigen::MatrixXd C = propagate(cov, g, &value);
+  const Eigen::Index n = model.order(), q = model.num_outputs(), m = model.num_inputs(), F = f.size(), ch = q * m;
+  const pem_detail::Layout l(n, m, q, cov.with_feedthrough);
   ResponseBand b;
   b.f = f;
-  b.magnitude_db_low.resize(ch, F);
-  b.magnitude_db_high.resize(ch, F);
-  b.phase_deg_low.resize(ch, F);
-  b.phase_deg_high.resize(ch, F);
-  b.magnitude_db_std.resize(ch, F);
-  b.phase_deg_std.resize(ch, F);
-  for (Eigen::Index c = 0; c < ch; ++c) {
-    double shift = 0.0, last = 0.0;
-    for (Eigen::Index k = 0; k < F; ++k) {
-      const Eigen::Index at = 2 * (k * ch + c);
-      const Interval mag = interval(value(at), C(at, at));
+  for (Eigen::MatrixXd* M : {&b.magnitude_db_low, &b.magnitude_db_high, &b.phase_deg_low, &b.phase_deg_high,
+                             &b.magnitude_db_std, &b.phase_deg_std})
+    M->resize(ch, F);
+  const Eigen::MatrixXcd L = cov.factor.cast<cd>();
+  const Eigen::MatrixXcd A = model.A.cast<cd>(), B = model.B.cast<cd>(), C = model.C.cast<cd>();
+  Eigen::RowVectorXcd grad(l.total);
+  std::vector<double> shift(static_cast<size_t>(ch), 0.0), last(static_cast<size_t>(ch), 0.0);
+  for (Eigen::Index k = 0; k < F; ++k) {
+    const cd z = std::exp(cd(0.0, 2.0 * M_PI * f(k) * model.dt));
+    const Eigen::MatrixXcd Minv = (z * Eigen::MatrixXcd::Identity(n, n) - A).partialPivLu().inverse();
+    const Eigen::MatrixXcd X = Minv * B, W = C * Minv;
+    const Eigen::MatrixXcd G = C * X + model.D.cast<cd>();
+    for (Eigen::Index c = 0; c < ch; ++c) {
+      const Eigen::Index i = c / m, j = c % m;
+      // ∂G_ij over θ: A(a,b) → W(i,a) X(b,j); B(a,j) → W(i,a); C(i,b) → X(b,j); D(i,j) → 1.
+      grad.setZero();
+      for (Eigen::Index bb = 0; bb < n; ++bb)
+        for (Eigen::Index a = 0; a < n; ++a) grad(l.a + bb * n + a) = W(i, a) * X(bb, j);
+      for (Eigen::Index a = 0; a < n; ++a) grad(l.b + j * n + a) = W(i, a);
+      for (Eigen::Index bb = 0; bb < n; ++bb) grad(l.c + bb * q + i) = X(bb, j);
+      if (l.with_d()) grad(l.d + j * q + i) = 1.0;
+      const cd g = G(i, j);
+      // d ln G = dG / G: its real part is d ln|G|, its imaginary part d arg G.
+      const Eigen::RowVectorXcd dlog = (grad / g) * L;
+      const double var_ln = dlog.real().squaredNorm(), var_arg = dlog.imag().squaredNorm();
+      const double db = 20.0 / std::log(10.0);
+      const Interval mag = interval(db * std::log(std::max(std::abs(g), 1e-300)), db * db * var_ln);
       // The phase unwrapped along the grid as the report draws it.
-      double ph = std::arg(g0[static_cast<size_t>(k)](c / m, c % m)) * 180.0 / M_PI;
-      if (k > 0) shift -= 360.0 * std::round((ph + shift - last) / 360.0);
-      ph += shift;
-      last = ph;
-      const Interval phase = interval(ph, C(at + 1, at + 1) * std::pow(180.0 / M_PI, 2));
+      double ph = std::arg(g) * 180.0 / M_PI;
+      double& sh = shift[static_cast<size_t>(c)];
+      if (k > 0) sh -= 360.0 * std::round((ph + sh - last[static_cast<size_t>(c)]) / 360.0);
+      ph += sh;
+      last[static_cast<size_t>(c)] = ph;
+      const Interval phase = interval(ph, var_arg * std::pow(180.0 / M_PI, 2));
       b.magnitude_db_low(c, k) = mag.low;
       b.magnitude_db_high(c, k) = mag.high;
       b.magnitude_db_std(c, k) = mag.std;

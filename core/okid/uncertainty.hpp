@@ -31,7 +31,10 @@
 /// eigenvectors of the restricted covariance; a quantity g(θ) gets
 /// cov g = Σ_j (∂g/∂l_j)(∂g/∂l_j)ᵀ, each directional derivative by central
 /// differences at ±10⁻³ l_j (forward differences for the validation band,
-/// whose every evaluation is a simulation). Intervals are value ± 1.96 std.
+/// whose every evaluation is a simulation from the validation's fitted
+/// initial state; exact derivatives for the frequency response,
+/// dG = dC X + W dA X + W dB + dD with X = (zI − A)⁻¹B, W = C(zI − A)⁻¹).
+/// Intervals are value ± 1.96 std.
 
 #include <Eigen/Dense>
 #include <functional>
@@ -42,6 +45,7 @@
 #include "core/model/dataset.hpp"
 #include "core/model/state_space.hpp"
 #include "core/model/status.hpp"
+#include "core/okid/pem.hpp"
 
 namespace loopid {
 
@@ -60,7 +64,7 @@ struct UncertaintyOptions {
   Eigen::Index band_samples = 20000;
   /// Draws of the parametric bootstrap of the order choice (the ARX
   /// coefficients from their least-squares covariance). 0: not run. >= 0.
-  int order_draws = 100;
+  int order_draws = 20;
   unsigned seed = 1;  ///< of the order bootstrap
   bool is_valid(std::string* why) const;
 };
@@ -90,11 +94,15 @@ struct ParameterCovariance {
 /// status kSuccess; kUnstable when A − K C is not stable; kNotEnoughData
 /// when fewer samples than parameters; kRankDeficient when H restricted to
 /// the complement of the similarity orbit is singular (the message names
-/// the cause). Throws Cancelled when `cancel` is set.
+/// the cause). With `linearisation` (the refinement's last, for this model's
+/// window; may be null) its H, Jᵀ and errors are used instead of a new pass:
+/// the covariance at the refinement's last step, applied about `model`.
+/// Throws Cancelled when `cancel` is set.
 ParameterCovariance prediction_error_covariance(const Dataset& data, const StateSpace& model, Eigen::Index window,
                                                 const UncertaintyOptions& options, bool estimate_feedthrough,
                                                 const DetrendInfo* operating_point = nullptr,
-                                                const CancelToken* cancel = nullptr);
+                                                const CancelToken* cancel = nullptr,
+                                                const PemLinearisation* linearisation = nullptr);
 
 /// The covariance of g(model) for θ ~ cov (delta method, central
 /// differences along each direction). `value` (may be null) gets g at θ̂.
@@ -155,6 +163,7 @@ struct ModelUncertainty {
   std::vector<Eigen::MatrixXd> markov_std;  ///< std of the model's D, CB, CAB, … (impulse response band)
   ResponseBand frequency_response;
   std::vector<Eigen::MatrixXd> step_std;    ///< per input: q × steps, std of the step response
+  bool step_closed_loop = false;            ///< step_std is of the closed-loop step (an unstable model)
   /// On the first band_samples samples of the validation data: simulated ±
   /// 1.96 std (q × samples), the simulation as validation ran it.
   Eigen::MatrixXd band_low, band_high;

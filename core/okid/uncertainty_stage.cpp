@@ -66,14 +66,26 @@ void validation_band(const IdentifyResult& res, const Dataset& validation, const
   if (head.uf.cols() > 0) head.uf = val.uf.leftCols(N);
   const ParameterCovariance& cov = u->covariance;
   const double w = options.validation.closed_loop_input_weight;
-  const Eigen::MatrixXd y0 = simulate_as_validation(cov.model, head, controller, v.simulation, w, cancel).y;
+  const SimulatedResponse base = simulate_as_validation(cov.model, head, controller, v.simulation, w, cancel);
+  // Each direction simulated from the base's fitted initial state (a plain
+  // simulation, no least squares per direction: the initial transient's own
+  // uncertainty is left out of the band).
+  Eigen::MatrixXd r;
+  if (v.simulation == SimulationMode::kClosedLoop) r = head.has_reference() ? head.r : head.reference();
+  auto simulated = [&](const StateSpace& s) -> Eigen::MatrixXd {
+    if (v.simulation != SimulationMode::kClosedLoop) return simulate(s, head.u, base.x0, cancel);
+    ClosedLoopSignals cl = simulate_closed_loop(s, *controller, r, base.x0, base.xc0, cancel);
+    return cl.diverged ? Eigen::MatrixXd() : cl.y;
+  };
+  const Eigen::MatrixXd y0 = simulated(cov.model);
+  if (y0.size() == 0 || !y0.allFinite()) return;
   Eigen::MatrixXd var = Eigen::MatrixXd::Zero(y0.rows(), N);
   constexpr double h = 1e-3;
   for (Eigen::Index j = 0; j < cov.directions(); ++j) {
     check_cancel(cancel, "validation band");
-    const SimulatedResponse s = simulate_as_validation(cov.along(j, h), head, controller, v.simulation, w, cancel);
-    if (s.diverged) return;
-    var += ((s.y - y0) / h).cwiseAbs2();
+    const Eigen::MatrixXd y = simulated(cov.along(j, h));
+    if (y.size() != y0.size() || !y.allFinite()) return;
+    var += ((y - y0) / h).cwiseAbs2();
   }
   const Eigen::MatrixXd half = 1.959963984540054 * var.cwiseSqrt();
   u->band_low = v.simulated_y.leftCols(N) - half;
@@ -108,6 +120,7 @@ void propagate_model(const IdentifyResult& res, const Dataset* validation, const
     auto step = [&](const StateSpace& s) {
       return closed ? closed_loop_step_response(s, *controller, steps) : step_response(s, steps);
     };
+    u->step_closed_loop = closed;
     u->step_std = stds_like(step(model), propagate(cov, [&](const StateSpace& s) { return flat(step(s)); }));
   }
   if (validation != nullptr && res.has_validation) validation_band(res, *validation, controller, options, cancel, u);
@@ -141,6 +154,12 @@ OrderUncertainty order_bootstrap(const IdentifyResult& res, const IdentifyOption
   }
   const Eigen::MatrixXd Ce = ce.matrixL();
   const EraOptions eo = candidate_era_options(options.era, arx);
+  const int m = arx.num_inputs, alpha = res.era_system.block_rows, beta = res.era_system.block_columns;
+  const double rho = res.era_system.discount > 0 ? res.era_system.discount : 1.0;
+  if (alpha < 1 || beta < 1 || alpha + beta + 1 > markov_count) {
+    o.reason = "the Hankel matrix of the order choice is not available";
+    return o;
+  }
   std::mt19937_64 rng(options.uncertainty.seed);
   std::normal_distribution<double> normal;
   const Eigen::Index lead = std::min<Eigen::Index>(res.era_system.hankel_singular_values.size(), 2 * o.chosen + 2);
@@ -152,13 +171,20 @@ OrderUncertainty order_bootstrap(const IdentifyResult& res, const IdentifyOption
     for (Eigen::Index i = 0; i < Z.size(); ++i) Z.data()[i] = normal(rng);
     const ArxResult draw = perturbed_arx(arx, arx.coefficient_root * Z * Ce.transpose());
     const MarkovParameters mp = recover_markov(draw, markov_count);
-    const EraResult e = era(std::vector<Eigen::MatrixXd>(mp.system.begin(), mp.system.end()), eo);
-    if (e.status != Status::kSuccess) continue;
+    // The Hankel matrix of the same size and discount as the chosen one; its
+    // singular values alone (no realisation) decide the order.
+    Eigen::MatrixXd H0(q * alpha, m * beta);
+    for (int i = 0; i < alpha; ++i)
+      for (int l = 0; l < beta; ++l)
+        H0.block(i * q, l * m, q, m) = mp.system[static_cast<size_t>(i + l + 1)] * std::pow(rho, -(i + l + 1));
+    if (!H0.allFinite()) continue;
+    const Eigen::VectorXd sv = Eigen::BDCSVD<Eigen::MatrixXd>(H0).singularValues();
+    const int order = select_order(sv, eo.max_order, eo.rank_tolerance, nullptr, nullptr);
     ++valid;
-    ++o.counts[e.order];
-    const Eigen::Index k = std::min<Eigen::Index>(lead, e.hankel_singular_values.size());
-    sum.head(k) += e.hankel_singular_values.head(k);
-    sum2.head(k) += e.hankel_singular_values.head(k).cwiseAbs2();
+    ++o.counts[order];
+    const Eigen::Index k = std::min<Eigen::Index>(lead, sv.size());
+    sum.head(k) += sv.head(k);
+    sum2.head(k) += sv.head(k).cwiseAbs2();
   }
   o.draws = valid;
   if (valid < 2) {
@@ -198,7 +224,9 @@ void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, co
   } else {
     const Eigen::Index window = std::min(identification.samples(), options.pem.max_samples);
     u.covariance = prediction_error_covariance(identification, res->model, window, options.uncertainty,
-                                               options.estimate_feedthrough, &res->operating_point, cancel);
+                                               options.estimate_feedthrough, &res->operating_point, cancel,
+                                               res->refinement.linearisation.get());
+    res->refinement.linearisation.reset();  // its Jacobian is large; not needed after this
     if (u.covariance.status == Status::kSuccess) {
       u.covariance.model.F = res->model.F;
       propagate_model(*res, validation, validation_controller(*res, prior_controller), options, cancel, &u);

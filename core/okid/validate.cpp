@@ -303,9 +303,8 @@ SimulatedResponse simulate_as_validation(const StateSpace& model, const Dataset&
         estimate_initial_state_closed_loop(model, *controller, r, data.y, data.u, input_weight, cancel);
     const Eigen::Index n = model.order();
     out.x0 = z0.head(n);
-    ClosedLoopSignals s = simulate_closed_loop(
-        model, *controller, r, out.x0, z0.size() > n ? Eigen::VectorXd(z0.tail(z0.size() - n)) : Eigen::VectorXd(),
-        cancel);
+    if (z0.size() > n) out.xc0 = z0.tail(z0.size() - n);
+    ClosedLoopSignals s = simulate_closed_loop(model, *controller, r, out.x0, out.xc0, cancel);
     out.y = std::move(s.y);
     out.u = std::move(s.u);
     out.diverged = s.diverged;

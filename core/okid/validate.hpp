@@ -111,6 +111,7 @@ struct ValidationResult {
 /// in `data`.
 struct SimulatedResponse {
   Eigen::VectorXd x0;
+  Eigen::VectorXd xc0;  ///< the controller's initial state (closed loop, kStateSpace controller)
   Eigen::MatrixXd y;  ///< q×N
   Eigen::MatrixXd u;  ///< m×N (closed loop only)
   bool diverged = false;

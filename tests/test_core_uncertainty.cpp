@@ -1,0 +1,267 @@
+// The model uncertainty (core/okid/uncertainty.hpp): basis invariance,
+// the two covariance forms, the order bootstrap, and the coverage of the 95 %
+// intervals on seeded closed-loop families (tests/support/coverage.hpp).
+//
+// Default: a bounded sample of every family ("[uncertainty]"), pooled
+// coverage of each quantity >= 85 %. Long mode ("[uncertainty-long]",
+// hidden): LOOPID_COVERAGE_RUNS runs per family (default 200); prints the
+// table with Wilson 95 % intervals and the worst runs, and passes when each
+// quantity's pooled interval meets [92 %, 98 %] and no family's upper bound
+// is below 88 %.
+
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <cstdlib>
+#include <iomanip>
+#include <iostream>
+#include <map>
+#include <sstream>
+
+#include "core/okid/identify.hpp"
+#include "support/closed_loop.hpp"
+#include "support/coverage.hpp"
+
+using namespace loopid;
+using namespace loopid::testing;
+
+namespace {
+
+// Wilson score interval of k successes in n at 95 %.
+std::pair<double, double> wilson(int k, int n) {
+  if (n == 0) return {0.0, 1.0};
+  const double z = 1.959963984540054, p = static_cast<double>(k) / n, d = 1 + z * z / n;
+  const double c = (p + z * z / (2.0 * n)) / d, h = z * std::sqrt(p * (1 - p) / n + z * z / (4.0 * n * n)) / d;
+  return {c - h, c + h};
+}
+
+struct Table {
+  std::map<std::string, std::map<std::string, CoverageCount>> by_family;  // family → quantity
+  std::map<std::string, CoverageCount> pooled;
+  std::map<std::string, std::pair<int, int>> order;  // family → (right, identified)
+  std::vector<std::pair<double, std::string>> worst;
+  int runs = 0;
+  std::vector<std::string> failed;  ///< identification failed (not an interval's fault; counted, printed)
+};
+
+void run_families(int runs, Table* t) {
+  for (const CoverageFamily& f : coverage_families())
+    for (int s = 1; s <= runs; ++s) {
+      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s));
+      ++t->runs;
+      if (!r.identified) {
+        t->failed.push_back(r.note);
+        continue;
+      }
+      auto& o = t->order[f.name];
+      ++o.second;
+      o.first += r.order_right;
+      // The intervals are those of the model structure found: judged where
+      // the order is the true one (the order's own confidence is
+      // uncertainty.order, tested below).
+      if (!r.order_right) continue;
+      for (const auto& [q, c] : r.counts) {
+        t->by_family[f.name][q].judged += c.judged;
+        t->by_family[f.name][q].covered += c.covered;
+        t->pooled[q].judged += c.judged;
+        t->pooled[q].covered += c.covered;
+      }
+      t->worst.push_back({r.worst_z, r.note + ": " + r.worst});
+    }
+}
+
+void print(const Table& t) {
+  std::cout << std::fixed << std::setprecision(1);
+  for (const auto& [family, qs] : t.by_family) {
+    const auto& o = t.order.at(family);
+    std::cout << family << " (order right " << o.first << "/" << o.second << "):";
+    for (const auto& [q, c] : qs) {
+      const auto [lo, hi] = wilson(c.covered, c.judged);
+      std::cout << "  " << q << " " << c.covered << "/" << c.judged << " = " << 100.0 * c.covered / c.judged << " % ["
+                << 100 * lo << ", " << 100 * hi << "]";
+    }
+    std::cout << "\n";
+  }
+  std::cout << "pooled:";
+  for (const auto& [q, c] : t.pooled) {
+    const auto [lo, hi] = wilson(c.covered, c.judged);
+    std::cout << "  " << q << " " << c.covered << "/" << c.judged << " = " << 100.0 * c.covered / c.judged << " % ["
+              << 100 * lo << ", " << 100 * hi << "]";
+  }
+  std::cout << "\n";
+  std::cout << "identification failed in " << t.failed.size() << " of " << t.runs << " runs\n";
+  for (const std::string& f : t.failed) std::cout << "  failed: " << f << "\n";
+  std::vector<std::pair<double, std::string>> w = t.worst;
+  std::sort(w.rbegin(), w.rend());
+  for (size_t i = 0; i < std::min<size_t>(8, w.size()); ++i)
+    std::cout << "  worst z " << std::setprecision(2) << w[i].first << ": " << w[i].second << "\n";
+}
+
+IdentifyResult identify_member(int outputs, std::uint64_t seed, Eigen::Index samples, CovarianceForm form,
+                               Experiment* ex_out = nullptr) {
+  FamilyMember member{"x", outputs, PlantKind::kStable, 0};
+  ExperimentOptions eo;
+  eo.samples = samples;
+  eo.noise = NoiseForm::kInnovations;
+  const Experiment ex = make_experiment(family_plant(member, 4), eo, seed);
+  if (ex_out != nullptr) *ex_out = ex;
+  IdentifyOptions io;
+  io.uncertainty.form = form;
+  return identify(ex.data, nullptr, io);
+}
+
+}  // namespace
+
+TEST_CASE("uncertainty: the propagated std does not depend on the state basis", "[uncertainty]") {
+  // The covariance is computed in the model's own coordinates; a similarity
+  // transform of the same model must give the same std of every basis-free
+  // quantity (the orbit is projected out). Tolerance 1e-5 relative: finite
+  // differences at 1e-3 sigma and the least-squares x0.
+  for (std::uint64_t seed : {3u, 11u}) {
+    Experiment ex;
+    const IdentifyResult res = identify_member(seed == 3 ? 1 : 2, seed, 6000, CovarianceForm::kSandwich, &ex);
+    REQUIRE(res.status == Status::kSuccess);
+    REQUIRE(res.uncertainty.status == Status::kSuccess);
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<double> g;
+    const Eigen::Index n = res.model.order();
+    Eigen::MatrixXd T = Eigen::MatrixXd::Identity(n, n);
+    for (Eigen::Index i = 0; i < T.size(); ++i) T.data()[i] += 0.4 * g(rng);
+    const Eigen::MatrixXd Ti = T.inverse();
+    StateSpace other = res.model;
+    other.A = T * res.model.A * Ti;
+    other.B = T * res.model.B;
+    other.C = res.model.C * Ti;
+    other.K = T * res.model.K;
+    UncertaintyOptions uo;
+    const Eigen::Index window = std::min<Eigen::Index>(ex.data.samples(), 10000);
+    const ParameterCovariance a =
+        prediction_error_covariance(ex.data, res.model, window, uo, true, &res.operating_point);
+    const ParameterCovariance b = prediction_error_covariance(ex.data, other, window, uo, true, &res.operating_point);
+    REQUIRE(a.status == Status::kSuccess);
+    REQUIRE(b.status == Status::kSuccess);
+    CHECK(a.free_parameters == a.parameters - n * n);
+    const std::vector<Mode> modes_a = modes(res.model);
+    const auto ma = mode_uncertainty(a, modes_a), mb = mode_uncertainty(b, modes_a);
+    for (size_t i = 0; i < ma.size(); ++i) {
+      CHECK(mb[i].frequency_hz.std == Approx(ma[i].frequency_hz.std).epsilon(1e-5));
+      CHECK(mb[i].damping_ratio.std == Approx(ma[i].damping_ratio.std).epsilon(1e-5));
+    }
+    const Eigen::VectorXd f = bode_grid(res.model.dt, 7);
+    const ResponseBand ba = frequency_response_band(a, f), bb = frequency_response_band(b, f);
+    CHECK((ba.magnitude_db_std - bb.magnitude_db_std).cwiseAbs().maxCoeff() <=
+          1e-5 * ba.magnitude_db_std.cwiseAbs().maxCoeff());
+  }
+}
+
+TEST_CASE("uncertainty: sandwich and gaussian agree on white innovations", "[uncertainty]") {
+  // In the model class with white innovations both forms estimate the same
+  // covariance; on 20 000 samples their std of each mode frequency agree
+  // within 25 % (the sandwich's own sampling error at this length).
+  const IdentifyResult s = identify_member(1, 5, 20000, CovarianceForm::kSandwich);
+  const IdentifyResult g = identify_member(1, 5, 20000, CovarianceForm::kGaussian);
+  REQUIRE(s.uncertainty.status == Status::kSuccess);
+  REQUIRE(g.uncertainty.status == Status::kSuccess);
+  CHECK(s.uncertainty.method == "sandwich");
+  CHECK(g.uncertainty.method == "gaussian");
+  REQUIRE(s.uncertainty.modes.size() == g.uncertainty.modes.size());
+  for (size_t i = 0; i < s.uncertainty.modes.size(); ++i) {
+    const double r = s.uncertainty.modes[i].frequency_hz.std / g.uncertainty.modes[i].frequency_hz.std;
+    CHECK(r > 0.75);
+    CHECK(r < 1.33);
+  }
+  // Every mode and the DC gain carry a finite std.
+  for (const ModeUncertainty& m : s.uncertainty.modes) CHECK(std::isfinite(m.frequency_hz.std));
+  REQUIRE(s.uncertainty.has_dc_gain);
+  CHECK(s.uncertainty.dc_gain_std.allFinite());
+}
+
+TEST_CASE("uncertainty: the order bootstrap is sure of a clear gap and says why not otherwise", "[uncertainty]") {
+  // A 4th-order plant with every mode visible, 20 000 samples, low noise:
+  // the chosen order should come back in at least 90 % of the draws.
+  const IdentifyResult r = identify_member(1, 7, 20000, CovarianceForm::kSandwich);
+  REQUIRE(r.uncertainty.order.status == Status::kSuccess);
+  CHECK(r.uncertainty.order.chosen == r.model.order());
+  CHECK(r.uncertainty.order.draws >= 18);  // of the default 20
+  CHECK(r.uncertainty.order.frequency >= 0.9);
+  CHECK(r.uncertainty.order.hsv_std.size() > 0);
+  // A given order: no bootstrap, a reason.
+  FamilyMember member{"x", 1, PlantKind::kStable, 0};
+  ExperimentOptions eo;
+  const Experiment ex = make_experiment(family_plant(member, 4), eo, 7);
+  IdentifyOptions io;
+  io.era.order = 4;
+  const IdentifyResult given = identify(ex.data, nullptr, io);
+  CHECK(given.uncertainty.order.status == Status::kNotRun);
+  CHECK(given.uncertainty.order.reason == "the order was given");
+  // refine off: no covariance, the reason says why.
+  io.refine = Refinement::kOff;
+  const IdentifyResult off = identify(ex.data, nullptr, io);
+  CHECK(off.uncertainty.status == Status::kNotRun);
+  CHECK(off.uncertainty.reason.find("refine off") != std::string::npos);
+}
+
+TEST_CASE("uncertainty: the validation band contains the simulation and widens with the noise", "[uncertainty]") {
+  FamilyMember member{"x", 1, PlantKind::kStable, 0};
+  double width[2];
+  for (int k = 0; k < 2; ++k) {
+    ExperimentOptions eo;
+    eo.samples = 8000;
+    eo.noise = NoiseForm::kInnovations;
+    eo.process_noise = eo.measurement_noise = k == 0 ? 0.02 : 0.2;
+    const Experiment ex = make_experiment(family_plant(member, 4), eo, 21);
+    Dataset id = ex.data, val = ex.data;
+    id.u = ex.data.u.leftCols(5000);
+    id.y = ex.data.y.leftCols(5000);
+    id.r = ex.data.r.leftCols(5000);
+    val.u = ex.data.u.rightCols(3000);
+    val.y = ex.data.y.rightCols(3000);
+    val.r = ex.data.r.rightCols(3000);
+    const IdentifyResult res = identify(id, &val, IdentifyOptions());
+    REQUIRE(res.uncertainty.status == Status::kSuccess);
+    const Eigen::MatrixXd& lo = res.uncertainty.band_low;
+    const Eigen::MatrixXd& hi = res.uncertainty.band_high;
+    REQUIRE(lo.cols() == 3000);
+    const Eigen::MatrixXd& sim = res.validation.simulated_y;
+    CHECK(((lo.array() <= sim.leftCols(3000).array()) && (sim.leftCols(3000).array() <= hi.array())).all());
+    width[k] = (hi - lo).mean();
+  }
+  // Ten times the noise: the band at least three times wider (√ of the
+  // information ratio is 10; 3 leaves room for the plants' draws).
+  CHECK(width[1] > 3 * width[0]);
+}
+
+TEST_CASE("uncertainty: coverage of the 95 % intervals, bounded sample", "[uncertainty]") {
+  // 12 runs per family (96 runs): pooled coverage of each quantity >= 85 %.
+  Table t;
+  run_families(12, &t);
+  print(t);
+  for (const auto& [q, c] : t.pooled) {
+    INFO(q << ": " << c.covered << "/" << c.judged);
+    CHECK(c.judged >= 30);
+    CHECK(static_cast<double>(c.covered) / c.judged >= 0.85);
+  }
+  CHECK(t.pooled.size() == 4);
+  // Identification itself fails on a few unstable members (ERA rank); at
+  // most 10 % of the runs.
+  CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
+}
+
+TEST_CASE("uncertainty: coverage of the 95 % intervals, long mode", "[.][uncertainty-long]") {
+  const char* env = std::getenv("LOOPID_COVERAGE_RUNS");
+  const int runs = env != nullptr ? std::max(1, std::atoi(env)) : 200;
+  Table t;
+  run_families(runs, &t);
+  print(t);
+  for (const auto& [q, c] : t.pooled) {
+    const auto [lo, hi] = wilson(c.covered, c.judged);
+    INFO(q << " pooled " << c.covered << "/" << c.judged);
+    CHECK(hi >= 0.92);
+    CHECK(lo <= 0.98);
+  }
+  for (const auto& [family, qs] : t.by_family)
+    for (const auto& [q, c] : qs) {
+      INFO(family << " " << q << " " << c.covered << "/" << c.judged);
+      CHECK(wilson(c.covered, c.judged).second >= 0.88);
+    }
+  CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
+}
