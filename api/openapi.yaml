@@ -786,7 +786,7 @@ components:
         automatically by OKID/OCID.
       required: [method, reason, covariance_of, order]
       properties:
-        method: {type: string, nullable: true, enum: [sandwich, gaussian, null]}
+        method: {type: string, nullable: true, enum: [sandwich, gaussian]}
         reason: {type: string}
         covariance_of: {type: string}
         parameters: {type: integer}

@@ -396,12 +396,17 @@ TEST_CASE("run_job: the result JSON has every field of docs/api.md", "[api][job]
   CHECK(progress.front() == 0.0);
   CHECK(progress.back() == 1.0);
   // Progress advances stage by stage, never backwards; an OCID job with a
-  // prior passes every stage of docs/api.md but the reserved uncertainty.
+  // prior passes every stage of docs/api.md.
   CHECK(std::is_sorted(progress.begin(), progress.end()));
   std::vector<std::string> stages;
   for (double f : progress) stages.push_back(loopid::api::stage_at(f));
-  CHECK(stages == std::vector<std::string>{"parse", "arx", "markov", "era", "refinement", "validation", "diagnosis",
-                                           "report", "done"});
+  CHECK(stages == std::vector<std::string>{"parse", "arx", "markov", "era", "refinement", "validation",
+                                           "uncertainty", "diagnosis", "report", "done"});
+  // The uncertainty section: a covariance, and one entry per mode.
+  REQUIRE(r["uncertainty"].is_object());
+  CHECK(r["uncertainty"]["method"] == "sandwich");
+  CHECK(r["uncertainty"]["modes"].size() == r["modes"].size());
+  CHECK(r["uncertainty"]["order"]["draws"].get<int>() >= 18);
   CHECK(std::is_sorted(progress.begin(), progress.end()));
 
   // Serialises to valid JSON and back.

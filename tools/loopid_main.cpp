@@ -59,6 +59,8 @@ const char* kUsage =
     "  --order N|auto                 model order (auto: from the Hankel singular values)\n"
     "  --markov-order P|auto          observer (ARX) order p (auto: information criterion); with\n"
     "                                 --method frequency the older spelling of --degree\n"
+    "  --uncertainty sandwich|gaussian|off  covariance of the refined model (default sandwich;\n"
+    "                                 docs/uncertainty.md)\n"
     "  --refine auto|on|off           prediction-error refinement of the ERA model (auto: for OKID kept\n"
     "                                 only if it also simulates the identification data better)\n"
     "  --prior PRIOR.json             prior model {\"model\": MODEL, \"controller\": ..} or a bare MODEL\n"
@@ -521,7 +523,7 @@ void write_text(const std::string& path, const std::string& text) {
 
 int cmd_identify(int argc, char** argv, bool diagnose) {
   const Args args = parse_args(argc, argv, 2,
-                               {"method", "order", "markov-order", "degree", "refine", "prior", "validate", "holdout", "dt", "simulation",
+                               {"method", "order", "markov-order", "degree", "refine", "uncertainty", "prior", "validate", "holdout", "dt", "simulation",
                                 "out", "time", "inputs", "outputs", "references", "feedback", "observability-indices",
                                 "alpha-poles", "memory", "model-from", "instruments", "form", "segment-length",
                                 "sk-iterations", "refine-iterations", "weighting", "report"},
@@ -539,6 +541,7 @@ int cmd_identify(int argc, char** argv, bool diagnose) {
   if (args.has("order")) spec["order"] = auto_or_int_arg("order", args.get("order"));
   if (args.has("markov-order")) spec["markov_order"] = auto_or_int_arg("markov-order", args.get("markov-order"));
   if (args.has("refine")) spec["refine"] = args.get("refine");
+  if (args.has("uncertainty")) spec["uncertainty"] = args.get("uncertainty");
   if (args.has("dt")) spec["dt"] = number_arg("dt", args.get("dt"));
   if (args.has("simulation")) spec["simulation"] = args.get("simulation");
   if (args.has("holdout")) spec["validation"] = {{"holdout", number_arg("holdout", args.get("holdout"))}};
