@@ -81,6 +81,11 @@ for n in $SIZES; do
     "$OUT/cl_$n.csv" --method ocid --markov-order 20 --no-diagnose
   best_run "$OUT/loopid_era_time_$n.txt" "$OUT/loopid_era_$n.json" env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
     --method ocid --markov-order 20 --no-diagnose --refine off
+  # The cost of the default covariance (docs/uncertainty.md "Cost"): the
+  # same job without it.
+  best_run "$OUT/loopid_nounc_time_$n.txt" /dev/null env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
+    --method ocid --markov-order 20 --no-diagnose --uncertainty off
+  python3 -c "import json,sys;j=json.load(open(sys.argv[1]));t=j['timings_ms'];u=t.get('uncertainty',0);print('   uncertainty: %.1f ms of %.1f ms (%.0f %% added)'%(u,t['total'],100*u/max(t['total']-u,1e-9)))" "$OUT/loopid_$n.json"
   # The default command line: the diagnosis runs when the residual tests fail
   # (best of REPEATS too; the table prints its ratio to --no-diagnose).
   best_run "$OUT/loopid_diag_time_$n.txt" "$OUT/loopid_diag_$n.json" env -- "$LOOPID" identify "$OUT/cl_$n.csv" \
