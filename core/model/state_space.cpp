@@ -124,25 +124,27 @@ StateSpace c2d_zoh(const StateSpace& c, double dt) {
   return d;
 }
 
+Mode eigenvalue_mode(std::complex<double> z, double dt) {
+  Mode md;
+  md.eigenvalue = z;
+  const double r = std::abs(z);
+  md.stable = r < 1.0;
+  if (r > 0) {
+    const std::complex<double> s = std::log(z) / dt;
+    const double w = std::abs(s);
+    md.frequency_hz = w / (2.0 * M_PI);
+    md.damping_ratio = w > 0 ? -s.real() / w : 1.0;
+  } else {
+    md.frequency_hz = std::numeric_limits<double>::infinity();
+    md.damping_ratio = 1.0;
+  }
+  return md;
+}
+
 std::vector<Mode> modes(const StateSpace& model) {
   std::vector<Mode> out;
   const Eigen::VectorXcd p = model.poles();
-  for (Eigen::Index i = 0; i < p.size(); ++i) {
-    Mode md;
-    md.eigenvalue = p(i);
-    const double r = std::abs(p(i));
-    md.stable = r < 1.0;
-    if (r > 0) {
-      const std::complex<double> s = std::log(p(i)) / model.dt;
-      const double w = std::abs(s);
-      md.frequency_hz = w / (2.0 * M_PI);
-      md.damping_ratio = w > 0 ? -s.real() / w : 1.0;
-    } else {
-      md.frequency_hz = std::numeric_limits<double>::infinity();
-      md.damping_ratio = 1.0;
-    }
-    out.push_back(md);
-  }
+  for (Eigen::Index i = 0; i < p.size(); ++i) out.push_back(eigenvalue_mode(p(i), model.dt));
   std::sort(out.begin(), out.end(), [](const Mode& a, const Mode& b) {
     if (a.frequency_hz != b.frequency_hz) return a.frequency_hz < b.frequency_hz;
     return a.eigenvalue.imag() > b.eigenvalue.imag();

@@ -63,6 +63,9 @@ struct Mode {
   double damping_ratio = 0.0;
   bool stable = true;
 };
+/// The mode of one eigenvalue z of a model sampled at dt: s = ln(z)/dt,
+/// f = |s|/2π, ζ = −Re s/|s| (z = 0: f = inf, ζ = 1), stable when |z| < 1.
+Mode eigenvalue_mode(std::complex<double> z, double dt);
 /// Modes of A, sorted by frequency then by |z|; one entry per eigenvalue
 /// (complex pairs give two entries, conjugates of each other).
 std::vector<Mode> modes(const StateSpace& model);

@@ -13,20 +13,6 @@ namespace loopid {
 
 namespace {
 
-/// Frequency (Hz) and damping ratio of eigenvalue λ (as modes() computes them).
-void frequency_damping(std::complex<double> z, double dt, double* f, double* zeta) {
-  const double r = std::abs(z);
-  if (!(r > 0)) {
-    *f = std::numeric_limits<double>::infinity();
-    *zeta = 1.0;
-    return;
-  }
-  const std::complex<double> s = std::log(z) / dt;
-  const double w = std::abs(s);
-  *f = w / (2.0 * M_PI);
-  *zeta = w > 0 ? -s.real() / w : 1.0;
-}
-
 /// The eigenvalue of `perturbed` nearest to each of `base` (a greedy
 /// assignment: the perturbation is small against the eigenvalues' spacing).
 Eigen::VectorXcd match(const Eigen::VectorXcd& base, const Eigen::VectorXcd& perturbed) {
@@ -61,7 +47,11 @@ std::vector<ModeUncertainty> mode_uncertainty(const ParameterCovariance& cov, co
   auto g = [&](const StateSpace& s) {
     const Eigen::VectorXcd z = match(base, s.poles());
     Eigen::VectorXd v(2 * n);
-    for (Eigen::Index i = 0; i < n; ++i) frequency_damping(z(i), dt, &v(2 * i), &v(2 * i + 1));
+    for (Eigen::Index i = 0; i < n; ++i) {
+      const Mode md = eigenvalue_mode(z(i), dt);
+      v(2 * i) = md.frequency_hz;
+      v(2 * i + 1) = md.damping_ratio;
+    }
     return v;
   };
   Eigen::VectorXd value;

@@ -3,7 +3,6 @@
 // bootstrap (core/okid/uncertainty.hpp).
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <random>
 #include <sstream>
