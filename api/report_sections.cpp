@@ -7,6 +7,7 @@
 #include "api/model_json.hpp"
 #include "api/report_parts.hpp"
 #include "core/model/state_space.hpp"
+#include "core/okid/uncertainty.hpp"
 
 namespace loopid::api::report {
 
@@ -36,6 +37,17 @@ std::string with_fit(const std::string& name, const json& fits, size_t i) {
 const json& row(const json& rows, size_t i) {
   static const json null_value;
   return rows.is_array() && i < rows.size() ? rows[i] : null_value;
+}
+
+// The identified model's 95 % band, named as in the legends.
+svg::Band band(const std::vector<double>& x, std::vector<double> low, std::vector<double> high) {
+  svg::Band b;
+  b.name = "identified 95 %";
+  b.color = kIdentified;
+  b.x = x;
+  b.low = std::move(low);
+  b.high = std::move(high);
+  return b;
 }
 
 // A model of the result (`model`, `prior_model`), if it parses.
@@ -84,6 +96,9 @@ svg::Chart channel_chart(const json& r, const json& dx, const std::string& key, 
   if (at(sr, {(key + "prior").c_str()}).is_array())
     c.series.push_back(series(with_fit("prior", prior_fits, i), t, row(sr[key + "prior"], i), kPrior, true));
   c.series.push_back(series(with_fit("identified", fits, i), t, row(at(sr, {(key + "identified").c_str()}), i), kIdentified));
+  const json& vb = at(r, {"uncertainty", "validation_band"});
+  if (key.empty() && vb.is_object())
+    c.bands.push_back(band(numbers(at(vb, {"t"})), numbers(row(at(vb, {"low"}), i)), numbers(row(at(vb, {"high"}), i))));
   if (dx.is_object() && at(dx, {(key + "extended").c_str()}).is_array()) {
     svg::Series e = series(with_fit("extended", extended_fits, i), at(dx, {"t"}), json::array(), kExtended);
     e.y = shifted(row(dx[key + "extended"], i), r, i, point);
@@ -216,6 +231,17 @@ void compare_section(std::string& o, const json& r) {
       c.y_label = ys[i];
       c.series.push_back(series("identified", t, row(at(sr, {"identified"}), i), kIdentified));
       if (at(sr, {"prior"}).is_array()) c.series.push_back(series("prior", t, row(sr["prior"], i), kPrior, true));
+      // The band of the same step (first input) when the uncertainty has it.
+      const json& us = at(r, {"uncertainty", "step_response"});
+      if (at(us, {"kind"}) == kind && at(us, {"std"}).is_array() && !us["std"].empty()) {
+        const std::vector<double> y = c.series.front().y, sd = numbers(row(us["std"][0], i));
+        std::vector<double> lo, hi;
+        for (size_t k = 0; k < y.size() && k < sd.size(); ++k) {
+          lo.push_back(y[k] - 1.959963984540054 * sd[k]);
+          hi.push_back(y[k] + 1.959963984540054 * sd[k]);
+        }
+        c.bands.push_back(band(c.series.front().x, lo, hi));
+      }
       o += svg::render(c);
     }
     o += "</section>\n";
@@ -251,6 +277,13 @@ void compare_section(std::string& o, const json& r) {
         while (keep < s.x.size() && !(s.x[keep] > t_end)) ++keep;
         s.x.resize(keep);
         s.y.resize(std::min(keep, s.y.size()));
+      }
+      for (svg::Band& b : detail.bands) {
+        size_t keep = 0;
+        while (keep < b.x.size() && !(b.x[keep] > t_end)) ++keep;
+        b.x.resize(keep);
+        b.low.resize(std::min(keep, b.low.size()));
+        b.high.resize(std::min(keep, b.high.size()));
       }
       o += svg::render(detail);
     }
@@ -453,9 +486,13 @@ void frequency_section(std::string& o, const json& r) {
   const json& fr = at(r, {"frequency"});
   if (id && id->dt > 0) {
     const int m = id->num_inputs(), q = id->num_outputs();
-    const double nyquist = 0.5 / id->dt;
-    std::vector<double> f;
-    for (int k = 0; k < 240; ++k) f.push_back(nyquist * std::pow(10.0, -3.0 + 3.0 * k / 239.0));
+    // The uncertainty's grid when it has one (its bands are drawn on it), else the same default grid.
+    const json& ub = at(r, {"uncertainty", "frequency_response"});
+    std::vector<double> f = numbers(at(ub, {"f"}));
+    if (f.empty()) {
+      const Eigen::VectorXd g = bode_grid(id->dt, UncertaintyOptions().frequency_points);
+      f.assign(g.data(), g.data() + g.size());
+    }
     const std::vector<std::string> ys = names(at(r, {"data", "identification", "outputs"}), q, "y");
     const std::vector<std::string> us = names(at(r, {"data", "identification", "inputs"}), m, "u");
     int shown = 0;
@@ -487,8 +524,21 @@ void frequency_section(std::string& o, const json& r) {
         };
         if (prior && prior->num_inputs() == m && prior->num_outputs() == q) curves(*prior, "prior", kPrior, true);
         curves(*id, "identified", kIdentified, false);
+        const size_t ch = static_cast<size_t>(i * m + j);
+        auto add_band = [&](svg::Chart& chart, const json& intervals) {
+          const json& per = row(intervals, ch);
+          if (!per.is_array() || per.size() != f.size()) return;
+          std::vector<double> lo, hi;
+          for (const json& lh : per) {
+            const std::vector<double> v = numbers(lh);
+            lo.push_back(v.size() == 2 ? v[0] : NAN);
+            hi.push_back(v.size() == 2 ? v[1] : NAN);
+          }
+          chart.bands.push_back(band(f, lo, hi));
+        };
+        add_band(mag, at(ub, {"magnitude_db_interval"}));
+        add_band(ph, at(ub, {"phase_deg_interval"}));
         if (fr.is_object() && at(fr, {"f"}).is_array()) {
-          const size_t ch = static_cast<size_t>(i * m + j);
           const std::vector<double> ff = numbers(fr["f"]);
           const std::vector<double> re = numbers(row(at(fr, {"measured", "re"}), ch)), im = numbers(row(at(fr, {"measured", "im"}), ch));
           svg::Series a, p;

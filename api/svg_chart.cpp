@@ -121,6 +121,46 @@ std::string marker_svg(Marker m, double x, double y, const std::string& color) {
   return "";
 }
 
+// The band's polygons in pixels: one per run of usable points, the upper
+// edge forward and the lower edge back; long bands reduced per pixel column.
+std::string band_path(const Band& b, const Axis& ax, const Axis& ay, double x0, double x1, double py0, double py1,
+                      size_t* points) {
+  const size_t n = std::min({b.x.size(), b.low.size(), b.high.size()});
+  const double columns = std::max(1.0, x1 - x0);
+  const bool reduce = static_cast<double>(n) > 2.0 * columns;
+  std::string d;
+  std::vector<double> px, hi, lo;
+  auto close_run = [&]() {
+    for (size_t k = 0; k < px.size(); ++k) d += (k ? "L" : "M") + num(px[k]) + " " + num(hi[k]);
+    for (size_t k = px.size(); k-- > 0;) d += "L" + num(px[k]) + " " + num(lo[k]);
+    if (!px.empty()) d += "Z";
+    *points += px.size();
+    px.clear();
+    hi.clear();
+    lo.clear();
+  };
+  auto clamp_y = [&](double v) { return std::clamp(ay.map(v, py0, py1), py1 - 2.0, py0 + 2.0); };
+  for (size_t k = 0; k < n; ++k) {
+    if (!ax.usable(b.x[k]) || !ay.usable(b.low[k]) || !ay.usable(b.high[k])) {
+      close_run();
+      continue;
+    }
+    const double x = ax.map(b.x[k], x0, x1);
+    // Pixel y grows downwards: the upper edge is the smallest y.
+    const double top = clamp_y(std::max(b.low[k], b.high[k])), bottom = clamp_y(std::min(b.low[k], b.high[k]));
+    if (reduce && !px.empty() && std::floor(x) == std::floor(px.back())) {
+      hi.back() = std::min(hi.back(), top);
+      lo.back() = std::max(lo.back(), bottom);
+      continue;
+    }
+    px.push_back(x);
+    hi.push_back(top);
+    lo.push_back(bottom);
+  }
+  close_run();
+  return d;
+}
+
 }  // namespace
 
 std::string escape(const std::string& text) {
@@ -201,6 +241,11 @@ std::string render(const Chart& c) {
     xs.push_back(&s.x);
     ys.push_back(&s.y);
   }
+  for (const Band& b : c.bands) {
+    xs.push_back(&b.x);
+    ys.push_back(&b.low);
+    ys.push_back(&b.high);
+  }
   std::vector<double> xr, yr;
   for (const Rule& r : c.x_rules) xr.push_back(r.at);
   for (const Rule& r : c.y_rules) yr.push_back(r.at);
@@ -270,9 +315,18 @@ std::string render(const Chart& c) {
            escape(r.color) + "\">" + escape(r.label) + "</text>";
     o += "\n";
   }
+  // Bands under the series.
+  bool any_point = false;
+  for (const Band& b : c.bands) {
+    size_t points = 0;
+    const std::string d = band_path(b, ax, ay, plot_x0, plot_x1, py0, py1, &points);
+    if (points == 0) continue;
+    any_point = true;
+    o += "<g class=\"band\" data-name=\"" + escape(b.name) + "\" data-points=\"" + std::to_string(points) +
+         "\"><path d=\"" + d + "\" fill=\"" + escape(b.color) + "\" fill-opacity=\"0.2\" stroke=\"none\"/></g>\n";
+  }
   // Series (y held within 2 px of the box; x spans the data).
   const int columns = static_cast<int>(plot_x1 - plot_x0);
-  bool any_point = false;
   for (const Series& s : c.series) {
     const std::vector<size_t> keep = s.line ? column_envelope(s.x, s.y, columns, c.log_x)
                                             : column_envelope(s.x, s.y, 1 << 20, c.log_x);
@@ -305,16 +359,26 @@ std::string render(const Chart& c) {
   if (!any_point)
     o += "<text x=\"" + num(0.5 * (plot_x0 + plot_x1)) + "\" y=\"" + num(0.5 * (py0 + py1)) +
          "\" text-anchor=\"middle\" fill=\"#888888\">no finite data</text>\n";
-  // Legend, top right.
+  // Legend, top right: the series, then the bands.
   double lx = plot_x1 - 6, ly = py1 + 14;
-  for (auto it = c.series.rbegin(); it != c.series.rend(); ++it) {
-    if (it->name.empty()) continue;
-    const double w = 7.0 * static_cast<double>(it->name.size()) + 26;
+  auto place = [&](const std::string& name) {
+    const double w = 7.0 * static_cast<double>(name.size()) + 26;
     lx -= w;
     if (lx < plot_x0 + 40) {
       lx = plot_x1 - 6 - w;
       ly += 14;
     }
+  };
+  for (auto it = c.bands.rbegin(); it != c.bands.rend(); ++it) {
+    if (it->name.empty()) continue;
+    place(it->name);
+    o += "<g class=\"legend\"><rect x=\"" + num(lx) + "\" y=\"" + num(ly - 9) + "\" width=\"16\" height=\"10\" fill=\"" +
+         escape(it->color) + "\" fill-opacity=\"0.2\"/><text x=\"" + num(lx + 20) + "\" y=\"" + num(ly) + "\">" +
+         escape(it->name) + "</text></g>\n";
+  }
+  for (auto it = c.series.rbegin(); it != c.series.rend(); ++it) {
+    if (it->name.empty()) continue;
+    place(it->name);
     o += "<g class=\"legend\"><line x1=\"" + num(lx) + "\" y1=\"" + num(ly - 4) + "\" x2=\"" + num(lx + 16) +
          "\" y2=\"" + num(ly - 4) + "\" stroke=\"" + escape(it->color) + "\" stroke-width=\"2\"" +
          (it->dashed ? " stroke-dasharray=\"4 2\"" : "") + "/>" +

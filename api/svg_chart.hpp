@@ -2,7 +2,7 @@
 /// \file svg_chart.hpp
 /// Static SVG charts for the report page (api/report.hpp): line and marker
 /// series on linear or logarithmic axes, with 1-2-5 ticks, a legend, marker
-/// lines and an optional unit circle. The output is plain SVG (no script), so
+/// lines, shaded bands and an optional unit circle. The output is plain SVG (no script), so
 /// the page keeps a script-free Content-Security-Policy, opens from disk and
 /// prints as drawn. A series with more points than twice the plot width is
 /// reduced to the minimum and maximum of each pixel column (in the order they
@@ -26,6 +26,16 @@ struct Series {
   Marker marker = Marker::kNone;
 };
 
+/// A shaded band between two curves sampled at the same x (a confidence
+/// band), drawn under the series. Non-finite values break it; a band with
+/// more points than twice the plot width is reduced to the widest extent of
+/// each pixel column (the maximum of `high`, the minimum of `low`).
+struct Band {
+  std::string name;  ///< legend text (empty: not in the legend)
+  std::vector<double> x, low, high;
+  std::string color = "#1f77b4";
+};
+
 /// A vertical (x) or horizontal (y) line across the plot, with a label.
 struct Rule {
   double at = 0.0;
@@ -37,6 +47,7 @@ struct Chart {
   std::string title, x_label, y_label;
   bool log_x = false, log_y = false;
   std::vector<Series> series;
+  std::vector<Band> bands;
   std::vector<Rule> x_rules, y_rules;
   bool unit_circle = false;   ///< draws |z| = 1 and keeps the aspect ratio 1
   int width = 760, height = 260;

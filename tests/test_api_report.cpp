@@ -4,12 +4,14 @@
 
 #include <catch2/catch.hpp>
 #include <cmath>
+#include <complex>
 #include <string>
 
 #include "api/job.hpp"
 #include "api/model_json.hpp"
 #include "api/report.hpp"
 #include "api/svg_chart.hpp"
+#include "core/okid/uncertainty.hpp"
 #include "support/closed_loop.hpp"
 #include "support/signals_json.hpp"
 
@@ -71,6 +73,48 @@ int check_series(const std::string& html) {
   return n;
 }
 
+// Every band drawn holds points; returns the number of bands.
+int check_bands(const std::string& html) {
+  int n = 0;
+  const std::string open = "<g class=\"band\"";
+  for (size_t at = html.find(open); at != std::string::npos; at = html.find(open, at + 1)) {
+    CHECK(std::stoi(attribute(html, at, "data-points")) > 0);
+    ++n;
+  }
+  return n;
+}
+
+// The uncertainty's FRF band is on the grid the page draws, and holds the
+// identified model's magnitude and phase (unwrapped from the grid's first
+// point, as the page draws it) at every point.
+void check_frequency_band(const json& r) {
+  const json& band = r["uncertainty"]["frequency_response"];
+  const loopid::StateSpace model = loopid::api::parse_model(r["model"], "model");
+  const Eigen::VectorXd grid = loopid::bode_grid(model.dt, loopid::UncertaintyOptions().frequency_points);
+  REQUIRE(band["f"].size() == static_cast<size_t>(grid.size()));
+  const int m = model.num_inputs();
+  for (size_t c = 0; c < band["magnitude_db_interval"].size(); ++c) {
+    double last = 0.0, shift = 0.0;
+    for (size_t k = 0; k < band["f"].size(); ++k) {
+      const double f = band["f"][k].get<double>();
+      CHECK(f == Approx(grid(static_cast<Eigen::Index>(k))).epsilon(1e-12));
+      const std::complex<double> g = model.frequency_response(f)(static_cast<Eigen::Index>(c) / m, static_cast<Eigen::Index>(c) % m);
+      const double db = 20.0 * std::log10(std::abs(g));
+      double ph = std::arg(g) * 180.0 / M_PI;
+      if (k > 0) shift -= 360.0 * std::round((ph + shift - last) / 360.0);
+      ph += shift;
+      last = ph;
+      const json& mi = band["magnitude_db_interval"][c][k];
+      const json& pi = band["phase_deg_interval"][c][k];
+      // The interval is value ± 1.96 std around the same model's value: 1e-9 dB/deg of rounding.
+      CHECK(mi[0].get<double>() <= db + 1e-9);
+      CHECK(db <= mi[1].get<double>() + 1e-9);
+      CHECK(pi[0].get<double>() <= ph + 1e-9);
+      CHECK(ph <= pi[1].get<double>() + 1e-9);
+    }
+  }
+}
+
 json job_result(const json& spec) { return loopid::api::run_job(loopid::api::parse_job_spec(spec)); }
 
 std::string page(const json& result) {
@@ -106,6 +150,11 @@ TEST_CASE("report page: SISO closed loop with a prior and its diagnosis", "[api]
   REQUIRE(r["diagnosis"].is_object());
   const std::string html = page(r);
   check_page(html, r, 12);
+  // Shaded 95 % bands: the validation simulation's (and its first tenth's
+  // detail), the magnitude's and the phase's.
+  CHECK(check_bands(html) == 4);
+  CHECK(html.find(">identified 95 %</text>") != std::string::npos);
+  check_frequency_band(r);
   CHECK(html.find(">prior (fit ") != std::string::npos);
   CHECK(html.find(">extended (fit ") != std::string::npos);
   CHECK(html.find("before and after the ") != std::string::npos);
@@ -142,8 +191,43 @@ TEST_CASE("report page: 2x2, unstable, recursive and frequency jobs", "[api][rep
     check_page(html, r, c.min_series);
     if (std::string(c.name) == "recursive") CHECK(html.find("Recursive estimate of the parameters") != std::string::npos);
     if (std::string(c.name) == "frequency") CHECK(html.find("FRF data (fit ") != std::string::npos);
-    if (std::string(c.name) == "2x2") CHECK(count(html, "aria-label=\"Magnitude, ") == 4);
+    if (std::string(c.name) == "2x2") {
+      CHECK(count(html, "aria-label=\"Magnitude, ") == 4);
+      // Magnitude and phase of 4 channels, the validation band of 2 outputs and their details.
+      CHECK(check_bands(html) == 12);
+      check_frequency_band(r);
+    }
+    if (std::string(c.name) == "unstable") CHECK(check_bands(html) == 4);
+    // No covariance for the recursive and frequency methods (the JSON says why): no band.
+    if (std::string(c.name) == "recursive" || std::string(c.name) == "frequency") CHECK(check_bands(html) == 0);
   }
+}
+
+TEST_CASE("report page: the step response without validation data carries its band", "[api][report]") {
+  // A hand-made result: a first-order step and its std; the band is
+  // identified ± 1.96 std at each step.
+  json t = json::array(), y = json::array(), sd = json::array();
+  for (int k = 0; k < 50; ++k) {
+    t.push_back(0.1 * k);
+    y.push_back(1.0 - std::pow(0.9, k + 1));
+    sd.push_back(0.01 * k);
+  }
+  const json r = {{"model", {{"order", 1}, {"dt", 0.1}, {"A", {{0.9}}}, {"B", {{0.1}}}, {"C", {{1.0}}}, {"D", {{0.0}}}}},
+                  {"validation", {{"step_response", {{"kind", "unit_step"}, {"t", t}, {"identified", {y}}}}}},
+                  {"uncertainty", {{"step_response", {{"kind", "unit_step"}, {"std", {{sd}}}}}}}};
+  loopid::api::ReportJob job;
+  job.status = "succeeded";
+  const std::string html = loopid::api::render_report(job, r, nullptr);
+  const size_t compare = html.find("<section id=\"compare\"");
+  const size_t at = html.find("<g class=\"band\"", compare);
+  REQUIRE(at != std::string::npos);
+  CHECK(at < html.find("</section>", compare));
+  CHECK(attribute(html, at, "data-points") == "50");
+  // A band of another kind (the closed loop's) is not drawn on the open-loop step.
+  json other = r;
+  other["uncertainty"]["step_response"]["kind"] = "closed_loop_unit_step";
+  const std::string html2 = loopid::api::render_report(job, other, nullptr);
+  CHECK(html2.find("<g class=\"band\"", html2.find("<section id=\"compare\"")) > html2.find("</section>", html2.find("<section id=\"compare\"")));
 }
 
 TEST_CASE("report page escapes every string from the user", "[api][report]") {
@@ -197,6 +281,34 @@ TEST_CASE("report page of a 1e6-sample job stays under 2 MB and keeps the peaks"
   INFO("page bytes " << html.size());
   CHECK(html.size() < 2u * 1024u * 1024u);
   check_page(html, r, 6);
+}
+
+TEST_CASE("svg chart: a band is reduced per pixel column and broken at non-finite values", "[api][report]") {
+  loopid::api::svg::Chart c;
+  loopid::api::svg::Band b;
+  for (int k = 0; k < 50000; ++k) {
+    b.x.push_back(k);
+    b.low.push_back(-1.0 - 0.5 * std::sin(0.001 * k));
+    b.high.push_back(1.0 + 0.5 * std::sin(0.001 * k));
+  }
+  b.high[20000] = 5.0;  // a one-sample peak of the upper edge fixes the y axis's top
+  b.low[30000] = NAN;   // breaks the band in two
+  c.bands.push_back(b);
+  const std::string svg = loopid::api::svg::render(c);
+  const size_t at = svg.find("<g class=\"band\"");
+  REQUIRE(at != std::string::npos);
+  const int points = std::stoi(attribute(svg, at, "data-points"));
+  CHECK(points > 600);  // about one per pixel column of the 682-pixel plot
+  CHECK(points <= 700);
+  const size_t path = svg.find("<path d=\"", at) + 9;
+  const std::string d = svg.substr(path, svg.find('"', path) - path);
+  CHECK(count(d, "M") == 2);
+  CHECK(count(d, "Z") == 2);
+  // The peak is drawn: some vertex sits at the plot's top (y = 26 px, the axis padded above 5).
+  double top = 1e9;
+  for (size_t k = d.find(' '); k != std::string::npos; k = d.find(' ', k + 1)) top = std::min(top, std::stod(d.substr(k + 1)));
+  const double y5 = top;
+  CHECK(y5 < 40.0);
 }
 
 TEST_CASE("svg chart: escaping of text and attribute values", "[api][report]") {

@@ -67,21 +67,33 @@ Eigen::MatrixXd similarity_tangent(const StateSpace& s, const Eigen::VectorXd& x
   return T;
 }
 
-/// M = Σ_{|l|≤L} w_l Σ_k s_k s_{k−l}ᵀ with Bartlett weights, the scores as
-/// columns of S (P × N): S S̃ᵀ with S̃ the scores smoothed by the kernel,
-/// symmetrised.
-Eigen::MatrixXd long_run_covariance(const Eigen::MatrixXd& S, int L) {
-  if (L <= 0) return S * S.transpose();
-  const Eigen::Index N = S.cols();
-  Eigen::MatrixXd Ss = S;
-  for (int lag = 1; lag <= L; ++lag) {
-    const double w = 1.0 - static_cast<double>(lag) / (L + 1.0);
-    if (lag >= N) break;
-    Ss.rightCols(N - lag) += w * S.leftCols(N - lag);
-    Ss.leftCols(N - lag) += w * S.rightCols(N - lag);
+/// M = Σ_{|l|≤L} w_l Σ_k s_k s_{k−l}ᵀ with the Bartlett weights
+/// w_l = 1 − |l|/(L+1), for the scores s_k = Σ_i J_{k,i}ᵀ ε_{k,i} (the columns
+/// of Jᵀ are sample-major, output-minor: q per sample). The Bartlett kernel is
+/// the autocorrelation of a box of L+1 ones over L+1, so M = B Bᵀ/(L+1) with
+/// b_t = Σ_{k=t−L}^{t} s_k, t = 0 … N+L−1 (scores outside the record zero):
+/// symmetric rank updates, positive semidefinite by construction. B is built
+/// and consumed a block of columns at a time, so that nothing of the record's
+/// size is allocated (fresh pages cost more than the arithmetic).
+Eigen::MatrixXd long_run_covariance(const Eigen::MatrixXd& jt, const Eigen::VectorXd& we, Eigen::Index q, int L) {
+  const Eigen::Index P = jt.rows(), N = jt.cols() / q, W = std::max(L, 0);
+  constexpr Eigen::Index kBlock = 256;
+  Eigen::MatrixXd M = Eigen::MatrixXd::Zero(P, P), B(P, kBlock);
+  Eigen::VectorXd run = Eigen::VectorXd::Zero(P);
+  auto add_score = [&](Eigen::Index k, double sign) {
+    for (Eigen::Index i = 0; i < q; ++i) run += (sign * we(k * q + i)) * jt.col(k * q + i);
+  };
+  Eigen::Index filled = 0;
+  for (Eigen::Index t = 0; t < N + W; ++t) {
+    if (t < N) add_score(t, 1.0);
+    if (t - W - 1 >= 0 && t - W - 1 < N) add_score(t - W - 1, -1.0);
+    B.col(filled++) = run;
+    if (filled == kBlock || t + 1 == N + W) {
+      M.selfadjointView<Eigen::Lower>().rankUpdate(B.leftCols(filled), 1.0 / static_cast<double>(W + 1));
+      filled = 0;
+    }
   }
-  Eigen::MatrixXd M = S * Ss.transpose();
-  return 0.5 * (M + M.transpose());
+  return M.selfadjointView<Eigen::Lower>();
 }
 
 Status fail_cov(ParameterCovariance* c, Status s, const std::string& why) {
@@ -166,21 +178,12 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
     const double dof = std::max<double>(1.0, static_cast<double>(we.size() - r));
     cov_r = (we.squaredNorm() / dof) * Hinv;
   } else {
-    // Scores per sample: s_k = Σ_i J_{k,i}ᵀ ε_{k,i}, in the restricted coordinates.
-    // Output i's columns of Jᵀ are every q-th one from column i.
-    using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::OuterStride<>>;
-    using StridedRow = Eigen::Map<const Eigen::RowVectorXd, 0, Eigen::InnerStride<>>;
-    Eigen::MatrixXd S(l.total, Nw);
-    for (Eigen::Index i = 0; i < q; ++i) {
-      const Strided Ji(jt.data() + i * l.total, l.total, Nw, Eigen::OuterStride<>(q * l.total));
-      const StridedRow wi(we.data() + i, Nw, Eigen::InnerStride<>(q));
-      if (i == 0) S.array() = Ji.array().rowwise() * wi.array();
-      else S.array() += Ji.array().rowwise() * wi.array();
-    }
-    const Eigen::MatrixXd Sr = Z.transpose() * S;
     out.lags = options.lags >= 0 ? options.lags
                                  : static_cast<int>(std::floor(4.0 * std::pow(static_cast<double>(Nw) / 100.0, 2.0 / 9.0)));
-    const Eigen::MatrixXd M = long_run_covariance(Sr, out.lags);
+    // The long-run covariance of the scores in all P coordinates (a rank
+    // update over the long dimension runs near the machine's peak), then
+    // restricted to the basis-free directions.
+    const Eigen::MatrixXd M = Z.transpose() * long_run_covariance(jt, we, q, out.lags) * Z;
     // Small-sample correction N/(N − r) of the scores' covariance.
     const double corr = static_cast<double>(we.size()) / std::max<double>(1.0, static_cast<double>(we.size() - r));
     cov_r = corr * Hinv * M * Hinv;
@@ -203,18 +206,23 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
   return out;
 }
 
-Eigen::MatrixXd propagate(const ParameterCovariance& cov, const std::function<Eigen::VectorXd(const StateSpace&)>& g,
-                          Eigen::VectorXd* value) {
+Eigen::MatrixXd sensitivity(const ParameterCovariance& cov,
+                            const std::function<Eigen::VectorXd(const StateSpace&)>& g, Eigen::VectorXd* value) {
   const Eigen::VectorXd g0 = g(cov.model);
   if (value != nullptr) *value = g0;
   Eigen::MatrixXd D(g0.size(), cov.directions());
   constexpr double h = 1e-3;
   for (Eigen::Index j = 0; j < cov.directions(); ++j) {
-    const Eigen::VectorXd gp = g(cov.along(j, h)), gm = g(cov.along(j, -h));
-    D.col(j) = gp.size() == g0.size() && gm.size() == g0.size()
-                   ? Eigen::VectorXd((gp - gm) / (2 * h))
-                   : Eigen::VectorXd::Constant(g0.size(), std::numeric_limits<double>::infinity());
+    const Eigen::VectorXd gp = g(cov.along(j, h));
+    D.col(j) = gp.size() == g0.size() ? Eigen::VectorXd((gp - g0) / h)
+                                      : Eigen::VectorXd::Constant(g0.size(), std::numeric_limits<double>::infinity());
   }
+  return D;
+}
+
+Eigen::MatrixXd propagate(const ParameterCovariance& cov, const std::function<Eigen::VectorXd(const StateSpace&)>& g,
+                          Eigen::VectorXd* value) {
+  const Eigen::MatrixXd D = sensitivity(cov, g, value);
   return D * D.transpose();
 }
 

@@ -165,14 +165,26 @@ EraResult era(const std::vector<Eigen::MatrixXd>& markov, const EraOptions& opti
   // Automatic: realise undiscounted, and when that realisation is clearly
   // unstable redo it with ρ = 1.02 × its spectral radius.
   if (options.discount > 0.0) return era_discounted(markov, options, res, options.discount);
+  const int span = res.block_rows + res.block_columns;
   EraResult plain = era_discounted(markov, options, res, 1.0);
+  if (plain.status == Status::kRankDeficient) {
+    // A given order beyond the numerical rank: a fast-growing mode can push
+    // the others' singular values below the tolerance. Discount by the
+    // sequence's own growth rate, ‖G_k‖ from the middle of the span to its end.
+    const int k0 = std::max(1, span / 2), k1 = span + 1;
+    const double growth = std::pow(markov[k1].norm() / std::max(markov[k0].norm(), 1e-300), 1.0 / (k1 - k0));
+    if (std::isfinite(growth) && growth > 1.0) {
+      EraResult grown = era_discounted(markov, options, res, 1.02 * growth);
+      if (grown.status == Status::kSuccess) return grown;
+    }
+    return plain;
+  }
   if (plain.status != Status::kSuccess || plain.A.size() == 0) return plain;
   const double radius = Eigen::EigenSolver<Eigen::MatrixXd>(plain.A, false).eigenvalues().cwiseAbs().maxCoeff();
   // Only when the fastest mode grows by more than 10× across the Hankel span
   // does it swamp the others; a lightly damped mode estimated just outside the
   // unit circle is left alone (discounting would down-weight the late Markov
   // parameters that carry its damping).
-  const int span = res.block_rows + res.block_columns;
   if (!std::isfinite(radius) || !(std::log(std::max(radius, 1e-300)) * span > std::log(10.0))) return plain;
   EraResult discounted = era_discounted(markov, options, res, 1.02 * radius);
   return discounted.status == Status::kSuccess ? discounted : plain;

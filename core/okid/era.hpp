@@ -43,7 +43,10 @@ struct EraOptions {
   /// A/ρ) and the realisation scaled back. 0 = automatic: realise with ρ = 1;
   /// when that realisation's spectral radius r grows more than 10× across the
   /// Hankel span (r^(α+β) > 10: open-loop-unstable plants), realise again with
-  /// ρ = 1.02 r. 1 = none. 0 or finite and >= 1.
+  /// ρ = 1.02 r. When a given order exceeds the undiscounted Hankel matrix's
+  /// numerical rank (a fast mode swamps the others), ρ = 1.02 g with g the
+  /// growth of ‖G_k‖ over the second half of the span. 1 = none. 0 or finite
+  /// and >= 1.
   double discount = 0.0;
   /// Singular values below rank_tolerance·σ_1 are numerically zero. In (0, 1).
   double rank_tolerance = 1e-10;

@@ -83,15 +83,17 @@ ResponseBand frequency_response_band(const ParameterCovariance& cov, const Eigen
   for (Eigen::MatrixXd* M : {&b.magnitude_db_low, &b.magnitude_db_high, &b.phase_deg_low, &b.phase_deg_high,
                              &b.magnitude_db_std, &b.phase_deg_std})
     M->resize(ch, F);
-  const Eigen::MatrixXcd L = cov.factor.cast<cd>();
+  // The gradients of ln G_ij for every channel and frequency (one row each,
+  // real and imaginary parts apart), then their product with the factor at once.
   const Eigen::MatrixXcd A = model.A.cast<cd>(), B = model.B.cast<cd>(), C = model.C.cast<cd>();
+  Eigen::MatrixXd gre = Eigen::MatrixXd::Zero(ch * F, l.total), gim = Eigen::MatrixXd::Zero(ch * F, l.total);
+  Eigen::MatrixXcd G(ch, F);
   Eigen::RowVectorXcd grad(l.total);
-  std::vector<double> shift(static_cast<size_t>(ch), 0.0), last(static_cast<size_t>(ch), 0.0);
   for (Eigen::Index k = 0; k < F; ++k) {
     const cd z = std::exp(cd(0.0, 2.0 * M_PI * f(k) * model.dt));
     const Eigen::MatrixXcd Minv = (z * Eigen::MatrixXcd::Identity(n, n) - A).partialPivLu().inverse();
     const Eigen::MatrixXcd X = Minv * B, W = C * Minv;
-    const Eigen::MatrixXcd G = C * X + model.D.cast<cd>();
+    const Eigen::MatrixXcd Gk = C * X + model.D.cast<cd>();
     for (Eigen::Index c = 0; c < ch; ++c) {
       const Eigen::Index i = c / m, j = c % m;
       // ∂G_ij over θ: A(a,b) → W(i,a) X(b,j); B(a,j) → W(i,a); C(i,b) → X(b,j); D(i,j) → 1.
@@ -101,19 +103,27 @@ ResponseBand frequency_response_band(const ParameterCovariance& cov, const Eigen
       for (Eigen::Index a = 0; a < n; ++a) grad(l.b + j * n + a) = W(i, a);
       for (Eigen::Index bb = 0; bb < n; ++bb) grad(l.c + bb * q + i) = X(bb, j);
       if (l.with_d()) grad(l.d + j * q + i) = 1.0;
-      const cd g = G(i, j);
+      G(c, k) = Gk(i, j);
       // d ln G = dG / G: its real part is d ln|G|, its imaginary part d arg G.
-      const Eigen::RowVectorXcd dlog = (grad / g) * L;
-      const double var_ln = dlog.real().squaredNorm(), var_arg = dlog.imag().squaredNorm();
-      const double db = 20.0 / std::log(10.0);
-      const Interval mag = interval(db * std::log(std::max(std::abs(g), 1e-300)), db * db * var_ln);
-      // The phase unwrapped along the grid as the report draws it.
+      grad /= Gk(i, j);
+      gre.row(k * ch + c) = grad.real();
+      gim.row(k * ch + c) = grad.imag();
+    }
+  }
+  const Eigen::VectorXd var_ln = (gre * cov.factor).rowwise().squaredNorm();
+  const Eigen::VectorXd var_arg = (gim * cov.factor).rowwise().squaredNorm();
+  const double db = 20.0 / std::log(10.0);
+  for (Eigen::Index c = 0; c < ch; ++c) {
+    // The phase unwrapped along the grid as the report draws it.
+    double shift = 0.0, last = 0.0;
+    for (Eigen::Index k = 0; k < F; ++k) {
+      const cd g = G(c, k);
+      const Interval mag = interval(db * std::log(std::max(std::abs(g), 1e-300)), db * db * var_ln(k * ch + c));
       double ph = std::arg(g) * 180.0 / M_PI;
-      double& sh = shift[static_cast<size_t>(c)];
-      if (k > 0) sh -= 360.0 * std::round((ph + sh - last[static_cast<size_t>(c)]) / 360.0);
-      ph += sh;
-      last[static_cast<size_t>(c)] = ph;
-      const Interval phase = interval(ph, var_arg * std::pow(180.0 / M_PI, 2));
+      if (k > 0) shift -= 360.0 * std::round((ph + shift - last) / 360.0);
+      ph += shift;
+      last = ph;
+      const Interval phase = interval(ph, var_arg(k * ch + c) * std::pow(180.0 / M_PI, 2));
       b.magnitude_db_low(c, k) = mag.low;
       b.magnitude_db_high(c, k) = mag.high;
       b.magnitude_db_std(c, k) = mag.std;

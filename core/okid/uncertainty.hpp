@@ -58,7 +58,7 @@ struct UncertaintyOptions {
   CovarianceForm form = CovarianceForm::kSandwich;
   /// Newey–West lags of the sandwich; -1: ⌊4 (N_w/100)^{2/9}⌋. >= -1.
   int lags = -1;
-  int frequency_points = 120;  ///< log-spaced FRF band points, 10⁻³ … 1 × Nyquist (>= 2)
+  int frequency_points = 240;  ///< log-spaced FRF band points, 10⁻³ … 1 × Nyquist (>= 2; the report's grid)
   /// Samples of the validation data the band covers (the first ones): each
   /// of its r directions is one simulation. >= 1.
   Eigen::Index band_samples = 20000;
@@ -104,8 +104,15 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
                                                 const CancelToken* cancel = nullptr,
                                                 const PemLinearisation* linearisation = nullptr);
 
-/// The covariance of g(model) for θ ~ cov (delta method, central
-/// differences along each direction). `value` (may be null) gets g at θ̂.
+/// ∂g/∂θ · L, g's sensitivity along each direction of the factor (the
+/// columns): forward differences of 1e-3 standard deviations, so that the
+/// second-order term is 1e-3 of the first at the curvature of one standard
+/// deviation. `value` (may be null) gets g at θ̂.
+Eigen::MatrixXd sensitivity(const ParameterCovariance& cov,
+                            const std::function<Eigen::VectorXd(const StateSpace&)>& g,
+                            Eigen::VectorXd* value = nullptr);
+
+/// The covariance of g(model) for θ ~ cov (delta method): D Dᵀ, D the sensitivity.
 Eigen::MatrixXd propagate(const ParameterCovariance& cov, const std::function<Eigen::VectorXd(const StateSpace&)>& g,
                           Eigen::VectorXd* value = nullptr);
 

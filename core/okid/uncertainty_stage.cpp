@@ -107,22 +107,52 @@ void propagate_model(const IdentifyResult& res, const Dataset* validation, const
     u->dc_gain_std = c.diagonal().cwiseMax(0.0).cwiseSqrt().reshaped(model.num_outputs(), model.num_inputs());
   }
   const int count = std::max<int>(1, std::min<int>(100, static_cast<int>(res.markov.system.size()) - 1));
-  u->markov_std = stds_like(model_markov(model, count),
-                            propagate(cov, [count](const StateSpace& s) { return flat(model_markov(s, count)); }));
+  // The step response as the result shows it without validation data: of a
+  // stable model the running sum of its Markov parameters, so one sensitivity
+  // serves both; of an unstable one the closed loop's, simulated.
+  const int steps = 200;
+  const bool stable = model.is_stable(1e-6), closed = !stable && controller != nullptr;
+  const int terms = stable ? std::max(count, steps - 1) : count;
+  const Eigen::Index qm = model.num_outputs() * model.num_inputs();
+  const Eigen::MatrixXd J = sensitivity(cov, [terms](const StateSpace& s) { return flat(model_markov(s, terms)); });
+  const Eigen::MatrixXd Jm = J.topRows((count + 1) * qm);
+  u->markov_std = stds_like(model_markov(model, count), Jm * Jm.transpose());
   check_cancel(cancel, "Markov parameter uncertainty");
   u->frequency_response = frequency_response_band(cov, bode_grid(model.dt, options.uncertainty.frequency_points));
   check_cancel(cancel, "frequency response uncertainty");
-  // The step response as the result shows it without validation data.
-  const int steps = 200;
-  const bool closed = !model.is_stable(1e-6) && controller != nullptr;
-  if (model.is_stable(1e-6) || closed) {
-    auto step = [&](const StateSpace& s) {
-      return closed ? closed_loop_step_response(s, *controller, steps) : step_response(s, steps);
-    };
-    u->step_closed_loop = closed;
+  u->step_closed_loop = closed;
+  if (stable) {
+    for (Eigen::Index j = 0; j < model.num_inputs(); ++j) {
+      Eigen::MatrixXd s(model.num_outputs(), steps);
+      for (Eigen::Index i = 0; i < model.num_outputs(); ++i) {
+        Eigen::RowVectorXd run = Eigen::RowVectorXd::Zero(J.cols());
+        for (int k = 0; k < steps; ++k) {
+          run += J.row(k * qm + j * model.num_outputs() + i);
+          s(i, k) = run.norm();
+        }
+      }
+      u->step_std.push_back(std::move(s));
+    }
+  } else if (closed) {
+    auto step = [&](const StateSpace& s) { return closed_loop_step_response(s, *controller, steps); };
     u->step_std = stds_like(step(model), propagate(cov, [&](const StateSpace& s) { return flat(step(s)); }));
   }
   if (validation != nullptr && res.has_validation) validation_band(res, *validation, controller, options, cancel, u);
+}
+
+/// The singular values of H, largest first, from the eigenvalues of its Gram
+/// matrix (a quarter of the SVD's time at the bootstrap's sizes). Their
+/// absolute error is about sqrt(eps)·σ_1, so the SVD is taken instead when a
+/// value the order rule compares (the first max_order + 1) lies below
+/// 1e-5·σ_1 and above the rule's floor.
+Eigen::VectorXd order_singular_values(const Eigen::MatrixXd& H, int max_order, double rank_tolerance) {
+  const Eigen::MatrixXd G = H.rows() <= H.cols() ? Eigen::MatrixXd(H * H.transpose())
+                                                  : Eigen::MatrixXd(H.transpose() * H);
+  const Eigen::VectorXd ev = Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>(G, Eigen::EigenvaluesOnly).eigenvalues();
+  const Eigen::VectorXd sv = ev.reverse().cwiseMax(0.0).cwiseSqrt();
+  const Eigen::Index last = std::min<Eigen::Index>(max_order, sv.size() - 1);
+  if (sv.size() == 0 || rank_tolerance >= 1e-5 || sv(last) >= 1e-5 * sv(0)) return sv;
+  return Eigen::BDCSVD<Eigen::MatrixXd>(H).singularValues();
 }
 
 /// The parametric bootstrap of the order choice (OrderUncertainty).
@@ -177,7 +207,7 @@ OrderUncertainty order_bootstrap(const IdentifyResult& res, const IdentifyOption
       for (int l = 0; l < beta; ++l)
         H0.block(i * q, l * m, q, m) = mp.system[static_cast<size_t>(i + l + 1)] * std::pow(rho, -(i + l + 1));
     if (!H0.allFinite()) continue;
-    const Eigen::VectorXd sv = Eigen::BDCSVD<Eigen::MatrixXd>(H0).singularValues();
+    const Eigen::VectorXd sv = order_singular_values(H0, eo.max_order, eo.rank_tolerance);
     const int order = select_order(sv, eo.max_order, eo.rank_tolerance, nullptr, nullptr);
     ++valid;
     ++o.counts[order];
