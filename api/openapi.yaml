@@ -780,13 +780,14 @@ components:
       type: object
       description: |
         docs/uncertainty.md. The covariance of the refined innovations-form parameters
-        (sandwich or gaussian) propagated by the delta method. `method` null with a
-        `reason` when no covariance is given (refine off, methods recursive and
-        frequency, refinement not run); `order` is given whenever the order was chosen
+        (sandwich or gaussian), or where the refinement did not run (refine off) the
+        ERA model's bootstrap covariance, propagated by the delta method. `method`
+        null with a `reason` when no covariance is given (methods recursive and
+        frequency, noise-free data); `order` is given whenever the order was chosen
         automatically by OKID/OCID.
       required: [method, reason, covariance_of, order]
       properties:
-        method: {type: string, nullable: true, enum: [sandwich, gaussian]}
+        method: {type: string, nullable: true, enum: [sandwich, gaussian, bootstrap]}
         reason: {type: string}
         covariance_of: {type: string}
         parameters: {type: integer}

@@ -48,6 +48,8 @@ struct Tally {
 struct IntervalCount {
   int findings = 0, complete = 0, judged = 0, covered = 0;
   std::string incomplete;
+  std::map<std::string, std::pair<int, int>> per_parameter;  ///< cause.key -> (covered, judged)
+  std::string outside;  ///< the top finding's entries whose truth is outside, one line each
 };
 
 void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalCount* ic) {
@@ -76,9 +78,23 @@ void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalC
   for (const auto& [key, truth] : r.hc.parameters) {
     const auto it = top.parameter_intervals.find(key);
     if (it == top.parameter_intervals.end() || it->second.low.size() != truth.size()) continue;
+    const auto est = top.parameters.find(key);
     for (size_t i = 0; i < truth.size(); ++i) {
+      const bool in = it->second.low[i] <= truth[i] && truth[i] <= it->second.high[i];
       ++ic->judged;
-      ic->covered += it->second.low[i] <= truth[i] && truth[i] <= it->second.high[i];
+      ic->covered += in;
+      auto& pp = ic->per_parameter[std::string(to_string(top.cause)) + "." + key];
+      pp.first += in;
+      ++pp.second;
+      if (!in) {
+        std::ostringstream o;
+        o << "  " << to_string(top.cause) << "." << key << "[" << i << "] " << to_string(r.hc.kind) << " ("
+          << to_string(r.dx.simulation) << " simulation) strength "
+          << r.hc.strength << ": truth " << truth[i] << " est "
+          << (est != top.parameters.end() && i < est->second.size() ? est->second[i] : NAN) << " interval ["
+          << it->second.low[i] << ", " << it->second.high[i] << "]\n";
+        ic->outside += o.str();
+      }
     }
   }
 }
@@ -136,6 +152,9 @@ struct Board {
       << "parameter containing the estimate; true value inside the top finding's 95 % interval: "
       << pct(intervals.covered, intervals.judged) << (intervals.incomplete.empty() ? "" : "; incomplete: " + intervals.incomplete)
       << "\n";
+    o << "interval coverage per parameter of the top finding:";
+    for (const auto& [name, cj] : intervals.per_parameter) o << " " << name << " " << pct(cj.first, cj.second);
+    o << "\n";
     if (skipped > 0) o << "skipped: " << skipped << " cases the generator could not draw\n";
     return o.str();
   }
@@ -298,7 +317,8 @@ TEST_CASE("diagnosis on the broad hidden-effect family: long mode", "[.][broad-l
   const char* clean = std::getenv("LOOPID_CLEAN_SEEDS");
   Board board;
   run_board(parse_seeds(env != nullptr ? env : "1-30"), clean != nullptr ? std::atoi(clean) : 2, &board, true);
-  std::cout << board.table() << "\nmissed where findable:\n" << board.misses << std::flush;
+  std::cout << board.table() << "\nmissed where findable:\n" << board.misses << "true values outside the top finding's interval:\n"
+            << board.intervals.outside << std::flush;
   INFO(board.table());
   if (std::getenv("LOOPID_SHARD") == nullptr) {
     CHECK(board.all.right_findable >= 0.95 * board.all.findable);

@@ -43,10 +43,10 @@ struct Table {
   std::vector<std::string> failed;  ///< identification failed (not an interval's fault; counted, printed)
 };
 
-void run_families(int runs, Table* t) {
+void run_families(int runs, Table* t, Refinement refine = Refinement::kAuto) {
   for (const CoverageFamily& f : coverage_families())
     for (int s = 1; s <= runs; ++s) {
-      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s));
+      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s), refine);
       ++t->runs;
       if (!r.identified) {
         t->failed.push_back(r.note);
@@ -193,11 +193,18 @@ TEST_CASE("uncertainty: the order bootstrap is sure of a clear gap and says why 
   const IdentifyResult given = identify(ex.data, nullptr, io);
   CHECK(given.uncertainty.order.status == Status::kNotRun);
   CHECK(given.uncertainty.order.reason == "the order was given");
-  // refine off: no covariance, the reason says why.
+  // refine off: the ERA model's bootstrap covariance, said so; none when
+  // its draws are switched off.
   io.refine = Refinement::kOff;
   const IdentifyResult off = identify(ex.data, nullptr, io);
-  CHECK(off.uncertainty.status == Status::kNotRun);
-  CHECK(off.uncertainty.reason.find("refine off") != std::string::npos);
+  CHECK(off.uncertainty.status == Status::kSuccess);
+  CHECK(off.uncertainty.method == "bootstrap");
+  CHECK(off.uncertainty.reason.find("refine off: bootstrap covariance") == 0);
+  CHECK(off.uncertainty.covariance.factor.cols() == io.uncertainty.model_draws);
+  io.uncertainty.model_draws = 0;
+  const IdentifyResult none = identify(ex.data, nullptr, io);
+  CHECK(none.uncertainty.status == Status::kNotRun);
+  CHECK(none.uncertainty.reason.find("refine off") == 0);
 }
 
 TEST_CASE("uncertainty: the validation band contains the simulation and widens with the noise", "[uncertainty]") {
@@ -244,6 +251,34 @@ TEST_CASE("uncertainty: coverage of the 95 % intervals, bounded sample", "[uncer
   // Identification itself fails on a few unstable members (ERA rank); at
   // most 10 % of the runs.
   CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
+}
+
+TEST_CASE("uncertainty: coverage of the refine-off bootstrap intervals, bounded sample", "[uncertainty]") {
+  // 6 runs per family (48 runs) of the ERA model with its bootstrap
+  // covariance: pooled coverage of each quantity >= 80 % (50 draws estimate
+  // a variance to about ±20 %, and the ERA's own bias is inside).
+  Table t;
+  run_families(6, &t, Refinement::kOff);
+  print(t);
+  for (const auto& [q, c] : t.pooled) {
+    INFO(q << ": " << c.covered << "/" << c.judged);
+    CHECK(c.judged >= 15);
+    CHECK(static_cast<double>(c.covered) / c.judged >= 0.80);
+  }
+  CHECK(t.pooled.size() == 4);
+}
+
+TEST_CASE("uncertainty: coverage of the refine-off bootstrap intervals, long mode", "[.][uncertainty-bootstrap-long]") {
+  const char* env = std::getenv("LOOPID_COVERAGE_RUNS");
+  Table t;
+  run_families(env != nullptr ? std::max(1, std::atoi(env)) : 100, &t, Refinement::kOff);
+  print(t);
+  for (const auto& [q, c] : t.pooled) {
+    const auto [lo, hi] = wilson(c.covered, c.judged);
+    INFO(q << " pooled " << c.covered << "/" << c.judged);
+    CHECK(hi >= 0.92);
+    CHECK(lo <= 0.98);
+  }
 }
 
 TEST_CASE("uncertainty: coverage of the 95 % intervals, long mode", "[.][uncertainty-long]") {

@@ -17,6 +17,20 @@ Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
   return Eigen::Map<const Eigen::VectorXd>(v.data(), static_cast<Eigen::Index>(v.size()));
 }
 
+// K = A⁻ᵀ X for the lower-triangular Toeplitz matrix A of the filter a
+// (a(0) on the diagonal): the all-pole filter 1/a(q) run backwards in time
+// over the rows of X (samples × columns).
+Eigen::MatrixXd backward_inverse_filter(const Eigen::VectorXd& a, const Eigen::MatrixXd& X) {
+  const Eigen::Index N = X.rows(), p = a.size() - 1;
+  Eigen::MatrixXd K(N, X.cols());
+  for (Eigen::Index t = N - 1; t >= 0; --t) {
+    K.row(t) = X.row(t);
+    for (Eigen::Index k = 1; k <= p && t + k < N; ++k) K.row(t) -= a(k) * K.row(t + k);
+    K.row(t) /= a(0);
+  }
+  return K;
+}
+
 }  // namespace
 
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
@@ -31,35 +45,48 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
   const Eigen::VectorXd g0 = flatten(p0);
   Eigen::MatrixXd covp = Eigen::MatrixXd::Constant(g0.size(), g0.size(), HUGE_VAL);
   if (P > 0 && std::isfinite(at.fit.cost)) {
+    // The fit minimises ‖r(θ)‖² (r unwhitened), so cov θ̂ = H⁻¹ (Jᵀ Σ J) H⁻¹
+    // with H = JᵀJ, J = ∂r/∂θ and Σ = cov r from the AR model of each channel,
+    // r_i = a_i(q)⁻¹ ε_i with ε_i of unit variance: Jᵢᵀ Σᵢ Jᵢ = ‖A_i⁻ᵀ J_i‖².
+    // (The whitened information alone is the covariance of the estimate that
+    // minimises the whitened cost, smaller than this one's when r is coloured.)
     const Eigen::MatrixXd r0 = at.residual.reshaped(rows, c.N);
     const Whitening wf = whitening(r0, kWhiteningOrder);
     const Eigen::MatrixXd w0 = wf.apply(r0);
     const double n_eff = static_cast<double>(w0.size());
-    const double sigma2 = n_eff > 0 ? w0.squaredNorm() / n_eff : 0.0;
+    const double s2 = n_eff > 0 ? w0.squaredNorm() / n_eff : 0.0;  // about 1: the filters carry 1/σ
     const double tau = correlation_time(w0, c.cancel);
-    Eigen::MatrixXd J(w0.size(), P), G(g0.size(), P);
-    bool ok = sigma2 > 0;
+    Eigen::MatrixXd J(at.residual.size(), P), G(g0.size(), P);
+    bool ok = s2 > 0;
     for (Eigen::Index i = 0; i < P && ok; ++i) {
       c.check();
       Eigen::VectorXd th = theta;
       const double h = 1e-4 * std::max(std::abs(theta(i)), typical(i) > 0 ? typical(i) : 1.0);
       th(i) += h;
       const Evaluation e = evaluate(make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-      if (!std::isfinite(e.fit.cost)) {
+      if (!std::isfinite(e.fit.cost) || e.residual.size() != at.residual.size()) {
         ok = false;
         break;
       }
-      J.col(i) = (wf.apply(e.residual.reshaped(rows, c.N)) - w0).reshaped() / h;
+      J.col(i) = (e.residual - at.residual) / h;
       const Eigen::VectorXd gi = flatten(report(th));
       G.col(i) = gi.size() == g0.size() ? Eigen::VectorXd((gi - g0) / h) : Eigen::VectorXd::Zero(g0.size());
     }
     if (ok) {
-      const Eigen::MatrixXd info = J.transpose() * J;
-      Eigen::JacobiSVD<Eigen::MatrixXd> svd(info, Eigen::ComputeFullU | Eigen::ComputeFullV);
+      const Eigen::MatrixXd H = J.transpose() * J;
+      Eigen::MatrixXd meat = Eigen::MatrixXd::Zero(P, P);
+      using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>;
+      for (Eigen::Index ch = 0; ch < rows; ++ch) {
+        // Channel ch's rows of J: every rows-th from ch (samples × P).
+        const Strided Ji(J.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(J.rows(), rows));
+        const Eigen::MatrixXd K = backward_inverse_filter(wf.a[static_cast<size_t>(ch)], Ji);
+        meat += K.transpose() * K;
+      }
+      Eigen::JacobiSVD<Eigen::MatrixXd> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
       const Eigen::VectorXd sv = svd.singularValues();
       if (sv.size() && sv(sv.size() - 1) > 1e-12 * sv(0)) {
-        const Eigen::MatrixXd cov =
-            sigma2 * tau * svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
+        const Eigen::MatrixXd Hinv = svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
+        const Eigen::MatrixXd cov = s2 * tau * Hinv * meat * Hinv;
         covp = G * cov * G.transpose();
       }
     }
@@ -67,7 +94,7 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
   Eigen::Index k = 0;
   for (const auto& [key, values] : p0) {
     ParameterInterval& pi = out[key];
-    pi.method = "Fisher information of the whitened simulation error";
+    pi.method = "sandwich covariance of the simulation-error fit, the residual's colour from its AR model";
     for (double v : values) {
       const double var = covp(k, k);
       const double half = std::isfinite(var) && var >= 0 ? 1.959963984540054 * std::sqrt(var) : HUGE_VAL;

@@ -2,13 +2,16 @@
 /// \file intervals.hpp
 /// Internal to core/diagnosis: 95 % intervals of a finding's parameters.
 ///
-/// Continuous parameters: from the Fisher information of the whitened
-/// simulation error. With r(θ) the scaled residual of the extension at θ on
-/// the identification data and W its AR whitening filter (residuals.hpp),
-/// J = ∂(W r)/∂θ by forward differences, σ² the variance of W r(θ̂) and τ its
-/// remaining correlation time: cov θ̂ = σ² τ (JᵀJ)⁻¹. A reported parameter
-/// p = g(θ) gets var p = G cov Gᵀ (G = ∂g/∂θ, forward differences) and the
-/// interval p ± 1.96 √var.
+/// Continuous parameters: the sandwich covariance of the simulation-error
+/// fit. With r(θ) the scaled residual of the extension at θ on the
+/// identification data, which the fit minimises unwhitened, J = ∂r/∂θ by
+/// forward differences and Σ = cov r from each channel's AR model (residuals.hpp:
+/// r_i = a_i(q)⁻¹ ε_i, ε_i of unit variance):
+/// cov θ̂ = s² τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, with s² and τ the variance and
+/// remaining correlation time of the whitened residual (both about 1).
+/// Jᵢᵀ Σᵢ Jᵢ = ‖A_i⁻ᵀ J_i‖², the filter 1/a_i(q) run backwards over J_i.
+/// A reported parameter p = g(θ) gets var p = G cov Gᵀ (G = ∂g/∂θ, forward
+/// differences) and the interval p ± 1.96 √var.
 ///
 /// Integer parameters (a delay, a change sample): the profile set, every
 /// value whose whitened cost exceeds the best one's by at most χ²₁(0.95) =

@@ -15,7 +15,14 @@ namespace loopid {
 
 using pem_detail::Layout;
 
-const char* to_string(CovarianceForm form) { return form == CovarianceForm::kGaussian ? "gaussian" : "sandwich"; }
+const char* to_string(CovarianceForm form) {
+  switch (form) {
+    case CovarianceForm::kGaussian: return "gaussian";
+    case CovarianceForm::kBootstrap: return "bootstrap";
+    case CovarianceForm::kSandwich: break;
+  }
+  return "sandwich";
+}
 
 bool parse_covariance_form(const std::string& name, CovarianceForm* form) {
   for (CovarianceForm f : {CovarianceForm::kSandwich, CovarianceForm::kGaussian})
@@ -34,6 +41,7 @@ bool UncertaintyOptions::is_valid(std::string* why) const {
   check.at_least("frequency_points", frequency_points, 2);
   check.at_least("band_samples", band_samples, Eigen::Index{1});
   check.at_least("order_draws", order_draws, 0);
+  check.that(model_draws == 0 || model_draws >= 2, "model_draws", model_draws, "0 or >= 2");
   return check.result(why);
 }
 
@@ -96,6 +104,19 @@ Eigen::MatrixXd long_run_covariance(const Eigen::MatrixXd& jt, const Eigen::Vect
   return M.selfadjointView<Eigen::Lower>();
 }
 
+}  // namespace
+
+Eigen::MatrixXd basis_free_directions(const StateSpace& model, const Eigen::VectorXd& x0, bool with_feedthrough) {
+  const Layout l(model.order(), model.num_inputs(), model.num_outputs(), with_feedthrough);
+  const Eigen::MatrixXd T = similarity_tangent(model, x0, l);
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(T);
+  qr.setThreshold(1e-10);
+  const Eigen::MatrixXd Q = qr.householderQ();
+  return Q.rightCols(l.total - qr.rank());
+}
+
+namespace {
+
 Status fail_cov(ParameterCovariance* c, Status s, const std::string& why) {
   c->status = s;
   c->message = why;
@@ -153,12 +174,7 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
   const Eigen::Index Nw = out.window;
   check_cancel(cancel, "parameter covariance");
   // The complement of the similarity orbit.
-  const Eigen::MatrixXd T = similarity_tangent(at, out.x0, l);
-  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(T);
-  qr.setThreshold(1e-10);
-  const Eigen::Index rank_t = qr.rank();
-  const Eigen::MatrixXd Q = qr.householderQ();
-  const Eigen::MatrixXd Z = Q.rightCols(l.total - rank_t);
+  const Eigen::MatrixXd Z = basis_free_directions(at, out.x0, estimate_feedthrough);
   const Eigen::Index r = Z.cols();
   out.free_parameters = r;
   const Eigen::MatrixXd Hr = Z.transpose() * H * Z;

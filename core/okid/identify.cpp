@@ -128,40 +128,6 @@ int markov_count(int p, int m, int q, const EraOptions& era_options) {
   return std::max({2 * p + 1, 2 * blocks_needed + 1, 2 * era_options.max_order + 4});
 }
 
-/// ERA on [Y_k Z_k] at the order chosen from the system Markov parameters Y_k
-/// alone, and the model (A, B, K, C from ERA, D from the ARX).
-Status realize(const IdentifyOptions& options, double dt, int count, IdentifyResult* res) {
-  const int m = res->arx.num_inputs, q = res->arx.num_outputs;
-  std::vector<Eigen::MatrixXd> stacked(count + 1);
-  for (int k = 0; k <= count; ++k) {
-    stacked[k].resize(q, m + q);
-    stacked[k] << res->markov.system[k], res->markov.kalman[k];
-  }
-  const EraOptions eo = candidate_era_options(options.era, res->arx);
-  // Order from the Hankel singular values of the system Markov parameters
-  // alone (the deterministic part: the Kalman part's HSV carry the noise
-  // model and blur the gap); realisation of that order from [Y Z].
-  std::vector<Eigen::MatrixXd> system_blocks(res->markov.system.begin(), res->markov.system.end());
-  res->era_system = era(system_blocks, eo);
-  if (res->era_system.status != Status::kSuccess) return fail(res, res->era_system.status, res->era_system.message);
-  EraOptions es = eo;
-  es.order = res->era_system.order;
-  res->era = era(stacked, es);
-  if (res->era.status != Status::kSuccess) return fail(res, res->era.status, res->era.message);
-  res->era.order_rule = options.era.order > 0
-                            ? std::string("given")
-                            : "Hankel singular values of the system Markov parameters: " + res->era_system.order_rule;
-  res->era.candidates = res->era_system.candidates;
-  StateSpace& model = res->model;
-  model.dt = dt;
-  model.A = res->era.A;
-  model.B = res->era.Bw.leftCols(m);
-  model.K = res->era.Bw.rightCols(q);
-  model.C = res->era.C;
-  model.D = res->arx.D;
-  return Status::kSuccess;
-}
-
 /// docs/math.md: p must make the Kalman predictor's transient Ā^p negligible. A
 /// prediction-error criterion does not see that truncation when the
 /// predictor is slow (little process noise, lightly damped or unstable
@@ -259,6 +225,40 @@ void controller_stage(const IdentifyOptions& options, int count, IdentifyResult*
 }
 
 }  // namespace
+
+// ERA on [Y_k Z_k] at the order chosen from the system Markov parameters Y_k
+// alone, and the model (A, B, K, C from ERA, D from the ARX).
+Status realize(const IdentifyOptions& options, double dt, int count, IdentifyResult* res) {
+  const int m = res->arx.num_inputs, q = res->arx.num_outputs;
+  std::vector<Eigen::MatrixXd> stacked(count + 1);
+  for (int k = 0; k <= count; ++k) {
+    stacked[k].resize(q, m + q);
+    stacked[k] << res->markov.system[k], res->markov.kalman[k];
+  }
+  const EraOptions eo = candidate_era_options(options.era, res->arx);
+  // Order from the Hankel singular values of the system Markov parameters
+  // alone (the deterministic part: the Kalman part's HSV carry the noise
+  // model and blur the gap); realisation of that order from [Y Z].
+  std::vector<Eigen::MatrixXd> system_blocks(res->markov.system.begin(), res->markov.system.end());
+  res->era_system = era(system_blocks, eo);
+  if (res->era_system.status != Status::kSuccess) return fail(res, res->era_system.status, res->era_system.message);
+  EraOptions es = eo;
+  es.order = res->era_system.order;
+  res->era = era(stacked, es);
+  if (res->era.status != Status::kSuccess) return fail(res, res->era.status, res->era.message);
+  res->era.order_rule = options.era.order > 0
+                            ? std::string("given")
+                            : "Hankel singular values of the system Markov parameters: " + res->era_system.order_rule;
+  res->era.candidates = res->era_system.candidates;
+  StateSpace& model = res->model;
+  model.dt = dt;
+  model.A = res->era.A;
+  model.B = res->era.Bw.leftCols(m);
+  model.K = res->era.Bw.rightCols(q);
+  model.C = res->era.C;
+  model.D = res->arx.D;
+  return Status::kSuccess;
+}
 
 IdentifyResult identify(const Dataset& identification, const Dataset* validation, const IdentifyOptions& options,
                         const StateSpace* prior, const Controller* prior_controller, const CancelToken* cancel) {

@@ -123,13 +123,20 @@ void validate_identified(IdentifyResult* res, const Dataset* validation, const V
 /// non-empty, else the identified one (OCID), else null.
 const Controller* validation_controller(const IdentifyResult& res, const Controller* prior_controller);
 
+/// ERA on the system and Kalman Markov parameters `res->markov` (count + 1
+/// blocks) at the order chosen from the system ones alone (or the given
+/// `options.era.order`), and the model: A, B, K, C from ERA, D from
+/// `res->arx`. Sets res->era_system, res->era and res->model.
+Status realize(const IdentifyOptions& options, double dt, int count, IdentifyResult* res);
+
 /// The candidate orders of the automatic choice for the ARX fit `arx`: the
 /// given options with max_order at most p·q/2 unless p was rank-limited.
 EraOptions candidate_era_options(const EraOptions& given, const ArxResult& arx);
 
 /// The uncertainty of the identified model (core/okid/uncertainty.hpp) into
 /// `res->uncertainty`, when `options.uncertainty.enabled`: the parameter
-/// covariance where the prediction-error refinement ran, propagated to the
+/// covariance where the prediction-error refinement ran (else the bootstrap
+/// of the ARX coefficients through the ERA, UncertaintyOptions::model_draws), propagated to the
 /// modes, DC gain, Markov parameters, frequency and step responses and the
 /// validation band; the order bootstrap from `res->arx` with `markov_count`
 /// Markov parameters (0: not run). Otherwise the section's reason says why.

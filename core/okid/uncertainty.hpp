@@ -29,10 +29,9 @@
 ///
 /// Propagation (the delta method): cov θ̂ = Σ_j l_j l_jᵀ with l_j the scaled
 /// eigenvectors of the restricted covariance; a quantity g(θ) gets
-/// cov g = Σ_j (∂g/∂l_j)(∂g/∂l_j)ᵀ, each directional derivative by central
-/// differences at ±10⁻³ l_j (forward differences for the validation band,
-/// whose every evaluation is a simulation from the validation's fitted
-/// initial state; exact derivatives for the frequency response,
+/// cov g = Σ_j (∂g/∂l_j)(∂g/∂l_j)ᵀ, each directional derivative by forward
+/// differences at 10⁻³ l_j (the validation band's from the validation's
+/// fitted initial state; exact derivatives for the frequency response,
 /// dG = dC X + W dA X + W dB + dD with X = (zI − A)⁻¹B, W = C(zI − A)⁻¹).
 /// Intervals are value ± 1.96 std.
 
@@ -49,7 +48,10 @@
 
 namespace loopid {
 
-enum class CovarianceForm { kSandwich, kGaussian };
+/// kBootstrap: where the refinement did not run, the sample covariance of
+/// the ERA model over draws of the ARX coefficients from their least-squares
+/// covariance (not requested: chosen then in place of the other two).
+enum class CovarianceForm { kSandwich, kGaussian, kBootstrap };
 const char* to_string(CovarianceForm form);
 bool parse_covariance_form(const std::string& name, CovarianceForm* form);
 
@@ -65,7 +67,11 @@ struct UncertaintyOptions {
   /// Draws of the parametric bootstrap of the order choice (the ARX
   /// coefficients from their least-squares covariance). 0: not run. >= 0.
   int order_draws = 20;
-  unsigned seed = 1;  ///< of the order bootstrap
+  /// Draws of the model bootstrap where the refinement did not run (refine
+  /// off): each is an ARX draw, its Markov parameters and one ERA at the
+  /// chosen order. 0: no covariance there; else >= 2.
+  int model_draws = 50;
+  unsigned seed = 1;  ///< of the bootstraps
   bool is_valid(std::string* why) const;
 };
 
@@ -103,6 +109,11 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
                                                 const DetrendInfo* operating_point = nullptr,
                                                 const CancelToken* cancel = nullptr,
                                                 const PemLinearisation* linearisation = nullptr);
+
+/// An orthonormal basis (columns) of the complement of the similarity
+/// orbit's tangent at (model, x0) in the packed parameters (r = P − n²
+/// columns): the directions that change the model, not its basis.
+Eigen::MatrixXd basis_free_directions(const StateSpace& model, const Eigen::VectorXd& x0, bool with_feedthrough);
 
 /// ∂g/∂θ · L, g's sensitivity along each direction of the factor (the
 /// columns): forward differences of 1e-3 standard deviations, so that the

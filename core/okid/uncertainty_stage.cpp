@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "core/model/simulate.hpp"
+#include "core/okid/pem_passes.hpp"
 #include "core/okid/pipeline.hpp"
 
 namespace loopid {
@@ -231,6 +232,104 @@ OrderUncertainty order_bootstrap(const IdentifyResult& res, const IdentifyOption
   return o;
 }
 
+/// [C; CA; …; CA^k] (k + 1 blocks).
+Eigen::MatrixXd observability(const StateSpace& s, int blocks) {
+  const Eigen::Index n = s.order(), q = s.num_outputs();
+  Eigen::MatrixXd O(q * blocks, n);
+  Eigen::MatrixXd CAk = s.C;
+  for (int k = 0; k < blocks; ++k) {
+    O.middleRows(k * q, q) = CAk;
+    CAk = CAk * s.A;
+  }
+  return O;
+}
+
+/// The covariance of the ERA model where the refinement did not run
+/// (CovarianceForm::kBootstrap): the ARX coefficients drawn from their
+/// least-squares covariance as in the order bootstrap, each draw's Markov
+/// parameters realised at the chosen order with the same Hankel size and
+/// discount (`realize`), the draw brought to the model's basis by
+/// T = O_d⁺ O (observability matrices over n + 1 blocks), its deviation
+/// restricted to the basis-free directions; the factor is the centred
+/// deviations over √(draws − 1).
+ParameterCovariance bootstrap_covariance(const IdentifyResult& res, const Dataset& identification,
+                                         const IdentifyOptions& options, int markov_count,
+                                         const CancelToken* cancel) {
+  ParameterCovariance out;
+  out.form = CovarianceForm::kBootstrap;
+  out.model = res.model;
+  out.with_feedthrough = options.estimate_feedthrough;
+  const StateSpace& model = res.model;
+  const Eigen::Index n = model.order(), q = model.num_outputs();
+  const pem_detail::Layout l(n, model.num_inputs(), q, out.with_feedthrough);
+  out.parameters = l.total;
+  out.samples = out.window = identification.samples();
+  out.x0 = Eigen::VectorXd::Zero(n);
+  const ArxResult& arx = res.arx;
+  const int draws = options.uncertainty.model_draws;
+  auto fail_with = [&](Status st, const std::string& why) {
+    out.status = st;
+    out.message = why;
+    return out;
+  };
+  if (draws < 2 || markov_count <= 0) return fail_with(Status::kNotRun, "not run (model_draws = 0)");
+  if (!model.has_kalman_gain() || n < 1) return fail_with(Status::kInvalidInput, "the model has no Kalman gain");
+  if (arx.coefficient_root.size() == 0 || arx.rank_limited)
+    return fail_with(Status::kRankDeficient,
+                     "the ARX regressor lost rank (noise-free data): the model is exact to the data's precision");
+  Eigen::LLT<Eigen::MatrixXd> ce(arx.residual_covariance);
+  if (ce.info() != Eigen::Success) return fail_with(Status::kRankDeficient, "the ARX residual covariance is singular");
+  const Eigen::MatrixXd Ce = ce.matrixL();
+  IdentifyOptions o = options;
+  o.era.order = res.era_system.order;
+  o.era.block_rows = res.era_system.block_rows;
+  o.era.block_columns = res.era_system.block_columns;
+  o.era.discount = res.era_system.discount > 0 ? res.era_system.discount : 1.0;
+  const Eigen::MatrixXd Z = basis_free_directions(model, out.x0, out.with_feedthrough);
+  out.free_parameters = Z.cols();
+  const Eigen::VectorXd theta0 = pem_detail::pack(model, out.x0, l);
+  const Eigen::MatrixXd O0 = observability(model, static_cast<int>(n) + 1);
+  std::mt19937_64 rng(options.uncertainty.seed + 1);
+  std::normal_distribution<double> normal;
+  Eigen::MatrixXd dev(Z.cols(), draws);
+  int valid = 0;
+  for (int b = 0; b < draws; ++b) {
+    check_cancel(cancel, "model bootstrap");
+    Eigen::MatrixXd E(arx.coefficient_root.rows(), q);
+    for (Eigen::Index i = 0; i < E.size(); ++i) E.data()[i] = normal(rng);
+    IdentifyResult d;
+    d.method = res.method;
+    d.arx = perturbed_arx(arx, arx.coefficient_root * E * Ce.transpose());
+    d.markov = recover_markov(d.arx, markov_count);
+    if (realize(o, model.dt, markov_count, &d) != Status::kSuccess || d.model.order() != n) continue;
+    Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(observability(d.model, static_cast<int>(n) + 1));
+    if (qr.rank() < n) continue;
+    const Eigen::MatrixXd T = qr.solve(O0);
+    Eigen::FullPivLU<Eigen::MatrixXd> lu(T);
+    if (!lu.isInvertible()) continue;
+    const Eigen::MatrixXd Ti = lu.inverse();
+    StateSpace a = d.model;
+    a.A = Ti * d.model.A * T;
+    a.B = Ti * d.model.B;
+    a.K = Ti * d.model.K;
+    a.C = d.model.C * T;
+    const Eigen::VectorXd delta = pem_detail::pack(a, out.x0, l) - theta0;
+    if (!delta.allFinite()) continue;
+    dev.col(valid++) = Z.transpose() * delta;
+  }
+  if (valid < 2) return fail_with(Status::kUnstable, "the ERA failed on the bootstrap draws");
+  Eigen::MatrixXd D = dev.leftCols(valid);
+  D.colwise() -= D.rowwise().mean();
+  out.factor = Z * D / std::sqrt(static_cast<double>(valid - 1));
+  std::ostringstream s;
+  s << "bootstrap covariance of " << l.total << " parameters (" << Z.cols()
+    << " free of the state basis) over " << valid << " of " << draws
+    << " draws of the ARX coefficients from their least-squares covariance, each realised by the ERA at order " << n;
+  out.message = s.str();
+  out.status = Status::kSuccess;
+  return out;
+}
+
 }  // namespace
 
 void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, const Dataset* validation,
@@ -244,12 +343,26 @@ void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, co
   const auto t0 = PipelineClock::Clock::now();
   if (clock != nullptr) clock->start("uncertainty");
   if (markov_count > 0) u.order = order_bootstrap(*res, options, markov_count, cancel);
-  if (options.refine == Refinement::kOff) {
-    u.reason = "refine off: the covariance is that of the prediction-error estimate, which did not run";
-  } else if (res->refinement.status != Status::kSuccess) {
-    u.reason = "the prediction-error refinement did not run (" + res->refinement.message + ")";
-  } else if (!res->model.has_kalman_gain()) {
+  const bool refined = options.refine != Refinement::kOff && res->refinement.status == Status::kSuccess;
+  if (!res->model.has_kalman_gain()) {
     u.reason = "the model has no Kalman gain";
+  } else if (!refined) {
+    // The ERA model's own: the bootstrap of the ARX least squares.
+    u.covariance_of = "ERA innovations-form parameters (the refinement did not run)";
+    u.covariance = bootstrap_covariance(*res, identification, options, markov_count, cancel);
+    const std::string why = options.refine == Refinement::kOff
+                                ? std::string("refine off")
+                                : "the prediction-error refinement did not run (" + res->refinement.message + ")";
+    if (u.covariance.status == Status::kSuccess) {
+      u.covariance.model.F = res->model.F;
+      propagate_model(*res, validation, validation_controller(*res, prior_controller), options, cancel, &u);
+      u.status = Status::kSuccess;
+      u.method = to_string(CovarianceForm::kBootstrap);
+      u.reason = why + ": " + u.covariance.message;
+    } else {
+      u.status = u.covariance.status;
+      u.reason = why + ": no bootstrap covariance (" + u.covariance.message + ")";
+    }
   } else {
     const Eigen::Index window = std::min(identification.samples(), options.pem.max_samples);
     u.covariance = prediction_error_covariance(identification, res->model, window, options.uncertainty,

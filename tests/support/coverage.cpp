@@ -74,7 +74,7 @@ void frequency_damping(std::complex<double> z, double dt, double* f, double* zet
 
 }  // namespace
 
-CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed) {
+CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine) {
   CoverageRun run;
   std::mt19937_64 rng(seed * 7919 + 17);
   std::uniform_real_distribution<double> unit(0.0, 1.0);
@@ -107,6 +107,7 @@ CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed) {
   }
   IdentifyOptions io;
   io.uncertainty.order_draws = 0;
+  io.refine = refine;
   const IdentifyResult res = identify(ex.data, nullptr, io);
   std::ostringstream desc;
   desc << family.name << " seed " << seed << " n " << po.order << " N " << eo.samples << " dt " << eo.dt << " noise "

@@ -12,6 +12,8 @@
 #include <string>
 #include <vector>
 
+#include "core/okid/identify.hpp"
+
 namespace loopid::testing {
 
 /// A coverage family: SISO or 2×2, stable or with an unstable real pole,
@@ -44,6 +46,8 @@ struct CoverageRun {
   std::string worst;
 };
 
-CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed);
+/// One run with the default options but `refine` (off: the intervals are the
+/// ERA model's bootstrap ones).
+CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine = Refinement::kAuto);
 
 }  // namespace loopid::testing

@@ -103,25 +103,38 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
                                 [](const Eigen::VectorXd& th) {
                                   return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}};
                                 });
-    // The change time: the profile set, the ratio held at its optimum,
-    // stepping out from the best sample until the cost excess passes the
-    // threshold (steps of N/400, at most 40 each way).
+    // The change time: the profile set, every sample whose cost, with the
+    // ratio refitted there (two Gauss-Newton iterations from the optimum),
+    // exceeds the best one's by at most the threshold. Each side's edge by a
+    // doubling search from the best sample and a bisection (the excess grows
+    // away from the optimum), so that the set is resolved to one sample.
     const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
     const Evaluation best_ev = evaluate(change_at(c, at, ratio).make(ratio), c.ident, c.controller, 0, false,
                                         &c.base_basis, c.cancel);
-    const Eigen::Index step = std::max<Eigen::Index>(1, c.N / 400);
+    auto inside = [&](Eigen::Index s) {
+      const Fitted f = fit_family(change_at(c, s, ratio), c, 2, &c.base_basis);
+      const Evaluation e = evaluate(f.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+      return cost_excess(best_ev, e, rows, c.N) <= kProfileThreshold;
+    };
     Eigen::Index lo = at, hi = at;
-    for (int dir : {-1, 1})
-      for (int k = 1; k <= 40; ++k) {
-        const Eigen::Index s = at + dir * k * step;
-        if (s <= 0 || s >= c.N) break;
-        const Evaluation e =
-            evaluate(change_at(c, s, ratio).make(ratio), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-        if (cost_excess(best_ev, e, rows, c.N) > kProfileThreshold) break;
-        (dir < 0 ? lo : hi) = s;
+    for (int dir : {-1, 1}) {
+      const Eigen::Index room = dir < 0 ? at - 1 : c.N - 1 - at;  // samples 1 … N-1 are change times
+      Eigen::Index good = 0, bad = -1;
+      for (Eigen::Index d = 1; good < room; d = std::min(2 * d, room)) {
+        if (!inside(at + dir * d)) {
+          bad = d;
+          break;
+        }
+        good = d;
       }
+      while (bad > good + 1) {
+        const Eigen::Index mid = (good + bad) / 2;
+        (inside(at + dir * mid) ? good : bad) = mid;
+      }
+      (dir < 0 ? lo : hi) = at + dir * good;
+    }
     ParameterInterval& ps = out["change_sample"];
-    ps.method = "profile of the whitened simulation-error cost (ratio at its optimum)";
+    ps.method = "profile of the whitened simulation-error cost (ratio refitted)";
     ps.low = {static_cast<double>(lo)};
     ps.high = {static_cast<double>(hi)};
     ParameterInterval& pt = out["change_time_s"];
