@@ -233,8 +233,11 @@ void compare_section(std::string& o, const json& r) {
       if (at(sr, {"prior"}).is_array()) c.series.push_back(series("prior", t, row(sr["prior"], i), kPrior, true));
       // The band of the same step (first input) when the uncertainty has it.
       const json& us = at(r, {"uncertainty", "step_response"});
-      if (at(us, {"kind"}) == kind && at(us, {"std"}).is_array() && !us["std"].empty()) {
-        const std::vector<double> y = c.series.front().y, sd = numbers(row(us["std"][0], i));
+      const std::vector<double> sd = at(us, {"std"}).is_array() && !us["std"].empty() ? numbers(row(us["std"][0], i))
+                                                                                      : std::vector<double>();
+      // Sample for sample: only when the step is not decimated.
+      if (at(us, {"kind"}) == kind && !sd.empty() && sd.size() == c.series.front().y.size()) {
+        const std::vector<double>& y = c.series.front().y;
         std::vector<double> lo, hi;
         for (size_t k = 0; k < y.size() && k < sd.size(); ++k) {
           lo.push_back(y[k] - 1.959963984540054 * sd[k]);
@@ -525,7 +528,10 @@ void frequency_section(std::string& o, const json& r) {
         if (prior && prior->num_inputs() == m && prior->num_outputs() == q) curves(*prior, "prior", kPrior, true);
         curves(*id, "identified", kIdentified, false);
         const size_t ch = static_cast<size_t>(i * m + j);
-        auto add_band = [&](svg::Chart& chart, const json& intervals) {
+        // The band on the curve's branch: a whole number of turns added so
+        // that its first centre is nearest the curve's first point (the
+        // phase is unwrapped from there on both).
+        auto add_band = [&](svg::Chart& chart, const json& intervals, double turn) {
           const json& per = row(intervals, ch);
           if (!per.is_array() || per.size() != f.size()) return;
           std::vector<double> lo, hi;
@@ -534,10 +540,18 @@ void frequency_section(std::string& o, const json& r) {
             lo.push_back(v.size() == 2 ? v[0] : NAN);
             hi.push_back(v.size() == 2 ? v[1] : NAN);
           }
+          const std::vector<double>& curve = chart.series.back().y;
+          if (turn > 0 && !curve.empty() && std::isfinite(lo[0] + hi[0] + curve[0])) {
+            const double shift = turn * std::round((curve[0] - 0.5 * (lo[0] + hi[0])) / turn);
+            for (size_t k = 0; k < lo.size(); ++k) {
+              lo[k] += shift;
+              hi[k] += shift;
+            }
+          }
           chart.bands.push_back(band(f, lo, hi));
         };
-        add_band(mag, at(ub, {"magnitude_db_interval"}));
-        add_band(ph, at(ub, {"phase_deg_interval"}));
+        add_band(mag, at(ub, {"magnitude_db_interval"}), 0.0);
+        add_band(ph, at(ub, {"phase_deg_interval"}), 360.0);
         if (fr.is_object() && at(fr, {"f"}).is_array()) {
           const std::vector<double> ff = numbers(fr["f"]);
           const std::vector<double> re = numbers(row(at(fr, {"measured", "re"}), ch)), im = numbers(row(at(fr, {"measured", "im"}), ch));

@@ -359,7 +359,7 @@ std::string render(const Chart& c) {
   if (!any_point)
     o += "<text x=\"" + num(0.5 * (plot_x0 + plot_x1)) + "\" y=\"" + num(0.5 * (py0 + py1)) +
          "\" text-anchor=\"middle\" fill=\"#888888\">no finite data</text>\n";
-  // Legend, top right: the series, then the bands.
+  // Legend, top right, filled from the right: the bands, then the series.
   double lx = plot_x1 - 6, ly = py1 + 14;
   auto place = [&](const std::string& name) {
     const double w = 7.0 * static_cast<double>(name.size()) + 26;

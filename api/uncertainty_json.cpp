@@ -3,6 +3,9 @@
 #include "api/model_json.hpp"
 #include "api/series_json.hpp"
 
+#include <algorithm>
+#include <cmath>
+
 namespace loopid::api {
 
 namespace {
@@ -24,6 +27,40 @@ json band_json(const Eigen::MatrixXd& low, const Eigen::MatrixXd& high) {
     out.push_back(std::move(row));
   }
   return out;
+}
+
+// The band's edges decimated as the traces are, but as an envelope of the
+// band itself: each bucket's two points both carry the bucket's lowest
+// `low` and highest `high` (deciminating each edge alone would pair values
+// of different samples and could narrow the band below the trace).
+void band_traces(const Eigen::MatrixXd& low, const Eigen::MatrixXd& high, const Decimation& d,
+                 const Eigen::VectorXd& offset, json* lo_out, json* hi_out) {
+  if (!d.envelope()) {
+    *lo_out = decimated_traces(low, d, offset);
+    *hi_out = decimated_traces(high, d, offset);
+    return;
+  }
+  *lo_out = json::array();
+  *hi_out = json::array();
+  const Eigen::Index n = std::min({d.samples, low.cols(), high.cols()});
+  for (Eigen::Index i = 0; i < low.rows(); ++i) {
+    const double add = i < offset.size() ? offset(i) : 0.0;
+    json lo_row = json::array(), hi_row = json::array();
+    for (Eigen::Index b = 0; b < d.samples; b += d.bucket) {
+      const Eigen::Index e = std::min(n, b + d.bucket);
+      double lo = HUGE_VAL, hi = -HUGE_VAL;
+      for (Eigen::Index k = b; k < e; ++k) {
+        if (std::isfinite(low(i, k))) lo = std::min(lo, low(i, k));
+        if (std::isfinite(high(i, k))) hi = std::max(hi, high(i, k));
+      }
+      for (int twice = 0; twice < 2; ++twice) {
+        lo_row.push_back(std::isfinite(lo) ? number_json(lo + add) : json(nullptr));
+        hi_row.push_back(std::isfinite(hi) ? number_json(hi + add) : json(nullptr));
+      }
+    }
+    lo_out->push_back(std::move(lo_row));
+    hi_out->push_back(std::move(hi_row));
+  }
 }
 
 json order_json(const OrderUncertainty& o) {
@@ -102,8 +139,7 @@ json uncertainty_json(const IdentifyResult& res, const Dataset* validation, int 
     band["samples"] = u.band_low.cols();
     band["t"] = decimated_times(dec, t0, dt);
     describe_decimation(dec, &band);
-    band["low"] = decimated_traces(u.band_low, dec, y0);
-    band["high"] = decimated_traces(u.band_high, dec, y0);
+    band_traces(u.band_low, u.band_high, dec, y0, &band["low"], &band["high"]);
     j["validation_band"] = std::move(band);
   } else {
     j["validation_band"] = nullptr;

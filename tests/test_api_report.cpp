@@ -277,6 +277,16 @@ TEST_CASE("report page of a 1e6-sample job stays under 2 MB and keeps the peaks"
   for (const json& v : sr["measured"][0])
     if (v.is_number()) peak = std::max(peak, v.get<double>());
   CHECK(peak == Approx(ex.data.y(0, spike)).epsilon(1e-12));
+  // The validation band of a long record is an envelope of the band: each
+  // bucket's two points carry its lowest low and highest high.
+  const json& vb = r["uncertainty"]["validation_band"];
+  REQUIRE(vb["envelope"] == "min_max");
+  REQUIRE(vb["low"][0].size() == vb["high"][0].size());
+  for (size_t k = 0; k + 1 < vb["low"][0].size(); k += 2) {
+    CHECK(vb["low"][0][k] == vb["low"][0][k + 1]);
+    CHECK(vb["high"][0][k] == vb["high"][0][k + 1]);
+    CHECK(vb["low"][0][k].get<double>() < vb["high"][0][k].get<double>());
+  }
   const std::string html = page(r);
   INFO("page bytes " << html.size());
   CHECK(html.size() < 2u * 1024u * 1024u);

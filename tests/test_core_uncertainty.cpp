@@ -200,7 +200,7 @@ TEST_CASE("uncertainty: the order bootstrap is sure of a clear gap and says why 
   CHECK(off.uncertainty.status == Status::kSuccess);
   CHECK(off.uncertainty.method == "bootstrap");
   CHECK(off.uncertainty.reason.find("refine off: bootstrap covariance") == 0);
-  CHECK(off.uncertainty.covariance.factor.cols() == io.uncertainty.model_draws);
+  CHECK(off.uncertainty.covariance.factor.cols() >= io.uncertainty.model_draws * 9 / 10);  // draws whose ERA succeeded
   io.uncertainty.model_draws = 0;
   const IdentifyResult none = identify(ex.data, nullptr, io);
   CHECK(none.uncertainty.status == Status::kNotRun);

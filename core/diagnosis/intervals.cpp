@@ -77,6 +77,8 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       Eigen::MatrixXd meat = Eigen::MatrixXd::Zero(P, P);
       using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>;
       for (Eigen::Index ch = 0; ch < rows; ++ch) {
+        // A channel without residual (σ = 0: its filter is zero) adds nothing.
+        if (!(wf.a[static_cast<size_t>(ch)].size() > 0 && wf.a[static_cast<size_t>(ch)](0) > 0)) continue;
         // Channel ch's rows of J: every rows-th from ch (samples × P).
         const Strided Ji(J.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(J.rows(), rows));
         const Eigen::MatrixXd K = backward_inverse_filter(wf.a[static_cast<size_t>(ch)], Ji);

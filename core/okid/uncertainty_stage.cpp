@@ -248,7 +248,7 @@ Eigen::MatrixXd observability(const StateSpace& s, int blocks) {
 /// (CovarianceForm::kBootstrap): the ARX coefficients drawn from their
 /// least-squares covariance as in the order bootstrap, each draw's Markov
 /// parameters realised at the chosen order with the same Hankel size and
-/// discount (`realize`), the draw brought to the model's basis by
+/// discount rule (`realize`), the draw brought to the model's basis by
 /// T = O_d⁺ O (observability matrices over n + 1 blocks), its deviation
 /// restricted to the basis-free directions; the factor is the centred
 /// deviations over √(draws − 1).
@@ -284,7 +284,7 @@ ParameterCovariance bootstrap_covariance(const IdentifyResult& res, const Datase
   o.era.order = res.era_system.order;
   o.era.block_rows = res.era_system.block_rows;
   o.era.block_columns = res.era_system.block_columns;
-  o.era.discount = res.era_system.discount > 0 ? res.era_system.discount : 1.0;
+  o.era.discount = options.era.discount;  // as the model's ERA chose it: per draw when automatic
   const Eigen::MatrixXd Z = basis_free_directions(model, out.x0, out.with_feedthrough);
   out.free_parameters = Z.cols();
   const Eigen::VectorXd theta0 = pem_detail::pack(model, out.x0, l);
