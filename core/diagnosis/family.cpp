@@ -8,6 +8,7 @@
 
 #include "core/diagnosis/causes.hpp"
 #include "core/diagnosis/intervals.hpp"
+#include "core/diagnosis/residuals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -51,6 +52,63 @@ Eigen::VectorXd bounded_step(const Eigen::MatrixXd& Aug, const Eigen::VectorXd& 
 
 }  // namespace
 
+namespace {
+
+// Levenberg–Marquardt on ‖T r(θ)‖² from `best` (T the identity or a
+// whitening filter of the residual), best.cost kept as the plain ‖r‖².
+void levenberg_marquardt(const Family& f, const DiagnosisContext& cx, int max_iterations, const StateBasis* basis,
+                         const std::function<Eigen::VectorXd(const Eigen::VectorXd&)>& T, Fitted* best,
+                         Eigen::VectorXd* residual) {
+  const Eigen::Index P = f.theta0.size();
+  double lambda = 1e-3;
+  Eigen::VectorXd r = T(*residual);
+  double cost = r.squaredNorm();
+  for (int it = 0; it < max_iterations; ++it) {
+    cx.check();
+    Eigen::MatrixXd J(r.size(), P);
+    for (Eigen::Index i = 0; i < P; ++i) {
+      cx.check();
+      Eigen::VectorXd th = best->theta;
+      const double h = 1e-5 * std::max(std::abs(th(i)), f.typical(i));
+      th(i) += h;
+      const Evaluation e = evaluate(f.make(th), cx.ident, cx.controller, 0, false, basis, cx.cancel);
+      J.col(i) = (r - T(e.residual)) / h;  // d(simulation)/dθ
+    }
+    const Eigen::MatrixXd JtJ = J.transpose() * J;
+    const Eigen::VectorXd g = J.transpose() * r;
+    bool improved = false;
+    for (int tries = 0; tries < 8 && !improved; ++tries) {
+      Eigen::MatrixXd Aug = JtJ;
+      for (Eigen::Index i = 0; i < P; ++i) Aug(i, i) += lambda * std::max(JtJ(i, i), 1e-12);
+      const Eigen::VectorXd step = bounded_step(Aug, g, best->theta, f.nonnegative);
+      if (!step.allFinite()) break;
+      Eigen::VectorXd th = best->theta + step;
+      if (f.nonnegative) th = th.cwiseMax(0.0);
+      ExtendedModel mdl = f.make(th);
+      Evaluation e = evaluate(mdl, cx.ident, cx.controller, 0, false, basis, cx.cancel);
+      const Eigen::VectorXd rt = T(e.residual);
+      const double c = std::isfinite(e.fit.cost) ? rt.squaredNorm() : kInf;
+      if (c < cost) {
+        const double rel = (cost - c) / cost;
+        best->theta = th;
+        best->model = std::move(mdl);
+        best->cost = e.fit.cost;
+        cost = c;
+        r = rt;
+        *residual = e.residual;
+        lambda = std::max(lambda / 4, 1e-9);
+        improved = true;
+        if (rel < 1e-7) return;
+      } else {
+        lambda *= 8;
+      }
+    }
+    if (!improved) break;
+  }
+}
+
+}  // namespace
+
 Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iterations, const StateBasis* shared) {
   Fitted best;
   best.theta = f.theta0;
@@ -62,47 +120,28 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
   best.cost = ev.fit.cost;
   const Eigen::Index P = f.theta0.size();
   if (P == 0 || !std::isfinite(best.cost)) return best;
-  double lambda = 1e-3;
   Eigen::VectorXd r = ev.residual;
-  for (int it = 0; it < max_iterations; ++it) {
-    cx.check();
-    Eigen::MatrixXd J(r.size(), P);
-    for (Eigen::Index i = 0; i < P; ++i) {
-      cx.check();
-      Eigen::VectorXd th = best.theta;
-      const double h = 1e-5 * std::max(std::abs(th(i)), f.typical(i));
-      th(i) += h;
-      const Evaluation e = evaluate(f.make(th), cx.ident, cx.controller, 0, false, basis, cx.cancel);
-      J.col(i) = (r - e.residual) / h;  // d(simulation)/dθ
-    }
-    const Eigen::MatrixXd JtJ = J.transpose() * J;
-    const Eigen::VectorXd g = J.transpose() * r;
-    bool improved = false;
-    for (int tries = 0; tries < 8 && !improved; ++tries) {
-      Eigen::MatrixXd Aug = JtJ;
-      for (Eigen::Index i = 0; i < P; ++i) Aug(i, i) += lambda * std::max(JtJ(i, i), 1e-12);
-      const Eigen::VectorXd step = bounded_step(Aug, g, best.theta, f.nonnegative);
-      if (!step.allFinite()) break;
-      Eigen::VectorXd th = best.theta + step;
-      if (f.nonnegative) th = th.cwiseMax(0.0);
-      ExtendedModel mdl = f.make(th);
-      Evaluation e = evaluate(mdl, cx.ident, cx.controller, 0, false, basis, cx.cancel);
-      if (e.fit.cost < best.cost) {
-        const double rel = (best.cost - e.fit.cost) / best.cost;
-        best.theta = th;
-        best.model = std::move(mdl);
-        best.cost = e.fit.cost;
-        r = e.residual;
-        lambda = std::max(lambda / 4, 1e-9);
-        improved = true;
-        if (rel < 1e-7) return best;
-      } else {
-        lambda *= 8;
-      }
-    }
-    if (!improved) break;
-  }
+  const auto identity = [](const Eigen::VectorXd& x) { return x; };
+  levenberg_marquardt(f, cx, max_iterations, basis, identity, &best, &r);
   return best;
+}
+
+Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
+                      int max_iterations) {
+  if (f.theta0.size() == 0 || !std::isfinite(fit.cost)) return fit;
+  StateBasis own;
+  if (shared == nullptr) own = state_basis(fit.model, cx.ident, cx.controller, 0, cx.cancel);
+  const StateBasis* basis = shared != nullptr ? shared : &own;
+  Eigen::VectorXd r = evaluate(fit.model, cx.ident, cx.controller, 0, false, basis, cx.cancel).residual;
+  const Eigen::Index rows = cx.q + (cx.closed ? cx.m : 0);
+  const Whitening wf = whitening(r.reshaped(rows, cx.N), kWhiteningOrder);
+  const auto whiten = [&](const Eigen::VectorXd& x) -> Eigen::VectorXd {
+    return wf.apply(x.reshaped(rows, cx.N)).reshaped();
+  };
+  levenberg_marquardt(f, cx, max_iterations >= 0 ? max_iterations : cx.options.max_iterations, basis, whiten, &fit,
+                      &r);
+  fit.whitened = true;
+  return fit;
 }
 
 Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
@@ -122,7 +161,8 @@ Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Exte
 
 Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                 const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical) {
-  return fit_family(part_family(cx, cause, field, theta0, typical), cx, cx.options.max_iterations, &cx.base_basis);
+  const Family f = part_family(cx, cause, field, theta0, typical);
+  return whitened_refit(f, cx, fit_family(f, cx, cx.options.max_iterations, &cx.base_basis), &cx.base_basis);
 }
 
 Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
@@ -152,7 +192,7 @@ Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::Vector
     e.*field = th.cwiseAbs();
     return e;
   };
-  Fitted r = fit_family(f, cx, cx.options.max_iterations, &cx.base_basis);
+  Fitted r = whitened_refit(f, cx, fit_family(f, cx, cx.options.max_iterations, &cx.base_basis), &cx.base_basis);
   if (family != nullptr) *family = std::move(f);
   return r;
 }
@@ -161,6 +201,16 @@ std::function<std::map<std::string, ParameterInterval>()> family_intervals(
     const DiagnosisContext& cx, const Family& f, const Eigen::VectorXd& theta,
     std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report) {
   return [&cx, f, theta, report]() { return fisher_intervals(cx, f.make, theta, f.typical, report); };
+}
+
+std::function<std::map<std::string, ParameterInterval>()> family_intervals(
+    const DiagnosisContext& cx, const Family& f, const Fitted& fit,
+    std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report) {
+  const Eigen::VectorXd theta = fit.theta;
+  const bool whitened = fit.whitened;
+  return [&cx, f, theta, report, whitened]() {
+    return fisher_intervals(cx, f.make, theta, f.typical, report, whitened);
+  };
 }
 
 double golden(const std::function<double(double)>& f, double a, double b, int iterations) {

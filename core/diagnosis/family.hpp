@@ -35,7 +35,8 @@ struct Family {
 struct Fitted {
   Eigen::VectorXd theta;
   ExtendedModel model;
-  double cost = kInf;  ///< J at theta on the identification data
+  double cost = kInf;  ///< J at theta on the identification data (the plain one, also when whitened)
+  bool whitened = false;  ///< theta minimises the whitened criterion (whitened_refit)
 };
 
 /// Fits `f` on the identification data of `cx` (at most `max_iterations` LM
@@ -43,6 +44,20 @@ struct Fitted {
 /// computed from the model at θ0). Throws Cancelled when cx.cancel is set.
 Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iterations,
                   const StateBasis* shared = nullptr);
+
+/// The fit carried on to the whitened criterion: Levenberg–Marquardt on
+/// ‖W r(θ)‖² from `fit`, W each channel's AR whitening filter
+/// (residuals.hpp, order kWhiteningOrder) of the residual at fit.theta, at
+/// most `max_iterations` iterations (-1: options.max_iterations). On
+/// closed-loop data simulated on the measured u (open loop) the loop has
+/// correlated u with the output noise, and the plain simulation-error
+/// estimate is biased (the direct method without a noise model); with the
+/// AR noise model the whitened errors are nearly the innovations, which u_t
+/// does not depend on: a prediction-error estimate, consistent. The fits of
+/// a cause's final estimate go through it; searches over grids do not.
+/// Fitted::cost stays the plain J; Fitted::whitened is set.
+Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
+                      int max_iterations = -1);
 
 /// The family "the baseline with one vector-valued part set to θ" (an offset,
 /// the input gain).
@@ -53,7 +68,7 @@ Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Exte
 /// limit, a width) fitted from the best point of a grid θ = frac · scale
 /// (scale over `scales`, frac over `fractions`, one common to every entry),
 /// with the baseline's basis, `typical` as the parameters' scales and
-/// options.max_iterations. `family` (may be null) gets the family.
+/// options.max_iterations, then whitened_refit. `family` (may be null) gets the family.
 Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                           const std::vector<Eigen::VectorXd>& scales, const std::vector<double>& fractions,
                           const Eigen::VectorXd& typical, Family* family);
@@ -63,6 +78,11 @@ Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::Vector
 /// `report` maps θ to the parameters; `cx` must outlive the result.
 std::function<std::map<std::string, ParameterInterval>()> family_intervals(
     const DiagnosisContext& cx, const Family& f, const Eigen::VectorXd& theta,
+    std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report);
+/// The same at a fit's optimum, with the information of the criterion the
+/// fit minimised (Fitted::whitened: fisher_intervals).
+std::function<std::map<std::string, ParameterInterval>()> family_intervals(
+    const DiagnosisContext& cx, const Family& f, const Fitted& fit,
     std::function<std::map<std::string, std::vector<double>>(const Eigen::VectorXd&)> report);
 
 /// part_family fitted from θ0 with the baseline's basis and

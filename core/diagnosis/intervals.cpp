@@ -36,7 +36,7 @@ Eigen::MatrixXd backward_inverse_filter(const Eigen::VectorXd& a, const Eigen::M
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
                                                           const std::function<ExtendedModel(const Eigen::VectorXd&)>& make,
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
-                                                          const ReportFn& report) {
+                                                          const ReportFn& report, bool whitened_estimate) {
   std::map<std::string, ParameterInterval> out;
   const Eigen::Index P = theta.size();
   const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
@@ -72,7 +72,16 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       const Eigen::VectorXd gi = flatten(report(th));
       G.col(i) = gi.size() == g0.size() ? Eigen::VectorXd((gi - g0) / h) : Eigen::VectorXd::Zero(g0.size());
     }
-    if (ok) {
+    if (ok && whitened_estimate) {
+      // θ̂ minimises ‖W r‖²: cov θ̂ = s² τ (J_wᵀ J_w)⁻¹, J_w = W J.
+      Eigen::MatrixXd Jw(w0.size(), P);
+      for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
+      Eigen::JacobiSVD<Eigen::MatrixXd> svd(Jw.transpose() * Jw, Eigen::ComputeFullU | Eigen::ComputeFullV);
+      const Eigen::VectorXd sv = svd.singularValues();
+      if (sv.size() && sv(sv.size() - 1) > 1e-12 * sv(0))
+        covp = G * (s2 * tau * svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose()) *
+               G.transpose();
+    } else if (ok) {
       const Eigen::MatrixXd H = J.transpose() * J;
       Eigen::MatrixXd meat = Eigen::MatrixXd::Zero(P, P);
       using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>;
@@ -96,7 +105,8 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
   Eigen::Index k = 0;
   for (const auto& [key, values] : p0) {
     ParameterInterval& pi = out[key];
-    pi.method = "sandwich covariance of the simulation-error fit, the residual's colour from its AR model";
+    pi.method = whitened_estimate ? "information of the whitened simulation error (the fit's criterion)"
+                                  : "sandwich covariance of the simulation-error fit, the residual's colour from its AR model";
     for (double v : values) {
       const double var = covp(k, k);
       const double half = std::isfinite(var) && var >= 0 ? 1.959963984540054 * std::sqrt(var) : HUGE_VAL;

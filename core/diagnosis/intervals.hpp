@@ -2,14 +2,16 @@
 /// \file intervals.hpp
 /// Internal to core/diagnosis: 95 % intervals of a finding's parameters.
 ///
-/// Continuous parameters: the sandwich covariance of the simulation-error
-/// fit. With r(θ) the scaled residual of the extension at θ on the
-/// identification data, which the fit minimises unwhitened, J = ∂r/∂θ by
-/// forward differences and Σ = cov r from each channel's AR model (residuals.hpp:
-/// r_i = a_i(q)⁻¹ ε_i, ε_i of unit variance):
-/// cov θ̂ = s² τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, with s² and τ the variance and
-/// remaining correlation time of the whitened residual (both about 1).
-/// Jᵢᵀ Σᵢ Jᵢ = ‖A_i⁻ᵀ J_i‖², the filter 1/a_i(q) run backwards over J_i.
+/// Continuous parameters. With r(θ) the scaled residual of the extension at
+/// θ on the identification data, J = ∂r/∂θ by forward differences, W each
+/// channel's AR whitening filter of r(θ̂) (residuals.hpp: r_i = a_i(q)⁻¹ ε_i,
+/// ε_i of unit variance) and s², τ the variance and remaining correlation
+/// time of W r(θ̂) (both about 1):
+///  - an estimate of the whitened criterion (family.hpp whitened_refit):
+///    cov θ̂ = s² τ (J_wᵀ J_w)⁻¹, J_w = W J;
+///  - an estimate of the plain ‖r‖² (a closed-form fit): the sandwich
+///    cov θ̂ = s² τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from the AR model,
+///    Jᵢᵀ Σᵢ Jᵢ = ‖A_i⁻ᵀ J_i‖² (the filter 1/a_i(q) run backwards over J_i).
 /// A reported parameter p = g(θ) gets var p = G cov Gᵀ (G = ∂g/∂θ, forward
 /// differences) and the interval p ± 1.96 √var.
 ///
@@ -35,7 +37,7 @@ using ReportFn = std::function<std::map<std::string, std::vector<double>>(const 
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
                                                           const std::function<ExtendedModel(const Eigen::VectorXd&)>& make,
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
-                                                          const ReportFn& report);
+                                                          const ReportFn& report, bool whitened_estimate = false);
 
 /// The whitened cost excess of `alternative` over `best` (both on the same
 /// data, `rows` channels × N): (‖W e_alt‖² − ‖W e_best‖²)/(σ² τ) with the

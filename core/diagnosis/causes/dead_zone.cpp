@@ -26,7 +26,7 @@ std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
     ev << "; the commanded " << c.in_name(j) << " is inside it on " << fmt(inside, 3) << " % of the samples";
   }
   Candidate cand{Cause::kDeadZone, r.model, r.cost, {{"width", to_vec(width)}}, "", ev.str()};
-  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, f, r, [](const Eigen::VectorXd& th) {
     return std::map<std::string, std::vector<double>>{{"width", to_vec(th.cwiseAbs())}};
   });
   return {cand};

@@ -71,6 +71,7 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       c.check();
     }
   if (best_j < 0) return {};
+  best = whitened_refit(best_family, c, std::move(best), &c.base_basis);
   const Eigen::VectorXd level = best.theta.cwiseAbs();
   const std::string motion =
       !best_motion.measured ? "simulated sample difference"
@@ -91,7 +92,7 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
                                                                      " samples (measured)"),
                  ev.str()};
   cand.search_multiplicity = 3.0 * c.q;  // the motion: each output, three ways
-  cand.intervals = family_intervals(c, best_family, best.theta, [](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, best_family, best, [](const Eigen::VectorXd& th) {
     return std::map<std::string, std::vector<double>>{{"level", to_vec(th.cwiseAbs())}};
   });
   return {cand};

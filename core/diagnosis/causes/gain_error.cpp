@@ -12,7 +12,7 @@ namespace loopid::diagnosis {
 std::vector<Candidate> fit_gain_error(const DiagnosisContext& c) {
   const Eigen::VectorXd ones = Eigen::VectorXd::Ones(c.m);
   const Family f = part_family(c, Cause::kGainError, &ExtendedModel::input_gain, ones, ones);
-  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Fitted r = whitened_refit(f, c, fit_family(f, c, c.options.max_iterations, &c.base_basis), &c.base_basis);
   std::ostringstream ev;
   ev << "fitted gain ratio (measured/model) [" << vec_list(r.theta) << "] per input";
   if (c.residual.finite) {
@@ -27,7 +27,7 @@ std::vector<Candidate> fit_gain_error(const DiagnosisContext& c) {
     }
   }
   Candidate cand{Cause::kGainError, r.model, r.cost, {{"ratio", to_vec(r.theta)}}, "", ev.str()};
-  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, f, r, [](const Eigen::VectorXd& th) {
     return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}};
   });
   return {cand};

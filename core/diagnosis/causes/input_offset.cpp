@@ -10,10 +10,10 @@ namespace loopid::diagnosis {
 
 std::vector<Candidate> fit_input_offset(const DiagnosisContext& c) {
   const Family f = part_family(c, Cause::kInputOffset, &ExtendedModel::input_offset, Eigen::VectorXd::Zero(c.m), c.ustd);
-  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Fitted r = whitened_refit(f, c, fit_family(f, c, c.options.max_iterations, &c.base_basis), &c.base_basis);
   Candidate cand{Cause::kInputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
                  "fitted input offset [" + vec_list(r.theta) + "]"};
-  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, f, r, [](const Eigen::VectorXd& th) {
     return std::map<std::string, std::vector<double>>{{"offset", to_vec(th)}};
   });
   return {cand};

@@ -40,7 +40,7 @@ std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
                << " % of the samples only (max " << fmt(vmax) << ")";
   }
   cand.untestable_detail = untested.str();
-  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, f, r, [](const Eigen::VectorXd& th) {
     return std::map<std::string, std::vector<double>>{{"limit", to_vec(th.cwiseAbs())}};
   });
   return {cand};

@@ -225,6 +225,7 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
     c.check();
   }
   if (best_seed == nullptr) return {};
+  best = whitened_refit(best_family, c, std::move(best), nullptr);
   const bool real = best_seed->Bm.rows() == 1;
   const std::complex<double> l = pole_of(best.theta, real);
   // Frequency and damping of λ alone.
@@ -242,7 +243,7 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   // The seeds come from a scan of the whole band (N/2 independent frequencies).
   cand.search_multiplicity = std::max(1.0, 0.5 * static_cast<double>(c.N));
   const double dt = c.dt;
-  cand.intervals = family_intervals(c, best_family, best.theta, [real, dt](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, best_family, best, [real, dt](const Eigen::VectorXd& th) {
     StateSpace m1;
     m1.dt = dt;
     m1.A = mode_block(pole_of(th, real), !real);

@@ -13,10 +13,10 @@ std::vector<Candidate> fit_output_offset(const DiagnosisContext& c) {
   const Eigen::VectorXd start =
       c.residual.finite ? Eigen::VectorXd(c.residual.ey.rowwise().mean()) : Eigen::VectorXd::Zero(c.q);
   const Family f = part_family(c, Cause::kOutputOffset, &ExtendedModel::output_offset, start, c.ystd);
-  const Fitted r = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Fitted r = whitened_refit(f, c, fit_family(f, c, c.options.max_iterations, &c.base_basis), &c.base_basis);
   Candidate cand{Cause::kOutputOffset, r.model, r.cost, {{"offset", to_vec(r.theta)}}, "",
                  "fitted output offset [" + vec_list(r.theta) + "]"};
-  cand.intervals = family_intervals(c, f, r.theta, [](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, f, r, [](const Eigen::VectorXd& th) {
     return std::map<std::string, std::vector<double>>{{"offset", to_vec(th)}};
   });
   return {cand};

@@ -108,7 +108,8 @@ std::vector<Candidate> fit_output_saturation(const DiagnosisContext& c) {
     }
     return clipped(base, r);
   };
-  const Fitted fit = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  const Fitted fit =
+      whitened_refit(f, c, fit_family(f, c, c.options.max_iterations, &c.base_basis), &c.base_basis);
   const Range r{fit.model.output_low, fit.model.output_high};
   std::vector<double> limit(static_cast<size_t>(c.q)), low, high;
   std::ostringstream ev, untested;
@@ -147,7 +148,7 @@ std::vector<Candidate> fit_output_saturation(const DiagnosisContext& c) {
   Candidate cand{Cause::kOutputSaturation, fit.model, fit.cost, params, "", ev.str()};
   cand.untestable_detail = untested.str();
   cand.search_multiplicity = 3.0 * c.q;  // which side clips, per output
-  cand.intervals = family_intervals(c, f, fit.theta, [limit_at, low_at, high_at, asymmetric](const Eigen::VectorXd& th) {
+  cand.intervals = family_intervals(c, f, fit, [limit_at, low_at, high_at, asymmetric](const Eigen::VectorXd& th) {
     auto pick = [&th](const std::vector<int>& at, double none) {
       std::vector<double> v;
       for (int k : at) v.push_back(k >= 0 ? th(k) : none);

@@ -85,6 +85,8 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   }
   if (best.at != c0)
     best.fit = fit_family(change_at(c, best.at, best.fit.theta), c, c.options.max_iterations, &c.base_basis);
+  const Family at_best = change_at(c, best.at, best.fit.theta);  // before best.fit is moved from
+  best.fit = whitened_refit(at_best, c, std::move(best.fit), &c.base_basis);
   const double t = c.ident.t0 + best.at * c.dt;
   std::ostringstream ev;
   ev << "plant gain after t = " << fmt(t, 5) << " s (sample " << best.at << ") is [" << vec_list(best.fit.theta)
@@ -99,12 +101,12 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   const Eigen::Index at = best.at;
   const Eigen::VectorXd ratio = best.fit.theta;
   cand.intervals = [&c, at, ratio]() {
-    auto out = fisher_intervals(c, change_at(c, at, ratio).make, ratio, Eigen::VectorXd::Ones(c.m),
-                                [](const Eigen::VectorXd& th) {
-                                  return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}};
-                                });
+    auto out = fisher_intervals(
+        c, change_at(c, at, ratio).make, ratio, Eigen::VectorXd::Ones(c.m),
+        [](const Eigen::VectorXd& th) { return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}}; },
+        true);
     // The change time: the profile set, every sample whose cost, with the
-    // ratio refitted there (two Gauss-Newton iterations from the optimum),
+    // ratio refitted there (two iterations of each criterion from the optimum),
     // exceeds the best one's by at most the threshold. Each side's edge by a
     // doubling search from the best sample and a bisection (the excess grows
     // away from the optimum), so that the set is resolved to one sample.
@@ -112,7 +114,8 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
     const Evaluation best_ev = evaluate(change_at(c, at, ratio).make(ratio), c.ident, c.controller, 0, false,
                                         &c.base_basis, c.cancel);
     auto inside = [&](Eigen::Index s) {
-      const Fitted f = fit_family(change_at(c, s, ratio), c, 2, &c.base_basis);
+      const Family fam = change_at(c, s, ratio);
+      const Fitted f = whitened_refit(fam, c, fit_family(fam, c, 2, &c.base_basis), &c.base_basis, 2);
       const Evaluation e = evaluate(f.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
       return cost_excess(best_ev, e, rows, c.N) <= kProfileThreshold;
     };
