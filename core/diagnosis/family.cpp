@@ -128,7 +128,9 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
 
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
                       int max_iterations) {
-  if (f.theta0.size() == 0 || !std::isfinite(fit.cost)) return fit;
+  // In closed-loop simulation from r the plain estimate is already
+  // consistent (r does not see the noise: the indirect method).
+  if (cx.closed || f.theta0.size() == 0 || !std::isfinite(fit.cost)) return fit;
   StateBasis own;
   if (shared == nullptr) own = state_basis(fit.model, cx.ident, cx.controller, 0, cx.cancel);
   const StateBasis* basis = shared != nullptr ? shared : &own;
@@ -138,10 +140,16 @@ Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, c
   const auto whiten = [&](const Eigen::VectorXd& x) -> Eigen::VectorXd {
     return wf.apply(x.reshaped(rows, cx.N)).reshaped();
   };
-  levenberg_marquardt(f, cx, max_iterations >= 0 ? max_iterations : cx.options.max_iterations, basis, whiten, &fit,
-                      &r);
-  fit.whitened = true;
-  return fit;
+  Fitted refit = fit;
+  levenberg_marquardt(f, cx, max_iterations >= 0 ? max_iterations : cx.options.max_iterations, basis, whiten,
+                      &refit, &r);
+  // Kept when it keeps 90 % of the plain fit's reduction of the baseline's
+  // cost: a filter that whitened part of the effect itself (a resonance
+  // left in the residual) would let the refit drop what it explains.
+  const double gained = cx.before.fit.cost - fit.cost;
+  if (std::isfinite(gained) && gained > 0 && !(refit.cost <= fit.cost + 0.1 * gained)) return fit;
+  refit.whitened = true;
+  return refit;
 }
 
 Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,

@@ -53,9 +53,15 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
 /// correlated u with the output noise, and the plain simulation-error
 /// estimate is biased (the direct method without a noise model); with the
 /// AR noise model the whitened errors are nearly the innovations, which u_t
-/// does not depend on: a prediction-error estimate, consistent. The fits of
+/// does not depend on: a prediction-error estimate, consistent. In
+/// closed-loop simulation from r the plain estimate is consistent already
+/// (r does not see the noise) and is returned as it is. The fits of
 /// a cause's final estimate go through it; searches over grids do not.
-/// Fitted::cost stays the plain J; Fitted::whitened is set.
+/// Fitted::cost stays the plain J; Fitted::whitened is set. The refit is
+/// kept only when it keeps 90 % of the plain fit's reduction of the
+/// baseline's cost (cx.before): a filter that whitened part of the effect
+/// itself (a resonance left in the residual) would let it drop what the
+/// plain fit explains; else `fit` is returned as it was.
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
                       int max_iterations = -1);
 

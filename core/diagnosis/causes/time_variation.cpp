@@ -100,11 +100,12 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   cand.search_multiplicity = 4.0 * std::max(4, c.options.change_grid);
   const Eigen::Index at = best.at;
   const Eigen::VectorXd ratio = best.fit.theta;
-  cand.intervals = [&c, at, ratio]() {
+  const bool whitened = best.fit.whitened;
+  cand.intervals = [&c, at, ratio, whitened]() {
     auto out = fisher_intervals(
         c, change_at(c, at, ratio).make, ratio, Eigen::VectorXd::Ones(c.m),
         [](const Eigen::VectorXd& th) { return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}}; },
-        true);
+        whitened);
     // The change time: the profile set, every sample whose cost, with the
     // ratio refitted there (two iterations of each criterion from the optimum),
     // exceeds the best one's by at most the threshold. Each side's edge by a
