@@ -821,7 +821,7 @@ components:
             magnitude_db_interval: {type: array, items: {type: array, items: {type: array, items: {type: number, nullable: true}}}}
             phase_deg_interval: {type: array, items: {type: array, items: {type: array, items: {type: number, nullable: true}}}}
         step_response: {type: object, nullable: true, description: 'kind and std (per input, outputs x steps) of the unit step response'}
-        validation_band: {type: object, nullable: true, description: 'samples, t, low, high (outputs x points, min/max envelopes like validation.step_response), decimation, envelope'}
+        validation_band: {type: object, nullable: true, description: 'samples, t, low, high (outputs x points; on long records the lowest low and highest high of each bucket), decimation, envelope'}
         order:
           type: object
           properties:
