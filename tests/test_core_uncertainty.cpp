@@ -96,6 +96,33 @@ void print(const Table& t) {
     std::cout << "  worst z " << std::setprecision(2) << w[i].first << ": " << w[i].second << "\n";
 }
 
+// Bounded sample: every quantity judged at least `min_judged` times and
+// covered in at least `min_rate` of them, pooled over the families.
+void check_pooled_rate(const Table& t, int min_judged, double min_rate) {
+  for (const auto& [q, c] : t.pooled) {
+    INFO(q << ": " << c.covered << "/" << c.judged);
+    CHECK(c.judged >= min_judged);
+    CHECK(static_cast<double>(c.covered) / c.judged >= min_rate);
+  }
+  CHECK(t.pooled.size() == 4);
+}
+
+// Long mode: each quantity's pooled Wilson 95 % interval meets [92 %, 98 %].
+void check_pooled_wilson(const Table& t) {
+  for (const auto& [q, c] : t.pooled) {
+    const auto [lo, hi] = wilson(c.covered, c.judged);
+    INFO(q << " pooled " << c.covered << "/" << c.judged);
+    CHECK(hi >= 0.92);
+    CHECK(lo <= 0.98);
+  }
+}
+
+// Runs per family of a long mode: LOOPID_COVERAGE_RUNS, else `fallback`.
+int coverage_runs(int fallback) {
+  const char* env = std::getenv("LOOPID_COVERAGE_RUNS");
+  return env != nullptr ? std::max(1, std::atoi(env)) : fallback;
+}
+
 IdentifyResult identify_member(int outputs, std::uint64_t seed, Eigen::Index samples, CovarianceForm form,
                                Experiment* ex_out = nullptr) {
   FamilyMember member{"x", outputs, PlantKind::kStable, 0};
@@ -242,12 +269,7 @@ TEST_CASE("uncertainty: coverage of the 95 % intervals, bounded sample", "[uncer
   Table t;
   run_families(12, &t);
   print(t);
-  for (const auto& [q, c] : t.pooled) {
-    INFO(q << ": " << c.covered << "/" << c.judged);
-    CHECK(c.judged >= 30);
-    CHECK(static_cast<double>(c.covered) / c.judged >= 0.85);
-  }
-  CHECK(t.pooled.size() == 4);
+  check_pooled_rate(t, 30, 0.85);
   // Identification itself fails on a few unstable members (ERA rank); at
   // most 10 % of the runs.
   CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
@@ -260,39 +282,21 @@ TEST_CASE("uncertainty: coverage of the refine-off bootstrap intervals, bounded 
   Table t;
   run_families(6, &t, Refinement::kOff);
   print(t);
-  for (const auto& [q, c] : t.pooled) {
-    INFO(q << ": " << c.covered << "/" << c.judged);
-    CHECK(c.judged >= 15);
-    CHECK(static_cast<double>(c.covered) / c.judged >= 0.80);
-  }
-  CHECK(t.pooled.size() == 4);
+  check_pooled_rate(t, 15, 0.80);
 }
 
 TEST_CASE("uncertainty: coverage of the refine-off bootstrap intervals, long mode", "[.][uncertainty-bootstrap-long]") {
-  const char* env = std::getenv("LOOPID_COVERAGE_RUNS");
   Table t;
-  run_families(env != nullptr ? std::max(1, std::atoi(env)) : 100, &t, Refinement::kOff);
+  run_families(coverage_runs(100), &t, Refinement::kOff);
   print(t);
-  for (const auto& [q, c] : t.pooled) {
-    const auto [lo, hi] = wilson(c.covered, c.judged);
-    INFO(q << " pooled " << c.covered << "/" << c.judged);
-    CHECK(hi >= 0.92);
-    CHECK(lo <= 0.98);
-  }
+  check_pooled_wilson(t);
 }
 
 TEST_CASE("uncertainty: coverage of the 95 % intervals, long mode", "[.][uncertainty-long]") {
-  const char* env = std::getenv("LOOPID_COVERAGE_RUNS");
-  const int runs = env != nullptr ? std::max(1, std::atoi(env)) : 200;
   Table t;
-  run_families(runs, &t);
+  run_families(coverage_runs(200), &t);
   print(t);
-  for (const auto& [q, c] : t.pooled) {
-    const auto [lo, hi] = wilson(c.covered, c.judged);
-    INFO(q << " pooled " << c.covered << "/" << c.judged);
-    CHECK(hi >= 0.92);
-    CHECK(lo <= 0.98);
-  }
+  check_pooled_wilson(t);
   for (const auto& [family, qs] : t.by_family)
     for (const auto& [q, c] : qs) {
       INFO(family << " " << q << " " << c.covered << "/" << c.judged);
