@@ -577,8 +577,8 @@ components:
           description: |
             The stage the job is in (done once it ended). Stages start at fixed fractions of
             progress (parse 0, arx 0.05, markov 0.3, era 0.4, refinement 0.5, validation 0.7,
-            diagnosis 0.85, report 0.97); the recursive and frequency methods report their first
-            estimate as arx and their realisation as era.
+            uncertainty 0.78, diagnosis 0.85, report 0.97); the recursive and frequency methods
+            report their first estimate as arx and their realisation as era.
         attempt: {type: integer, minimum: 1, description: 'run attempt; > 1 after a worker died or a node drained'}
         error:
           type: object
@@ -781,10 +781,13 @@ components:
       description: |
         docs/uncertainty.md. The covariance of the refined innovations-form parameters
         (sandwich or gaussian), or where the refinement did not run (refine off) the
-        ERA model's bootstrap covariance, propagated by the delta method. `method`
-        null with a `reason` when no covariance is given (methods recursive and
-        frequency, noise-free data); `order` is given whenever the order was chosen
-        automatically by OKID/OCID.
+        ERA model's bootstrap covariance, propagated by the delta method. The
+        recursive and frequency methods on time data have the refined model's
+        covariance as OKID/OCID do. `method` null with a `reason` when no
+        covariance is given (those two methods without the refinement, the
+        frequency method on FRF data, noise-free data); `order` is given whenever
+        the order was chosen automatically from an ARX model's Hankel singular
+        values (OKID/OCID, and the recursive method's order run).
       required: [method, reason, covariance_of, order]
       properties:
         method: {type: string, nullable: true, enum: [sandwich, gaussian, bootstrap]}

@@ -84,12 +84,7 @@ json uncertainty_json(const IdentifyResult& res, const Dataset* validation, int 
   json j;
   const bool ok = u.status == Status::kSuccess;
   j["method"] = ok ? json(u.method) : json(nullptr);
-  std::string reason = u.reason;
-  if (reason.empty() && res.method == Method::kRecursive)
-    reason = "method recursive: its estimate tracks a changing plant with a forgetting factor; no covariance of "
-             "the reported model is given";
-  else if (reason.empty() && res.method == Method::kFrequency)
-    reason = "method frequency: the covariance of the FRF fit is not propagated";
+  const std::string& reason = u.reason;
   j["reason"] = reason;
   j["covariance_of"] = u.covariance_of;
   j["order"] = order_json(u.order);

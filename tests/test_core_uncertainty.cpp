@@ -43,10 +43,10 @@ struct Table {
   std::vector<std::string> failed;  ///< identification failed (not an interval's fault; counted, printed)
 };
 
-void run_families(int runs, Table* t, Refinement refine = Refinement::kAuto) {
+void run_families(int runs, Table* t, Refinement refine = Refinement::kAuto, Method method = Method::kAuto) {
   for (const CoverageFamily& f : coverage_families())
     for (int s = 1; s <= runs; ++s) {
-      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s), refine);
+      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s), refine, method);
       ++t->runs;
       if (!r.identified) {
         t->failed.push_back(r.note);
@@ -303,4 +303,29 @@ TEST_CASE("uncertainty: coverage of the 95 % intervals, long mode", "[.][uncerta
       CHECK(wilson(c.covered, c.judged).second >= 0.88);
     }
   CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
+}
+
+TEST_CASE("uncertainty: coverage of the recursive and frequency methods' intervals in a bounded sample", "[uncertainty]") {
+  // 4 runs per family and method (64 runs): their refined models carry the
+  // prediction-error covariance; pooled coverage of each quantity >= 80 %
+  // (judged >= 8 times: the frequency method's order is right in about half
+  // of the 2x2 runs, and only those are judged).
+  for (Method m : {Method::kRecursive, Method::kFrequency}) {
+    Table t;
+    run_families(4, &t, Refinement::kAuto, m);
+    INFO(to_string(m));
+    print(t);
+    check_pooled_rate(t, 8, 0.80);
+  }
+}
+
+TEST_CASE("uncertainty: coverage of the recursive and frequency methods' intervals in long mode",
+          "[.][uncertainty-methods-long]") {
+  for (Method m : {Method::kRecursive, Method::kFrequency}) {
+    Table t;
+    run_families(coverage_runs(100), &t, Refinement::kAuto, m);
+    std::cout << to_string(m) << ":\n";
+    print(t);
+    check_pooled_wilson(t);
+  }
 }

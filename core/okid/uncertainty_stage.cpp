@@ -342,10 +342,26 @@ void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, co
   }
   const auto t0 = PipelineClock::Clock::now();
   if (clock != nullptr) clock->start("uncertainty");
-  if (markov_count > 0) u.order = order_bootstrap(*res, options, markov_count, cancel);
+  const bool from_arx = res->arx.coefficient_root.size() > 0 || res->arx.rank_limited;
+  if (!from_arx) {
+    u.order.chosen = res->era_system.order;
+    u.order.reason = "the order was not chosen from the Hankel singular values of an ARX model's Markov parameters (" +
+                     std::string(to_string(res->method)) + ")";
+  } else if (markov_count > 0) {
+    u.order = order_bootstrap(*res, options, markov_count, cancel);
+  }
   const bool refined = options.refine != Refinement::kOff && res->refinement.status == Status::kSuccess;
   if (!res->model.has_kalman_gain()) {
     u.reason = "the model has no Kalman gain";
+  } else if (!refined && !(res->method == Method::kOkid || res->method == Method::kOcid)) {
+    // The recursive (instrumental-variable) and frequency (FRF fit) estimates
+    // are not the ERA model of the ARX coefficients, so that bootstrap does
+    // not describe them; their covariance is the refined model's.
+    u.reason = std::string("method ") + to_string(res->method) +
+               " without the prediction-error refinement (" +
+               (options.refine == Refinement::kOff ? std::string("refine off")
+                                                   : "it did not run: " + res->refinement.message) +
+               "): no covariance; with refine on it is that of the refined model";
   } else if (!refined) {
     // The ERA model's own: the bootstrap of the ARX least squares.
     u.covariance_of = "ERA innovations-form parameters (the refinement did not run)";

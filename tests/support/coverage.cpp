@@ -7,6 +7,8 @@
 #include <random>
 #include <sstream>
 
+#include "core/methods/frequency.hpp"
+#include "core/methods/recursive.hpp"
 #include "core/okid/identify.hpp"
 #include "support/closed_loop.hpp"
 
@@ -74,7 +76,7 @@ void frequency_damping(std::complex<double> z, double dt, double* f, double* zet
 
 }  // namespace
 
-CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine) {
+CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine, Method method) {
   CoverageRun run;
   std::mt19937_64 rng(seed * 7919 + 17);
   std::uniform_real_distribution<double> unit(0.0, 1.0);
@@ -108,9 +110,13 @@ CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refin
   IdentifyOptions io;
   io.uncertainty.order_draws = 0;
   io.refine = refine;
-  const IdentifyResult res = identify(ex.data, nullptr, io);
+  io.method = method;
+  const IdentifyResult res =
+      method == Method::kRecursive   ? identify_recursive(ex.data, nullptr, io, RecursiveOptions()).result
+      : method == Method::kFrequency ? identify_frequency_data(ex.data, nullptr, io, FrequencyOptions(), WelchOptions()).result
+                                     : identify(ex.data, nullptr, io);
   std::ostringstream desc;
-  desc << family.name << " seed " << seed << " n " << po.order << " N " << eo.samples << " dt " << eo.dt << " noise "
+  desc << to_string(method) << " " << family.name << " seed " << seed << " n " << po.order << " N " << eo.samples << " dt " << eo.dt << " noise "
        << snr;
   if (res.status != Status::kSuccess || res.uncertainty.status != Status::kSuccess) {
     run.note = desc.str() + ": " + res.message + " / " + res.uncertainty.reason;

@@ -47,7 +47,9 @@ struct CoverageRun {
 };
 
 /// One run with the default options but `refine` (off: the intervals are the
-/// ERA model's bootstrap ones).
-CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine = Refinement::kAuto);
+/// ERA model's bootstrap ones) and `method` (kRecursive and kFrequency by
+/// their own pipelines, core/methods/; the frequency method on the time data).
+CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine = Refinement::kAuto,
+                         Method method = Method::kAuto);
 
 }  // namespace loopid::testing

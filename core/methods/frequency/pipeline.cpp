@@ -105,6 +105,11 @@ FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const D
       res.detrend = means;
     }
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    res.uncertainty.reason =
+        options.uncertainty.enabled
+            ? "method frequency on FRF data: no time data for the prediction-error covariance, and the FRF fit's own "
+              "is not computed"
+            : "not requested (uncertainty off)";
     return Status::kSuccess;
   }, options.on_stage);
   return out;
@@ -154,6 +159,7 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     }
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    estimate_uncertainty(&res, identification, validation, options, prior_controller, 0, cancel, &clock);
     return Status::kSuccess;
   }, options.on_stage);
   return out;

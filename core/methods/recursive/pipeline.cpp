@@ -20,6 +20,7 @@ struct OrderRun {
   bool ran = false;           ///< the run succeeded
   std::string order_rule;     ///< how the order or indices were chosen
   std::string alpha_rule;     ///< non-empty when α came from the run
+  int markov_count = 0;       ///< Markov parameters of the run (its ARX fit is in the result; 0: no run)
 };
 
 /// α ≈ the characteristic polynomial of the identified Kalman predictor
@@ -67,6 +68,9 @@ Status order_run(const Dataset& identification, const IdentifyOptions& options, 
   res->era = p.era;
   res->identified_controller = p.identified_controller;
   if (need_order) {
+    // The order bootstrap of the uncertainty (core/okid/uncertainty.hpp) from the run's ARX fit.
+    res->arx = p.arx;
+    out->markov_count = static_cast<int>(p.markov.system.size()) - 1;
     ro->order = p.model.order();
     out->order_rule = std::string("order n = ") + std::to_string(ro->order) + " from the Hankel singular values of " +
                       to_string(p.method) + " on the same data (" + p.era_system.order_rule + ")";
@@ -96,8 +100,9 @@ void fill_result(const Dataset& identification, const RecursiveResult& rr, const
                       (options.refine == Refinement::kAuto && rr.instruments == RecursiveInstruments::kReference);
   if (refine) {
     clock.start("refine");
-    res->refinement = refine_prediction_error(identification, &res->model, options.pem, cancel, &res->operating_point,
-                                              false);
+    PemOptions po = options.pem;
+    po.keep_linearisation = po.keep_linearisation || options.uncertainty.enabled;
+    res->refinement = refine_prediction_error(identification, &res->model, po, cancel, &res->operating_point, false);
     clock.stop();
     res->refinement.message += std::string(res->refinement.message.empty() ? "" : "; ") +
                                "prediction-error refinement of the recursive model (refine " + to_string(options.refine) +
@@ -147,6 +152,10 @@ RecursiveIdentifyResult identify_recursive(const Dataset& identification, const 
     fill_result(identification, rr, options, run, cancel, clock, &res);
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
+    // The structure has no feedthrough (D = 0), nor has its refinement.
+    IdentifyOptions uo = options;
+    uo.estimate_feedthrough = false;
+    estimate_uncertainty(&res, identification, validation, uo, prior_controller, run.markov_count, cancel, &clock);
     return Status::kSuccess;
   }, options.on_stage);
   return out;
