@@ -7,7 +7,7 @@ set -euo pipefail
 packages=(
   build-essential cmake ninja-build pkg-config
   libeigen3-dev nlohmann-json3-dev libcpp-httplib-dev libspdlog-dev catch2
-  libsqlite3-dev libssl-dev zlib1g-dev libbrotli-dev
+  libsqlite3-dev libpq-dev libssl-dev zlib1g-dev libbrotli-dev
   python3 python3-numpy curl
 )
 [ "$#" -gt 0 ] && packages=("$@")

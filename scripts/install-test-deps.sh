@@ -2,13 +2,15 @@
 # Installs what only the tests need (the main job's scripts/run.sh never runs
 # this): clang-15 and libFuzzer for the fuzz targets, python3-jsonschema and
 # python3-yaml for validating responses against api/openapi.yaml, Chromium for
-# the report's browser tests, and the pinned npm tools (Redocly CLI, the
-# OpenAPI linter; puppeteer-core, which drives Chromium) into tests/.node/.
+# the report's browser tests, PostgreSQL 15 for the throwaway clusters the
+# PostgreSQL store's tests run against (scripts/pg-cluster.sh), and the pinned
+# npm tools (Redocly CLI, the OpenAPI linter; puppeteer-core, which drives
+# Chromium) into tests/.node/.
 # Node 20 and npm come with the machine; Debian's npm is not installed over them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install-deps.sh clang-15 libfuzzer-15-dev python3-jsonschema python3-yaml python3-scipy procps \
-  chromium fonts-dejavu-core
+  chromium fonts-dejavu-core postgresql-15
 
 # npm tools, pinned; installed once into tests/.node (ignored by git), in one
 # npm call (a later --no-save install would prune the other).

@@ -10,6 +10,8 @@ find_package(spdlog REQUIRED)
 find_package(SQLite3 REQUIRED)
 # SHA-256 (libcrypto uses the CPU's SHA instructions).
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+# The PostgreSQL store (Debian's libpq-dev).
+pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
 
 # api/openapi.yaml is compiled into the binary (GET /v1/openapi.yaml).
 set(LOOPID_OPENAPI_SOURCE ${CMAKE_SOURCE_DIR}/api/openapi.yaml)
@@ -33,11 +35,12 @@ add_library(loopid_server STATIC
   problem.cpp
   sha256.cpp
   upload.cpp
+  pg_store.cpp
   sqlite_store.cpp
   util.cpp
   ${LOOPID_OPENAPI_CPP})
 target_include_directories(loopid_server PUBLIC ${CMAKE_SOURCE_DIR})
-target_link_libraries(loopid_server PUBLIC loopid_api PkgConfig::HTTPLIB spdlog::spdlog SQLite::SQLite3 OpenSSL::Crypto Threads::Threads)
+target_link_libraries(loopid_server PUBLIC loopid_api PkgConfig::HTTPLIB spdlog::spdlog SQLite::SQLite3 PkgConfig::LIBPQ OpenSSL::Crypto Threads::Threads)
 target_compile_options(loopid_server PRIVATE ${LOOPID_WARNINGS})
 
 add_executable(loopid-server main.cpp)

@@ -58,6 +58,7 @@ const Option kOptions[] = {
        c->store_sync = v;
      }},
     {"--store-sync-interval", "LOOPID_STORE_SYNC_INTERVAL", [](const std::string& f, const std::string& v, ServerConfig* c) { c->store_sync_interval_ms = to_int(f, v, 10, 60000); }},
+    {"--store-pool", "LOOPID_STORE_POOL", [](const std::string& f, const std::string& v, ServerConfig* c) { c->store_pool = to_int(f, v, 1, 1000); }},
     {"--workers", "LOOPID_WORKERS", [](const std::string& f, const std::string& v, ServerConfig* c) { c->workers = to_int(f, v, 1, 1024); }},
     {"--max-upload-mb", "LOOPID_MAX_UPLOAD_MB", [](const std::string& f, const std::string& v, ServerConfig* c) { c->max_upload_mb = to_int(f, v, 1, 1 << 20); }},
     {"--api-keys", "LOOPID_API_KEYS", [](const std::string&, const std::string& v, ServerConfig* c) { c->api_keys_file = v; }},
@@ -100,6 +101,7 @@ std::string usage() {
          "                          full: a job's acceptance and end are on disk before they are answered\n"
          "                          (LOOPID_STORE_SYNC, default normal)\n"
          "  --store-sync-interval MS  background sync period of the store (default 200)\n"
+         "  --store-pool N          PostgreSQL store: pooled connections (LOOPID_STORE_POOL, default workers + 4)\n"
          "  --workers N             identification worker threads (LOOPID_WORKERS, default: hardware threads)\n"
          "  --max-upload-mb N       largest request body (LOOPID_MAX_UPLOAD_MB, default 256)\n"
          "  --api-keys FILE         require Bearer keys from FILE, one 'name:key' per line (LOOPID_API_KEYS)\n"
@@ -170,6 +172,7 @@ ServerConfig parse_config(const std::vector<std::string>& args, bool* help) {
     config.workers = static_cast<int>(std::thread::hardware_concurrency());
     if (config.workers <= 0) config.workers = 2;
   }
+  if (config.store_pool <= 0) config.store_pool = config.workers + 4;
   if (config.max_jobs_per_key <= 0) config.max_jobs_per_key = config.queue_size + config.workers;
   if (config.max_client_connections < 0) config.max_client_connections = std::max(2, config.http_threads * 3 / 4);
   if (const char* anonymous = std::getenv("LOOPID_ALLOW_ANONYMOUS"); anonymous != nullptr) {

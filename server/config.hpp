@@ -17,6 +17,10 @@ struct ServerConfig {
   /// acceptance and end are on disk before they are answered).
   std::string store_sync = "normal";
   int store_sync_interval_ms = 200;   ///< --store-sync-interval: background WAL sync period [ms]
+  /// --store-pool / LOOPID_STORE_POOL: connections of a PostgreSQL store,
+  /// shared by the workers, the lease keeper and the HTTP threads (0 =
+  /// workers + 4; one more LISTENs).
+  int store_pool = 0;
   int workers = 0;                    ///< --workers / LOOPID_WORKERS (0 = hardware threads)
   long max_upload_mb = 256;           ///< --max-upload-mb / LOOPID_MAX_UPLOAD_MB
   std::string api_keys_file;          ///< --api-keys / LOOPID_API_KEYS ("" = no auth)

@@ -127,6 +127,18 @@ void JobService::rescue(bool all_running) {
 }
 
 void JobService::start() {
+  // Jobs queued and ended by other processes sharing the store.
+  store_.subscribe([this](StoreEvent event) {
+    if (event == StoreEvent::kJobEnded) {
+      notify_job_ended();
+      return;
+    }
+    {
+      std::lock_guard<std::mutex> lock(work_mutex_);
+      ++work_signals_;
+    }
+    work_cv_.notify_all();
+  });
   rescue(store_.exclusive());
   for (int i = 0; i < options_.workers; ++i) threads_.emplace_back([this, i] { worker_loop(i); });
   keeper_ = std::thread([this] { keeper_loop(); });
@@ -271,6 +283,24 @@ void JobService::worker_loop(int index) {
   }
 }
 
+bool JobService::retry_unavailable(const std::function<bool()>& store_call) {
+  // The end of a job the worker computed is worth keeping through a short
+  // outage (a database restart): retried for up to half the lease, after
+  // which the lease may have moved on and the rescuer re-runs the job.
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(std::max(1, options_.lease_s / 2));
+  int wait_ms = 100;
+  for (;;) {
+    try {
+      return store_call();
+    } catch (const StoreUnavailable& e) {
+      if (std::chrono::steady_clock::now() + std::chrono::milliseconds(wait_ms) > give_up || hard_stop_) throw;
+      log::warn("store unavailable: retrying", {{"error", e.what()}, {"retry_in_ms", wait_ms}});
+      std::this_thread::sleep_for(std::chrono::milliseconds(wait_ms));
+      wait_ms = std::min(wait_ms * 2, 2000);
+    }
+  }
+}
+
 void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& running) {
   const std::string& lease_token = running->lease_token;
   const nlohmann::json ids = {{"job_id", job.id}, {"request_id", job.request_id}};
@@ -287,7 +317,7 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
   LapTimer timer;
   nlohmann::json phases = {{"claim", running->claim_ms}};
   auto fail = [&](JobState state, const nlohmann::json& problem) {
-    if (!store_.fail_job(job.id, lease_token, state, problem.dump(), now_ms())) {
+    if (!retry_unavailable([&] { return store_.fail_job(job.id, lease_token, state, problem.dump(), now_ms()); })) {
       log::warn("job lease lost before its end was stored", ids);
     }
   };
@@ -324,7 +354,8 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
     phases["run"] = timer.lap();
     const std::string result_text = result.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
     phases["serialize"] = timer.lap();
-    const bool finished = store_.finish_job(job.id, lease_token, result_text, now_ms());
+    const bool finished =
+        retry_unavailable([&] { return store_.finish_job(job.id, lease_token, result_text, now_ms()); });
     phases["store"] = timer.lap();
     if (finished) {
       outcome = "succeeded";
@@ -358,6 +389,20 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
   } catch (const std::invalid_argument& e) {
     outcome = "failed";
     fail(JobState::kFailed, make_problem(400, "invalid-input", "Invalid input", e.what()));
+  } catch (const StoreUnavailable& e) {
+    // The store could not serve the job's spec, dataset or end (an outage
+    // longer than the retries): not the job's fault. It goes back to the
+    // queue, or, when the store cannot take even that, the rescuer re-queues
+    // it once its lease expires.
+    outcome = "requeued";
+    auto fields = ids;
+    fields["error"] = e.what();
+    log::warn("store unavailable during the job: re-queued", fields);
+    try {
+      retry_unavailable([&] { return store_.release_job(job.id, lease_token); });
+    } catch (const std::exception& store_error) {
+      log::warn("re-queuing the job failed: its lease will expire", {{"job_id", job.id}, {"error", store_error.what()}});
+    }
   } catch (const std::exception& e) {
     outcome = "error";
     auto fields = ids;
@@ -487,6 +532,7 @@ void JobService::drain() {
 
 bool JobService::stop() {
   drain();
+  store_.subscribe(nullptr);
   hard_stop_ = true;
   running_cv_.notify_all();
   if (keeper_.joinable()) keeper_.join();

@@ -113,6 +113,8 @@ class JobService {
   void run_one(const JobRecord& job, const std::shared_ptr<Running>& running);
   void stop_running(Running& running, StopReason reason);
   void notify_job_ended();
+  /// `store_call()`, retried while the store is unavailable (StoreUnavailable) for up to lease_s / 2.
+  bool retry_unavailable(const std::function<bool()>& store_call);
   void rescue(bool all_running);
   std::shared_ptr<api::JobSpec> take_prepared(const std::string& job_id);
   void store_progress(const std::vector<std::shared_ptr<Running>>& snapshot);

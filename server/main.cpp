@@ -133,6 +133,7 @@ int main(int argc, char** argv) {
     StoreOptions store_options;
     store_options.full_sync = config.store_sync == "full";
     store_options.sync_interval_ms = config.store_sync_interval_ms;
+    store_options.pool_size = config.store_pool;
     store = open_store(config.store, store_options);
   } catch (const std::exception& e) {
     std::cerr << "loopid-server: cannot open store: " << e.what() << "\n";

@@ -14,6 +14,7 @@
 #include <limits>
 #include <stdexcept>
 
+#include "server/pg_store.hpp"
 #include "server/util.hpp"
 
 namespace loopid::server {
@@ -754,10 +755,9 @@ std::unique_ptr<JobStore> open_store(const std::string& url, const StoreOptions&
   } else if (url.rfind("sqlite:", 0) == 0) {
     path = url.substr(7);
   } else if (url.rfind("postgresql://", 0) == 0 || url.rfind("postgres://", 0) == 0) {
-    throw std::runtime_error("store URL " + url +
-                             ": the PostgreSQL store is not built into this binary; use sqlite:PATH");
+    return std::make_unique<PgStore>(url, options);
   } else {
-    throw std::runtime_error("unsupported store URL '" + url + "' (expected sqlite:PATH)");
+    throw std::runtime_error("unsupported store URL '" + url + "' (expected sqlite:PATH or postgresql://...)");
   }
   if (path.empty()) throw std::runtime_error("store URL '" + url + "' has no file path (expected sqlite:PATH)");
   return std::make_unique<SqliteStore>(path, options);

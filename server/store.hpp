@@ -12,6 +12,7 @@
 /// Times are milliseconds since the Unix epoch (UTC).
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <optional>
 #include <stdexcept>
@@ -90,8 +91,12 @@ struct StoreOptions {
   /// Acceptance and end of a job are on disk before they are answered
   /// (an fsync per commit); false: durable within sync_interval_ms.
   bool full_sync = false;
-  int sync_interval_ms = 200;  ///< background sync period [ms]
+  int sync_interval_ms = 200;  ///< background sync period [ms] (SQLite)
+  int pool_size = 6;           ///< connections of a PostgreSQL store (the listener's not counted)
 };
+
+/// What other processes sharing a store did (JobStore::subscribe).
+enum class StoreEvent { kJobQueued, kJobEnded };
 
 /// Outcome of submitting under admission limits.
 enum class AdmitResult { kCreated, kQueueFull, kOwnerLimit, kDuplicateKey };
@@ -114,6 +119,11 @@ class JobStore {
   /// Check for /readyz: the store answers, and after a failed write
   /// (StoreUnavailable) it can write again (a probe write).
   virtual bool ping() = 0;
+  /// `on_event` (empty: none) is called from a store thread whenever any
+  /// process sharing the store queued a job or ended one, so idle workers
+  /// and waiters wake without polling. A store used by one process alone
+  /// has nothing to report (the default); the JobService signals its own.
+  virtual void subscribe(std::function<void(StoreEvent)> on_event) { static_cast<void>(on_event); }
 
   /// Inserts a queued job unless the number of queued jobs is already
   /// `max_queued` or the owner already has `max_owner_active` queued+running

@@ -46,6 +46,46 @@ def scaled(seconds):
     return seconds * SLOWDOWN
 
 
+# The store under test: SQLite (default) or, with LOOPID_TEST_STORE=postgresql,
+# the throwaway PostgreSQL cluster the ctest fixture `pg.start` started
+# (its URL in $LOOPID_TEST_PG_DIR/url, or LOOPID_TEST_PG_URL). Each SQLite
+# path a test names becomes its own database there, so tests that restart a
+# server on the same store still share it.
+STORE = os.environ.get("LOOPID_TEST_STORE", "sqlite")
+_pg_databases = set()
+
+
+def pg_base_url():
+    url = os.environ.get("LOOPID_TEST_PG_URL")
+    if not url:
+        with open(os.path.join(os.environ["LOOPID_TEST_PG_DIR"], "url"), encoding="utf-8") as f:
+            url = f.read().strip()
+    return url
+
+
+def pg_url_for(db_path):
+    """A fresh PostgreSQL database for the SQLite path `db_path` (created
+    on first use), as a URL."""
+    import hashlib
+    base = pg_base_url()
+    name = "t_%d_%s" % (os.getpid(), hashlib.sha1(os.path.abspath(db_path).encode()).hexdigest()[:12])
+    if name not in _pg_databases:
+        subprocess.run(["psql", "-q", "-v", "ON_ERROR_STOP=1", base, "-c", "CREATE DATABASE %s" % name],
+                       check=True, capture_output=True)
+        _pg_databases.add(name)
+    return base.rsplit("/", 1)[0] + "/" + name
+
+
+def store_url(db_path):
+    """The --store URL of the store under test for the SQLite path `db_path`."""
+    return pg_url_for(db_path) if STORE == "postgresql" else "sqlite:" + db_path
+
+
+def sqlite_only(reason):
+    """Skips a test of the SQLite file itself when the suite runs on PostgreSQL."""
+    return unittest.skipIf(STORE == "postgresql", "SQLite store only: " + reason)
+
+
 def server_binary():
     path = os.environ.get("LOOPID_SERVER")
     if path:
@@ -61,7 +101,8 @@ class Server:
     """A loopid-server child process. `start()` waits for its
     'listening on http://HOST:PORT' line."""
 
-    def __init__(self, workdir=None, db=None, args=(), env=None):
+    def __init__(self, workdir=None, db=None, args=(), env=None, store=None):
+        self.store = store  # a --store URL instead of the store under test
         self.own_dir = workdir is None
         self.workdir = workdir or tempfile.mkdtemp(prefix="loopid-svc-")
         self.db = db or os.path.join(self.workdir, "store", "loopid.db")
@@ -81,7 +122,7 @@ class Server:
         self.log_index += 1
         self.log_path = os.path.join(self.workdir, "server-%d.log" % self.log_index)
         self.log_file = open(self.log_path, "wb")
-        cmd = [server_binary(), "--listen", "127.0.0.1:0", "--store", "sqlite:" + self.db] + self.args
+        cmd = [server_binary(), "--listen", "127.0.0.1:0", "--store", self.store or store_url(self.db)] + self.args
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.log_file, env=self.env, cwd=self.workdir)
         deadline = time.time() + scaled(timeout)
         line = b""

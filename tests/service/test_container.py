@@ -1,8 +1,9 @@
 """The container build steps, exercised without a Docker engine: the
 Dockerfile's shape (Debian bookworm only, multi-stage, non-root, health
-check), its package lists known to this Debian's apt, the proxy limits, and
+check), its package lists known to this Debian's apt, the proxy limits,
 scripts/container-build.sh (the script the image build runs) smoke-testing
-the built server."""
+the built server, and the replicas' compose file (three servers on one
+PostgreSQL store behind the proxy) read statically."""
 
 import os
 import re
@@ -10,6 +11,7 @@ import shutil
 import subprocess
 import tempfile
 import unittest
+from urllib.parse import urlsplit
 
 from service_common import ROOT, server_binary
 
@@ -20,6 +22,29 @@ SCRIPT = os.path.join(ROOT, "scripts", "container-build.sh")
 def read(*parts):
     with open(os.path.join(*parts), encoding="utf-8") as f:
         return f.read()
+
+
+def apt_install_names(dockerfile):
+    """The package names of every `apt-get install` in a Dockerfile."""
+    text = dockerfile.replace("\\\n", " ")
+    names = []
+    for args in re.findall(r"apt-get\s+install\s+([^&;|\n]*)", text):
+        names += [word for word in args.split() if not word.startswith("-")]
+    return names
+
+
+def environment(service):
+    env = service.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) for item in env)
+    return env
+
+
+def nginx_without_upstream(text):
+    """nginx.conf's directives, comments and the upstream block left out."""
+    text = re.sub(r"(?m)^\s*#.*$", "", text)
+    text = re.sub(r"upstream\s+loopid\s*\{[^}]*\}", "", text)
+    return [line.strip() for line in text.splitlines() if line.strip()]
 
 
 class Container(unittest.TestCase):
@@ -65,6 +90,81 @@ class Container(unittest.TestCase):
         self.assertRegex(nginx, r"client_body_timeout\s+\d+s;")
         self.assertIn("proxy_request_buffering on;", nginx)
         self.assertEqual(nginx.count("{"), nginx.count("}"))
+
+    def assertDebianPackages(self, names, what):
+        if shutil.which("apt-cache") is None:
+            return
+        p = subprocess.run(["apt-cache", "show", "--no-all-versions"] + names, capture_output=True, text=True)
+        self.assertEqual(p.returncode, 0, "%s: %s" % (what, p.stderr))
+        found = set(re.findall(r"(?m)^Package: (\S+)", p.stdout))
+        self.assertEqual(set(names) - found, set(), what)
+
+    def test_replicas_compose(self):
+        try:
+            import yaml
+        except ImportError:
+            self.skipTest("no python3-yaml")
+        doc = yaml.safe_load(read(DOCKER, "compose.replicas.yaml"))
+        services = doc["services"]
+        replicas = sorted(name for name in services if name.startswith("loopid"))
+        self.assertEqual(replicas, ["loopid-1", "loopid-2", "loopid-3"])
+        self.assertIn("loopid_pgpass", doc["secrets"])
+        self.assertEqual(doc["secrets"]["loopid_pgpass"]["file"], "./pgpass")
+        self.assertIn("docker/pgpass", read(ROOT, ".gitignore").split())
+
+        for name in replicas:
+            service = services[name]
+            self.assertEqual(service["build"]["dockerfile"], "docker/Dockerfile", name)
+            self.assertEqual(service["build"]["target"], "runtime", name)
+            env = environment(service)
+            url = urlsplit(env["LOOPID_STORE"])
+            self.assertEqual(url.scheme, "postgresql", name)
+            self.assertEqual((url.hostname, url.port, url.path, url.username), ("postgres", 5432, "/loopid", "loopid"),
+                             name)
+            self.assertIsNone(url.password, "%s: the password belongs in PGPASSFILE, not the URL" % name)
+            self.assertEqual(env["PGPASSFILE"], "/run/secrets/loopid_pgpass", name)
+            self.assertIn("loopid_pgpass", service["secrets"], name)
+            self.assertEqual(env["LOOPID_API_KEYS"], "/run/secrets/loopid_api_keys", name)
+            self.assertEqual(env["LOOPID_MAX_CLIENT_CONNECTIONS"], "0", name)
+            # The store is the database: no volume (shared or not) for a SQLite file.
+            self.assertEqual(service.get("volumes", []), [], name)
+            self.assertTrue(service.get("read_only"), name)
+            self.assertEqual(service["depends_on"]["postgres"]["condition"], "service_healthy", name)
+
+        postgres = services["postgres"]
+        self.assertEqual(postgres["build"]["dockerfile"], "docker/Dockerfile.postgres")
+        self.assertIn("pg_isready", " ".join(postgres["healthcheck"]["test"]))
+        self.assertIn("loopid_pgpass", postgres["secrets"])
+        self.assertNotIn("ports", postgres, "the database is reached on the compose network only")
+        self.assertTrue(any(v.endswith(":/var/lib/postgresql/data") for v in postgres["volumes"]))
+
+        proxy = services["proxy"]
+        self.assertEqual(proxy["build"]["target"], "proxy")
+        self.assertIn("./nginx.replicas.conf:/etc/nginx/nginx.conf:ro", proxy["volumes"])
+        self.assertEqual({name: d["condition"] for name, d in proxy["depends_on"].items()},
+                         {name: "service_healthy" for name in replicas})
+
+        nginx = read(DOCKER, "nginx.replicas.conf")
+        upstream = re.search(r"upstream\s+loopid\s*\{([^}]*)\}", nginx).group(1)
+        servers = re.findall(r"(?m)^\s*server\s+(\S+?)(?:\s[^;]*)?;", upstream)
+        self.assertEqual(servers, ["%s:8080" % name for name in replicas])
+        # Everything else as in nginx.conf: the same limits.
+        self.assertEqual(nginx_without_upstream(nginx), nginx_without_upstream(read(DOCKER, "nginx.conf")))
+        self.assertEqual(nginx.count("{"), nginx.count("}"))
+
+        dockerfile = read(DOCKER, "Dockerfile.postgres")
+        froms = re.findall(r"(?m)^FROM\s+(\S+)", dockerfile)
+        self.assertTrue(froms)
+        for image in froms:
+            self.assertTrue(image.startswith("debian:bookworm"), image)
+        names = apt_install_names(dockerfile)
+        self.assertIn("postgresql-15", names)
+        self.assertDebianPackages(names, "Dockerfile.postgres")
+        self.assertRegex(dockerfile, r"(?m)^HEALTHCHECK ")
+        for word in ("curl ", "wget ", "pip ", "git clone", "ADD http"):
+            self.assertNotIn(word, dockerfile)
+        for source in re.findall(r"(?m)^COPY\s+(\S+)", dockerfile):
+            self.assertTrue(os.path.exists(os.path.join(ROOT, source)), source)
 
     def test_build_script_smoke(self):
         env = dict(os.environ, BUILD_DIR=os.path.dirname(server_binary()))

@@ -17,7 +17,7 @@ import time
 import unittest
 import zlib
 
-from service_common import Server, ServiceTest, check_response, small_csv
+from service_common import Server, ServiceTest, check_response, small_csv, sqlite_only
 
 HANG = 20.0            # seconds: no case may take longer to be answered or closed
 SMALL_REPLY = 4096     # bytes: an error reply never grows with the input
@@ -555,6 +555,7 @@ class DiskFull(unittest.TestCase):
     fails too), nothing is half-stored; once the limit is lifted, /readyz is
     200 again and submissions succeed."""
 
+    @sqlite_only("the file size limit applies to the SQLite file; PostgreSQL's outage is test_replicas.py's")
     def test_disk_full_503_then_recovers(self):
         server = Server(args=("--workers", "1")).start()
         try:

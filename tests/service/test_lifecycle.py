@@ -10,7 +10,8 @@ import tempfile
 import time
 import unittest
 
-from service_common import Server, ServiceTest, check_raw, gen_data, main, scaled, server_binary, small_csv
+from service_common import (STORE, Server, ServiceTest, check_raw, gen_data, main, scaled, server_binary, small_csv,
+                            sqlite_only)
 
 # A job that takes several seconds (markov_order 600 on 200 000 samples:
 # ~25 s alone on one core) and passes a cancellation checkpoint every
@@ -231,6 +232,8 @@ class Lifecycle(unittest.TestCase):
         self.assertTrue(reparsed and reparsed[0]["phases_ms"].get("reparsed"), reparsed)
         self.assertEqual(s2.stop(), 0)
 
+    @sqlite_only("a restarted server re-queues the running jobs of the store it owns at once; on PostgreSQL "
+                 "another replica re-queues them when their lease expires (test_replicas.py)")
     def test_kill9_mid_job_is_rescued_with_attempt_2(self):
         s = self.server("--workers", "1")
         # A job long enough to be killed mid-run, short enough to finish again.
@@ -329,6 +332,8 @@ class Lifecycle(unittest.TestCase):
         self.assertIn("/no/such/keys", err)
         err = self.run_server_expect_failure([], env={"LOOPID_LISTEN": "127.0.0.1:99999"})
         self.assertIn("LOOPID_LISTEN", err)
+        if STORE != "sqlite":
+            return  # the rest is about the SQLite file
         # Two servers on one SQLite file: the second refuses.
         db = os.path.join(self.dir, "shared", "loopid.db")
         first = self.server("--workers", "1", db=db)

@@ -1,0 +1,669 @@
+#include "server/pg_store.hpp"
+
+#include <libpq-fe.h>
+#include <sys/select.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <cstring>
+#include <stdexcept>
+
+#include "server/log.hpp"
+#include "server/util.hpp"
+
+namespace loopid::server {
+
+namespace {
+
+constexpr const char* kChannel = "loopid_jobs";
+/// Advisory lock keys (an arbitrary pair of constants of this program).
+constexpr std::int64_t kMigrationLock = 0x6c6f6f7069640001;  // "loopid" 1
+constexpr std::int64_t kAdmissionLock = 0x6c6f6f7069640002;  // "loopid" 2
+
+/// SQLSTATE classes of conditions that pass (the request may be retried):
+/// 08 connection exception, 53 insufficient resources, 57 operator
+/// intervention (shutdown, cannot connect now), 25006 read-only, 40001/40P01
+/// serialisation failure and deadlock.
+bool transient_sqlstate(const char* state) {
+  if (state == nullptr) return true;  // no result: the connection failed
+  const std::string s(state);
+  return s.rfind("08", 0) == 0 || s.rfind("53", 0) == 0 || s.rfind("57", 0) == 0 || s == "25006" || s == "40001" ||
+         s == "40P01";
+}
+
+/// Schema versions, applied in order; each recorded in loopid_schema.
+const char* const kMigrations[] = {
+    // 1: jobs, specs and their payloads, results, datasets; the clock; the
+    // state-change notification.
+    R"sql(
+CREATE FUNCTION loopid_now_ms() RETURNS bigint LANGUAGE sql VOLATILE AS
+  $$ SELECT (extract(epoch FROM clock_timestamp()) * 1000)::bigint $$;
+CREATE TABLE jobs (
+  seq bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
+  id text NOT NULL UNIQUE,
+  owner text NOT NULL,
+  state text NOT NULL,
+  request_id text NOT NULL DEFAULT '',
+  idempotency_key text,
+  body_sha256 text NOT NULL DEFAULT '',
+  created_at bigint NOT NULL,
+  started_at bigint,
+  finished_at bigint,
+  progress double precision NOT NULL DEFAULT 0,
+  attempt integer NOT NULL DEFAULT 1,
+  timeout_s double precision NOT NULL,
+  cancel_requested boolean NOT NULL DEFAULT false,
+  error text,
+  lease_owner text,
+  lease_token text,
+  lease_expires_at bigint
+);
+CREATE UNIQUE INDEX jobs_idempotency ON jobs(owner, idempotency_key) WHERE idempotency_key IS NOT NULL;
+CREATE INDEX jobs_queued_seq ON jobs(seq) WHERE state = 'queued';
+CREATE INDEX jobs_running_expiry ON jobs(lease_expires_at) WHERE state = 'running';
+CREATE INDEX jobs_owner_seq ON jobs(owner, seq);
+CREATE INDEX jobs_state ON jobs(state);
+CREATE TABLE job_specs (
+  job_id text PRIMARY KEY REFERENCES jobs(id),
+  spec text NOT NULL
+);
+CREATE TABLE job_payloads (
+  job_id text NOT NULL REFERENCES jobs(id),
+  pointer text NOT NULL,
+  body bytea NOT NULL,
+  PRIMARY KEY (job_id, pointer)
+);
+CREATE TABLE results (
+  job_id text PRIMARY KEY REFERENCES jobs(id),
+  result text NOT NULL,
+  created_at bigint NOT NULL
+);
+CREATE TABLE datasets (
+  id text PRIMARY KEY,
+  owner text NOT NULL,
+  sha256 text NOT NULL,
+  content_type text NOT NULL,
+  body bytea NOT NULL,
+  meta text NOT NULL,
+  created_at bigint NOT NULL,
+  UNIQUE (owner, sha256)
+);
+CREATE FUNCTION loopid_notify_state() RETURNS trigger LANGUAGE plpgsql AS $$
+BEGIN
+  IF TG_OP = 'INSERT' OR NEW.state IS DISTINCT FROM OLD.state THEN
+    IF NEW.state <> 'running' THEN
+      PERFORM pg_notify('loopid_jobs', NEW.state);
+    END IF;
+  END IF;
+  RETURN NULL;
+END $$;
+CREATE TRIGGER jobs_notify AFTER INSERT OR UPDATE OF state ON jobs
+  FOR EACH ROW EXECUTE FUNCTION loopid_notify_state();
+)sql",
+};
+
+constexpr const char* kJobColumns =
+    "seq, id, owner, state, request_id, COALESCE(idempotency_key, ''), body_sha256, created_at, started_at, "
+    "finished_at, progress, attempt, timeout_s, cancel_requested, COALESCE(error, ''), COALESCE(lease_owner, ''), "
+    "COALESCE(lease_token, ''), lease_expires_at";
+
+/// A PGresult owned.
+class Result {
+ public:
+  explicit Result(PGresult* r = nullptr) : r_(r) {}
+  ~Result() { PQclear(r_); }
+  Result(Result&& o) noexcept : r_(o.r_) { o.r_ = nullptr; }
+  Result& operator=(Result&& o) noexcept {
+    std::swap(r_, o.r_);
+    return *this;
+  }
+  Result(const Result&) = delete;
+  Result& operator=(const Result&) = delete;
+  PGresult* get() const { return r_; }
+  int rows() const { return PQntuples(r_); }
+  bool null(int row, int col) const { return PQgetisnull(r_, row, col) != 0; }
+  std::string text(int row, int col) const {
+    return std::string(PQgetvalue(r_, row, col), static_cast<std::size_t>(PQgetlength(r_, row, col)));
+  }
+  std::int64_t int64(int row, int col) const { return std::strtoll(PQgetvalue(r_, row, col), nullptr, 10); }
+  double real(int row, int col) const { return std::strtod(PQgetvalue(r_, row, col), nullptr); }
+  bool boolean(int row, int col) const { return PQgetvalue(r_, row, col)[0] == 't'; }
+  std::optional<std::int64_t> optional_int64(int row, int col) const {
+    if (null(row, col)) return std::nullopt;
+    return int64(row, col);
+  }
+  /// Rows changed by an UPDATE/INSERT/DELETE.
+  long changed() const { return std::strtol(PQcmdTuples(r_), nullptr, 10); }
+
+ private:
+  PGresult* r_;
+};
+
+/// A parameter: text (format 0, NUL-terminated) or bytes (format 1, bytea).
+struct Param {
+  std::string value;
+  bool null = false, binary = false;
+  const std::string* large = nullptr;  ///< bytes not copied (outlives the call)
+};
+Param text(std::string v) { return Param{std::move(v), false, false, nullptr}; }
+Param optional_text(const std::string& v) { return v.empty() ? Param{{}, true, false, nullptr} : text(v); }
+Param number(std::int64_t v) { return text(std::to_string(v)); }
+Param real(double v) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return text(buf);
+}
+Param bytes(const std::string& v) { return Param{{}, false, true, &v}; }
+Param large_text(const std::string& v) { return Param{{}, false, false, &v}; }
+
+JobRecord read_job(const Result& r, int row) {
+  JobRecord job;
+  job.seq = r.int64(row, 0);
+  job.id = r.text(row, 1);
+  job.owner = r.text(row, 2);
+  job.state = job_state_from_string(r.text(row, 3)).value_or(JobState::kFailed);
+  job.request_id = r.text(row, 4);
+  job.idempotency_key = r.text(row, 5);
+  job.body_sha256 = r.text(row, 6);
+  job.created_at = r.int64(row, 7);
+  job.started_at = r.optional_int64(row, 8);
+  job.finished_at = r.optional_int64(row, 9);
+  job.progress = r.real(row, 10);
+  job.attempt = static_cast<int>(r.int64(row, 11));
+  job.timeout_s = r.real(row, 12);
+  job.cancel_requested = r.boolean(row, 13);
+  job.error = r.text(row, 14);
+  job.lease_owner = r.text(row, 15);
+  job.lease_token = r.text(row, 16);
+  job.lease_expires_at = r.optional_int64(row, 17);
+  return job;
+}
+
+PGconn* connect(const std::string& url) {
+  // connect_timeout first: a value in the URL overrides it (expand_dbname).
+  const char* keys[] = {"connect_timeout", "fallback_application_name", "dbname", nullptr};
+  const char* values[] = {"5", "loopid-server", url.c_str(), nullptr};
+  PGconn* conn = PQconnectdbParams(keys, values, 1);
+  return conn;
+}
+
+/// host name and process id: who applied a migration.
+std::string process_name() {
+  char host[256] = {};
+  ::gethostname(host, sizeof host - 1);
+  return std::string(host) + " pid " + std::to_string(::getpid());
+}
+
+std::string connection_error(PGconn* conn) {
+  std::string m = conn != nullptr ? PQerrorMessage(conn) : "out of memory";
+  while (!m.empty() && (m.back() == '\n' || m.back() == ' ')) m.pop_back();
+  return m;
+}
+
+}  // namespace
+
+/// A pooled connection for one call: statements, transactions, and the
+/// mapping of failures to StoreUnavailable / runtime_error.
+class PgStore::Connection {
+ public:
+  explicit Connection(PgStore& store) : store_(store), conn_(store.acquire()) {}
+  ~Connection() {
+    if (in_transaction_) static_cast<void>(PQexec(conn_, "ROLLBACK"));
+    store_.give_back(conn_);
+  }
+  Connection(const Connection&) = delete;
+  Connection& operator=(const Connection&) = delete;
+
+  Result exec(const char* sql, const std::vector<Param>& params = {}, bool binary_result = false) {
+    std::vector<const char*> values(params.size());
+    std::vector<int> lengths(params.size()), formats(params.size());
+    for (std::size_t i = 0; i < params.size(); ++i) {
+      const Param& p = params[i];
+      const std::string& v = p.large != nullptr ? *p.large : p.value;
+      values[i] = p.null ? nullptr : v.c_str();
+      lengths[i] = static_cast<int>(v.size());
+      formats[i] = p.binary ? 1 : 0;
+    }
+    Result r(PQexecParams(conn_, sql, static_cast<int>(params.size()), nullptr, values.data(), lengths.data(),
+                          formats.data(), binary_result ? 1 : 0));
+    const ExecStatusType st = PQresultStatus(r.get());
+    if (st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK) return r;
+    fail(r.get(), sql);
+  }
+  /// Several statements, no parameters (the simple query protocol).
+  void exec_script(const char* sql) {
+    Result r(PQexec(conn_, sql));
+    if (PQresultStatus(r.get()) != PGRES_COMMAND_OK && PQresultStatus(r.get()) != PGRES_TUPLES_OK) fail(r.get(), sql);
+  }
+  void begin() {
+    exec("BEGIN");
+    in_transaction_ = true;
+  }
+  void commit() {
+    exec("COMMIT");
+    in_transaction_ = false;
+  }
+ private:
+  [[noreturn]] void fail(PGresult* r, const char* sql) {
+    const char* state = r != nullptr ? PQresultErrorField(r, PG_DIAG_SQLSTATE) : nullptr;
+    std::string message = r != nullptr ? PQresultErrorMessage(r) : "";
+    if (message.empty()) message = connection_error(conn_);
+    while (!message.empty() && (message.back() == '\n' || message.back() == ' ')) message.pop_back();
+    std::string what = std::string("postgresql: ") + message;
+    const std::string first(sql, std::min<std::size_t>(std::strlen(sql), 40));
+    what += " (in: " + first + (std::strlen(sql) > 40 ? "...)" : ")");
+    if (PQstatus(conn_) != CONNECTION_OK || transient_sqlstate(state)) {
+      store_.failed_ = true;
+      throw StoreUnavailable(what);
+    }
+    throw std::runtime_error(what);
+  }
+
+  PgStore& store_;
+  PGconn* conn_;
+  bool in_transaction_ = false;
+};
+
+PgStore::PgStore(const std::string& url, const StoreOptions& options) : url_(url), options_(options) {
+  const int size = std::max(1, options.pool_size);
+  for (int i = 0; i < size; ++i) {
+    PGconn* c = connect(url_);
+    if (PQstatus(c) != CONNECTION_OK) {
+      const std::string why = connection_error(c);
+      PQfinish(c);
+      for (PGconn* o : all_) PQfinish(o);
+      throw std::runtime_error("cannot connect to PostgreSQL: " + why);
+    }
+    all_.push_back(c);
+    idle_.push_back(c);
+  }
+  try {
+    migrate();
+  } catch (const std::exception& e) {
+    for (PGconn* o : all_) PQfinish(o);
+    throw std::runtime_error(std::string("cannot migrate the PostgreSQL store: ") + e.what());
+  }
+  listener_ = std::thread([this] { listener_loop(); });
+}
+
+PgStore::~PgStore() {
+  stop_ = true;
+  if (listener_.joinable()) listener_.join();
+  for (PGconn* c : all_) PQfinish(c);
+}
+
+PGconn* PgStore::acquire() {
+  PGconn* c = nullptr;
+  {
+    std::unique_lock<std::mutex> lock(pool_mutex_);
+    if (!pool_cv_.wait_for(lock, std::chrono::seconds(30), [&] { return !idle_.empty(); }))
+      throw StoreUnavailable("postgresql: no pooled connection free for 30 s (raise --store-pool)");
+    c = idle_.back();
+    idle_.pop_back();
+  }
+  if (PQstatus(c) != CONNECTION_OK) {
+    PQreset(c);
+    if (PQstatus(c) != CONNECTION_OK) {
+      const std::string why = connection_error(c);
+      give_back(c);
+      failed_ = true;
+      throw StoreUnavailable("postgresql: cannot reconnect: " + why);
+    }
+  }
+  return c;
+}
+
+void PgStore::give_back(PGconn* conn) {
+  {
+    std::lock_guard<std::mutex> lock(pool_mutex_);
+    idle_.push_back(conn);
+  }
+  pool_cv_.notify_one();
+}
+
+void PgStore::migrate() {
+  Connection c(*this);
+  c.begin();
+  // Serialises replicas starting at once: the second waits here, then
+  // finds every version applied.
+  c.exec("SELECT pg_advisory_xact_lock($1)", {number(kMigrationLock)});
+  c.exec("SET LOCAL client_min_messages = warning");
+  c.exec(
+      "CREATE TABLE IF NOT EXISTS loopid_schema (version integer PRIMARY KEY, applied_at timestamptz NOT NULL "
+      "DEFAULT now(), applied_by text NOT NULL)");
+  const Result v = c.exec("SELECT COALESCE(max(version), 0) FROM loopid_schema");
+  const std::int64_t version = v.int64(0, 0);
+  const std::int64_t latest = static_cast<std::int64_t>(sizeof(kMigrations) / sizeof(kMigrations[0]));
+  if (version > latest)
+    throw std::runtime_error("schema version " + std::to_string(version) + " is newer than this program (" +
+                             std::to_string(latest) + ")");
+  for (std::int64_t k = version; k < latest; ++k) {
+    c.exec_script(kMigrations[k]);
+    c.exec("INSERT INTO loopid_schema (version, applied_by) VALUES ($1, $2)",
+           {number(k + 1), text(process_name())});
+  }
+  c.commit();
+  if (version < latest)
+    log::info("PostgreSQL store migrated", {{"from_version", version}, {"to_version", latest}});
+}
+
+void PgStore::subscribe(std::function<void(StoreEvent)> on_event) {
+  std::lock_guard<std::mutex> lock(subscriber_mutex_);
+  subscriber_ = std::move(on_event);
+}
+
+void PgStore::listener_loop() {
+  PGconn* conn = nullptr;
+  int backoff_ms = 100;
+  auto deliver = [&](StoreEvent e) {
+    std::lock_guard<std::mutex> lock(subscriber_mutex_);
+    if (subscriber_) subscriber_(e);
+  };
+  while (!stop_) {
+    if (conn == nullptr || PQstatus(conn) != CONNECTION_OK) {
+      if (conn != nullptr) PQfinish(conn);
+      conn = connect(url_);
+      bool ok = PQstatus(conn) == CONNECTION_OK;
+      if (ok) {
+        Result r(PQexec(conn, (std::string("LISTEN ") + kChannel).c_str()));
+        ok = PQresultStatus(r.get()) == PGRES_COMMAND_OK;
+      }
+      if (!ok) {
+        for (int waited = 0; waited < backoff_ms && !stop_; waited += 50)
+          std::this_thread::sleep_for(std::chrono::milliseconds(50));
+        backoff_ms = std::min(backoff_ms * 2, 2000);
+        continue;
+      }
+      backoff_ms = 100;
+      // Events may have been missed while not listening.
+      deliver(StoreEvent::kJobQueued);
+      deliver(StoreEvent::kJobEnded);
+    }
+    const int fd = PQsocket(conn);
+    fd_set set;
+    FD_ZERO(&set);
+    FD_SET(fd, &set);
+    timeval tv{0, 200000};
+    const int ready = ::select(fd + 1, &set, nullptr, nullptr, &tv);
+    if (ready < 0) continue;
+    if (ready > 0 && PQconsumeInput(conn) == 0) continue;  // broken: reconnect above
+    bool queued = false, ended = false;
+    while (PGnotify* n = PQnotifies(conn)) {
+      (std::strcmp(n->extra, "queued") == 0 ? queued : ended) = true;
+      PQfreemem(n);
+    }
+    if (queued) deliver(StoreEvent::kJobQueued);
+    if (ended) deliver(StoreEvent::kJobEnded);
+  }
+  if (conn != nullptr) PQfinish(conn);
+}
+
+bool PgStore::ping() {
+  try {
+    Connection c(*this);
+    c.exec("SELECT 1");
+    if (failed_) {
+      // Ready again only when the database takes a write.
+      c.exec("SELECT pg_advisory_xact_lock($1)", {number(kAdmissionLock)});
+      failed_ = false;
+    }
+    return true;
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
+AdmitResult PgStore::create_job(const NewJob& job, int max_queued, int max_owner_active) {
+  Connection c(*this);
+  c.begin();
+  // The limits are counted and the job inserted under one lock across replicas.
+  c.exec("SELECT pg_advisory_xact_lock($1)", {number(kAdmissionLock)});
+  if (!job.idempotency_key.empty()) {
+    const Result r = c.exec("SELECT 1 FROM jobs WHERE owner = $1 AND idempotency_key = $2",
+                            {text(job.owner), text(job.idempotency_key)});
+    if (r.rows() > 0) return AdmitResult::kDuplicateKey;
+  }
+  if (c.exec("SELECT count(*) FROM jobs WHERE state = 'queued'").int64(0, 0) >= max_queued)
+    return AdmitResult::kQueueFull;
+  if (c.exec("SELECT count(*) FROM jobs WHERE owner = $1 AND state IN ('queued', 'running')", {text(job.owner)})
+          .int64(0, 0) >= max_owner_active)
+    return AdmitResult::kOwnerLimit;
+  // The unique index decides between two submissions of one key.
+  const Result ins = c.exec(
+      "INSERT INTO jobs (id, owner, state, request_id, idempotency_key, body_sha256, created_at, timeout_s) "
+      "VALUES ($1, $2, 'queued', $3, $4, $5, loopid_now_ms(), $6) ON CONFLICT DO NOTHING",
+      {text(job.id), text(job.owner), text(job.request_id), optional_text(job.idempotency_key), text(job.body_sha256),
+       real(job.timeout_s)});
+  if (ins.changed() != 1) return AdmitResult::kDuplicateKey;
+  c.exec("INSERT INTO job_specs (job_id, spec) VALUES ($1, $2)", {text(job.id), large_text(job.spec)});
+  for (const auto& payload : job.payloads)
+    c.exec("INSERT INTO job_payloads (job_id, pointer, body) VALUES ($1, $2, $3)",
+           {text(job.id), text(payload.pointer), bytes(payload.text)});
+  c.commit();
+  return AdmitResult::kCreated;
+}
+
+std::optional<JobRecord> PgStore::get_job(const std::string& id) {
+  Connection c(*this);
+  const Result r = c.exec((std::string("SELECT ") + kJobColumns + " FROM jobs WHERE id = $1").c_str(), {text(id)});
+  if (r.rows() == 0) return std::nullopt;
+  return read_job(r, 0);
+}
+
+std::optional<std::string> PgStore::get_spec(const std::string& id) {
+  Connection c(*this);
+  const Result r = c.exec("SELECT spec FROM job_specs WHERE job_id = $1", {text(id)});
+  if (r.rows() == 0) return std::nullopt;
+  return r.text(0, 0);
+}
+
+std::vector<SpecPayload> PgStore::get_spec_payloads(const std::string& id) {
+  Connection c(*this);
+  // Binary results: the bytea comes back as its bytes, text as its bytes.
+  const Result r = c.exec("SELECT pointer, body FROM job_payloads WHERE job_id = $1 ORDER BY pointer", {text(id)}, true);
+  std::vector<SpecPayload> out;
+  for (int i = 0; i < r.rows(); ++i) out.push_back({r.text(i, 0), r.text(i, 1)});
+  return out;
+}
+
+std::optional<JobRecord> PgStore::find_by_idempotency_key(const std::string& owner, const std::string& key) {
+  Connection c(*this);
+  const Result r = c.exec((std::string("SELECT ") + kJobColumns + " FROM jobs WHERE owner = $1 AND idempotency_key = $2").c_str(),
+                          {text(owner), text(key)});
+  if (r.rows() == 0) return std::nullopt;
+  return read_job(r, 0);
+}
+
+ListPage PgStore::list_jobs(const ListQuery& query) {
+  Connection c(*this);
+  std::string sql = std::string("SELECT ") + kJobColumns + " FROM jobs WHERE seq < $1";
+  std::vector<Param> params{number(query.before_seq.value_or(INT64_MAX))};
+  if (!query.all_owners) {
+    params.push_back(text(query.owner));
+    sql += " AND owner = $" + std::to_string(params.size());
+  }
+  if (query.state) {
+    params.push_back(text(to_string(*query.state)));
+    sql += " AND state = $" + std::to_string(params.size());
+  }
+  params.push_back(number(query.page_size + 1));
+  sql += " ORDER BY seq DESC LIMIT $" + std::to_string(params.size());
+  const Result r = c.exec(sql.c_str(), params);
+  ListPage page;
+  for (int i = 0; i < r.rows(); ++i) page.jobs.push_back(read_job(r, i));
+  if (page.jobs.size() > static_cast<std::size_t>(query.page_size)) {
+    page.jobs.pop_back();
+    page.next_before_seq = page.jobs.back().seq;
+  }
+  return page;
+}
+
+std::map<JobState, std::int64_t> PgStore::count_by_state() {
+  Connection c(*this);
+  std::map<JobState, std::int64_t> counts;
+  for (JobState st : {JobState::kQueued, JobState::kRunning, JobState::kSucceeded, JobState::kFailed,
+                      JobState::kCancelled})
+    counts[st] = 0;
+  const Result r = c.exec("SELECT state, count(*) FROM jobs GROUP BY state");
+  for (int i = 0; i < r.rows(); ++i)
+    if (auto st = job_state_from_string(r.text(i, 0))) counts[*st] = r.int64(i, 1);
+  return counts;
+}
+
+std::optional<JobRecord> PgStore::claim_next(const Lease& lease, std::int64_t now) {
+  Connection c(*this);
+  const Result r = c.exec(
+      (std::string("UPDATE jobs SET state = 'running', started_at = loopid_now_ms(), progress = 0, lease_owner = $1, "
+                   "lease_token = $2, lease_expires_at = loopid_now_ms() + $3 WHERE seq = (SELECT seq FROM jobs "
+                   "WHERE state = 'queued' ORDER BY seq LIMIT 1 FOR UPDATE SKIP LOCKED) RETURNING ") +
+       kJobColumns)
+          .c_str(),
+      {text(lease.owner), text(lease.token), number(std::max<std::int64_t>(0, lease.expires_at - now))});
+  if (r.rows() == 0) return std::nullopt;
+  return read_job(r, 0);
+}
+
+bool PgStore::heartbeat(const std::string& job_id, const std::string& lease_token, std::int64_t new_expiry,
+                        bool* cancel_requested) {
+  Connection c(*this);
+  const Result r = c.exec(
+      "UPDATE jobs SET lease_expires_at = loopid_now_ms() + $3 WHERE id = $1 AND state = 'running' AND "
+      "lease_token = $2 RETURNING cancel_requested",
+      {text(job_id), text(lease_token), number(std::max<std::int64_t>(0, new_expiry - now_ms()))});
+  if (r.rows() == 0) return false;
+  if (cancel_requested != nullptr) *cancel_requested = r.boolean(0, 0);
+  return true;
+}
+
+void PgStore::set_progress(const std::string& job_id, const std::string& lease_token, double progress) {
+  Connection c(*this);
+  c.exec("UPDATE jobs SET progress = $3 WHERE id = $1 AND state = 'running' AND lease_token = $2",
+         {text(job_id), text(lease_token), real(progress)});
+}
+
+bool PgStore::finish_job(const std::string& job_id, const std::string& lease_token, const std::string& result,
+                         std::int64_t /*now*/) {
+  Connection c(*this);
+  c.begin();
+  const Result u = c.exec(
+      "UPDATE jobs SET state = 'succeeded', finished_at = loopid_now_ms(), progress = 1, error = NULL, "
+      "lease_owner = NULL, lease_token = NULL, lease_expires_at = NULL WHERE id = $1 AND state = 'running' AND "
+      "lease_token = $2",
+      {text(job_id), text(lease_token)});
+  if (u.changed() != 1) return false;
+  // A result is written once per job: a re-run after a lost lease cannot add a second one.
+  c.exec("INSERT INTO results (job_id, result, created_at) VALUES ($1, $2, loopid_now_ms()) ON CONFLICT DO NOTHING",
+         {text(job_id), large_text(result)});
+  c.commit();
+  return true;
+}
+
+bool PgStore::fail_job(const std::string& job_id, const std::string& lease_token, JobState final_state,
+                       const std::string& problem, std::int64_t /*now*/) {
+  Connection c(*this);
+  return c.exec(
+              "UPDATE jobs SET state = $3, finished_at = loopid_now_ms(), error = $4, lease_owner = NULL, "
+              "lease_token = NULL, lease_expires_at = NULL WHERE id = $1 AND state = 'running' AND lease_token = $2",
+              {text(job_id), text(lease_token), text(to_string(final_state)), text(problem)})
+             .changed() == 1;
+}
+
+bool PgStore::release_job(const std::string& job_id, const std::string& lease_token) {
+  Connection c(*this);
+  return c.exec(
+              "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, started_at = NULL, "
+              "lease_owner = NULL, lease_token = NULL, lease_expires_at = NULL WHERE id = $1 AND state = 'running' "
+              "AND lease_token = $2",
+              {text(job_id), text(lease_token)})
+             .changed() == 1;
+}
+
+std::optional<JobState> PgStore::request_cancel(const std::string& job_id, const std::string& problem,
+                                                std::int64_t /*now*/) {
+  Connection c(*this);
+  c.begin();
+  const Result s = c.exec("SELECT state FROM jobs WHERE id = $1 FOR UPDATE", {text(job_id)});
+  if (s.rows() == 0) return std::nullopt;
+  JobState state = job_state_from_string(s.text(0, 0)).value_or(JobState::kFailed);
+  if (state == JobState::kQueued) {
+    c.exec("UPDATE jobs SET state = 'cancelled', cancel_requested = true, finished_at = loopid_now_ms(), error = $2 "
+           "WHERE id = $1",
+           {text(job_id), text(problem)});
+    state = JobState::kCancelled;
+  } else if (state == JobState::kRunning) {
+    c.exec("UPDATE jobs SET cancel_requested = true WHERE id = $1", {text(job_id)});
+  }
+  c.commit();
+  return state;
+}
+
+std::optional<std::string> PgStore::get_result(const std::string& job_id) {
+  Connection c(*this);
+  const Result r = c.exec("SELECT result FROM results WHERE job_id = $1", {text(job_id)});
+  if (r.rows() == 0) return std::nullopt;
+  return r.text(0, 0);
+}
+
+std::vector<std::string> PgStore::requeue_abandoned(std::int64_t /*now*/, bool all_running) {
+  Connection c(*this);
+  c.begin();
+  // Expiry by the database's clock; SKIP LOCKED: a row another replica is
+  // changing right now (its heartbeat or finish) is left to it.
+  const Result r = c.exec(
+      "UPDATE jobs SET state = 'queued', attempt = attempt + 1, progress = 0, started_at = NULL, lease_owner = NULL, "
+      "lease_token = NULL, lease_expires_at = NULL WHERE seq IN (SELECT seq FROM jobs WHERE state = 'running' AND "
+      "($1 OR lease_expires_at IS NULL OR lease_expires_at < loopid_now_ms()) FOR UPDATE SKIP LOCKED) RETURNING id",
+      {text(all_running ? "true" : "false")});
+  std::vector<std::string> ids;
+  for (int i = 0; i < r.rows(); ++i) ids.push_back(r.text(i, 0));
+  // A job cancelled while its worker was gone ends cancelled instead of running again.
+  c.exec(
+      "UPDATE jobs SET state = 'cancelled', finished_at = loopid_now_ms(), error = COALESCE(error, "
+      "'{\"type\":\"urn:loopid:problem:cancelled\",\"title\":\"Job cancelled\",\"status\":409}') "
+      "WHERE state = 'queued' AND cancel_requested");
+  c.commit();
+  return ids;
+}
+
+DatasetRecord PgStore::put_dataset(const DatasetRecord& dataset, bool* created) {
+  Connection c(*this);
+  const Result ins = c.exec(
+      "INSERT INTO datasets (id, owner, sha256, content_type, body, meta, created_at) VALUES ($1, $2, $3, $4, $5, $6, "
+      "loopid_now_ms()) ON CONFLICT (owner, sha256) DO NOTHING",
+      {text(dataset.id), text(dataset.owner), text(dataset.sha256), text(dataset.content_type), bytes(dataset.body),
+       text(dataset.meta)});
+  if (created != nullptr) *created = ins.changed() == 1;
+  const Result r = c.exec(
+      "SELECT id, owner, sha256, content_type, meta, created_at FROM datasets WHERE owner = $1 AND sha256 = $2",
+      {text(dataset.owner), text(dataset.sha256)});
+  if (r.rows() == 0) throw std::runtime_error("postgresql: the dataset just stored is not found");
+  DatasetRecord d;
+  d.id = r.text(0, 0);
+  d.owner = r.text(0, 1);
+  d.sha256 = r.text(0, 2);
+  d.content_type = r.text(0, 3);
+  d.meta = r.text(0, 4);
+  d.created_at = r.int64(0, 5);
+  if (d.id == dataset.id) d.body = dataset.body;
+  return d;
+}
+
+std::optional<DatasetRecord> PgStore::get_dataset(const std::string& id) {
+  Connection c(*this);
+  const Result r = c.exec(
+      "SELECT id, owner, sha256, content_type, body, meta, created_at::text FROM datasets WHERE id = $1", {text(id)},
+      true);
+  if (r.rows() == 0) return std::nullopt;
+  DatasetRecord d;
+  d.id = r.text(0, 0);
+  d.owner = r.text(0, 1);
+  d.sha256 = r.text(0, 2);
+  d.content_type = r.text(0, 3);
+  d.body = r.text(0, 4);
+  d.meta = r.text(0, 5);
+  d.created_at = std::strtoll(r.text(0, 6).c_str(), nullptr, 10);
+  return d;
+}
+
+}  // namespace loopid::server
