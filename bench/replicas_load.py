@@ -9,7 +9,8 @@ usage: replicas_load.py [JOBS] [CONCURRENCY] [REPLICAS...]
 For each replica count: a fresh database in a throwaway cluster
 (scripts/pg-cluster.sh), that many servers with `--workers 1` on random
 loopback ports, and CONCURRENCY client threads that spread JOBS small jobs
-over the replicas round-robin (the client is the proxy). Each thread POSTs a
+over the replicas round-robin (the client is the proxy), each thread on
+keep-alive connections. Each thread POSTs a
 600-sample closed-loop CSV (method ocid, markov_order 20, refine off, no
 diagnosis, no uncertainty: a job of a few ms, so that the service, not the identification,
 is measured) and long-polls the job on the next replica until it ends. A 503
@@ -20,6 +21,7 @@ jobs with more than one attempt (lost or duplicated results would show
 as succeeded != results or jobs != JOBS)."""
 
 import concurrent.futures
+import http.client
 import json
 import os
 import subprocess
@@ -27,8 +29,7 @@ import sys
 import tempfile
 import threading
 import time
-import urllib.error
-import urllib.request
+import urllib.parse
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests", "service"))
@@ -55,19 +56,34 @@ def start_server(binary, url, workdir, index):
     return p, line[len("listening on "):]
 
 
-def request(method, url, body=None):
-    req = urllib.request.Request(url, data=body, method=method,
-                                 headers={"Content-Type": "text/csv"} if body else {})
-    while True:
-        try:
-            with urllib.request.urlopen(req, timeout=120) as r:
-                return r.status, json.loads(r.read())
-        except urllib.error.HTTPError as e:
-            e.read()
-            if e.code in (429, 503) and e.headers.get("Retry-After"):
-                time.sleep(float(e.headers["Retry-After"]))
+class Client:
+    """Keep-alive connections of one client thread, one per replica."""
+
+    def __init__(self):
+        self.connections = {}
+
+    def request(self, method, url, body=None):
+        parsed = urllib.parse.urlsplit(url)
+        path = parsed.path + ("?" + parsed.query if parsed.query else "")
+        while True:
+            conn = self.connections.get(parsed.netloc)
+            if conn is None:
+                conn = self.connections[parsed.netloc] = http.client.HTTPConnection(parsed.netloc, timeout=120)
+            try:
+                conn.request(method, path, body=body, headers={"Content-Type": "text/csv"} if body else {})
+                r = conn.getresponse()
+                data = r.read()
+            except (http.client.HTTPException, OSError):
+                conn.close()
+                del self.connections[parsed.netloc]
+                time.sleep(0.1)
                 continue
-            raise
+            if r.status in (429, 503) and r.getheader("Retry-After"):
+                time.sleep(float(r.getheader("Retry-After")))
+                continue
+            if r.status >= 400:
+                raise RuntimeError("%s %s: %d %s" % (method, url, r.status, data[:200]))
+            return r.status, json.loads(data)
 
 
 def percentile(values, p):
@@ -87,6 +103,8 @@ def run(binary, base, workdir, replicas, jobs, concurrency):
     submit_s, total_s = [], []
 
     def worker():
+        client = Client()
+        request = client.request
         while True:
             with lock:
                 i = next(counter, None)
@@ -105,7 +123,7 @@ def run(binary, base, workdir, replicas, jobs, concurrency):
 
     # Warm-up (connections, first allocations), not counted.
     for u in urls:
-        request("POST", u + "/v1/jobs?" + QUERY, body)
+        Client().request("POST", u + "/v1/jobs?" + QUERY, body)
     time.sleep(1.0)
     start = time.time()
     with concurrent.futures.ThreadPoolExecutor(concurrency) as pool:

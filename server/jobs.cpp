@@ -128,9 +128,9 @@ void JobService::rescue(bool all_running) {
 
 void JobService::start() {
   // Jobs queued and ended by other processes sharing the store.
-  store_.subscribe([this](StoreEvent event) {
+  store_.subscribe([this](StoreEvent event, const std::string& job_id) {
     if (event == StoreEvent::kJobEnded) {
-      notify_job_ended();
+      notify_job_ended(job_id);
       return;
     }
     {
@@ -191,10 +191,16 @@ std::optional<double> JobService::live_progress(const std::string& job_id) {
   return it->second->progress.load();
 }
 
-void JobService::notify_job_ended() {
+void JobService::notify_job_ended(const std::string& job_id) {
   {
     std::lock_guard<std::mutex> lock(events_mutex_);
-    ++ended_jobs_;
+    if (job_id.empty()) {
+      ++ended_all_;
+    } else if (auto it = watched_.find(job_id); it != watched_.end()) {
+      ++it->second.ended;
+    } else {
+      return;  // nobody waits for it
+    }
   }
   events_cv_.notify_all();
 }
@@ -214,26 +220,44 @@ std::optional<JobState> JobService::cancel(const std::string& job_id, const std:
     if (auto it = running_.find(job_id); it != running_.end()) stop_running(*it->second, StopReason::kUserCancel);
   } else if (state == JobState::kCancelled) {
     take_prepared(job_id);
-    notify_job_ended();
+    notify_job_ended(job_id);
   }
   return state;
 }
 
 std::optional<JobRecord> JobService::wait(const std::string& job_id, std::chrono::milliseconds timeout) {
   const auto deadline = std::chrono::steady_clock::now() + timeout;
+  // Registered before the first read, so an end signalled after it is seen.
+  {
+    std::lock_guard<std::mutex> lock(events_mutex_);
+    ++watched_[job_id].waiters;
+  }
+  struct Unwatch {
+    JobService* self;
+    const std::string& id;
+    ~Unwatch() {
+      std::lock_guard<std::mutex> lock(self->events_mutex_);
+      auto it = self->watched_.find(id);
+      if (it != self->watched_.end() && --it->second.waiters == 0) self->watched_.erase(it);
+    }
+  } unwatch{this, job_id};
   for (;;) {
-    std::uint64_t seen;
+    std::uint64_t seen, seen_all;
     {
       std::lock_guard<std::mutex> lock(events_mutex_);
-      seen = ended_jobs_;
+      seen = watched_[job_id].ended;
+      seen_all = ended_all_;
     }
     auto job = store_.get_job(job_id);
     const auto now = std::chrono::steady_clock::now();
     if (!job || is_terminal(job->state) || now >= deadline || waits_released_) return job;
-    // Re-read at least every 5 s: another node sharing the store may end the job.
+    // Re-read at least every 5 s: another node sharing the store may end the
+    // job without a signal reaching this one.
     const auto until = std::min(deadline, now + std::chrono::seconds(5));
     std::unique_lock<std::mutex> lock(events_mutex_);
-    events_cv_.wait_until(lock, until, [&] { return ended_jobs_ != seen || waits_released_.load(); });
+    events_cv_.wait_until(lock, until, [&] {
+      return watched_[job_id].ended != seen || ended_all_ != seen_all || waits_released_.load();
+    });
   }
 }
 
@@ -430,7 +454,7 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
     --busy_;
   }
   running_cv_.notify_all();
-  notify_job_ended();
+  notify_job_ended(job.id);
 }
 
 void JobService::keeper_loop() {

@@ -112,7 +112,9 @@ class JobService {
   void keeper_loop();
   void run_one(const JobRecord& job, const std::shared_ptr<Running>& running);
   void stop_running(Running& running, StopReason reason);
-  void notify_job_ended();
+  /// Wakes the waiters of `job_id` (every waiter when empty: an end may
+  /// have been missed, e.g. while the store's listener reconnected).
+  void notify_job_ended(const std::string& job_id);
   /// `store_call()`, retried while the store is unavailable (StoreUnavailable) for up to lease_s / 2.
   bool retry_unavailable(const std::function<bool()>& store_call);
   void rescue(bool all_running);
@@ -134,7 +136,14 @@ class JobService {
 
   std::mutex events_mutex_;
   std::condition_variable events_cv_;
-  std::uint64_t ended_jobs_ = 0;
+  /// Per watched job: its waiters and how often it was signalled ended;
+  /// `ended_all_` counts the signals for every job.
+  struct Watch {
+    int waiters = 0;
+    std::uint64_t ended = 0;
+  };
+  std::map<std::string, Watch> watched_;
+  std::uint64_t ended_all_ = 0;
 
   std::mutex running_mutex_;
   std::condition_variable running_cv_;

@@ -93,10 +93,39 @@ CREATE FUNCTION loopid_notify_state() RETURNS trigger LANGUAGE plpgsql AS $$
 BEGIN
   IF TG_OP = 'INSERT' OR NEW.state IS DISTINCT FROM OLD.state THEN
     IF NEW.state <> 'running' THEN
-      PERFORM pg_notify('loopid_jobs', NEW.state);
+      PERFORM pg_notify('loopid_jobs', NEW.state || ':' || NEW.id);
     END IF;
   END IF;
   RETURN NULL;
+END $$;
+-- Admission in one call: the limits counted and the job, its spec and its
+-- payloads inserted under an advisory lock held to the commit (the caller's
+-- statement is its own transaction); the unique index decides between two
+-- submissions of one idempotency key.
+CREATE FUNCTION loopid_admit(p_lock bigint, p_id text, p_owner text, p_request_id text, p_key text, p_sha text,
+                             p_timeout double precision, p_spec text, p_pointers text[], p_bodies bytea[],
+                             p_max_queued bigint, p_max_owner bigint) RETURNS text LANGUAGE plpgsql AS $$
+BEGIN
+  PERFORM pg_advisory_xact_lock(p_lock);
+  IF p_key IS NOT NULL AND EXISTS (SELECT 1 FROM jobs WHERE owner = p_owner AND idempotency_key = p_key) THEN
+    RETURN 'duplicate';
+  END IF;
+  IF (SELECT count(*) FROM jobs WHERE state = 'queued') >= p_max_queued THEN
+    RETURN 'queue_full';
+  END IF;
+  IF (SELECT count(*) FROM jobs WHERE owner = p_owner AND state IN ('queued', 'running')) >= p_max_owner THEN
+    RETURN 'owner_limit';
+  END IF;
+  INSERT INTO jobs (id, owner, state, request_id, idempotency_key, body_sha256, created_at, timeout_s)
+    VALUES (p_id, p_owner, 'queued', p_request_id, p_key, p_sha, loopid_now_ms(), p_timeout)
+    ON CONFLICT DO NOTHING;
+  IF NOT FOUND THEN
+    RETURN 'duplicate';
+  END IF;
+  INSERT INTO job_specs (job_id, spec) VALUES (p_id, p_spec);
+  INSERT INTO job_payloads (job_id, pointer, body)
+    SELECT p_id, p, b FROM unnest(p_pointers, p_bodies) AS t(p, b);
+  RETURN 'created';
 END $$;
 CREATE TRIGGER jobs_notify AFTER INSERT OR UPDATE OF state ON jobs
   FOR EACH ROW EXECUTE FUNCTION loopid_notify_state();
@@ -155,6 +184,31 @@ Param real(double v) {
   return text(buf);
 }
 Param bytes(const std::string& v) { return Param{{}, false, true, &v}; }
+
+void put_int32(std::string* out, std::uint32_t v) {
+  for (int shift = 24; shift >= 0; shift -= 8) out->push_back(static_cast<char>((v >> shift) & 0xff));
+}
+
+/// A one-dimensional array in PostgreSQL's binary array format (the
+/// element type's OID: 25 text, 17 bytea), elements byte for byte.
+Param binary_array(std::uint32_t element_oid, const std::vector<const std::string*>& items) {
+  Param p{{}, false, true, nullptr};
+  std::size_t size = 20;
+  for (const std::string* s : items) size += 4 + s->size();
+  p.value.reserve(size);
+  put_int32(&p.value, items.empty() ? 0 : 1);  // dimensions
+  put_int32(&p.value, 0);                      // no nulls
+  put_int32(&p.value, element_oid);
+  if (!items.empty()) {
+    put_int32(&p.value, static_cast<std::uint32_t>(items.size()));
+    put_int32(&p.value, 1);  // lower bound
+  }
+  for (const std::string* s : items) {
+    put_int32(&p.value, static_cast<std::uint32_t>(s->size()));
+    p.value += *s;
+  }
+  return p;
+}
 Param large_text(const std::string& v) { return Param{{}, false, false, &v}; }
 
 JobRecord read_job(const Result& r, int row) {
@@ -207,10 +261,10 @@ std::string connection_error(PGconn* conn) {
 /// mapping of failures to StoreUnavailable / runtime_error.
 class PgStore::Connection {
  public:
-  explicit Connection(PgStore& store) : store_(store), conn_(store.acquire()) {}
+  explicit Connection(PgStore& store) : store_(store), pooled_(store.acquire()), conn_(pooled_->conn) {}
   ~Connection() {
-    if (in_transaction_) static_cast<void>(PQexec(conn_, "ROLLBACK"));
-    store_.give_back(conn_);
+    if (in_transaction_) PQclear(PQexec(conn_, "ROLLBACK"));
+    store_.give_back(pooled_);
   }
   Connection(const Connection&) = delete;
   Connection& operator=(const Connection&) = delete;
@@ -225,8 +279,16 @@ class PgStore::Connection {
       lengths[i] = static_cast<int>(v.size());
       formats[i] = p.binary ? 1 : 0;
     }
-    Result r(PQexecParams(conn_, sql, static_cast<int>(params.size()), nullptr, values.data(), lengths.data(),
-                          formats.data(), binary_result ? 1 : 0));
+    // Prepared once per connection: planned once, not at every call.
+    auto it = pooled_->prepared.find(sql);
+    if (it == pooled_->prepared.end()) {
+      const std::string name = "s" + std::to_string(pooled_->prepared.size());
+      Result prep(PQprepare(conn_, name.c_str(), sql, static_cast<int>(params.size()), nullptr));
+      if (PQresultStatus(prep.get()) != PGRES_COMMAND_OK) fail(prep.get(), sql);
+      it = pooled_->prepared.emplace(sql, name).first;
+    }
+    Result r(PQexecPrepared(conn_, it->second.c_str(), static_cast<int>(params.size()), values.data(), lengths.data(),
+                            formats.data(), binary_result ? 1 : 0));
     const ExecStatusType st = PQresultStatus(r.get());
     if (st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK) return r;
     fail(r.get(), sql);
@@ -261,27 +323,32 @@ class PgStore::Connection {
   }
 
   PgStore& store_;
+  Pooled* pooled_;
   PGconn* conn_;
   bool in_transaction_ = false;
 };
 
 PgStore::PgStore(const std::string& url, const StoreOptions& options) : url_(url), options_(options) {
   const int size = std::max(1, options.pool_size);
+  auto close_all = [&] {
+    for (auto& o : all_) PQfinish(o->conn);
+  };
   for (int i = 0; i < size; ++i) {
     PGconn* c = connect(url_);
     if (PQstatus(c) != CONNECTION_OK) {
       const std::string why = connection_error(c);
       PQfinish(c);
-      for (PGconn* o : all_) PQfinish(o);
+      close_all();
       throw std::runtime_error("cannot connect to PostgreSQL: " + why);
     }
-    all_.push_back(c);
-    idle_.push_back(c);
+    all_.push_back(std::make_unique<Pooled>());
+    all_.back()->conn = c;
+    idle_.push_back(all_.back().get());
   }
   try {
     migrate();
   } catch (const std::exception& e) {
-    for (PGconn* o : all_) PQfinish(o);
+    close_all();
     throw std::runtime_error(std::string("cannot migrate the PostgreSQL store: ") + e.what());
   }
   listener_ = std::thread([this] { listener_loop(); });
@@ -290,11 +357,11 @@ PgStore::PgStore(const std::string& url, const StoreOptions& options) : url_(url
 PgStore::~PgStore() {
   stop_ = true;
   if (listener_.joinable()) listener_.join();
-  for (PGconn* c : all_) PQfinish(c);
+  for (auto& c : all_) PQfinish(c->conn);
 }
 
-PGconn* PgStore::acquire() {
-  PGconn* c = nullptr;
+PgStore::Pooled* PgStore::acquire() {
+  Pooled* c = nullptr;
   {
     std::unique_lock<std::mutex> lock(pool_mutex_);
     if (!pool_cv_.wait_for(lock, std::chrono::seconds(30), [&] { return !idle_.empty(); }))
@@ -302,10 +369,11 @@ PGconn* PgStore::acquire() {
     c = idle_.back();
     idle_.pop_back();
   }
-  if (PQstatus(c) != CONNECTION_OK) {
-    PQreset(c);
-    if (PQstatus(c) != CONNECTION_OK) {
-      const std::string why = connection_error(c);
+  if (PQstatus(c->conn) != CONNECTION_OK) {
+    c->prepared.clear();  // a new session
+    PQreset(c->conn);
+    if (PQstatus(c->conn) != CONNECTION_OK) {
+      const std::string why = connection_error(c->conn);
       give_back(c);
       failed_ = true;
       throw StoreUnavailable("postgresql: cannot reconnect: " + why);
@@ -314,7 +382,7 @@ PGconn* PgStore::acquire() {
   return c;
 }
 
-void PgStore::give_back(PGconn* conn) {
+void PgStore::give_back(Pooled* conn) {
   {
     std::lock_guard<std::mutex> lock(pool_mutex_);
     idle_.push_back(conn);
@@ -348,7 +416,7 @@ void PgStore::migrate() {
     log::info("PostgreSQL store migrated", {{"from_version", version}, {"to_version", latest}});
 }
 
-void PgStore::subscribe(std::function<void(StoreEvent)> on_event) {
+void PgStore::subscribe(std::function<void(StoreEvent, const std::string&)> on_event) {
   std::lock_guard<std::mutex> lock(subscriber_mutex_);
   subscriber_ = std::move(on_event);
 }
@@ -356,9 +424,9 @@ void PgStore::subscribe(std::function<void(StoreEvent)> on_event) {
 void PgStore::listener_loop() {
   PGconn* conn = nullptr;
   int backoff_ms = 100;
-  auto deliver = [&](StoreEvent e) {
+  auto deliver = [&](StoreEvent e, const std::string& id) {
     std::lock_guard<std::mutex> lock(subscriber_mutex_);
-    if (subscriber_) subscriber_(e);
+    if (subscriber_) subscriber_(e, id);
   };
   while (!stop_) {
     if (conn == nullptr || PQstatus(conn) != CONNECTION_OK) {
@@ -377,8 +445,8 @@ void PgStore::listener_loop() {
       }
       backoff_ms = 100;
       // Events may have been missed while not listening.
-      deliver(StoreEvent::kJobQueued);
-      deliver(StoreEvent::kJobEnded);
+      deliver(StoreEvent::kJobQueued, "");
+      deliver(StoreEvent::kJobEnded, "");
     }
     const int fd = PQsocket(conn);
     fd_set set;
@@ -388,13 +456,18 @@ void PgStore::listener_loop() {
     const int ready = ::select(fd + 1, &set, nullptr, nullptr, &tv);
     if (ready < 0) continue;
     if (ready > 0 && PQconsumeInput(conn) == 0) continue;  // broken: reconnect above
-    bool queued = false, ended = false;
+    bool queued = false;
     while (PGnotify* n = PQnotifies(conn)) {
-      (std::strcmp(n->extra, "queued") == 0 ? queued : ended) = true;
+      // "state:id"
+      const std::string payload = n->extra;
       PQfreemem(n);
+      const std::size_t colon = payload.find(':');
+      if (payload.compare(0, colon, "queued") == 0)
+        queued = true;
+      else
+        deliver(StoreEvent::kJobEnded, colon == std::string::npos ? std::string() : payload.substr(colon + 1));
     }
-    if (queued) deliver(StoreEvent::kJobQueued);
-    if (ended) deliver(StoreEvent::kJobEnded);
+    if (queued) deliver(StoreEvent::kJobQueued, "");
   }
   if (conn != nullptr) PQfinish(conn);
 }
@@ -415,33 +488,22 @@ bool PgStore::ping() {
 }
 
 AdmitResult PgStore::create_job(const NewJob& job, int max_queued, int max_owner_active) {
-  Connection c(*this);
-  c.begin();
-  // The limits are counted and the job inserted under one lock across replicas.
-  c.exec("SELECT pg_advisory_xact_lock($1)", {number(kAdmissionLock)});
-  if (!job.idempotency_key.empty()) {
-    const Result r = c.exec("SELECT 1 FROM jobs WHERE owner = $1 AND idempotency_key = $2",
-                            {text(job.owner), text(job.idempotency_key)});
-    if (r.rows() > 0) return AdmitResult::kDuplicateKey;
+  std::vector<const std::string*> pointers, bodies;
+  for (const auto& payload : job.payloads) {
+    pointers.push_back(&payload.pointer);
+    bodies.push_back(&payload.text);
   }
-  if (c.exec("SELECT count(*) FROM jobs WHERE state = 'queued'").int64(0, 0) >= max_queued)
-    return AdmitResult::kQueueFull;
-  if (c.exec("SELECT count(*) FROM jobs WHERE owner = $1 AND state IN ('queued', 'running')", {text(job.owner)})
-          .int64(0, 0) >= max_owner_active)
-    return AdmitResult::kOwnerLimit;
-  // The unique index decides between two submissions of one key.
-  const Result ins = c.exec(
-      "INSERT INTO jobs (id, owner, state, request_id, idempotency_key, body_sha256, created_at, timeout_s) "
-      "VALUES ($1, $2, 'queued', $3, $4, $5, loopid_now_ms(), $6) ON CONFLICT DO NOTHING",
-      {text(job.id), text(job.owner), text(job.request_id), optional_text(job.idempotency_key), text(job.body_sha256),
-       real(job.timeout_s)});
-  if (ins.changed() != 1) return AdmitResult::kDuplicateKey;
-  c.exec("INSERT INTO job_specs (job_id, spec) VALUES ($1, $2)", {text(job.id), large_text(job.spec)});
-  for (const auto& payload : job.payloads)
-    c.exec("INSERT INTO job_payloads (job_id, pointer, body) VALUES ($1, $2, $3)",
-           {text(job.id), text(payload.pointer), bytes(payload.text)});
-  c.commit();
-  return AdmitResult::kCreated;
+  Connection c(*this);
+  const Result r = c.exec(
+      "SELECT loopid_admit($1, $2, $3, $4, $5, $6, $7, $8, $9::text[], $10::bytea[], $11, $12)",
+      {number(kAdmissionLock), text(job.id), text(job.owner), text(job.request_id), optional_text(job.idempotency_key),
+       text(job.body_sha256), real(job.timeout_s), large_text(job.spec), binary_array(25, pointers),
+       binary_array(17, bodies), number(max_queued), number(max_owner_active)});
+  const std::string outcome = r.text(0, 0);
+  if (outcome == "created") return AdmitResult::kCreated;
+  if (outcome == "queue_full") return AdmitResult::kQueueFull;
+  if (outcome == "owner_limit") return AdmitResult::kOwnerLimit;
+  return AdmitResult::kDuplicateKey;
 }
 
 std::optional<JobRecord> PgStore::get_job(const std::string& id) {
@@ -545,18 +607,16 @@ void PgStore::set_progress(const std::string& job_id, const std::string& lease_t
 bool PgStore::finish_job(const std::string& job_id, const std::string& lease_token, const std::string& result,
                          std::int64_t /*now*/) {
   Connection c(*this);
-  c.begin();
-  const Result u = c.exec(
-      "UPDATE jobs SET state = 'succeeded', finished_at = loopid_now_ms(), progress = 1, error = NULL, "
+  // One statement: the end under the token and the result, written once per
+  // job (a re-run after a lost lease cannot add a second one).
+  const Result r = c.exec(
+      "WITH ended AS (UPDATE jobs SET state = 'succeeded', finished_at = loopid_now_ms(), progress = 1, error = NULL, "
       "lease_owner = NULL, lease_token = NULL, lease_expires_at = NULL WHERE id = $1 AND state = 'running' AND "
-      "lease_token = $2",
-      {text(job_id), text(lease_token)});
-  if (u.changed() != 1) return false;
-  // A result is written once per job: a re-run after a lost lease cannot add a second one.
-  c.exec("INSERT INTO results (job_id, result, created_at) VALUES ($1, $2, loopid_now_ms()) ON CONFLICT DO NOTHING",
-         {text(job_id), large_text(result)});
-  c.commit();
-  return true;
+      "lease_token = $2 RETURNING id, finished_at), "
+      "stored AS (INSERT INTO results (job_id, result, created_at) SELECT id, $3, finished_at FROM ended "
+      "ON CONFLICT DO NOTHING) SELECT count(*) FROM ended",
+      {text(job_id), text(lease_token), large_text(result)});
+  return r.int64(0, 0) == 1;
 }
 
 bool PgStore::fail_job(const std::string& job_id, const std::string& lease_token, JobState final_state,

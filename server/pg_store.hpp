@@ -24,10 +24,13 @@
 ///   the token; a result is written once per job.
 /// - Admission (queue size, per-key limit) is serialised across replicas by
 ///   a transaction-level advisory lock; idempotency keys by a unique index
-///   (INSERT ... ON CONFLICT DO NOTHING), not a read-then-write.
-/// - Events: a trigger NOTIFYs `loopid_jobs` with the new state whenever a
+///   (INSERT ... ON CONFLICT DO NOTHING), not a read-then-write. It is one
+///   call of `loopid_admit` (spec and payloads included), and a job's end one
+///   statement: a job costs the database a handful of round trips.
+/// - Events: a trigger NOTIFYs `loopid_jobs` with "state:id" whenever a
 ///   job is queued or ends; the listener calls the subscriber, so idle
-///   workers and long-poll waiters on every replica wake at once.
+///   workers and the long-poll waiters of that job on every replica wake at
+///   once.
 /// - Spec payloads, results and datasets live in the database (bytea,
 ///   datasets content-addressed by SHA-256 per owner).
 
@@ -38,6 +41,7 @@
 #include <mutex>
 #include <string>
 #include <thread>
+#include <unordered_map>
 #include <vector>
 
 #include "server/store.hpp"
@@ -57,7 +61,7 @@ class PgStore final : public JobStore {
 
   bool exclusive() const override { return false; }
   bool ping() override;
-  void subscribe(std::function<void(StoreEvent)> on_event) override;
+  void subscribe(std::function<void(StoreEvent, const std::string&)> on_event) override;
 
   AdmitResult create_job(const NewJob& job, int max_queued, int max_owner_active) override;
   std::optional<JobRecord> get_job(const std::string& id) override;
@@ -88,8 +92,14 @@ class PgStore final : public JobStore {
 
  private:
   friend class Connection;
-  PGconn* acquire();
-  void give_back(PGconn* conn);
+  /// A connection of the pool and the statements prepared on it (SQL text →
+  /// name; lost when the connection is reset).
+  struct Pooled {
+    PGconn* conn = nullptr;
+    std::unordered_map<std::string, std::string> prepared;
+  };
+  Pooled* acquire();
+  void give_back(Pooled* conn);
   void migrate();
   void listener_loop();
 
@@ -97,12 +107,12 @@ class PgStore final : public JobStore {
   StoreOptions options_;
   std::mutex pool_mutex_;
   std::condition_variable pool_cv_;
-  std::vector<PGconn*> idle_;
-  std::vector<PGconn*> all_;
+  std::vector<Pooled*> idle_;
+  std::vector<std::unique_ptr<Pooled>> all_;
   std::atomic<bool> failed_{false};  ///< a call failed for want of the database; cleared by ping
 
   std::mutex subscriber_mutex_;
-  std::function<void(StoreEvent)> subscriber_;
+  std::function<void(StoreEvent, const std::string&)> subscriber_;
   std::atomic<bool> stop_{false};
   std::thread listener_;
 };

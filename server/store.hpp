@@ -120,10 +120,13 @@ class JobStore {
   /// (StoreUnavailable) it can write again (a probe write).
   virtual bool ping() = 0;
   /// `on_event` (empty: none) is called from a store thread whenever any
-  /// process sharing the store queued a job or ended one, so idle workers
-  /// and waiters wake without polling. A store used by one process alone
-  /// has nothing to report (the default); the JobService signals its own.
-  virtual void subscribe(std::function<void(StoreEvent)> on_event) { static_cast<void>(on_event); }
+  /// process sharing the store queued a job or ended one (with its id; an
+  /// empty id: some job may have ended unseen), so idle workers and waiters
+  /// wake without polling. A store used by one process alone has nothing to
+  /// report (the default); the JobService signals its own.
+  virtual void subscribe(std::function<void(StoreEvent, const std::string& job_id)> on_event) {
+    static_cast<void>(on_event);
+  }
 
   /// Inserts a queued job unless the number of queued jobs is already
   /// `max_queued` or the owner already has `max_owner_active` queued+running

@@ -106,9 +106,11 @@ int main() {
     std::mutex m;
     std::condition_variable cv;
     int queued = 0, ended = 0;
-    b->subscribe([&](StoreEvent e) {
+    std::string last_ended;
+    b->subscribe([&](StoreEvent e, const std::string& id) {
       std::lock_guard<std::mutex> lock(m);
       (e == StoreEvent::kJobQueued ? queued : ended) += 1;
+      if (e == StoreEvent::kJobEnded) last_ended = id;
       cv.notify_all();
     });
     auto heard = [&](int* counter, int at_least) {
@@ -189,6 +191,10 @@ int main() {
     }
     CHECK(b->finish_job("L1", "tokB", "{\"ok\":1}", now_ms()));
     CHECK(heard(&ended, 1));
+    {
+      std::lock_guard<std::mutex> lock(m);
+      CHECK(last_ended == "L1");
+    }
     CHECK(!b->finish_job("L1", "tokB", "{\"ok\":2}", now_ms()));
     CHECK(a->get_result("L1").value_or("") == "{\"ok\":1}");
     CHECK(count_sql(url, "SELECT count(*) FROM results WHERE job_id = 'L1'") == 1);
