@@ -191,15 +191,15 @@ TEST_CASE("report page: 2x2, unstable, recursive and frequency jobs", "[api][rep
     check_page(html, r, c.min_series);
     if (std::string(c.name) == "recursive") CHECK(html.find("Recursive estimate of the parameters") != std::string::npos);
     if (std::string(c.name) == "frequency") CHECK(html.find("FRF data (fit ") != std::string::npos);
-    if (std::string(c.name) == "2x2") {
+    if (std::string(c.name) == "2x2" || std::string(c.name) == "frequency") {
       CHECK(count(html, "aria-label=\"Magnitude, ") == 4);
       // Magnitude and phase of 4 channels, the validation band of 2 outputs and their details.
       CHECK(check_bands(html) == 12);
       check_frequency_band(r);
     }
-    if (std::string(c.name) == "unstable") CHECK(check_bands(html) == 4);
-    // No covariance for the recursive and frequency methods (the JSON says why): no band.
-    if (std::string(c.name) == "recursive" || std::string(c.name) == "frequency") CHECK(check_bands(html) == 0);
+    // SISO: magnitude, phase, the validation band and its detail (the
+    // recursive method's refined model carries the same covariance).
+    if (std::string(c.name) == "unstable" || std::string(c.name) == "recursive") CHECK(check_bands(html) == 4);
   }
 }
 
