@@ -60,10 +60,11 @@ void run_families(int runs, Table* t, Refinement refine = Refinement::kAuto, Met
       // uncertainty.order, tested below).
       if (!r.order_right) continue;
       for (const auto& [q, c] : r.counts) {
-        t->by_family[f.name][q].judged += c.judged;
-        t->by_family[f.name][q].covered += c.covered;
-        t->pooled[q].judged += c.judged;
-        t->pooled[q].covered += c.covered;
+        for (CoverageCount* into : {&t->by_family[f.name][q], &t->pooled[q]}) {
+          into->judged += c.judged;
+          into->covered += c.covered;
+          into->undetermined += c.undetermined;
+        }
       }
       t->worst.push_back({r.worst_z, r.note + ": " + r.worst});
     }
@@ -88,6 +89,8 @@ void print(const Table& t) {
               << 100 * lo << ", " << 100 * hi << "]";
   }
   std::cout << "\n";
+  for (const auto& [q, c] : t.pooled)
+    if (c.undetermined > 0) std::cout << "  " << q << ": " << c.undetermined << " not determined (infinite std), not judged\n";
   std::cout << "identification failed in " << t.failed.size() << " of " << t.runs << " runs\n";
   for (const std::string& f : t.failed) std::cout << "  failed: " << f << "\n";
   std::vector<std::pair<double, std::string>> w = t.worst;
@@ -177,6 +180,75 @@ TEST_CASE("uncertainty: the propagated std does not depend on the state basis", 
     const ResponseBand ba = frequency_response_band(a, f), bb = frequency_response_band(b, f);
     CHECK((ba.magnitude_db_std - bb.magnitude_db_std).cwiseAbs().maxCoeff() <=
           1e-5 * ba.magnitude_db_std.cwiseAbs().maxCoeff());
+  }
+}
+
+TEST_CASE("uncertainty: a mode the data do not determine has an infinite std, the rest are unaffected",
+          "[uncertainty]") {
+  // The identified model with one more state, neither controllable (B, K
+  // rows 0) nor observable (C column 0): the predictions do not depend on
+  // its pole, its couplings or its B, C, K entries to first order, so the
+  // information matrix is singular there. That mode must come out not
+  // determined (infinite std); the model's own modes, DC gain and FRF must
+  // keep the std of the minimal model (1e-3 relative: the same
+  // information restricted to the determined directions, the finite
+  // differences and the extra x0 entry aside).
+  for (int outputs : {1, 2}) {
+    Experiment ex;
+    const IdentifyResult res = identify_member(outputs, 5, 6000, CovarianceForm::kSandwich, &ex);
+    REQUIRE(res.status == Status::kSuccess);
+    const StateSpace& m = res.model;
+    const Eigen::Index n = m.order(), q = m.num_outputs(), p = m.num_inputs();
+    StateSpace big = m;
+    big.A = Eigen::MatrixXd::Zero(n + 1, n + 1);
+    big.A.topLeftCorner(n, n) = m.A;
+    big.A(n, n) = 0.5;
+    big.B = Eigen::MatrixXd::Zero(n + 1, p);
+    big.B.topRows(n) = m.B;
+    big.K = Eigen::MatrixXd::Zero(n + 1, q);
+    big.K.topRows(n) = m.K;
+    big.C = Eigen::MatrixXd::Zero(q, n + 1);
+    big.C.leftCols(n) = m.C;
+    if (big.F.size() > 0) {
+      big.F = Eigen::MatrixXd::Zero(p, n + 1);
+      big.F.leftCols(n) = m.F;
+    }
+    UncertaintyOptions uo;
+    const Eigen::Index window = std::min<Eigen::Index>(ex.data.samples(), 10000);
+    const ParameterCovariance small = prediction_error_covariance(ex.data, m, window, uo, true, &res.operating_point);
+    const ParameterCovariance c = prediction_error_covariance(ex.data, big, window, uo, true, &res.operating_point);
+    REQUIRE(small.status == Status::kSuccess);
+    REQUIRE(c.status == Status::kSuccess);
+    INFO(c.message);
+    CHECK(small.undetermined.cols() == 0);
+    CHECK(c.undetermined.cols() >= 1);
+    CHECK(c.message.find("not determined by the data") != std::string::npos);
+    const std::vector<Mode> mb = modes(big);
+    const auto ub = mode_uncertainty(c, mb), us = mode_uncertainty(small, modes(m));
+    int infinite = 0;
+    for (size_t i = 0; i < mb.size(); ++i) {
+      if (std::abs(mb[i].eigenvalue - std::complex<double>(0.5, 0.0)) < 1e-9) {
+        CHECK(std::isinf(ub[i].frequency_hz.std));
+        ++infinite;
+        continue;
+      }
+      // The same mode of the minimal model.
+      size_t j = 0;
+      for (size_t k = 1; k < us.size(); ++k)
+        if (std::abs(modes(m)[k].eigenvalue - mb[i].eigenvalue) < std::abs(modes(m)[j].eigenvalue - mb[i].eigenvalue))
+          j = k;
+      CHECK(ub[i].frequency_hz.std == Approx(us[j].frequency_hz.std).epsilon(1e-3));
+    }
+    CHECK(infinite == 1);
+    const Eigen::VectorXd f = bode_grid(m.dt, 9);
+    const ResponseBand bb = frequency_response_band(c, f), bs = frequency_response_band(small, f);
+    CHECK(bb.magnitude_db_std.allFinite());
+    CHECK((bb.magnitude_db_std - bs.magnitude_db_std).cwiseAbs().maxCoeff() <=
+          1e-3 * bs.magnitude_db_std.cwiseAbs().maxCoeff());
+    auto dc = [](const StateSpace& s) { return Eigen::VectorXd(s.dc_gain().reshaped()); };
+    const Eigen::MatrixXd gb = propagate(c, dc), gs = propagate(small, dc);
+    CHECK(gb.diagonal().allFinite());
+    CHECK((gb.diagonal() - gs.diagonal()).cwiseAbs().maxCoeff() <= 1e-3 * gs.diagonal().cwiseAbs().maxCoeff());
   }
 }
 

@@ -45,12 +45,37 @@ bool UncertaintyOptions::is_valid(std::string* why) const {
   return check.result(why);
 }
 
-StateSpace ParameterCovariance::along(Eigen::Index j, double t) const {
+StateSpace ParameterCovariance::along(Eigen::Index j, double t) const { return moved(t * factor.col(j)); }
+
+StateSpace ParameterCovariance::moved(const Eigen::VectorXd& dtheta) const {
   const Layout l(model.order(), model.num_inputs(), model.num_outputs(), with_feedthrough);
   StateSpace s = model;
   Eigen::VectorXd x;
-  unpack(pack(model, x0, l) + t * factor.col(j), l, &s, &x);
+  unpack(pack(model, x0, l) + dtheta, l, &s, &x);
   return s;
+}
+
+double ParameterCovariance::undetermined_step() const {
+  // Of the largest std's size: a step at the smallest (some directions
+  // carry next to no variance) would drown the change in rounding.
+  const double largest = factor.cols() > 0 ? factor.colwise().norm().maxCoeff() : 0.0;
+  return 1e-3 * (largest > 0 ? largest : 1e-3);
+}
+
+Eigen::Array<bool, Eigen::Dynamic, 1> ParameterCovariance::undetermined_rows(const Eigen::MatrixXd& D,
+                                                                             const Eigen::MatrixXd& U) const {
+  Eigen::Array<bool, Eigen::Dynamic, 1> out = Eigen::Array<bool, Eigen::Dynamic, 1>::Constant(D.rows(), false);
+  if (U.cols() == 0) return out;
+  // Per unit of parameter along each determined direction.
+  Eigen::VectorXd norms = factor.colwise().norm().transpose();
+  for (Eigen::Index i = 0; i < D.rows(); ++i) {
+    double per_unit = 0.0;
+    for (Eigen::Index j = 0; j < D.cols(); ++j)
+      if (norms(j) > 0) per_unit = std::max(per_unit, std::abs(D(i, j)) / norms(j));
+    const double moved_by = U.row(i).cwiseAbs().maxCoeff();
+    out(i) = !(moved_by <= 1e-3 * per_unit);  // NaN counts as moved
+  }
+  return out;
 }
 
 namespace {
@@ -179,16 +204,21 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
   out.free_parameters = r;
   const Eigen::MatrixXd Hr = Z.transpose() * H * Z;
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> he(0.5 * (Hr + Hr.transpose()));
-  const Eigen::VectorXd hv = he.eigenvalues();
-  if (!(hv.size() > 0 && hv(0) > 1e-10 * hv(hv.size() - 1))) {
+  const Eigen::VectorXd hv = he.eigenvalues();  // ascending
+  // Directions below 1e-10 of the largest information are not determined by
+  // the data: left out of the inverse (a pseudo-inverse) and kept apart.
+  Eigen::Index k = 0;
+  while (k < hv.size() && !(hv(k) > 1e-10 * hv(hv.size() - 1))) ++k;
+  if (hv.size() == 0 || 2 * k > r) {
     std::ostringstream s;
-    s << "the information matrix restricted to the " << r
-      << " basis-free directions is singular (condition " << (hv.size() ? hv(hv.size() - 1) / std::max(hv(0), 1e-300) : 0)
-      << "): some combination of parameters is not determined by the data";
+    s << "the information matrix restricted to the " << r << " basis-free directions is singular in " << k
+      << " of them: the data do not determine the model";
     fail_cov(&out, Status::kRankDeficient, s.str());
     return out;
   }
-  const Eigen::MatrixXd Hinv = he.eigenvectors() * hv.cwiseInverse().asDiagonal() * he.eigenvectors().transpose();
+  const Eigen::MatrixXd Vd = he.eigenvectors().rightCols(r - k);
+  const Eigen::MatrixXd Hinv = Vd * hv.tail(r - k).cwiseInverse().asDiagonal() * Vd.transpose();
+  if (k > 0) out.undetermined = Z * he.eigenvectors().leftCols(k);
   Eigen::MatrixXd cov_r;
   if (options.form == CovarianceForm::kGaussian) {
     const double dof = std::max<double>(1.0, static_cast<double>(we.size() - r));
@@ -217,6 +247,10 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
   if (reuse) s << " (the refinement's last linearisation)";
   if (options.form == CovarianceForm::kSandwich) s << ", Newey-West lags " << out.lags;
   if (out.samples > Nw) s << ", scaled by " << Nw << "/" << out.samples << " for the whole record";
+  if (k > 0)
+    s << "; " << k << " direction" << (k > 1 ? "s" : "")
+      << " not determined by the data (the information is below 1e-10 of its largest there, as at a near pole-zero "
+         "cancellation): the quantities that move along them have an infinite std";
   out.message = s.str();
   out.status = Status::kSuccess;
   return out;
@@ -232,6 +266,18 @@ Eigen::MatrixXd sensitivity(const ParameterCovariance& cov,
     const Eigen::VectorXd gp = g(cov.along(j, h));
     D.col(j) = gp.size() == g0.size() ? Eigen::VectorXd((gp - g0) / h)
                                       : Eigen::VectorXd::Constant(g0.size(), std::numeric_limits<double>::infinity());
+  }
+  if (cov.undetermined.cols() > 0 && D.cols() > 0) {
+    const double e = cov.undetermined_step();
+    Eigen::MatrixXd U(g0.size(), cov.undetermined.cols());
+    for (Eigen::Index k = 0; k < U.cols(); ++k) {
+      const Eigen::VectorXd gp = g(cov.moved(e * cov.undetermined.col(k)));
+      U.col(k) = gp.size() == g0.size() ? Eigen::VectorXd((gp - g0) / e)
+                                        : Eigen::VectorXd::Constant(g0.size(), std::numeric_limits<double>::infinity());
+    }
+    const auto rows = cov.undetermined_rows(D, U);
+    for (Eigen::Index i = 0; i < D.rows(); ++i)
+      if (rows(i)) D.row(i).setConstant(std::numeric_limits<double>::infinity());
   }
   return D;
 }

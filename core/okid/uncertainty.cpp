@@ -110,8 +110,15 @@ ResponseBand frequency_response_band(const ParameterCovariance& cov, const Eigen
       gim.row(k * ch + c) = grad.imag();
     }
   }
-  const Eigen::VectorXd var_ln = (gre * cov.factor).rowwise().squaredNorm();
-  const Eigen::VectorXd var_arg = (gim * cov.factor).rowwise().squaredNorm();
+  const Eigen::MatrixXd dln = gre * cov.factor, darg = gim * cov.factor;
+  Eigen::VectorXd var_ln = dln.rowwise().squaredNorm(), var_arg = darg.rowwise().squaredNorm();
+  if (cov.undetermined.cols() > 0) {
+    // Exact derivatives along the undetermined directions too.
+    const auto moves_ln = cov.undetermined_rows(dln, gre * cov.undetermined);
+    const auto moves_arg = cov.undetermined_rows(darg, gim * cov.undetermined);
+    for (Eigen::Index i = 0; i < var_ln.size(); ++i)
+      if (moves_ln(i) || moves_arg(i)) var_ln(i) = var_arg(i) = std::numeric_limits<double>::infinity();
+  }
   const double db = 20.0 / std::log(10.0);
   for (Eigen::Index c = 0; c < ch; ++c) {
     // The phase unwrapped along the grid as the report draws it.

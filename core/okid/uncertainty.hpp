@@ -84,12 +84,28 @@ struct ParameterCovariance {
   Eigen::VectorXd x0;   ///< x̂(0) of the window
   bool with_feedthrough = true;
   Eigen::MatrixXd factor;  ///< P × r
+  /// P × k orthonormal directions (k = 0 normally) along which the data do
+  /// not determine the model: the information matrix restricted to the
+  /// basis-free directions is singular there (a near pole-zero cancellation
+  /// of the model, say). A quantity that moves along one has an infinite
+  /// std (`sensitivity` marks it); the rest are determined and unaffected.
+  Eigen::MatrixXd undetermined;
   Eigen::Index parameters = 0, free_parameters = 0, samples = 0, window = 0;
   int lags = 0;
   double scale = 1.0;  ///< N_w / N applied
 
   /// θ̂ + t · l_j as a model (its K, D carried; F of `model`).
   StateSpace along(Eigen::Index j, double t) const;
+  /// θ̂ + dθ as a model.
+  StateSpace moved(const Eigen::VectorXd& dtheta) const;
+  /// Per row of a sensitivity `D` (a quantity's derivative along each
+  /// column of the factor) and its derivative `U` along each undetermined
+  /// direction (k columns, per unit of parameter): true where the quantity
+  /// moves along an undetermined direction by more than 10⁻³ of its largest
+  /// change per unit along a determined one.
+  Eigen::Array<bool, Eigen::Dynamic, 1> undetermined_rows(const Eigen::MatrixXd& D, const Eigen::MatrixXd& U) const;
+  /// The step along undetermined directions: 10⁻³ of the largest factor column's norm.
+  double undetermined_step() const;
   Eigen::Index directions() const { return factor.cols(); }
 };
 
@@ -118,7 +134,8 @@ Eigen::MatrixXd basis_free_directions(const StateSpace& model, const Eigen::Vect
 /// ∂g/∂θ · L, g's sensitivity along each direction of the factor (the
 /// columns): forward differences of 1e-3 standard deviations, so that the
 /// second-order term is 1e-3 of the first at the curvature of one standard
-/// deviation. `value` (may be null) gets g at θ̂.
+/// deviation. `value` (may be null) gets g at θ̂. With undetermined
+/// directions, the rows of the quantities that move along them are +inf.
 Eigen::MatrixXd sensitivity(const ParameterCovariance& cov,
                             const std::function<Eigen::VectorXd(const StateSpace&)>& g,
                             Eigen::VectorXd* value = nullptr);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <random>
 #include <sstream>
 
@@ -81,11 +82,25 @@ void validation_band(const IdentifyResult& res, const Dataset& validation, const
   if (y0.size() == 0 || !y0.allFinite()) return;
   Eigen::MatrixXd var = Eigen::MatrixXd::Zero(y0.rows(), N);
   constexpr double h = 1e-3;
+  // The largest change per unit of parameter along a determined direction,
+  // to judge the undetermined ones by (ParameterCovariance::undetermined_rows).
+  Eigen::MatrixXd per_unit = Eigen::MatrixXd::Zero(y0.rows(), N);
   for (Eigen::Index j = 0; j < cov.directions(); ++j) {
     check_cancel(cancel, "validation band");
     const Eigen::MatrixXd y = simulated(cov.along(j, h));
     if (y.size() != y0.size() || !y.allFinite()) return;
-    var += ((y - y0) / h).cwiseAbs2();
+    const Eigen::MatrixXd d = (y - y0) / h;
+    var += d.cwiseAbs2();
+    const double norm = cov.factor.col(j).norm();
+    if (norm > 0) per_unit = per_unit.cwiseMax(d.cwiseAbs() / norm);
+  }
+  const double e = cov.undetermined_step();
+  for (Eigen::Index k = 0; k < cov.undetermined.cols(); ++k) {
+    check_cancel(cancel, "validation band");
+    const Eigen::MatrixXd y = simulated(cov.moved(e * cov.undetermined.col(k)));
+    if (y.size() != y0.size()) return;
+    const Eigen::ArrayXXd moved = ((y - y0) / e).cwiseAbs().array();
+    var = (moved <= 1e-3 * per_unit.array()).select(var, std::numeric_limits<double>::infinity());
   }
   const Eigen::MatrixXd half = 1.959963984540054 * var.cwiseSqrt();
   u->band_low = v.simulated_y.leftCols(N) - half;

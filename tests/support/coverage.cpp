@@ -56,6 +56,10 @@ std::vector<int> assign(const std::vector<std::complex<double>>& truth, const st
 
 void judge(CoverageRun* run, const std::string& what, double truth, const Interval& in) {
   CoverageCount& c = run->counts[what];
+  if (std::isinf(in.std)) {
+    ++c.undetermined;
+    return;
+  }
   ++c.judged;
   const bool inside = in.low <= truth && truth <= in.high;
   c.covered += inside;

@@ -32,6 +32,9 @@ const std::vector<CoverageFamily>& coverage_families();
 /// The quantities judged.
 struct CoverageCount {
   int judged = 0, covered = 0;
+  /// Intervals of infinite width (the quantity moves along a direction the
+  /// data do not determine): not judged, counted apart.
+  int undetermined = 0;
 };
 
 struct CoverageRun {
