@@ -189,7 +189,7 @@ int main(int argc, char** argv) {
   });
 
   log::info("loopid-server started", {{"listen", config.host + ":" + std::to_string(port)},
-                                      {"store", config.store},
+                                      {"store", redact_store_url(config.store)},
                                       {"workers", config.workers},
                                       {"queue_size", config.queue_size},
                                       {"auth", keys.enabled() ? "api-keys" : "none"},

@@ -116,4 +116,24 @@ std::optional<long long> parse_int(const std::string& text) {
   return value;
 }
 
+std::string redact_store_url(const std::string& url) {
+  std::string out = url;
+  const std::size_t scheme = out.find("://");
+  if (scheme != std::string::npos) {
+    const std::size_t start = scheme + 3;
+    const std::size_t end = out.find_first_of("/?", start);
+    const std::size_t at = out.rfind('@', end == std::string::npos ? std::string::npos : end);
+    if (at != std::string::npos && at >= start) {
+      const std::size_t colon = out.find(':', start);
+      if (colon != std::string::npos && colon < at) out.replace(colon + 1, at - colon - 1, "***");
+    }
+  }
+  for (std::size_t p = out.find("password="); p != std::string::npos; p = out.find("password=", p + 1)) {
+    const std::size_t v = p + 9;
+    const std::size_t end = out.find_first_of("& ", v);
+    out.replace(v, (end == std::string::npos ? out.size() : end) - v, "***");
+  }
+  return out;
+}
+
 }  // namespace loopid::server

@@ -22,6 +22,10 @@ std::optional<std::string> base64url_decode(std::string_view text);
 std::optional<double> parse_double(const std::string& text);
 std::optional<long long> parse_int(const std::string& text);
 
+/// A store URL fit for logs: the password of `scheme://user:password@…`,
+/// and any `password=` of a query or key=value connection string, as `***`.
+std::string redact_store_url(const std::string& url);
+
 /// Lap timer for the phase timings of log lines: lap() returns the
 /// milliseconds since the previous lap (or construction).
 class LapTimer {

@@ -70,6 +70,17 @@ int main() {
   }
   expect("base64url rejects", !loopid::server::base64url_decode("!!!"));
   expect_eq("rfc3339", loopid::server::rfc3339(1700000000123), "2023-11-14T22:13:20.123Z");
+  // Store URLs in logs carry no password.
+  using loopid::server::redact_store_url;
+  expect_eq("redact user:password", redact_store_url("postgresql://loopid:s3cr@t@db:5432/loopid"),
+            "postgresql://loopid:***@db:5432/loopid");
+  expect_eq("redact query", redact_store_url("postgresql://db/loopid?sslmode=require&password=x&user=u"),
+            "postgresql://db/loopid?sslmode=require&password=***&user=u");
+  expect_eq("redact key=value", redact_store_url("host=db password=abc dbname=loopid"),
+            "host=db password=*** dbname=loopid");
+  expect_eq("no password", redact_store_url("postgresql://loopid@127.0.0.1:5432/loopid"),
+            "postgresql://loopid@127.0.0.1:5432/loopid");
+  expect_eq("sqlite", redact_store_url("sqlite:./loopid-data/loopid.db"), "sqlite:./loopid-data/loopid.db");
   if (failures == 0) std::printf("all server unit checks passed\n");
   return failures == 0 ? 0 : 1;
 }

@@ -3,6 +3,8 @@ processes: a throwaway cluster of its own (scripts/pg-cluster.sh, so that
 restarting it disturbs no other test), replicas on random loopback ports.
 
 - two replicas starting at once on an empty database migrate once;
+- one idempotency key sent to two replicas at once creates one job;
+- scripts/replicas.sh starts three replicas that share one queue;
 - a job submitted on A and long-polled on B returns as soon as it ends
   (LISTEN/NOTIFY), not at B's next 5 s re-read;
 - kill -9 of the replica running a job: another finishes it after the lease
@@ -25,7 +27,7 @@ import unittest
 import urllib.error
 import urllib.request
 
-from service_common import ROOT, Server, gen_data, scaled, small_csv
+from service_common import ROOT, Server, gen_data, scaled, server_binary, small_csv
 
 SCRIPT = os.path.join(ROOT, "scripts", "pg-cluster.sh")
 # A job of several seconds (the ARX regression of markov_order 900 on
@@ -108,6 +110,41 @@ class Replicas(unittest.TestCase):
         self.assertEqual(len(migrated), 1, "exactly one replica applies the migration")
         for s in (a, b):
             self.assertEqual(s.json("GET", "/readyz")[0], 200)
+
+    def test_one_idempotency_key_sent_to_two_replicas_at_once_creates_one_job(self):
+        import concurrent.futures
+        a, b = self.replica(), self.replica()
+        csv = small_csv(400, seed=21)
+        key = {"Idempotency-Key": "two-replicas"}
+        with concurrent.futures.ThreadPoolExecutor(8) as pool:
+            answers = list(pool.map(lambda i: (a, b)[i % 2].submit_csv(csv, "method=ocid", key), range(8)))
+        codes = sorted(x[0] for x in answers)
+        self.assertEqual(codes.count(202), 1, codes)
+        self.assertTrue(all(c in (200, 202) for c in codes), codes)
+        self.assertEqual(len({x[2]["id"] for x in answers}), 1)
+        self.assertEqual(psql(self.url, "SELECT count(*) FROM jobs WHERE idempotency_key = 'two-replicas'"), "1")
+        self.assertEqual(b.wait_job(answers[0][2]["id"], 30)["status"], "succeeded")
+
+    def test_replicas_script_starts_three_that_share_one_queue(self):
+        d = os.path.join(self.dir, "script-%d" % self.count)
+        p = subprocess.run(["bash", os.path.join(ROOT, "scripts", "replicas.sh"), "--dir", d, "--store", self.url],
+                           capture_output=True, text=True, timeout=scaled(120),
+                           env=dict(os.environ, LOOPID_SERVER=server_binary()))
+        try:
+            self.assertEqual(p.returncode, 0, p.stderr)
+            urls = p.stdout.split()
+            self.assertEqual(len(urls), 3, p.stdout)
+            one, two, three = (Server(store=self.url) for _ in range(3))
+            for s, u in zip((one, two, three), urls):
+                s.url = u
+            code, _, job = one.submit_csv(small_csv(seed=22), "method=ocid")
+            self.assertEqual(code, 202, job)
+            self.assertEqual(two.wait_job(job["id"], 60)["status"], "succeeded")
+            self.assertEqual(three.json("GET", "/v1/jobs/%s/result" % job["id"])[0], 200)
+        finally:
+            q = subprocess.run(["bash", os.path.join(ROOT, "scripts", "replicas.sh"), "stop", d],
+                               capture_output=True, text=True, timeout=scaled(120))
+        self.assertEqual(q.returncode, 0, q.stderr)
 
     def test_wait_on_another_replica_returns_when_the_job_ends(self):
         a = self.replica()
