@@ -775,7 +775,12 @@ struct HttpApi::Impl {
         fail(409, "conflict", "Conflict", "a concurrent request used the same Idempotency-Key; retry");
     }
     log::info("job queued", {{"request_id", t_context.request_id}, {"job_id", job.id}, {"owner", job.owner}});
-    auto stored = store.get_job(job.id);
+    std::optional<JobRecord> stored;
+    try {
+      stored = store.get_job(job.id);
+    } catch (const StoreUnavailable&) {
+      // The job is stored: it must not be answered as "nothing kept".
+    }
     res.set_header("Location", "/v1/jobs/" + job.id);
     if (stored) {
       send_status(res, 202, *stored);

@@ -262,6 +262,7 @@ std::optional<JobRecord> JobService::wait(const std::string& job_id, std::chrono
 }
 
 void JobService::worker_loop(int index) {
+  store_.prioritise_current_thread();
   const std::string worker = options_.node_id + "/w" + std::to_string(index);
   while (!stopping_) {
     std::uint64_t seen;
@@ -272,16 +273,28 @@ void JobService::worker_loop(int index) {
     std::optional<JobRecord> job;
     std::shared_ptr<Running> running;
     Lease lease{worker, random_hex(16), now_ms() + options_.lease_s * 1000L};
+    LapTimer claim_timer;
+    try {
+      // Not under running_mutex_: the claim may wait for the store, and the
+      // keeper's heartbeats must not wait behind it.
+      job = store_.claim_next(lease, now_ms());
+    } catch (const std::exception& e) {
+      log::error("claiming a job failed", {{"error", e.what()}, {"worker", worker}});
+    }
     {
-      // Claim and register under the lock drain() waits on, so a drain never
-      // misses a job claimed at the moment it began.
+      // Registered under the lock drain() waits on; a job claimed as a drain
+      // began goes back to the queue at once.
       std::lock_guard<std::mutex> lock(running_mutex_);
-      if (stopping_) break;
-      LapTimer claim_timer;
-      try {
-        job = store_.claim_next(lease, now_ms());
-      } catch (const std::exception& e) {
-        log::error("claiming a job failed", {{"error", e.what()}, {"worker", worker}});
+      if (stopping_) {
+        if (job) {
+          try {
+            store_.release_job(job->id, lease.token);
+          } catch (const std::exception& e) {
+            log::warn("re-queuing a job claimed while draining failed: its lease will expire",
+                      {{"job_id", job->id}, {"error", e.what()}});
+          }
+        }
+        break;
       }
       if (job) {
         running = std::make_shared<Running>();
@@ -340,9 +353,26 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
   std::string outcome;
   LapTimer timer;
   nlohmann::json phases = {{"claim", running->claim_ms}};
+  // The end's store calls run inside the handlers below, where a throw
+  // would escape the worker: a failure is logged, and the job's lease then
+  // expires and the rescuer re-queues it.
   auto fail = [&](JobState state, const nlohmann::json& problem) {
-    if (!retry_unavailable([&] { return store_.fail_job(job.id, lease_token, state, problem.dump(), now_ms()); })) {
-      log::warn("job lease lost before its end was stored", ids);
+    try {
+      if (!retry_unavailable([&] { return store_.fail_job(job.id, lease_token, state, problem.dump(), now_ms()); }))
+        log::warn("job lease lost before its end was stored", ids);
+    } catch (const std::exception& e) {
+      auto fields = ids;
+      fields["error"] = e.what();
+      log::error("storing the job's end failed: its lease will expire", fields);
+    }
+  };
+  auto release = [&] {
+    try {
+      retry_unavailable([&] { return store_.release_job(job.id, lease_token); });
+    } catch (const std::exception& e) {
+      auto fields = ids;
+      fields["error"] = e.what();
+      log::warn("re-queuing the job failed: its lease will expire", fields);
     }
   };
   try {
@@ -395,7 +425,7 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
                                            "the job ran longer than its timeout_s of " + std::to_string(job.timeout_s) + " s"));
     } else if (reason == StopReason::kShutdown) {
       outcome = "requeued";
-      store_.release_job(job.id, lease_token);
+      release();
     } else if (reason == StopReason::kLeaseLost) {
       outcome = "lease_lost";
     } else {
@@ -422,22 +452,14 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
     auto fields = ids;
     fields["error"] = e.what();
     log::warn("store unavailable during the job: re-queued", fields);
-    try {
-      retry_unavailable([&] { return store_.release_job(job.id, lease_token); });
-    } catch (const std::exception& store_error) {
-      log::warn("re-queuing the job failed: its lease will expire", {{"job_id", job.id}, {"error", store_error.what()}});
-    }
+    release();
   } catch (const std::exception& e) {
     outcome = "error";
     auto fields = ids;
     fields["error"] = e.what();
     log::error("job failed with an internal error", fields);
-    try {
-      fail(JobState::kFailed, make_problem(500, "internal", "Internal error",
-                                           "the job failed with an internal error; quote request id " + job.request_id));
-    } catch (const std::exception& store_error) {
-      log::error("storing the job failure failed", {{"job_id", job.id}, {"error", store_error.what()}});
-    }
+    fail(JobState::kFailed, make_problem(500, "internal", "Internal error",
+                                         "the job failed with an internal error; quote request id " + job.request_id));
   }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   metrics_.observe_job_duration(seconds, outcome);
@@ -458,6 +480,7 @@ void JobService::run_one(const JobRecord& job, const std::shared_ptr<Running>& r
 }
 
 void JobService::keeper_loop() {
+  store_.prioritise_current_thread();
   using clock = std::chrono::steady_clock;
   const auto heartbeat_every = std::chrono::milliseconds(options_.lease_s * 1000L / 3);
   auto next_heartbeat = clock::now() + heartbeat_every;
@@ -483,8 +506,17 @@ void JobService::keeper_loop() {
         next_heartbeat = now + heartbeat_every;
         for (const auto& running : snapshot) {
           bool cancel_requested = false;
-          if (!store_.heartbeat(running->job_id, running->lease_token, now_ms() + options_.lease_s * 1000L,
-                                &cancel_requested)) {
+          bool ours = true;
+          try {
+            ours = store_.heartbeat(running->job_id, running->lease_token, now_ms() + options_.lease_s * 1000L,
+                                    &cancel_requested);
+          } catch (const std::exception& e) {
+            // One failed renewal (a stale connection after a database
+            // restart, an outage) must not skip the other jobs' renewals.
+            log::warn("lease renewal failed", {{"job_id", running->job_id}, {"error", e.what()}});
+            continue;
+          }
+          if (!ours) {
             if (running->reason.load() == 0) {
               log::warn("job lease lost: stopping", {{"job_id", running->job_id}, {"request_id", running->request_id}});
             }

@@ -1,7 +1,7 @@
 #include "server/pg_store.hpp"
 
 #include <libpq-fe.h>
-#include <sys/select.h>
+#include <poll.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -23,13 +23,13 @@ constexpr std::int64_t kAdmissionLock = 0x6c6f6f7069640002;  // "loopid" 2
 
 /// SQLSTATE classes of conditions that pass (the request may be retried):
 /// 08 connection exception, 53 insufficient resources, 57 operator
-/// intervention (shutdown, cannot connect now), 25006 read-only, 40001/40P01
+/// intervention (shutdown, cannot connect now), 58 system error (I/O), 25006 read-only, 40001/40P01
 /// serialisation failure and deadlock.
 bool transient_sqlstate(const char* state) {
   if (state == nullptr) return true;  // no result: the connection failed
   const std::string s(state);
-  return s.rfind("08", 0) == 0 || s.rfind("53", 0) == 0 || s.rfind("57", 0) == 0 || s == "25006" || s == "40001" ||
-         s == "40P01";
+  return s.rfind("08", 0) == 0 || s.rfind("53", 0) == 0 || s.rfind("57", 0) == 0 || s.rfind("58", 0) == 0 ||
+         s == "25006" || s == "40001" || s == "40P01";
 }
 
 /// Schema versions, applied in order; each recorded in loopid_schema.
@@ -98,35 +98,48 @@ BEGIN
   END IF;
   RETURN NULL;
 END $$;
--- Admission in one call: the limits counted and the job, its spec and its
--- payloads inserted under an advisory lock held to the commit (the caller's
--- statement is its own transaction); the unique index decides between two
--- submissions of one idempotency key.
+-- Admission in one call (the caller's statement is its own transaction):
+-- the job, its spec and payloads inserted, then the limits counted under an
+-- advisory lock; the unique index decides between two submissions of one
+-- idempotency key. loopid_probes: the write of a readiness probe.
 CREATE FUNCTION loopid_admit(p_lock bigint, p_id text, p_owner text, p_request_id text, p_key text, p_sha text,
                              p_timeout double precision, p_spec text, p_pointers text[], p_bodies bytea[],
                              p_max_queued bigint, p_max_owner bigint) RETURNS text LANGUAGE plpgsql AS $$
 BEGIN
-  PERFORM pg_advisory_xact_lock(p_lock);
   IF p_key IS NOT NULL AND EXISTS (SELECT 1 FROM jobs WHERE owner = p_owner AND idempotency_key = p_key) THEN
     RETURN 'duplicate';
   END IF;
-  IF (SELECT count(*) FROM jobs WHERE state = 'queued') >= p_max_queued THEN
-    RETURN 'queue_full';
-  END IF;
-  IF (SELECT count(*) FROM jobs WHERE owner = p_owner AND state IN ('queued', 'running')) >= p_max_owner THEN
-    RETURN 'owner_limit';
-  END IF;
-  INSERT INTO jobs (id, owner, state, request_id, idempotency_key, body_sha256, created_at, timeout_s)
-    VALUES (p_id, p_owner, 'queued', p_request_id, p_key, p_sha, loopid_now_ms(), p_timeout)
-    ON CONFLICT DO NOTHING;
-  IF NOT FOUND THEN
-    RETURN 'duplicate';
-  END IF;
-  INSERT INTO job_specs (job_id, spec) VALUES (p_id, p_spec);
-  INSERT INTO job_payloads (job_id, pointer, body)
-    SELECT p_id, p, b FROM unnest(p_pointers, p_bodies) AS t(p, b);
+  BEGIN
+    INSERT INTO jobs (id, owner, state, request_id, idempotency_key, body_sha256, created_at, timeout_s)
+      VALUES (p_id, p_owner, 'queued', p_request_id, p_key, p_sha, loopid_now_ms(), p_timeout)
+      ON CONFLICT DO NOTHING;
+    IF NOT FOUND THEN
+      RETURN 'duplicate';
+    END IF;
+    INSERT INTO job_specs (job_id, spec) VALUES (p_id, p_spec);
+    INSERT INTO job_payloads (job_id, pointer, body)
+      SELECT p_id, p, b FROM unnest(p_pointers, p_bodies) AS t(p, b);
+    -- The limits, counted once the bulk is written, under a lock held to
+    -- the commit: admissions on every replica are serialised here only.
+    PERFORM pg_advisory_xact_lock(p_lock);
+    IF (SELECT count(*) FROM jobs WHERE state = 'queued' AND id <> p_id) >= p_max_queued THEN
+      RAISE EXCEPTION USING ERRCODE = 'LQ001', MESSAGE = 'queue full';
+    END IF;
+    IF (SELECT count(*) FROM jobs WHERE owner = p_owner AND state IN ('queued', 'running') AND id <> p_id)
+        >= p_max_owner THEN
+      RAISE EXCEPTION USING ERRCODE = 'LQ002', MESSAGE = 'owner limit';
+    END IF;
+  EXCEPTION
+    -- The block's inserts are undone (a subtransaction), its NOTIFY too.
+    WHEN SQLSTATE 'LQ001' THEN RETURN 'queue_full';
+    WHEN SQLSTATE 'LQ002' THEN RETURN 'owner_limit';
+  END;
   RETURN 'created';
 END $$;
+CREATE TABLE loopid_probes (
+  process text PRIMARY KEY,
+  written_at bigint NOT NULL
+);
 CREATE TRIGGER jobs_notify AFTER INSERT OR UPDATE OF state ON jobs
   FOR EACH ROW EXECUTE FUNCTION loopid_notify_state();
 )sql",
@@ -235,9 +248,12 @@ JobRecord read_job(const Result& r, int row) {
 }
 
 PGconn* connect(const std::string& url) {
-  // connect_timeout first: a value in the URL overrides it (expand_dbname).
-  const char* keys[] = {"connect_timeout", "fallback_application_name", "dbname", nullptr};
-  const char* values[] = {"5", "loopid-server", url.c_str(), nullptr};
+  // The defaults first: a value in the URL overrides them (expand_dbname).
+  // A dead peer (a partition, a crashed host) is noticed within ~30 s:
+  // keepalives after 10 s idle, and unacknowledged data times out.
+  const char* keys[] = {"connect_timeout", "keepalives_idle", "keepalives_interval", "keepalives_count",
+                        "tcp_user_timeout", "fallback_application_name", "dbname", nullptr};
+  const char* values[] = {"5", "10", "5", "3", "30000", "loopid-server", url.c_str(), nullptr};
   PGconn* conn = PQconnectdbParams(keys, values, 1);
   return conn;
 }
@@ -360,15 +376,26 @@ PgStore::~PgStore() {
   for (auto& c : all_) PQfinish(c->conn);
 }
 
+namespace {
+thread_local bool t_priority = false;
+}  // namespace
+
+void PgStore::prioritise_current_thread() { t_priority = true; }
+
 PgStore::Pooled* PgStore::acquire() {
   Pooled* c = nullptr;
   {
+    // The last two idle connections are for the workers and the keeper.
+    const std::size_t keep = t_priority ? 0 : std::min<std::size_t>(2, all_.size() - 1);
     std::unique_lock<std::mutex> lock(pool_mutex_);
-    if (!pool_cv_.wait_for(lock, std::chrono::seconds(30), [&] { return !idle_.empty(); }))
+    if (!pool_cv_.wait_for(lock, std::chrono::seconds(30), [&] { return idle_.size() > keep; }))
       throw StoreUnavailable("postgresql: no pooled connection free for 30 s (raise --store-pool)");
     c = idle_.back();
     idle_.pop_back();
   }
+  // A connection the server closed (a restart) still reads OK until its
+  // pending input is consumed.
+  if (PQstatus(c->conn) == CONNECTION_OK) PQconsumeInput(c->conn);
   if (PQstatus(c->conn) != CONNECTION_OK) {
     c->prepared.clear();  // a new session
     PQreset(c->conn);
@@ -387,7 +414,7 @@ void PgStore::give_back(Pooled* conn) {
     std::lock_guard<std::mutex> lock(pool_mutex_);
     idle_.push_back(conn);
   }
-  pool_cv_.notify_one();
+  pool_cv_.notify_all();  // a waiter whose reserve rule lets it take this one
 }
 
 void PgStore::migrate() {
@@ -423,7 +450,7 @@ void PgStore::subscribe(std::function<void(StoreEvent, const std::string&)> on_e
 
 void PgStore::listener_loop() {
   PGconn* conn = nullptr;
-  int backoff_ms = 100;
+  int backoff_ms = 100, idle_polls = 0;
   auto deliver = [&](StoreEvent e, const std::string& id) {
     std::lock_guard<std::mutex> lock(subscriber_mutex_);
     if (subscriber_) subscriber_(e, id);
@@ -448,26 +475,35 @@ void PgStore::listener_loop() {
       deliver(StoreEvent::kJobQueued, "");
       deliver(StoreEvent::kJobEnded, "");
     }
-    const int fd = PQsocket(conn);
-    fd_set set;
-    FD_ZERO(&set);
-    FD_SET(fd, &set);
-    timeval tv{0, 200000};
-    const int ready = ::select(fd + 1, &set, nullptr, nullptr, &tv);
+    pollfd pfd{PQsocket(conn), POLLIN, 0};
+    const int ready = ::poll(&pfd, 1, 200);
     if (ready < 0) continue;
+    if (ready == 0 && ++idle_polls >= 150) {
+      // Every 30 s idle: a statement, so that a half-open connection is
+      // noticed (it fails, or tcp_user_timeout ends it) and re-established.
+      idle_polls = 0;
+      PQclear(PQexec(conn, "SELECT 1"));
+      continue;
+    }
+    if (ready > 0) idle_polls = 0;
     if (ready > 0 && PQconsumeInput(conn) == 0) continue;  // broken: reconnect above
     bool queued = false;
+    std::string last_queued;
     while (PGnotify* n = PQnotifies(conn)) {
       // "state:id"
       const std::string payload = n->extra;
       PQfreemem(n);
       const std::size_t colon = payload.find(':');
-      if (payload.compare(0, colon, "queued") == 0)
+      const std::string id = colon == std::string::npos ? std::string() : payload.substr(colon + 1);
+      if (payload.compare(0, colon, "queued") == 0) {
+        // Idle workers are woken once per batch (the id of its last job).
         queued = true;
-      else
-        deliver(StoreEvent::kJobEnded, colon == std::string::npos ? std::string() : payload.substr(colon + 1));
+        last_queued = id;
+      } else {
+        deliver(StoreEvent::kJobEnded, id);
+      }
     }
-    if (queued) deliver(StoreEvent::kJobQueued, "");
+    if (queued) deliver(StoreEvent::kJobQueued, last_queued);
   }
   if (conn != nullptr) PQfinish(conn);
 }
@@ -477,8 +513,11 @@ bool PgStore::ping() {
     Connection c(*this);
     c.exec("SELECT 1");
     if (failed_) {
-      // Ready again only when the database takes a write.
-      c.exec("SELECT pg_advisory_xact_lock($1)", {number(kAdmissionLock)});
+      // Ready again only when the database takes a write (a standby, a full
+      // disk refuse it).
+      c.exec("INSERT INTO loopid_probes (process, written_at) VALUES ($1, loopid_now_ms()) "
+             "ON CONFLICT (process) DO UPDATE SET written_at = excluded.written_at",
+             {text(process_name())});
       failed_ = false;
     }
     return true;

@@ -9,8 +9,11 @@
 ///   second finds the versions applied). `loopid_schema` records each
 ///   version with the process that applied it.
 /// - Connections: a fixed pool (StoreOptions::pool_size) shared by the
-///   workers, the lease keeper and the HTTP threads; one more connection
-///   LISTENs. A connection found broken is reset on its next use; a call
+///   workers, the lease keeper and the HTTP threads, two of them held back
+///   for the workers and the keeper (prioritise_current_thread); one more
+///   connection LISTENs. TCP keepalives and a user timeout notice a dead
+///   peer within 30 s. A connection found broken (or closed by the server:
+///   its pending input is read first) is reset on its next use; a call
 ///   that fails because the database cannot serve (connection lost,
 ///   shutting down, too many connections, read-only) throws
 ///   StoreUnavailable, and ping() is false until a statement succeeds again.
@@ -62,6 +65,7 @@ class PgStore final : public JobStore {
   bool exclusive() const override { return false; }
   bool ping() override;
   void subscribe(std::function<void(StoreEvent, const std::string&)> on_event) override;
+  void prioritise_current_thread() override;
 
   AdmitResult create_job(const NewJob& job, int max_queued, int max_owner_active) override;
   std::optional<JobRecord> get_job(const std::string& id) override;

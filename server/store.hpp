@@ -124,6 +124,11 @@ class JobStore {
   /// empty id: some job may have ended unseen), so idle workers and waiters
   /// wake without polling. A store used by one process alone has nothing to
   /// report (the default); the JobService signals its own.
+  /// Calls from the current thread (a worker or the lease keeper) may use
+  /// the connections a pooled store holds back from the other threads, so
+  /// that a flood of uploads cannot delay claims and lease renewals until
+  /// leases expire. No-op by default.
+  virtual void prioritise_current_thread() {}
   virtual void subscribe(std::function<void(StoreEvent, const std::string& job_id)> on_event) {
     static_cast<void>(on_event);
   }

@@ -106,25 +106,22 @@ int main() {
     std::mutex m;
     std::condition_variable cv;
     int queued = 0, ended = 0;
-    std::string last_ended;
+    std::string last_ended, last_queued;
     b->subscribe([&](StoreEvent e, const std::string& id) {
       std::lock_guard<std::mutex> lock(m);
       (e == StoreEvent::kJobQueued ? queued : ended) += 1;
-      if (e == StoreEvent::kJobEnded) last_ended = id;
+      (e == StoreEvent::kJobEnded ? last_ended : last_queued) = id;
       cv.notify_all();
     });
-    auto heard = [&](int* counter, int at_least) {
+    // Heard the event of job `id` (the listener's start-up events name none).
+    auto heard = [&](const std::string* last, const std::string& id) {
       std::unique_lock<std::mutex> lock(m);
-      return cv.wait_for(lock, std::chrono::seconds(5), [&] { return *counter >= at_least; });
+      return cv.wait_for(lock, std::chrono::seconds(10), [&] { return *last == id; });
     };
-    {
-      std::lock_guard<std::mutex> lock(m);
-      queued = ended = 0;  // the listener's start-up events
-    }
 
     // Admission limits and idempotency keys (per owner).
     CHECK(a->create_job(job("j1", "alice", "k1"), 3, 10) == AdmitResult::kCreated);
-    CHECK(heard(&queued, 1));
+    CHECK(heard(&last_queued, "j1"));
     CHECK(a->create_job(job("j2", "alice"), 3, 10) == AdmitResult::kCreated);
     CHECK(b->create_job(job("j3", "bob"), 3, 10) == AdmitResult::kCreated);
     CHECK(b->create_job(job("j4", "bob"), 3, 10) == AdmitResult::kQueueFull);
@@ -168,13 +165,14 @@ int main() {
     // the other store re-queues it with attempt 2; the old token is dead.
     CHECK(a->create_job(job("L1"), 1000, 1000) == AdmitResult::kCreated);
     std::int64_t now = now_ms();
-    auto l = a->claim_next(Lease{"nodeA/w0", "tokA", now + 400}, now);
+    // 2 s: "not yet expired" must hold through three round trips on a loaded machine.
+    auto l = a->claim_next(Lease{"nodeA/w0", "tokA", now + 2000}, now);
     CHECK(l && l->id == "L1" && l->attempt == 1);
     bool cancel = true;
-    CHECK(a->heartbeat("L1", "tokA", now_ms() + 400, &cancel) && !cancel);
-    CHECK(!a->heartbeat("L1", "wrong", now_ms() + 400, &cancel));
+    CHECK(a->heartbeat("L1", "tokA", now_ms() + 2000, &cancel) && !cancel);
+    CHECK(!a->heartbeat("L1", "wrong", now_ms() + 2000, &cancel));
     CHECK(b->requeue_abandoned(now_ms(), false).empty());  // not yet expired
-    std::this_thread::sleep_for(std::chrono::milliseconds(700));
+    std::this_thread::sleep_for(std::chrono::milliseconds(2500));
     const auto ids = b->requeue_abandoned(now_ms(), false);
     CHECK(ids.size() == 1 && ids[0] == "L1");
     CHECK(a->get_job("L1")->state == JobState::kQueued && a->get_job("L1")->attempt == 2);
@@ -185,16 +183,8 @@ int main() {
     CHECK(l2 && l2->id == "L1" && l2->attempt == 2);
     b->set_progress("L1", "tokB", 0.5);
     CHECK(a->get_job("L1")->progress == 0.5);
-    {
-      std::lock_guard<std::mutex> lock(m);
-      ended = 0;
-    }
     CHECK(b->finish_job("L1", "tokB", "{\"ok\":1}", now_ms()));
-    CHECK(heard(&ended, 1));
-    {
-      std::lock_guard<std::mutex> lock(m);
-      CHECK(last_ended == "L1");
-    }
+    CHECK(heard(&last_ended, "L1"));
     CHECK(!b->finish_job("L1", "tokB", "{\"ok\":2}", now_ms()));
     CHECK(a->get_result("L1").value_or("") == "{\"ok\":1}");
     CHECK(count_sql(url, "SELECT count(*) FROM results WHERE job_id = 'L1'") == 1);
@@ -221,10 +211,21 @@ int main() {
     // Payloads and datasets, byte for byte (NUL included).
     NewJob big = job("P1");
     big.spec = "{\"dataset\":{\"csv\":null}}";
-    big.payloads = {{"/dataset/csv", std::string("t,u1,y1\n0,1,\"2\"\n\0\\", 19) + std::string(5000, 'x')}};
+    big.payloads = {{"/dataset/csv", std::string("t,u1,y1\n0,1,\"2\"\n\0\\", 19) + std::string(5000, 'x')},
+                    {"/validation/dataset/csv", std::string(7000, 'v')},
+                    {"/z", std::string()}};
     CHECK(a->create_job(big, 1000, 1000) == AdmitResult::kCreated);
     const auto payloads = b->get_spec_payloads("P1");
-    CHECK(payloads.size() == 1 && payloads[0].pointer == "/dataset/csv" && payloads[0].text == big.payloads[0].text);
+    CHECK(payloads.size() == 3);
+    for (const auto& want : big.payloads) {
+      bool found = false;
+      for (const auto& got : payloads) found = found || (got.pointer == want.pointer && got.text == want.text);
+      CHECK(found);
+    }
+    // A rejected admission keeps nothing of the job (its inserts are undone).
+    CHECK(a->create_job(job("R1", "erin"), 0, 1000) == AdmitResult::kQueueFull);
+    CHECK(!a->get_job("R1").has_value());
+    CHECK(count_sql(url, "SELECT count(*) FROM job_specs WHERE job_id = 'R1'") == 0);
     CHECK(b->get_spec("P1").value_or("") == big.spec);
     DatasetRecord d;
     d.id = "ds_1";

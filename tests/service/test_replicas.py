@@ -148,31 +148,37 @@ class Replicas(unittest.TestCase):
 
     def test_wait_on_another_replica_returns_when_the_job_ends(self):
         a = self.replica()
-        code, _, job = a.submit_csv(long_csv(), LONG_QUERY)
-        self.assertEqual(code, 202, job)
-        wait_for(lambda: a.json("GET", "/v1/jobs/" + job["id"])[2]["status"] == "running", 30, "running on A")
-        # B starts after A claimed the job: B never runs it, and it learns of
-        # its end only from the database.
-        b = self.replica()
-        code, _, doc = b.json("GET", "/v1/jobs/%s?wait=60" % job["id"], timeout=90)
-        returned = time.time()
-        self.assertEqual((code, doc["status"]), (200, "succeeded"), doc)
-        ended = psql(self.url, "SELECT finished_at FROM jobs WHERE id = '%s'" % job["id"])
-        lag = returned - int(ended) / 1000.0
-        # Without the notification B would answer at its next re-read, up to 5 s later.
-        self.assertLess(lag, 1.0, "B answered %.3f s after the job ended" % lag)
-        self.assertEqual(b.json("GET", "/v1/jobs/%s/result" % job["id"])[0], 200)
+        # Three rounds: without the notification B answers at its next
+        # re-read, up to 5 s later, and three answers under 1 s would be
+        # chance (< 1 %).
+        for seed in (5, 6, 7):
+            code, _, job = a.submit_csv(gen_data.closed_loop_csv(200000, seed=seed), "method=ocid&markov_order=400")
+            self.assertEqual(code, 202, job)
+            wait_for(lambda: a.json("GET", "/v1/jobs/" + job["id"])[2]["status"] == "running", 30, "running on A")
+            # B starts after A claimed the job, with the queue empty: B never
+            # runs it, and learns of its end only from the database.
+            b = self.replica()
+            code, _, doc = b.json("GET", "/v1/jobs/%s?wait=60" % job["id"], timeout=90)
+            returned = time.time()
+            self.assertEqual((code, doc["status"]), (200, "succeeded"), doc)
+            ended = psql(self.url, "SELECT finished_at FROM jobs WHERE id = '%s'" % job["id"])
+            lag = returned - int(ended) / 1000.0
+            self.assertLess(lag, 1.0, "B answered %.3f s after the job ended" % lag)
+            self.assertEqual(b.json("GET", "/v1/jobs/%s/result" % job["id"])[0], 200)
+            self.assertEqual(b.stop(), 0)
 
     def test_kill9_of_the_running_replica_another_finishes_it(self):
-        a = self.replica("--lease", "3")
-        b = self.replica("--lease", "3")
+        # Lease 5 s (renewed every 1.7 s): a keeper starved by a loaded machine
+        # must not lose its own job's lease.
+        a = self.replica("--lease", "5")
+        b = self.replica("--lease", "5")
         # Whichever replica claims it is killed (the lease owner names its pid).
         code, _, job = a.submit_csv(long_csv(), LONG_QUERY)
         self.assertEqual(code, 202, job)
         wait_for(lambda: a.json("GET", "/v1/jobs/" + job["id"])[2]["status"] == "running", 30, "running")
-        owner = psql(self.url, "SELECT lease_owner FROM jobs WHERE id = '%s'" % job["id"])
-        victim, other = (a, b) if str(a.proc.pid) in owner else (b, a)
-        self.assertIn(str(victim.proc.pid), owner)
+        owner = psql(self.url, "SELECT lease_owner FROM jobs WHERE id = '%s'" % job["id"])  # host:pid:tag/wN
+        victim, other = (a, b) if ":%d:" % a.proc.pid in owner else (b, a)
+        self.assertIn(":%d:" % victim.proc.pid, owner)
         victim.kill9()
         done = other.wait_job(job["id"], 120)
         self.assertEqual((done["status"], done["attempt"]), ("succeeded", 2), done)
@@ -181,13 +187,13 @@ class Replicas(unittest.TestCase):
         self.assertTrue(requeued and requeued[0]["reason"] == "lease_expired", requeued)
 
     def test_stopped_replica_loses_its_lease_and_its_late_end_is_refused(self):
-        a = self.replica("--lease", "3")
+        a = self.replica("--lease", "5")
         code, _, job = a.submit_csv(long_csv(), LONG_QUERY)
         self.assertEqual(code, 202, job)
         wait_for(lambda: a.json("GET", "/v1/jobs/" + job["id"])[2]["status"] == "running", 30, "running on A")
         token = psql(self.url, "SELECT lease_token FROM jobs WHERE id = '%s'" % job["id"])
         a.proc.send_signal(signal.SIGSTOP)
-        b = self.replica("--lease", "3")
+        b = self.replica("--lease", "5")
         done = b.wait_job(job["id"], 120)
         self.assertEqual((done["status"], done["attempt"]), ("succeeded", 2), done)
         self.assertNotEqual(psql(self.url, "SELECT COALESCE(lease_token, '') FROM jobs WHERE id = '%s'" % job["id"]),
@@ -265,6 +271,8 @@ class Replicas(unittest.TestCase):
         for job_id in accepted:
             done = a.wait_job(job_id, 120)
             self.assertEqual(done["status"], "succeeded", done)
+        # Every job in the database was accepted (none stored behind a 503).
+        self.assertEqual(psql(self.url, "SELECT count(*) FROM jobs"), str(len(accepted)))
         ids = ",".join("'%s'" % j for j in accepted)
         self.assertEqual(psql(self.url, "SELECT count(*) FROM results WHERE job_id IN (%s)" % ids), str(len(accepted)))
         self.assertEqual(psql(self.url, "SELECT count(*) FROM jobs WHERE state <> 'succeeded'"), "0")
