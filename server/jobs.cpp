@@ -133,6 +133,11 @@ void JobService::start() {
       notify_job_ended(job_id);
       return;
     }
+    if (event == StoreEvent::kCancelRequested) {
+      std::lock_guard<std::mutex> lock(running_mutex_);
+      if (auto it = running_.find(job_id); it != running_.end()) stop_running(*it->second, StopReason::kUserCancel);
+      return;
+    }
     {
       std::lock_guard<std::mutex> lock(work_mutex_);
       ++work_signals_;

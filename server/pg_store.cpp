@@ -142,6 +142,16 @@ CREATE TABLE loopid_probes (
 );
 CREATE TRIGGER jobs_notify AFTER INSERT OR UPDATE OF state ON jobs
   FOR EACH ROW EXECUTE FUNCTION loopid_notify_state();
+-- A DELETE of a job running on another replica reaches its worker at once.
+CREATE FUNCTION loopid_notify_cancel() RETURNS trigger LANGUAGE plpgsql AS $$
+BEGIN
+  IF NEW.cancel_requested AND NOT OLD.cancel_requested AND NEW.state = 'running' THEN
+    PERFORM pg_notify('loopid_jobs', 'cancel:' || NEW.id);
+  END IF;
+  RETURN NULL;
+END $$;
+CREATE TRIGGER jobs_notify_cancel AFTER UPDATE OF cancel_requested ON jobs
+  FOR EACH ROW EXECUTE FUNCTION loopid_notify_cancel();
 )sql",
 };
 
@@ -499,6 +509,8 @@ void PgStore::listener_loop() {
         // Idle workers are woken once per batch (the id of its last job).
         queued = true;
         last_queued = id;
+      } else if (payload.compare(0, colon, "cancel") == 0) {
+        deliver(StoreEvent::kCancelRequested, id);
       } else {
         deliver(StoreEvent::kJobEnded, id);
       }

@@ -96,7 +96,7 @@ struct StoreOptions {
 };
 
 /// What other processes sharing a store did (JobStore::subscribe).
-enum class StoreEvent { kJobQueued, kJobEnded };
+enum class StoreEvent { kJobQueued, kJobEnded, kCancelRequested };
 
 /// Outcome of submitting under admission limits.
 enum class AdmitResult { kCreated, kQueueFull, kOwnerLimit, kDuplicateKey };
@@ -120,9 +120,10 @@ class JobStore {
   /// (StoreUnavailable) it can write again (a probe write).
   virtual bool ping() = 0;
   /// `on_event` (empty: none) is called from a store thread whenever any
-  /// process sharing the store queued a job or ended one (with its id; an
-  /// empty id: some job may have ended unseen), so idle workers and waiters
-  /// wake without polling. A store used by one process alone has nothing to
+  /// process sharing the store queued a job, ended one (with its id; an
+  /// empty id: some job may have ended unseen) or asked a running one to be
+  /// cancelled, so idle workers, waiters and the job's worker act without
+  /// polling. A store used by one process alone has nothing to
   /// report (the default); the JobService signals its own.
   /// Calls from the current thread (a worker or the lease keeper) may use
   /// the connections a pooled store holds back from the other threads, so

@@ -6,7 +6,8 @@ restarting it disturbs no other test), replicas on random loopback ports.
 - one idempotency key sent to two replicas at once creates one job;
 - scripts/replicas.sh starts three replicas that share one queue;
 - a job submitted on A and long-polled on B returns as soon as it ends
-  (LISTEN/NOTIFY), not at B's next 5 s re-read;
+  (LISTEN/NOTIFY), not at B's next 5 s re-read; a DELETE on B of a job
+  running on A cancels it at once, not at A's next lease renewal;
 - kill -9 of the replica running a job: another finishes it after the lease
   expires, attempt 2, exactly one result row;
 - a replica whose heartbeats stop (SIGSTOP) loses its lease; when it
@@ -166,6 +167,23 @@ class Replicas(unittest.TestCase):
             self.assertLess(lag, 1.0, "B answered %.3f s after the job ended" % lag)
             self.assertEqual(b.json("GET", "/v1/jobs/%s/result" % job["id"])[0], 200)
             self.assertEqual(b.stop(), 0)
+
+    def test_delete_on_another_replica_cancels_the_running_job_at_once(self):
+        # Lease 30 s: A's own renewal, which would also see the request,
+        # comes only every 10 s.
+        a = self.replica("--lease", "30")
+        code, _, job = a.submit_csv(long_csv(), LONG_QUERY)
+        self.assertEqual(code, 202, job)
+        wait_for(lambda: a.json("GET", "/v1/jobs/" + job["id"])[2]["status"] == "running", 30, "running on A")
+        b = self.replica()
+        time.sleep(0.5)  # past A's first renewal after the claim
+        t0 = time.time()
+        code, _, doc = b.json("DELETE", "/v1/jobs/" + job["id"])
+        self.assertEqual(code, 202, doc)
+        done = b.wait_job(job["id"], 30)
+        self.assertEqual(done["status"], "cancelled", done)
+        # The job's checkpoints come every 2048 samples of the regression.
+        self.assertLess(time.time() - t0, 3.0)
 
     def test_kill9_of_the_running_replica_another_finishes_it(self):
         # Lease 5 s (renewed every 1.7 s): a keeper starved by a loaded machine
