@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The sanitizer runs (docs/hardening.md "Sanitizers"):
 #   scripts/sanitize.sh asan   the whole suite under ASan+UBSan (build-asan/; = scripts/test.sh --sanitize)
-#   scripts/sanitize.sh tsan   the service tests (real servers over loopback, with the C++ store and
+#   scripts/sanitize.sh tsan   the service tests (real servers over loopback, on SQLite and PostgreSQL, with the C++ store and
 #                              server unit tests) under ThreadSanitizer (build-tsan/)
 #   scripts/sanitize.sh all    both, one after the other
 # Debian's libcpp-httplib and libsqlite3 are prebuilt without instrumentation:
@@ -26,7 +26,7 @@ run_tsan() {
   cmake -S . -B build-tsan -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DLOOPID_WERROR=ON -DLOOPID_TSAN=ON \
     -DLOOPID_BUILD_TESTS=ON -DLOOPID_BUILD_SERVER=ON "${launcher[@]}"
   stage "build the server and its tests"
-  cmake --build build-tsan -j "$(nproc)" --target loopid-server loopid loopid_server_unit loopid_store_test
+  cmake --build build-tsan -j "$(nproc)" --target loopid-server loopid loopid_server_unit loopid_store_test loopid_pg_store_test
   # halt_on_error: the first race fails the server process, so its test fails.
   export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 exitcode=66 suppressions=$PWD/tests/tsan.supp"
   # The instrumented server runs 10-20x slower: the tests' waits scale (tests/service/service_common.py).
