@@ -496,7 +496,12 @@ void PgStore::listener_loop() {
       continue;
     }
     if (ready > 0) idle_polls = 0;
-    if (ready > 0 && PQconsumeInput(conn) == 0) continue;  // broken: reconnect above
+    if (ready > 0 && PQconsumeInput(conn) == 0) {
+      // Broken (or the socket in an error state): a new connection above.
+      PQfinish(conn);
+      conn = nullptr;
+      continue;
+    }
     bool queued = false;
     std::string last_queued;
     while (PGnotify* n = PQnotifies(conn)) {
