@@ -343,6 +343,7 @@ class PgStore::Connection {
     what += " (in: " + first + (std::strlen(sql) > 40 ? "...)" : ")");
     if (PQstatus(conn_) != CONNECTION_OK || transient_sqlstate(state)) {
       store_.failed_ = true;
+      ++store_.outages_;
       throw StoreUnavailable(what);
     }
     throw std::runtime_error(what);
@@ -404,8 +405,13 @@ PgStore::Pooled* PgStore::acquire() {
     idle_.pop_back();
   }
   // A connection the server closed (a restart) still reads OK until its
-  // pending input is consumed.
+  // pending input is consumed; after an outage, until it is used.
+  const std::uint64_t outages = outages_.load();
   if (PQstatus(c->conn) == CONNECTION_OK) PQconsumeInput(c->conn);
+  if (PQstatus(c->conn) == CONNECTION_OK && c->checked != outages) {
+    PGresult* r = PQexec(c->conn, "");
+    PQclear(r);
+  }
   if (PQstatus(c->conn) != CONNECTION_OK) {
     c->prepared.clear();  // a new session
     PQreset(c->conn);
@@ -413,9 +419,11 @@ PgStore::Pooled* PgStore::acquire() {
       const std::string why = connection_error(c->conn);
       give_back(c);
       failed_ = true;
+      ++outages_;
       throw StoreUnavailable("postgresql: cannot reconnect: " + why);
     }
   }
+  c->checked = outages;
   return c;
 }
 
@@ -467,6 +475,9 @@ void PgStore::listener_loop() {
   };
   while (!stop_) {
     if (conn == nullptr || PQstatus(conn) != CONNECTION_OK) {
+      // The listener notices a restart of the database even when no call
+      // failed: the pooled connections are checked before their next use.
+      if (conn != nullptr) ++outages_;
       if (conn != nullptr) PQfinish(conn);
       conn = connect(url_);
       bool ok = PQstatus(conn) == CONNECTION_OK;
@@ -498,6 +509,7 @@ void PgStore::listener_loop() {
     if (ready > 0) idle_polls = 0;
     if (ready > 0 && PQconsumeInput(conn) == 0) {
       // Broken (or the socket in an error state): a new connection above.
+      ++outages_;
       PQfinish(conn);
       conn = nullptr;
       continue;

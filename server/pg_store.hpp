@@ -101,6 +101,7 @@ class PgStore final : public JobStore {
   struct Pooled {
     PGconn* conn = nullptr;
     std::unordered_map<std::string, std::string> prepared;
+    std::uint64_t checked = 0;  ///< the outage count when it last worked
   };
   Pooled* acquire();
   void give_back(Pooled* conn);
@@ -114,6 +115,10 @@ class PgStore final : public JobStore {
   std::vector<Pooled*> idle_;
   std::vector<std::unique_ptr<Pooled>> all_;
   std::atomic<bool> failed_{false};  ///< a call failed for want of the database; cleared by ping
+  /// Calls that failed for want of the database: a connection idle since
+  /// the last one is checked with an empty query before its next use (the
+  /// server may have closed it in a restart without its socket saying so yet).
+  std::atomic<std::uint64_t> outages_{0};
 
   std::mutex subscriber_mutex_;
   std::function<void(StoreEvent, const std::string&)> subscriber_;

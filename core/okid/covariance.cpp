@@ -150,6 +150,33 @@ Status fail_cov(ParameterCovariance* c, Status s, const std::string& why) {
 
 }  // namespace
 
+bool restricted_factor(const Eigen::MatrixXd& Z, const Eigen::MatrixXd& Hr, const Eigen::MatrixXd& Mr, double scale,
+                       ParameterCovariance* out) {
+  const Eigen::Index r = Z.cols();
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> he(0.5 * (Hr + Hr.transpose()));
+  const Eigen::VectorXd hv = he.eigenvalues();  // ascending
+  // Directions below 1e-10 of the largest information are not determined by
+  // the data: left out of the inverse (a pseudo-inverse) and kept apart.
+  Eigen::Index k = 0;
+  while (k < hv.size() && !(hv(k) > 1e-10 * hv(hv.size() - 1))) ++k;
+  if (hv.size() == 0 || 2 * k > r) {
+    std::ostringstream s;
+    s << "the information matrix restricted to the " << r << " basis-free directions is singular in " << k
+      << " of them: the data do not determine the model";
+    fail_cov(out, Status::kRankDeficient, s.str());
+    return false;
+  }
+  const Eigen::MatrixXd Vd = he.eigenvectors().rightCols(r - k);
+  const Eigen::MatrixXd Hinv = Vd * hv.tail(r - k).cwiseInverse().asDiagonal() * Vd.transpose();
+  out->undetermined = k > 0 ? Eigen::MatrixXd(Z * he.eigenvectors().leftCols(k)) : Eigen::MatrixXd();
+  const Eigen::MatrixXd cov_r = scale * Hinv * Mr * Hinv;
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> ce(0.5 * (cov_r + cov_r.transpose()));
+  const Eigen::VectorXd cv = ce.eigenvalues().cwiseMax(0.0);
+  out->factor = Z * ce.eigenvectors() * cv.cwiseSqrt().asDiagonal();
+  out->free_parameters = r;
+  return true;
+}
+
 ParameterCovariance prediction_error_covariance(const Dataset& data, const StateSpace& model, Eigen::Index window,
                                                 const UncertaintyOptions& options, bool estimate_feedthrough,
                                                 const DetrendInfo* operating_point, const CancelToken* cancel,
@@ -202,45 +229,28 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
   const Eigen::MatrixXd Z = basis_free_directions(at, out.x0, estimate_feedthrough);
   const Eigen::Index r = Z.cols();
   out.free_parameters = r;
-  const Eigen::MatrixXd Hr = Z.transpose() * H * Z;
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> he(0.5 * (Hr + Hr.transpose()));
-  const Eigen::VectorXd hv = he.eigenvalues();  // ascending
-  // Directions below 1e-10 of the largest information are not determined by
-  // the data: left out of the inverse (a pseudo-inverse) and kept apart.
-  Eigen::Index k = 0;
-  while (k < hv.size() && !(hv(k) > 1e-10 * hv(hv.size() - 1))) ++k;
-  if (hv.size() == 0 || 2 * k > r) {
-    std::ostringstream s;
-    s << "the information matrix restricted to the " << r << " basis-free directions is singular in " << k
-      << " of them: the data do not determine the model";
-    fail_cov(&out, Status::kRankDeficient, s.str());
-    return out;
-  }
-  const Eigen::MatrixXd Vd = he.eigenvectors().rightCols(r - k);
-  const Eigen::MatrixXd Hinv = Vd * hv.tail(r - k).cwiseInverse().asDiagonal() * Vd.transpose();
-  if (k > 0) out.undetermined = Z * he.eigenvectors().leftCols(k);
-  Eigen::MatrixXd cov_r;
+  Eigen::MatrixXd M;
+  double corr = 1.0;
   if (options.form == CovarianceForm::kGaussian) {
+    // σ² H: the sandwich H⁺ (σ² H) H⁺ is σ² H⁺.
     const double dof = std::max<double>(1.0, static_cast<double>(we.size() - r));
-    cov_r = (we.squaredNorm() / dof) * Hinv;
+    M = (we.squaredNorm() / dof) * (Z.transpose() * H * Z);
   } else {
     out.lags = options.lags >= 0 ? options.lags
                                  : static_cast<int>(std::floor(4.0 * std::pow(static_cast<double>(Nw) / 100.0, 2.0 / 9.0)));
     // The long-run covariance of the scores in all P coordinates (a rank
     // update over the long dimension runs near the machine's peak), then
     // restricted to the basis-free directions.
-    const Eigen::MatrixXd M = Z.transpose() * long_run_covariance(jt, we, q, out.lags) * Z;
+    M = Z.transpose() * long_run_covariance(jt, we, q, out.lags) * Z;
     // Small-sample correction N/(N − r) of the scores' covariance.
-    const double corr = static_cast<double>(we.size()) / std::max<double>(1.0, static_cast<double>(we.size() - r));
-    cov_r = corr * Hinv * M * Hinv;
+    corr = static_cast<double>(we.size()) / std::max<double>(1.0, static_cast<double>(we.size() - r));
   }
   if (out.samples > Nw) {
     out.scale = static_cast<double>(Nw) / static_cast<double>(out.samples);
-    cov_r *= out.scale;
+    corr *= out.scale;
   }
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> ce(0.5 * (cov_r + cov_r.transpose()));
-  const Eigen::VectorXd cv = ce.eigenvalues().cwiseMax(0.0);
-  out.factor = Z * ce.eigenvectors() * cv.cwiseSqrt().asDiagonal();
+  if (!restricted_factor(Z, Z.transpose() * H * Z, M, corr, &out)) return out;
+  const Eigen::Index k = out.undetermined.cols();
   std::ostringstream s;
   s << to_string(options.form) << " covariance of " << l.total << " parameters (" << r
     << " free of the state basis) from the one-step prediction errors of " << Nw << " samples";

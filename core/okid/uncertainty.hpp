@@ -126,6 +126,15 @@ ParameterCovariance prediction_error_covariance(const Dataset& data, const State
                                                 const CancelToken* cancel = nullptr,
                                                 const PemLinearisation* linearisation = nullptr);
 
+/// The factor of cov θ̂ = scale · Z H⁺ M H⁺ Zᵀ into `out->factor`, with `Hr`
+/// and `Mr` the information and the scores' covariance restricted to the
+/// basis-free directions `Z` (r columns), H⁺ the inverse on the directions
+/// whose information is above 1e-10 of the largest; the others go to
+/// `out->undetermined` (Z times them). Sets `free_parameters`. false (status
+/// kRankDeficient, the message says why) when more than half are undetermined.
+bool restricted_factor(const Eigen::MatrixXd& Z, const Eigen::MatrixXd& Hr, const Eigen::MatrixXd& Mr, double scale,
+                       ParameterCovariance* out);
+
 /// An orthonormal basis (columns) of the complement of the similarity
 /// orbit's tangent at (model, x0) in the packed parameters (r = P − n²
 /// columns): the directions that change the model, not its basis.

@@ -61,6 +61,23 @@ def wait_for(predicate, timeout, what):
     raise AssertionError("not within %s s: %s" % (timeout, what))
 
 
+def wait_through_503(server, job_id, timeout):
+    """Waits for the job's end as a client should: a 503 with Retry-After
+    (a pooled connection that the restart closed is found out on its first
+    use) is retried after it; anything else but 200 fails."""
+    deadline = time.time() + scaled(timeout)
+    while time.time() < deadline:
+        code, headers, doc = server.json("GET", "/v1/jobs/%s?wait=30" % job_id)
+        if code == 503 and headers.get("retry-after"):
+            time.sleep(float(headers["retry-after"]))
+            continue
+        if code != 200:
+            raise AssertionError("GET job %s: %s %s" % (job_id, code, doc))
+        if doc["status"] in ("succeeded", "failed", "cancelled"):
+            return doc
+    raise AssertionError("job %s did not end within %s s" % (job_id, timeout))
+
+
 class Replicas(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -287,7 +304,7 @@ class Replicas(unittest.TestCase):
         self.assertEqual(bad, [], "5xx other than 503 with Retry-After")
         self.assertGreater(len(accepted), 20)
         for job_id in accepted:
-            done = a.wait_job(job_id, 120)
+            done = wait_through_503(a, job_id, 120)
             self.assertEqual(done["status"], "succeeded", done)
         # Every job in the database was accepted (none stored behind a 503).
         self.assertEqual(psql(self.url, "SELECT count(*) FROM jobs"), str(len(accepted)))
