@@ -783,9 +783,9 @@ components:
         (sandwich or gaussian), or where the refinement did not run (refine off) the
         ERA model's bootstrap covariance, propagated by the delta method. The
         recursive and frequency methods on time data have the refined model's
-        covariance as OKID/OCID do. `method` null with a `reason` when no
-        covariance is given (those two methods without the refinement, the
-        frequency method on FRF data, noise-free data); `order` is given whenever
+        covariance as OKID/OCID do, the frequency method on FRF data its fit's
+        own (sandwich). `method` null with a `reason` when no covariance is
+        given (those two methods without the refinement, noise-free data); `order` is given whenever
         the order was chosen automatically from an ARX model's Hankel singular
         values (OKID/OCID, and the recursive method's order run).
       required: [method, reason, covariance_of, order]

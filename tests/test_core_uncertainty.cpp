@@ -391,6 +391,48 @@ TEST_CASE("uncertainty: coverage of the recursive and frequency methods' interva
   }
 }
 
+// FRF data alone (frequency_fit_covariance): SISO and 2x2, `runs` each.
+Table frf_table(int runs) {
+  Table t;
+  for (int outputs : {1, 2})
+    for (int s = 1; s <= runs; ++s) {
+      const CoverageRun r = frf_coverage_run(outputs, static_cast<std::uint64_t>(s));
+      ++t.runs;
+      const std::string family = outputs == 1 ? "FRF SISO" : "FRF 2x2";
+      if (!r.identified) {
+        t.failed.push_back(r.note);
+        continue;
+      }
+      auto& o = t.order[family];
+      ++o.second;
+      o.first += r.order_right;
+      for (const auto& [q, c] : r.counts)
+        for (CoverageCount* into : {&t.by_family[family][q], &t.pooled[q]}) {
+          into->judged += c.judged;
+          into->covered += c.covered;
+          into->undetermined += c.undetermined;
+        }
+      t.worst.push_back({r.worst_z, r.note + ": " + r.worst});
+    }
+  return t;
+}
+
+TEST_CASE("uncertainty: coverage of the FRF fit's intervals on FRF data in a bounded sample", "[uncertainty]") {
+  // 15 runs of each (30): pooled coverage of each quantity >= 75 %. The
+  // long mode measures 87-89 % (docs/uncertainty.md): below the goal, the
+  // relative weights 1/|G| of the noisy data bias the fit itself.
+  const Table t = frf_table(15);
+  print(t);
+  check_pooled_rate(t, 15, 0.75);
+  CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
+}
+
+TEST_CASE("uncertainty: coverage of the FRF fit's intervals on FRF data in long mode", "[.][uncertainty-frf-long]") {
+  const Table t = frf_table(coverage_runs(200));
+  print(t);
+  check_pooled_wilson(t);
+}
+
 TEST_CASE("uncertainty: coverage of the recursive and frequency methods' intervals in long mode",
           "[.][uncertainty-methods-long]") {
   for (Method m : {Method::kRecursive, Method::kFrequency}) {

@@ -46,6 +46,8 @@
 #include "core/model/status.hpp"
 #include "core/okid/era.hpp"
 #include "core/okid/identify.hpp"
+#include "core/okid/uncertainty.hpp"
+#include "core/okid/uncertainty.hpp"
 
 namespace loopid {
 
@@ -283,6 +285,8 @@ struct FrequencyResult {
   double relative_error = 0.0;
   std::string solver;  ///< how the chosen fit's linear equations were solved
   FrfRefinement refinement;  ///< output-error refinement of the chosen form's model
+  /// The refinement's per-entry weights ω_k (FrfRefineOptions::entry_weights; empty = ones).
+  std::vector<Eigen::MatrixXd> entry_weights;
   /// Facts the user must see (`frequency_grid_too_coarse`, `mode_outside_band`).
   std::vector<ResultWarning> warnings;
 };
@@ -338,6 +342,19 @@ struct FrequencyIdentifyResult {
 /// \throws std::invalid_argument when `frf` is inconsistent, the prior's
 ///         channels or dt differ from the FRF's, or the validation data's
 ///         channels differ from the model's.
+/// The covariance of the FRF fit's A, B, C, D (K = 0 and x̂(0) fixed) from its
+/// own weighted least squares, Σ_k Σ_ij |w_k ω_k,ij (G_ij(θ; z_k) − Ĝ_ij,k)|²
+/// (`weights` ω, empty = ones; w from `data`): the sandwich H⁺ M H⁺ with
+/// H = Σ J_kᴴJ_k (real form) and M = Σ_k s_k s_kᵀ, s_k = Re(J_kᴴ e_k) the
+/// score of frequency k (FRF errors independent across frequencies, of
+/// any variance), restricted to the basis-free directions, times
+/// n/(n − r) for the n real residuals. Its parameters are those of the
+/// prediction-error covariance (core/okid/uncertainty.hpp), so every
+/// propagation applies. status kSuccess, or kRankDeficient / kNotEnoughData
+/// with the reason.
+ParameterCovariance frequency_fit_covariance(const FrequencyData& data, const std::vector<Eigen::MatrixXd>& weights,
+                                            const StateSpace& model, bool with_feedthrough);
+
 FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const Dataset* validation,
                                                const IdentifyOptions& options, const FrequencyOptions& frequency,
                                                const StateSpace* prior = nullptr,

@@ -145,6 +145,13 @@ void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, co
                           const IdentifyOptions& options, const Controller* prior_controller, int markov_count,
                           const CancelToken* cancel, PipelineClock* clock = nullptr);
 
+/// Propagates `res->uncertainty.covariance` (status kSuccess) to the modes,
+/// DC gain, Markov parameters, frequency and step responses and the
+/// validation band of `res->uncertainty` (what `estimate_uncertainty` does
+/// with the covariance it computes), for a covariance computed elsewhere.
+void propagate_uncertainty(IdentifyResult* res, const Dataset* validation, const IdentifyOptions& options,
+                           const Controller* prior_controller, const CancelToken* cancel);
+
 /// Runs one identification: checks `options.is_valid` (kInvalidInput with its
 /// message), calls `body(clock)` (which returns the final status: kSuccess, or
 /// the status it set with `fail`), turns a cancellation into kCancelled, and

@@ -73,6 +73,32 @@ Eigen::VectorXd bode_grid(double dt, int points) {
   return f;
 }
 
+Eigen::MatrixXcd frequency_response_gradient(const StateSpace& model, const pem_detail::Layout& l,
+                                             const Eigen::VectorXd& f, Eigen::MatrixXcd* G) {
+  using cd = std::complex<double>;
+  const Eigen::Index n = model.order(), q = model.num_outputs(), m = model.num_inputs(), F = f.size(), ch = q * m;
+  const Eigen::MatrixXcd A = model.A.cast<cd>(), B = model.B.cast<cd>(), C = model.C.cast<cd>();
+  Eigen::MatrixXcd grad = Eigen::MatrixXcd::Zero(ch * F, l.total);
+  G->resize(ch, F);
+  for (Eigen::Index k = 0; k < F; ++k) {
+    const cd z = std::exp(cd(0.0, 2.0 * M_PI * f(k) * model.dt));
+    const Eigen::MatrixXcd Minv = (z * Eigen::MatrixXcd::Identity(n, n) - A).partialPivLu().inverse();
+    const Eigen::MatrixXcd X = Minv * B, W = C * Minv;
+    const Eigen::MatrixXcd Gk = C * X + model.D.cast<cd>();
+    for (Eigen::Index c = 0; c < ch; ++c) {
+      const Eigen::Index i = c / m, j = c % m, row = k * ch + c;
+      // ∂G_ij over θ: A(a,b) → W(i,a) X(b,j); B(a,j) → W(i,a); C(i,b) → X(b,j); D(i,j) → 1.
+      for (Eigen::Index bb = 0; bb < n; ++bb)
+        for (Eigen::Index a = 0; a < n; ++a) grad(row, l.a + bb * n + a) = W(i, a) * X(bb, j);
+      for (Eigen::Index a = 0; a < n; ++a) grad(row, l.b + j * n + a) = W(i, a);
+      for (Eigen::Index bb = 0; bb < n; ++bb) grad(row, l.c + bb * q + i) = X(bb, j);
+      if (l.with_d()) grad(row, l.d + j * q + i) = 1.0;
+      (*G)(c, k) = Gk(i, j);
+    }
+  }
+  return grad;
+}
+
 ResponseBand frequency_response_band(const ParameterCovariance& cov, const Eigen::VectorXd& f) {
   using cd = std::complex<double>;
   const StateSpace& model = cov.model;
@@ -85,31 +111,12 @@ ResponseBand frequency_response_band(const ParameterCovariance& cov, const Eigen
     M->resize(ch, F);
   // The gradients of ln G_ij for every channel and frequency (one row each,
   // real and imaginary parts apart), then their product with the factor at once.
-  const Eigen::MatrixXcd A = model.A.cast<cd>(), B = model.B.cast<cd>(), C = model.C.cast<cd>();
-  Eigen::MatrixXd gre = Eigen::MatrixXd::Zero(ch * F, l.total), gim = Eigen::MatrixXd::Zero(ch * F, l.total);
-  Eigen::MatrixXcd G(ch, F);
-  Eigen::RowVectorXcd grad(l.total);
-  for (Eigen::Index k = 0; k < F; ++k) {
-    const cd z = std::exp(cd(0.0, 2.0 * M_PI * f(k) * model.dt));
-    const Eigen::MatrixXcd Minv = (z * Eigen::MatrixXcd::Identity(n, n) - A).partialPivLu().inverse();
-    const Eigen::MatrixXcd X = Minv * B, W = C * Minv;
-    const Eigen::MatrixXcd Gk = C * X + model.D.cast<cd>();
-    for (Eigen::Index c = 0; c < ch; ++c) {
-      const Eigen::Index i = c / m, j = c % m;
-      // ∂G_ij over θ: A(a,b) → W(i,a) X(b,j); B(a,j) → W(i,a); C(i,b) → X(b,j); D(i,j) → 1.
-      grad.setZero();
-      for (Eigen::Index bb = 0; bb < n; ++bb)
-        for (Eigen::Index a = 0; a < n; ++a) grad(l.a + bb * n + a) = W(i, a) * X(bb, j);
-      for (Eigen::Index a = 0; a < n; ++a) grad(l.b + j * n + a) = W(i, a);
-      for (Eigen::Index bb = 0; bb < n; ++bb) grad(l.c + bb * q + i) = X(bb, j);
-      if (l.with_d()) grad(l.d + j * q + i) = 1.0;
-      G(c, k) = Gk(i, j);
-      // d ln G = dG / G: its real part is d ln|G|, its imaginary part d arg G.
-      grad /= Gk(i, j);
-      gre.row(k * ch + c) = grad.real();
-      gim.row(k * ch + c) = grad.imag();
-    }
-  }
+  Eigen::MatrixXcd G;
+  Eigen::MatrixXcd grad = frequency_response_gradient(model, l, f, &G);
+  for (Eigen::Index k = 0; k < F; ++k)
+    for (Eigen::Index c = 0; c < ch; ++c) grad.row(k * ch + c) /= G(c, k);  // d ln G = dG / G
+  // Real part: d ln|G|; imaginary part: d arg G.
+  const Eigen::MatrixXd gre = grad.real(), gim = grad.imag();
   const Eigen::MatrixXd dln = gre * cov.factor, darg = gim * cov.factor;
   Eigen::VectorXd var_ln = dln.rowwise().squaredNorm(), var_arg = darg.rowwise().squaredNorm();
   if (cov.undetermined.cols() > 0) {

@@ -153,6 +153,17 @@ Eigen::MatrixXd sensitivity(const ParameterCovariance& cov,
 Eigen::MatrixXd propagate(const ParameterCovariance& cov, const std::function<Eigen::VectorXd(const StateSpace&)>& g,
                           Eigen::VectorXd* value = nullptr);
 
+namespace pem_detail {
+struct Layout;
+}
+
+/// ∂G_ij(z_k)/∂θ for the packed parameters of `l` (columns; K and x̂(0)
+/// columns zero) at z_k = exp(j2π f_k dt): row k·(q m) + i·m + j. `G`
+/// (q m × F) gets the FRF. The exact derivatives dG = dC X + W dA X + W dB
+/// + dD, X = (zI − A)⁻¹B, W = C(zI − A)⁻¹.
+Eigen::MatrixXcd frequency_response_gradient(const StateSpace& model, const pem_detail::Layout& l,
+                                             const Eigen::VectorXd& f, Eigen::MatrixXcd* G);
+
 struct Interval {
   double value = 0.0, std = 0.0, low = 0.0, high = 0.0;  ///< std +inf: not determined
 };

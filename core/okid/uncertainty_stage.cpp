@@ -347,6 +347,11 @@ ParameterCovariance bootstrap_covariance(const IdentifyResult& res, const Datase
 
 }  // namespace
 
+void propagate_uncertainty(IdentifyResult* res, const Dataset* validation, const IdentifyOptions& options,
+                           const Controller* prior_controller, const CancelToken* cancel) {
+  propagate_model(*res, validation, validation_controller(*res, prior_controller), options, cancel, &res->uncertainty);
+}
+
 void estimate_uncertainty(IdentifyResult* res, const Dataset& identification, const Dataset* validation,
                           const IdentifyOptions& options, const Controller* prior_controller, int markov_count,
                           const CancelToken* cancel, PipelineClock* clock) {

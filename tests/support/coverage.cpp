@@ -78,6 +78,53 @@ void frequency_damping(std::complex<double> z, double dt, double* f, double* zet
   *zeta = std::abs(s) > 0 ? -s.real() / std::abs(s) : 1.0;
 }
 
+/// The intervals of `res` judged against `truth` (modes matched by
+/// eigenvalue, DC gain, FRF magnitude at three frequencies) into `run`.
+void judge_model(const StateSpace& truth, const IdentifyResult& res, CoverageRun* run) {
+  // Modes: one per pair or real pole, matched by eigenvalue.
+  const std::vector<std::complex<double>> tz = mode_eigenvalues(truth.poles());
+  std::vector<std::complex<double>> ez;
+  std::vector<size_t> entry;  // index into res.modes
+  for (size_t i = 0; i < res.modes.size(); ++i)
+    if (res.modes[i].eigenvalue.imag() >= -1e-12) {
+      ez.push_back(res.modes[i].eigenvalue);
+      entry.push_back(i);
+    }
+  const std::vector<int> a = ez.size() <= 8 ? assign(tz, ez) : std::vector<int>(tz.size(), -1);
+  for (size_t i = 0; i < tz.size(); ++i) {
+    double f, zeta;
+    frequency_damping(tz[i], truth.dt, &f, &zeta);
+    if (a[i] < 0) {
+      ++run->counts["frequency_hz"].judged;
+      ++run->counts["damping_ratio"].judged;
+      continue;
+    }
+    const ModeUncertainty& mu = res.uncertainty.modes[entry[static_cast<size_t>(a[i])]];
+    judge(run, "frequency_hz", f, mu.frequency_hz);
+    // A real pole's "damping" is 1 (or -1 unstable) exactly: no information.
+    if (std::abs(tz[i].imag()) > 1e-12) judge(run, "damping_ratio", zeta, mu.damping_ratio);
+  }
+  if (res.uncertainty.has_dc_gain) {
+    const Eigen::MatrixXd g = truth.dc_gain();
+    for (Eigen::Index i = 0; i < g.size(); ++i)
+      judge(run, "dc_gain", g.reshaped()(i),
+            interval(res.uncertainty.dc_gain.reshaped()(i),
+                     std::pow(res.uncertainty.dc_gain_std.reshaped()(i), 2)));
+  }
+  // FRF magnitude at three frequencies across the band.
+  Eigen::VectorXd f(3);
+  f << 0.03 / truth.dt, 0.12 / truth.dt, 0.3 / truth.dt;
+  const ResponseBand b = frequency_response_band(res.uncertainty.covariance, f);
+  for (Eigen::Index k = 0; k < f.size(); ++k) {
+    const Eigen::MatrixXcd G = truth.frequency_response(f(k));
+    for (Eigen::Index c = 0; c < b.magnitude_db_low.rows(); ++c) {
+      const double t = 20 * std::log10(std::abs(G(c / truth.num_inputs(), c % truth.num_inputs())));
+      const double mid = 0.5 * (b.magnitude_db_low(c, k) + b.magnitude_db_high(c, k));
+      judge(run, "frf_magnitude", t, interval(mid, std::pow(b.magnitude_db_std(c, k), 2)));
+    }
+  }
+}
+
 }  // namespace
 
 CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine, Method method) {
@@ -127,52 +174,65 @@ CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refin
     return run;
   }
   run.identified = true;
-  const StateSpace& truth = ex.truth.plant;
+  run.order_right = res.model.order() == ex.truth.plant.order();
+  desc << " order " << res.model.order();
+  run.note = desc.str();
+  judge_model(ex.truth.plant, res, &run);
+  return run;
+}
+
+CoverageRun frf_coverage_run(int outputs, std::uint64_t seed) {
+  CoverageRun run;
+  std::mt19937_64 rng(seed * 104729 + 3);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  std::normal_distribution<double> normal;
+  const int orders_siso[] = {2, 3, 4, 6}, orders_mimo[] = {2, 4};
+  const int order = outputs == 1 ? orders_siso[rng() % 4] : orders_mimo[rng() % 2];
+  FamilyMember member{"frf coverage", outputs, PlantKind::kStable, 0};
+  const PlantOptions po = family_plant(member, order);
+  std::mt19937_64 plant_rng(seed);
+  StateSpace truth;
+  try {
+    truth = random_plant(po, plant_rng);
+  } catch (const std::exception& e) {
+    run.note = std::string("plant: ") + e.what();
+    return run;
+  }
+  truth.dt = std::pow(10.0, -3.0 + 3.0 * unit(rng));
+  // 100–400 log-spaced frequencies from 1e-3 to 0.98 of Nyquist, each
+  // entry with complex Gaussian relative error of std 0.3–10 %.
+  const int F = 100 + static_cast<int>(rng() % 301);
+  const double sigma = std::pow(10.0, -2.5 + 1.5 * unit(rng));
+  FrequencyData d;
+  d.dt = truth.dt;
+  d.f.resize(F);
+  const double nyquist = 0.5 / truth.dt;
+  for (int k = 0; k < F; ++k) d.f(k) = nyquist * std::pow(10.0, -3.0 + (3.0 + std::log10(0.98)) * k / (F - 1.0));
+  for (int k = 0; k < F; ++k) {
+    Eigen::MatrixXcd G = truth.frequency_response(d.f(k));
+    for (Eigen::Index i = 0; i < G.size(); ++i)
+      G.data()[i] *= 1.0 + sigma * std::complex<double>(normal(rng), normal(rng)) / std::sqrt(2.0);
+    d.G.push_back(G);
+  }
+  run.samples = F;
+  IdentifyOptions io;
+  io.estimate_feedthrough = truth.D.cwiseAbs().maxCoeff() > 0;
+  FrequencyOptions fo;
+  fo.era.order = truth.order();
+  const FrequencyIdentifyResult fr = identify_frequency_frf(d, nullptr, io, fo);
+  const IdentifyResult& res = fr.result;
+  std::ostringstream desc;
+  desc << "frf " << outputs << "x" << outputs << " seed " << seed << " n " << truth.order() << " F " << F << " dt "
+       << truth.dt << " noise " << sigma;
+  if (res.status != Status::kSuccess || res.uncertainty.status != Status::kSuccess) {
+    run.note = desc.str() + ": " + res.message + " / " + res.uncertainty.reason;
+    return run;
+  }
+  run.identified = true;
   run.order_right = res.model.order() == truth.order();
   desc << " order " << res.model.order();
   run.note = desc.str();
-  // Modes: one per pair or real pole, matched by eigenvalue.
-  const std::vector<std::complex<double>> tz = mode_eigenvalues(truth.poles());
-  std::vector<std::complex<double>> ez;
-  std::vector<size_t> entry;  // index into res.modes
-  for (size_t i = 0; i < res.modes.size(); ++i)
-    if (res.modes[i].eigenvalue.imag() >= -1e-12) {
-      ez.push_back(res.modes[i].eigenvalue);
-      entry.push_back(i);
-    }
-  const std::vector<int> a = ez.size() <= 8 ? assign(tz, ez) : std::vector<int>(tz.size(), -1);
-  for (size_t i = 0; i < tz.size(); ++i) {
-    double f, zeta;
-    frequency_damping(tz[i], truth.dt, &f, &zeta);
-    if (a[i] < 0) {
-      ++run.counts["frequency_hz"].judged;
-      ++run.counts["damping_ratio"].judged;
-      continue;
-    }
-    const ModeUncertainty& mu = res.uncertainty.modes[entry[static_cast<size_t>(a[i])]];
-    judge(&run, "frequency_hz", f, mu.frequency_hz);
-    // A real pole's "damping" is 1 (or -1 unstable) exactly: no information.
-    if (std::abs(tz[i].imag()) > 1e-12) judge(&run, "damping_ratio", zeta, mu.damping_ratio);
-  }
-  if (res.uncertainty.has_dc_gain) {
-    const Eigen::MatrixXd g = truth.dc_gain();
-    for (Eigen::Index i = 0; i < g.size(); ++i)
-      judge(&run, "dc_gain", g.reshaped()(i),
-            interval(res.uncertainty.dc_gain.reshaped()(i),
-                     std::pow(res.uncertainty.dc_gain_std.reshaped()(i), 2)));
-  }
-  // FRF magnitude at three frequencies across the band.
-  Eigen::VectorXd f(3);
-  f << 0.03 / truth.dt, 0.12 / truth.dt, 0.3 / truth.dt;
-  const ResponseBand b = frequency_response_band(res.uncertainty.covariance, f);
-  for (Eigen::Index k = 0; k < f.size(); ++k) {
-    const Eigen::MatrixXcd G = truth.frequency_response(f(k));
-    for (Eigen::Index c = 0; c < b.magnitude_db_low.rows(); ++c) {
-      const double t = 20 * std::log10(std::abs(G(c / truth.num_inputs(), c % truth.num_inputs())));
-      const double mid = 0.5 * (b.magnitude_db_low(c, k) + b.magnitude_db_high(c, k));
-      judge(&run, "frf_magnitude", t, interval(mid, std::pow(b.magnitude_db_std(c, k), 2)));
-    }
-  }
+  judge_model(truth, res, &run);
   return run;
 }
 

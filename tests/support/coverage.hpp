@@ -55,4 +55,10 @@ struct CoverageRun {
 CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine = Refinement::kAuto,
                          Method method = Method::kAuto);
 
+/// One run of the frequency method on FRF data alone: a stable plant of the
+/// coverage families (SISO or 2×2), its FRF at 100–400 log-spaced
+/// frequencies with complex Gaussian relative errors of 0.3–10 %, fitted at
+/// the true order; its intervals judged as `coverage_run`'s.
+CoverageRun frf_coverage_run(int outputs, std::uint64_t seed);
+
 }  // namespace loopid::testing

@@ -418,6 +418,7 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
   res.chosen_rule = options.both ? std::string("both fitted; the one whose realisation has the smaller weighted FRF error")
                                  : std::string("given");
   res.model = chosen_model;
+  res.entry_weights = eff.refine.entry_weights;
   res.era = best->era;
   res.markov = mfd_markov(best->fit, std::max(2 * best->fit.degree + 2, 40));
   res.input_matrices_refit = options.refit_input_matrices;

@@ -78,6 +78,41 @@ Status fit_frf(const IdentifyOptions& options, const FrequencyOptions& frequency
   return Status::kSuccess;
 }
 
+/// The uncertainty of a model fitted to FRF data alone: the covariance of
+/// the fit's own weighted least squares (frequency_fit_covariance),
+/// propagated as the time-domain methods' is.
+void fit_uncertainty(const IdentifyOptions& options, const Controller* prior_controller, const Dataset* validation,
+                     const CancelToken* cancel, PipelineClock& clock, FrequencyIdentifyResult* out) {
+  ModelUncertainty& u = out->result.uncertainty;
+  if (!options.uncertainty.enabled) {
+    u.reason = "not requested (uncertainty off)";
+    return;
+  }
+  const auto t0 = PipelineClock::Clock::now();
+  clock.start("uncertainty");
+  u.order.chosen = out->result.model.order();
+  u.order.reason = "the order was not chosen from the Hankel singular values of an ARX model's Markov parameters "
+                   "(frequency)";
+  u.covariance_of = "A, B, C, D of the FRF fit";
+  u.covariance = frequency_fit_covariance(out->frf, out->frequency.entry_weights, out->result.model,
+                                          options.estimate_feedthrough);
+  if (u.covariance.status == Status::kSuccess) {
+    u.covariance.model.F = out->result.model.F;
+    propagate_uncertainty(&out->result, validation, options, prior_controller, cancel);
+    u.status = Status::kSuccess;
+    u.method = to_string(CovarianceForm::kSandwich);
+    u.reason = u.covariance.message;
+    if (!out->frequency.refinement.applied)
+      u.reason += "; the output-error refinement did not improve the fit, so this is the covariance of that "
+                  "criterion's estimate at the model";
+  } else {
+    u.status = u.covariance.status;
+    u.reason = u.covariance.message;
+  }
+  clock.stop();
+  u.ms = PipelineClock::ms_since(t0);
+}
+
 }  // namespace
 
 FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const Dataset* validation,
@@ -105,11 +140,7 @@ FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const D
       res.detrend = means;
     }
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
-    res.uncertainty.reason =
-        options.uncertainty.enabled
-            ? "method frequency on FRF data: no time data for the prediction-error covariance, and the FRF fit's own "
-              "is not computed"
-            : "not requested (uncertainty off)";
+    fit_uncertainty(options, prior_controller, validation, cancel, clock, &out);
     return Status::kSuccess;
   }, options.on_stage);
   return out;
