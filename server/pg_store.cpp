@@ -754,6 +754,29 @@ std::vector<std::string> PgStore::requeue_abandoned(std::int64_t /*now*/, bool a
   return ids;
 }
 
+namespace {
+
+/// The dataset row matching `where` (binary results: the body as its bytes).
+std::optional<DatasetRecord> find_dataset(PgStore::Connection& c, const std::string& where,
+                                          const std::vector<Param>& params, bool with_body) {
+  const Result r = c.exec(("SELECT id, owner, sha256, content_type, meta, created_at::text" +
+                           std::string(with_body ? ", body" : "") + " FROM datasets WHERE " + where)
+                              .c_str(),
+                          params, true);
+  if (r.rows() == 0) return std::nullopt;
+  DatasetRecord d;
+  d.id = r.text(0, 0);
+  d.owner = r.text(0, 1);
+  d.sha256 = r.text(0, 2);
+  d.content_type = r.text(0, 3);
+  d.meta = r.text(0, 4);
+  d.created_at = std::strtoll(r.text(0, 5).c_str(), nullptr, 10);
+  if (with_body) d.body = r.text(0, 6);
+  return d;
+}
+
+}  // namespace
+
 DatasetRecord PgStore::put_dataset(const DatasetRecord& dataset, bool* created) {
   Connection c(*this);
   const Result ins = c.exec(
@@ -762,36 +785,17 @@ DatasetRecord PgStore::put_dataset(const DatasetRecord& dataset, bool* created) 
       {text(dataset.id), text(dataset.owner), text(dataset.sha256), text(dataset.content_type), bytes(dataset.body),
        text(dataset.meta)});
   if (created != nullptr) *created = ins.changed() == 1;
-  const Result r = c.exec(
-      "SELECT id, owner, sha256, content_type, meta, created_at FROM datasets WHERE owner = $1 AND sha256 = $2",
-      {text(dataset.owner), text(dataset.sha256)});
-  if (r.rows() == 0) throw std::runtime_error("postgresql: the dataset just stored is not found");
-  DatasetRecord d;
-  d.id = r.text(0, 0);
-  d.owner = r.text(0, 1);
-  d.sha256 = r.text(0, 2);
-  d.content_type = r.text(0, 3);
-  d.meta = r.text(0, 4);
-  d.created_at = r.int64(0, 5);
-  if (d.id == dataset.id) d.body = dataset.body;
-  return d;
+  // The stored record (the existing one when the bytes were there already).
+  std::optional<DatasetRecord> d =
+      find_dataset(c, "owner = $1 AND sha256 = $2", {text(dataset.owner), text(dataset.sha256)}, false);
+  if (!d) throw std::runtime_error("postgresql: the dataset just stored is not found");
+  if (d->id == dataset.id) d->body = dataset.body;
+  return *d;
 }
 
 std::optional<DatasetRecord> PgStore::get_dataset(const std::string& id) {
   Connection c(*this);
-  const Result r = c.exec(
-      "SELECT id, owner, sha256, content_type, body, meta, created_at::text FROM datasets WHERE id = $1", {text(id)},
-      true);
-  if (r.rows() == 0) return std::nullopt;
-  DatasetRecord d;
-  d.id = r.text(0, 0);
-  d.owner = r.text(0, 1);
-  d.sha256 = r.text(0, 2);
-  d.content_type = r.text(0, 3);
-  d.body = r.text(0, 4);
-  d.meta = r.text(0, 5);
-  d.created_at = std::strtoll(r.text(0, 6).c_str(), nullptr, 10);
-  return d;
+  return find_dataset(c, "id = $1", {text(id)}, true);
 }
 
 }  // namespace loopid::server

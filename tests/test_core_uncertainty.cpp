@@ -43,31 +43,31 @@ struct Table {
   std::vector<std::string> failed;  ///< identification failed (not an interval's fault; counted, printed)
 };
 
+// One run into the table: a failed identification is listed; the intervals
+// are those of the model structure found, judged where the order is the true
+// one (the order's own confidence is uncertainty.order, tested below).
+void add_run(Table* t, const std::string& family, const CoverageRun& r) {
+  ++t->runs;
+  if (!r.identified) {
+    t->failed.push_back(r.note);
+    return;
+  }
+  auto& o = t->order[family];
+  ++o.second;
+  o.first += r.order_right;
+  if (!r.order_right) return;
+  for (const auto& [q, c] : r.counts)
+    for (CoverageCount* into : {&t->by_family[family][q], &t->pooled[q]}) {
+      into->judged += c.judged;
+      into->covered += c.covered;
+      into->undetermined += c.undetermined;
+    }
+  t->worst.push_back({r.worst_z, r.note + ": " + r.worst});
+}
+
 void run_families(int runs, Table* t, Refinement refine = Refinement::kAuto, Method method = Method::kAuto) {
   for (const CoverageFamily& f : coverage_families())
-    for (int s = 1; s <= runs; ++s) {
-      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s), refine, method);
-      ++t->runs;
-      if (!r.identified) {
-        t->failed.push_back(r.note);
-        continue;
-      }
-      auto& o = t->order[f.name];
-      ++o.second;
-      o.first += r.order_right;
-      // The intervals are those of the model structure found: judged where
-      // the order is the true one (the order's own confidence is
-      // uncertainty.order, tested below).
-      if (!r.order_right) continue;
-      for (const auto& [q, c] : r.counts) {
-        for (CoverageCount* into : {&t->by_family[f.name][q], &t->pooled[q]}) {
-          into->judged += c.judged;
-          into->covered += c.covered;
-          into->undetermined += c.undetermined;
-        }
-      }
-      t->worst.push_back({r.worst_z, r.note + ": " + r.worst});
-    }
+    for (int s = 1; s <= runs; ++s) add_run(t, f.name, coverage_run(f, static_cast<std::uint64_t>(s), refine, method));
 }
 
 void print(const Table& t) {
@@ -395,25 +395,8 @@ TEST_CASE("uncertainty: coverage of the recursive and frequency methods' interva
 Table frf_table(int runs) {
   Table t;
   for (int outputs : {1, 2})
-    for (int s = 1; s <= runs; ++s) {
-      const CoverageRun r = frf_coverage_run(outputs, static_cast<std::uint64_t>(s));
-      ++t.runs;
-      const std::string family = outputs == 1 ? "FRF SISO" : "FRF 2x2";
-      if (!r.identified) {
-        t.failed.push_back(r.note);
-        continue;
-      }
-      auto& o = t.order[family];
-      ++o.second;
-      o.first += r.order_right;
-      for (const auto& [q, c] : r.counts)
-        for (CoverageCount* into : {&t.by_family[family][q], &t.pooled[q]}) {
-          into->judged += c.judged;
-          into->covered += c.covered;
-          into->undetermined += c.undetermined;
-        }
-      t.worst.push_back({r.worst_z, r.note + ": " + r.worst});
-    }
+    for (int s = 1; s <= runs; ++s)
+      add_run(&t, outputs == 1 ? "FRF SISO" : "FRF 2x2", frf_coverage_run(outputs, static_cast<std::uint64_t>(s)));
   return t;
 }
 

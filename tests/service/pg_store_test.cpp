@@ -24,32 +24,16 @@
 
 #include "server/pg_store.hpp"
 #include "server/util.hpp"
+#include "tests/service/store_checks.hpp"
 
 using namespace loopid::server;
 
 namespace {
 
-int failures = 0;
-
-#define CHECK(cond)                                                  \
-  do {                                                               \
-    if (!(cond)) {                                                   \
-      std::printf("FAIL %s:%d: %s\n", __FILE__, __LINE__, #cond);    \
-      ++failures;                                                    \
-    }                                                                \
-  } while (0)
+using store_checks::failures;
 
 NewJob job(const std::string& id, const std::string& owner = "", const std::string& key = "") {
-  NewJob j;
-  j.id = id;
-  j.owner = owner;
-  j.spec = "{\"dataset\": {}}";
-  j.request_id = "req_" + id;
-  j.idempotency_key = key;
-  j.body_sha256 = "hash-" + id;
-  j.timeout_s = 60;
-  j.created_at = now_ms();
-  return j;
+  return store_checks::job(id, owner, key, now_ms());
 }
 
 /// Runs one statement on `url`; throws with the server's message.

@@ -14,33 +14,14 @@
 
 #include "server/jobs.hpp"
 #include "server/sqlite_store.hpp"
+#include "tests/service/store_checks.hpp"
 
 using namespace loopid::server;
 
 namespace {
 
-int failures = 0;
-
-#define CHECK(cond)                                                  \
-  do {                                                               \
-    if (!(cond)) {                                                   \
-      std::printf("FAIL %s:%d: %s\n", __FILE__, __LINE__, #cond);    \
-      ++failures;                                                    \
-    }                                                                \
-  } while (0)
-
-NewJob job(const std::string& id, const std::string& owner = "", const std::string& key = "") {
-  NewJob j;
-  j.id = id;
-  j.owner = owner;
-  j.spec = "{\"dataset\": {}}";
-  j.request_id = "req_" + id;
-  j.idempotency_key = key;
-  j.body_sha256 = "hash-" + id;
-  j.timeout_s = 60;
-  j.created_at = 1000;
-  return j;
-}
+using store_checks::failures;
+using store_checks::job;
 
 Lease lease(const std::string& token, std::int64_t expires) { return Lease{"node/w0", token, expires}; }
 
