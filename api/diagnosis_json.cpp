@@ -102,6 +102,17 @@ json extended_model_json(const ExtendedModel& e, double dt) {
                                                               std::to_string(e.velocity_span) + " samples"
                                                          : "measured output difference"}};
   }
+  const bool input_noise = e.input_noise.size() && e.input_noise.cwiseAbs().maxCoeff() > 0,
+             output_noise = e.output_noise.size() && e.output_noise.cwiseAbs().maxCoeff() > 0;
+  if (input_noise || output_noise || e.velocity_noise > 0) {
+    json n = {{"meaning",
+               "standard deviation of the noise before each nonlinearity, which the simulation does not carry: it "
+               "applies the nonlinearity's expectation under Gaussian noise of that size (docs/diagnosis.md)"}};
+    if (input_noise) n["input"] = vector_json(e.input_noise);
+    if (e.velocity_noise > 0) n["velocity"] = number_json(e.velocity_noise);
+    if (output_noise) n["output"] = vector_json(e.output_noise);
+    j["noise_at_nonlinearity"] = n;
+  }
   if (e.change_sample >= 0)
     j["change"] = {{"sample", e.change_sample}, {"ratio", vector_json(e.change_ratio)},
                    {"meaning", "from this sample on the input gain is multiplied by ratio"}};

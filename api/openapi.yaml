@@ -883,7 +883,8 @@ components:
           type: object
           description: MODEL (linear part) plus input_delay_samples, input_offset, output_offset,
             input_saturation, dead_zone, output_saturation, friction, change, output_disturbance
-            where the finding adds them.
+            where the finding adds them, and noise_at_nonlinearity (input, velocity, output - the standard
+            deviation of the noise before each nonlinearity, whose expectation under it the simulation applies).
         fit_percent_after: {type: array, items: {type: number, nullable: true}}
         input_fit_percent_after: {type: array, items: {type: number, nullable: true}}
         residual: {type: string}

@@ -23,8 +23,8 @@ const std::vector<CauseEntry>& cause_table() {
       // A limit per output (one side, typically); screened by its fit (it
       // quits at once without a plateau at the measurement's extreme).
       {Cause::kOutputSaturation, "output_saturation", fit_output_saturation, [](int, int q) { return q; }},
-      // A level per input, and the choice of the motion.
-      {Cause::kFriction, "friction", fit_friction, [](int m, int) { return m + 1; }, probe_friction},
+      // A level per input, the choice of the motion and the noise on it.
+      {Cause::kFriction, "friction", fit_friction, [](int m, int) { return m + 2; }, probe_friction},
       // A ratio per input, and the change time.
       {Cause::kTimeVariation, "time_variation", fit_time_variation, [](int m, int) { return m + 1; },
        probe_time_variation, nullptr, true},

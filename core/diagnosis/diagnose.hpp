@@ -66,6 +66,8 @@ const char* to_string(Cause cause);
 ///   u_s   = clip(u_d + input_offset, −saturation, saturation)
 ///   u_z   = sign(u_s) max(|u_s| − dead_zone, 0)             (no dead zone: u_z = u_s)
 ///   u_a   = input_gain ∘ (u_z − friction ∘ sign(v(k)))     (∘ elementwise)
+///   (with `input_noise`, `velocity_noise`, `output_noise`: the clips, the
+///   dead zone and the sign replaced by their expectations under that noise)
 ///           ∘ change_ratio                                  (only for k ≥ change_sample)
 ///   x+    = A x + B u_a,  y = clip(C x + D u_a + output_offset + a_c cos(ω k) + a_s sin(ω k),
 ///                              output_low, output_high)
@@ -105,6 +107,15 @@ struct ExtendedModel {
   /// record: a disturbance independent of the input keeps its phase) instead
   /// of estimating the coefficients with x0.
   bool disturbance_known = false;
+  /// The noise at a nonlinearity's input that the simulation does not carry
+  /// (core/diagnosis/noise_expectation.hpp): the simulation applies each
+  /// nonlinearity's expectation under Gaussian noise of this standard
+  /// deviation, the mean of what the data's nonlinearity gives. `input_noise`
+  /// per input at the saturation and dead zone (the command's, in closed-loop
+  /// simulation), `velocity_noise` at the friction's sign of the motion,
+  /// `output_noise` per output before the sensor's clip. Empty or 0: none.
+  Eigen::VectorXd input_noise, output_noise;
+  double velocity_noise = 0.0;
 
   bool is_linear() const {
     return saturation.size() == 0 && friction.size() == 0 && dead_zone.size() == 0 && output_low.size() == 0;

@@ -9,13 +9,16 @@
 #include <numeric>
 
 #include "core/diagnosis/evaluation.hpp"
+#include "core/diagnosis/noise_expectation.hpp"
 #include "core/model/simulate.hpp"
 
 namespace loopid {
 
 using diagnosis::controller_states;
+using diagnosis::expected_clip;
+using diagnosis::expected_dead_zone;
+using diagnosis::expected_sign;
 using diagnosis::has_disturbance;
-using diagnosis::sign;
 
 StateSpace ExtendedModel::linear_model() const {
   StateSpace out = plant;
@@ -70,11 +73,13 @@ struct InputStage {
   void apply(Eigen::VectorXd& u, double velocity, Eigen::Index kk) const {
     const Eigen::Index n = u.size();
     if (m.input_offset.size() == n) u += m.input_offset;
+    const bool noisy = m.input_noise.size() == n;
     if (m.saturation.size() == n)
-      for (Eigen::Index j = 0; j < n; ++j) u(j) = std::clamp(u(j), -m.saturation(j), m.saturation(j));
+      for (Eigen::Index j = 0; j < n; ++j)
+        u(j) = expected_clip(u(j), -m.saturation(j), m.saturation(j), noisy ? m.input_noise(j) : 0.0);
     if (m.dead_zone.size() == n)
-      for (Eigen::Index j = 0; j < n; ++j) u(j) = sign(u(j)) * std::max(std::abs(u(j)) - m.dead_zone(j), 0.0);
-    if (m.friction.size() == n) u -= m.friction * sign(velocity);
+      for (Eigen::Index j = 0; j < n; ++j) u(j) = expected_dead_zone(u(j), m.dead_zone(j), noisy ? m.input_noise(j) : 0.0);
+    if (m.friction.size() == n) u -= m.friction * expected_sign(velocity, m.velocity_noise);
     if (m.input_gain.size() == n) u.array() *= m.input_gain.array();
     if (m.change_sample >= 0 && kk >= m.change_sample && m.change_ratio.size() == n) u.array() *= m.change_ratio.array();
   }
@@ -117,8 +122,11 @@ ExtendedSignals simulate_extended(const ExtendedModel& model, const Dataset& dat
   const Eigen::VectorXd yoff = model.output_offset.size() == q ? model.output_offset : Eigen::VectorXd::Zero(q);
   const bool clips = model.output_low.size() == q && model.output_high.size() == q;
   // The measured output: clipped by the sensor's range.
+  const bool noisy_output = clips && model.output_noise.size() == q;
   auto measure = [&](Eigen::VectorXd& y) {
-    if (clips) y = y.cwiseMax(model.output_low).cwiseMin(model.output_high);
+    if (!clips) return;
+    for (Eigen::Index i = 0; i < q; ++i)
+      y(i) = expected_clip(y(i), model.output_low(i), model.output_high(i), noisy_output ? model.output_noise(i) : 0.0);
   };
   const Eigen::Index span = measured_velocity ? std::max(0, model.velocity_span) : 0;
   double cx_prev = 0.0;

@@ -152,6 +152,39 @@ Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, c
   return refit;
 }
 
+Fitted noise_refit(Family* f, const DiagnosisContext& cx, Fitted fit,
+                   const std::function<NoiseSetter(const Fitted&, const Evaluation&)>& levels, int rounds) {
+  if (f->theta0.size() == 0 || !std::isfinite(fit.cost)) return fit;
+  const std::function<ExtendedModel(const Eigen::VectorXd&)> original = f->make;
+  for (int round = 0; round < rounds; ++round) {
+    const NoiseSetter set =
+        levels(fit, evaluate(fit.model, cx.ident, cx.controller, 0, false, &cx.base_basis, cx.cancel));
+    if (!set) break;
+    f->make = [original, set](const Eigen::VectorXd& th) {
+      ExtendedModel e = original(th);
+      set(e);
+      return e;
+    };
+    Family g = *f;
+    g.theta0 = fit.theta;
+    Fitted next = fit_family(g, cx, cx.options.max_iterations, &cx.base_basis);
+    if (fit.whitened) next = whitened_refit(g, cx, std::move(next), &cx.base_basis);
+    if (!std::isfinite(next.cost)) break;
+    fit = std::move(next);
+    cx.check();
+  }
+  return fit;
+}
+
+NoiseSetter command_noise(const DiagnosisContext& cx, const Evaluation& at) {
+  const Eigen::MatrixXd& us = at.fit.signals.u;
+  if (!cx.closed || us.rows() != cx.m || us.cols() != cx.N) return {};
+  Eigen::VectorXd s(cx.m);
+  for (int j = 0; j < cx.m; ++j) s(j) = channel_std(cx.ident.u.row(j) - us.row(j));
+  if (!s.allFinite()) return {};
+  return [s](ExtendedModel& e) { e.input_noise = s; };
+}
+
 Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                    const Eigen::VectorXd& theta0, const Eigen::VectorXd& typical) {
   Family f;
@@ -175,7 +208,7 @@ Fitted fit_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Extende
 
 Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                           const std::vector<Eigen::VectorXd>& scales, const std::vector<double>& fractions,
-                          const Eigen::VectorXd& typical, Family* family) {
+                          const Eigen::VectorXd& typical, Family* family, bool input_stage) {
   const ExtendedModel& base = cx.base;
   double best = kInf;
   Eigen::VectorXd start = scales.front() * (fractions.empty() ? 1.0 : fractions.front());
@@ -201,6 +234,8 @@ Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::Vector
     return e;
   };
   Fitted r = whitened_refit(f, cx, fit_family(f, cx, cx.options.max_iterations, &cx.base_basis), &cx.base_basis);
+  if (input_stage && cx.closed)
+    r = noise_refit(&f, cx, std::move(r), [&cx](const Fitted&, const Evaluation& at) { return command_noise(cx, at); });
   if (family != nullptr) *family = std::move(f);
   return r;
 }

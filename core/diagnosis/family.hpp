@@ -65,6 +65,26 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
                       int max_iterations = -1);
 
+/// Sets the noise levels at a nonlinearity's input on a model (ExtendedModel::
+/// input_noise, output_noise), computed from a fit's evaluation.
+using NoiseSetter = std::function<void(ExtendedModel&)>;
+
+/// The fit carried on with the noise the simulation does not carry at the
+/// nonlinearity's input (core/diagnosis/noise_expectation.hpp): `levels`
+/// computes them from the fit and the evaluation at it (the simulation and
+/// its residual), `*f` becomes θ ↦ levels applied to the original f.make(θ), and
+/// is fitted again from fit.theta (fit_family, then whitened_refit), `rounds`
+/// times, the levels from the latest fit each time. The levels are
+/// plug-in estimates, not parameters of the fit.
+Fitted noise_refit(Family* f, const DiagnosisContext& cx, Fitted fit,
+                   const std::function<NoiseSetter(const Fitted&, const Evaluation&)>& levels, int rounds = 2);
+
+/// The noise of each command at the input stage in closed-loop simulation:
+/// the standard deviation of u − û (the measured command less the
+/// simulated one) at an evaluation; in open-loop simulation the stage acts on
+/// the measured command itself, and the setter sets nothing.
+NoiseSetter command_noise(const DiagnosisContext& cx, const Evaluation& at);
+
 /// The family "the baseline with one vector-valued part set to θ" (an offset,
 /// the input gain).
 Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
@@ -74,10 +94,12 @@ Family part_family(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd Exte
 /// limit, a width) fitted from the best point of a grid θ = frac · scale
 /// (scale over `scales`, frac over `fractions`, one common to every entry),
 /// with the baseline's basis, `typical` as the parameters' scales and
-/// options.max_iterations, then whitened_refit. `family` (may be null) gets the family.
+/// options.max_iterations, then whitened_refit; for an input nonlinearity
+/// (`input_stage`) then noise_refit with command_noise. `family` (may be
+/// null) gets the family.
 Fitted fit_magnitude_part(const DiagnosisContext& cx, Cause cause, Eigen::VectorXd ExtendedModel::*field,
                           const std::vector<Eigen::VectorXd>& scales, const std::vector<double>& fractions,
-                          const Eigen::VectorXd& typical, Family* family);
+                          const Eigen::VectorXd& typical, Family* family, bool input_stage = false);
 
 /// The intervals of a family's reported parameters at its optimum `theta`
 /// (fisher_intervals, core/diagnosis/intervals.hpp), computed when called.

@@ -248,6 +248,13 @@ struct FrequencyOptions {
   /// (times w_k). The reported fits (`fit_percent`, `relative_error`) use the
   /// data's w_k only.
   bool relative_weighting = true;
+  /// With relative weighting, the refinement runs a second time with the
+  /// weights from the refined model's own FRF, ω_k,ij = 1 / max(|Ĝ_k,ij|, …):
+  /// a weight from the measured |G| correlates with the measurement's error
+  /// (for G = G₀(1 + ε), E[ε / |1 + ε|²] ≠ 0), and biases the fit; the
+  /// model's magnitude does not. `identify_frequency_frf` (FRF data) sets
+  /// it; on time data the model is refined on the time data, so it is not.
+  bool model_weights = false;
   /// Messages print field and value ("degree = -1, must be >= 0 (0 = auto)").
   bool is_valid(std::string* why) const;
 };

@@ -17,7 +17,7 @@ std::vector<Candidate> fit_dead_zone(const DiagnosisContext& c) {
   // deviations), then Levenberg–Marquardt per input from the best point.
   Family f;
   const Fitted r = fit_magnitude_part(c, Cause::kDeadZone, &ExtendedModel::dead_zone, {c.ustd},
-                                      {0.03, 0.08, 0.15, 0.25, 0.4, 0.6, 0.8}, c.ustd, &f);
+                                      {0.03, 0.08, 0.15, 0.25, 0.4, 0.6, 0.8}, c.ustd, &f, true);
   const Eigen::VectorXd width = r.theta.cwiseAbs();
   std::ostringstream ev;
   ev << "fitted dead-zone half-width [" << vec_list(width) << "]";

@@ -1,6 +1,7 @@
 // Cause `friction`: a Coulomb level per input opposing the motion, the motion
 // being one output's sample difference (measured or simulated).
 
+#include <algorithm>
 #include <cmath>
 #include <optional>
 #include <sstream>
@@ -71,8 +72,57 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       c.check();
     }
   if (best_j < 0) return {};
+  // The sign the data's friction took is of the rig's motion, which the
+  // simulated one misses by the process noise: the fit goes on
+  // with the expected sign under that noise (ExtendedModel::velocity_noise),
+  // its standard deviation a parameter θ_m of the fit, from a grid up to the
+  // spread of the residual's own motion.
+  {
+    const Eigen::Index m = c.m;
+    const Evaluation at = evaluate(best.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+    const Eigen::RowVectorXd e = c.ident.y.row(best_j) - at.fit.signals.y.row(best_j);
+    const Eigen::RowVectorXd y = c.ident.y.row(best_j);
+    const double spread = c.N > 2 ? channel_std(e.tail(c.N - 1) - e.head(c.N - 1)) : 0.0;
+    const double motion = c.N > 2 ? channel_std(y.tail(c.N - 1) - y.head(c.N - 1)) : 0.0;
+    // Only for the simulated motion: on a measured one the smoothed sign
+    // is nearly linear in the measured output near rest, a predictor of
+    // coloured noise that any record confirms (a clean saturation record
+    // was named friction so); the 3-sample difference is its remedy.
+    if (!best_motion.measured && std::isfinite(spread) && spread > 0 && motion > 0) {
+      Family g = best_family;
+      g.theta0.resize(m + 1);
+      g.typical.resize(m + 1);
+      g.typical << c.ustd, motion;
+      const auto level_make = best_family.make;
+      // At most that spread, which holds all the noise: a larger size would
+      // turn the friction into a linear velocity feedback f √(2/π) v / σ,
+      // a term that explains any linear mismatch.
+      g.make = [level_make, m, spread](const Eigen::VectorXd& th) {
+        ExtendedModel e = level_make(th.head(m));
+        e.velocity_noise = std::min(std::abs(th(m)), spread);
+        return e;
+      };
+      // From the best of a grid of noise levels: a level near the motion's
+      // own size flattens the sign, and the fit would not find back.
+      double start_cost = kInf;
+      for (double share : {0.0, 0.03, 0.1, 0.3, 1.0}) {
+        Eigen::VectorXd th(m + 1);
+        th << best.theta.cwiseAbs(), share * spread;
+        const double cost = evaluate(g.make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
+        if (cost < start_cost) {
+          start_cost = cost;
+          g.theta0 = th;
+        }
+      }
+      Fitted r = fit_family(g, c, c.options.max_iterations, &c.base_basis);
+      if (r.cost <= best.cost) {
+        best = std::move(r);
+        best_family = std::move(g);
+      }
+    }
+  }
   best = whitened_refit(best_family, c, std::move(best), &c.base_basis);
-  const Eigen::VectorXd level = best.theta.cwiseAbs();
+  const Eigen::VectorXd level = best.theta.head(c.m).cwiseAbs();
   const std::string motion =
       !best_motion.measured ? "simulated sample difference"
       : best_motion.span == 0 ? "measured sample difference"
@@ -92,8 +142,8 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
                                                                      " samples (measured)"),
                  ev.str()};
   cand.search_multiplicity = 3.0 * c.q;  // the motion: each output, three ways
-  cand.intervals = family_intervals(c, best_family, best, [](const Eigen::VectorXd& th) {
-    return std::map<std::string, std::vector<double>>{{"level", to_vec(th.cwiseAbs())}};
+  cand.intervals = family_intervals(c, best_family, best, [m = c.m](const Eigen::VectorXd& th) {
+    return std::map<std::string, std::vector<double>>{{"level", to_vec(th.head(m).cwiseAbs())}};
   });
   return {cand};
 }

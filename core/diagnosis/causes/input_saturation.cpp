@@ -14,7 +14,7 @@ std::vector<Candidate> fit_input_saturation(const DiagnosisContext& c) {
   // simulation applies (c.command_max), then LM from the best point.
   Family f;
   const Fitted r = fit_magnitude_part(c, Cause::kInputSaturation, &ExtendedModel::saturation, {c.umax, c.command_max},
-                                      {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95}, c.ustd, &f);
+                                      {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95}, c.ustd, &f, true);
   const Eigen::VectorXd lim = r.theta.cwiseAbs();
   std::ostringstream ev;
   ev << "fitted limit [" << vec_list(lim) << "]";

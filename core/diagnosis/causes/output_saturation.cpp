@@ -29,6 +29,45 @@ ExtendedModel clipped(const ExtendedModel& base, const Range& r) {
   return e;
 }
 
+// The noise before the clip of each output at an evaluation of `model`:
+// where neither the measurement nor the simulation is within `band` of a
+// limit the residual carries all the noise; on the plateau the measurement
+// carries only what is added after the clip (nothing when the plateau is
+// flat). The noise before the clip is the difference of the variances.
+NoiseSetter noise_before_clip(const DiagnosisContext& c, const ExtendedModel& model, const Evaluation& ev,
+                              const Eigen::VectorXd& band) {
+  const Eigen::MatrixXd& ys = ev.fit.signals.y;
+  if (ys.rows() != c.q || ys.cols() != c.N || model.output_low.size() != c.q || model.output_high.size() != c.q)
+    return {};
+  Eigen::VectorXd s = Eigen::VectorXd::Zero(c.q);
+  for (int i = 0; i < c.q; ++i) {
+    const double lo = model.output_low(i), hi = model.output_high(i), b = band(i);
+    double inner = 0, plateau = 0, plateau_mean = 0;
+    int n_inner = 0, n_plateau = 0;
+    std::vector<double> on;
+    for (Eigen::Index k = 0; k < c.N; ++k) {
+      const double y = c.ident.y(i, k), yh = ys(i, k);
+      const bool at_limit = y >= hi - b || y <= lo + b;
+      if (at_limit) {
+        on.push_back(y - (y >= hi - b ? hi : lo));
+      } else if (yh < hi - b && yh > lo + b) {
+        inner += (y - yh) * (y - yh);
+        ++n_inner;
+      }
+    }
+    for (double d : on) plateau_mean += d / static_cast<double>(on.size());
+    for (double d : on) plateau += (d - plateau_mean) * (d - plateau_mean);
+    n_plateau = static_cast<int>(on.size());
+    if (n_inner < 10) continue;
+    double total = inner / n_inner;
+    const double after = n_plateau > 1 ? plateau / (n_plateau - 1) : 0.0;
+
+    s(i) = std::sqrt(std::max(0.0, total - after));
+  }
+  if (!s.allFinite()) return {};
+  return [s](ExtendedModel& e) { e.output_noise = s; };
+}
+
 }  // namespace
 
 // The measurement noise of a row, from its second differences (median
@@ -108,8 +147,17 @@ std::vector<Candidate> fit_output_saturation(const DiagnosisContext& c) {
     }
     return clipped(base, r);
   };
-  const Fitted fit =
-      whitened_refit(f, c, fit_family(f, c, c.options.max_iterations, &c.base_basis), &c.base_basis);
+  // The plain simulation-error estimate, not the whitened refit: the AR
+  // noise model takes the noise as added after the clip, but on a plateau
+  // the data carry none of it (the clip censors it). Its predictor then
+  // follows the slow noise into each clip, and the limit with it (open-loop
+  // simulation, limits 0.3-7 % high or low, many standard errors).
+  Fitted fit = fit_family(f, c, c.options.max_iterations, &c.base_basis);
+  // With the noise before the clip: the residual's where the measurement is
+  // off the limits.
+  fit = noise_refit(&f, c, std::move(fit), [&c, band](const Fitted& at, const Evaluation& ev) {
+    return noise_before_clip(c, at.model, ev, band);
+  });
   const Range r{fit.model.output_low, fit.model.output_high};
   std::vector<double> limit(static_cast<size_t>(c.q)), low, high;
   std::ostringstream ev, untested;

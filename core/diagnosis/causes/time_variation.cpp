@@ -83,6 +83,32 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
       best.at = at;
     }
   }
+  // To one sample: within a quarter spacing of the best, every eighth of
+  // that, then every sample within one such step of the best, the ratio
+  // held (one simulation each); the ratio is then refitted there. (The
+  // grids alone leave the change up to an eighth of the spacing from the
+  // optimum, and the profile set below is taken about this point.)
+  const auto cost_at = [&](Eigen::Index s) {
+    return evaluate(change_at(c, s, best.fit.theta).make(best.fit.theta), c.ident, c.controller, 0, false,
+                    &c.base_basis, c.cancel)
+        .fit.cost;
+  };
+  const Eigen::Index quarter = std::max<Eigen::Index>(1, std::lround(spacing / 4.0));
+  const Eigen::Index step = std::max<Eigen::Index>(1, quarter / 8);
+  for (int pass = 0; pass < 2; ++pass) {
+    const Eigen::Index centre = best.at, reach = pass == 0 ? quarter : step, stride = pass == 0 ? step : 1;
+    double best_cost = cost_at(centre);
+    for (Eigen::Index s = centre - reach; s <= centre + reach; s += stride) {
+      if (s <= 1 || s >= c.N - 1 || s == centre) continue;
+      const double cost = cost_at(s);
+      if (cost < best_cost) {
+        best_cost = cost;
+        best.at = s;
+      }
+      c.check();
+    }
+    if (step == 1) break;
+  }
   if (best.at != c0)
     best.fit = fit_family(change_at(c, best.at, best.fit.theta), c, c.options.max_iterations, &c.base_basis);
   const Family at_best = change_at(c, best.at, best.fit.theta);  // before best.fit is moved from

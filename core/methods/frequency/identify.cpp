@@ -368,6 +368,22 @@ FrequencyFitSummary fit_form(const FrequencyData& sk, const FrequencyData& data,
   return s;
 }
 
+/// The relative weights ω_k,ij = 1 / max(|G_k,ij|, 1e-3 max_k |G_k,ij|, 1e-12 max |G|)
+/// of an FRF (FrequencyOptions::relative_weighting).
+std::vector<Eigen::MatrixXd> relative_entry_weights(const std::vector<Eigen::MatrixXcd>& G) {
+  if (G.empty()) return {};
+  const Eigen::Index q = G.front().rows(), m = G.front().cols();
+  Eigen::MatrixXd peak = Eigen::MatrixXd::Zero(q, m);
+  for (const auto& Gk : G) peak = peak.cwiseMax(Gk.cwiseAbs());
+  const double peak_all = peak.maxCoeff();
+  std::vector<Eigen::MatrixXd> out(G.size(), Eigen::MatrixXd(q, m));
+  for (std::size_t k = 0; k < G.size(); ++k)
+    for (Eigen::Index i = 0; i < q; ++i)
+      for (Eigen::Index j = 0; j < m; ++j)
+        out[k](i, j) = 1.0 / std::max({std::abs(G[k](i, j)), 1e-3 * peak(i, j), 1e-300 + 1e-12 * peak_all});
+  return out;
+}
+
 }  // namespace
 
 FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOptions& options, bool estimate_feedthrough,
@@ -383,15 +399,9 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
     const int q = data.num_outputs(), m = data.num_inputs();
     Eigen::MatrixXd peak = Eigen::MatrixXd::Zero(q, m);
     for (const auto& G : data.G) peak = peak.cwiseMax(G.cwiseAbs());
-    double peak_all = peak.maxCoeff();
-    eff.refine.entry_weights.resize(data.G.size());
+    eff.refine.entry_weights = relative_entry_weights(data.G);
     sk.w.resize(data.f.size());
     for (std::size_t k = 0; k < data.G.size(); ++k) {
-      Eigen::MatrixXd om(q, m);
-      for (int i = 0; i < q; ++i)
-        for (int j = 0; j < m; ++j)
-          om(i, j) = 1.0 / std::max({std::abs(data.G[k](i, j)), 1e-3 * peak(i, j), 1e-300 + 1e-12 * peak_all});
-      eff.refine.entry_weights[k] = om;
       const double gn = data.G[k].norm();
       sk.w(static_cast<Eigen::Index>(k)) = weight(data, static_cast<Eigen::Index>(k)) * std::sqrt(static_cast<double>(q * m)) /
                                            std::max(gn, 1e-3 * peak.norm() + 1e-300);
@@ -415,6 +425,21 @@ FrequencyResult identify_frequency(const FrequencyData& data, const FrequencyOpt
   res.chosen = best->fit.form;
   StateSpace chosen_model = best->model;
   res.refinement = refine_frf_model(data, estimate_feedthrough, eff.refine, &chosen_model, cancel);
+  if (options.relative_weighting && options.model_weights && eff.refine.max_iterations > 0) {
+    // Again, weighed by the refined model's own magnitude (model_weights).
+    FrfRefineOptions again = eff.refine;
+    again.entry_weights = relative_entry_weights(frequency_response(chosen_model, data.f, cancel));
+    StateSpace refined = chosen_model;
+    const FrfRefinement second = refine_frf_model(data, estimate_feedthrough, again, &refined, cancel);
+    if (second.status == Status::kSuccess && refined.is_stable() == chosen_model.is_stable()) {
+      chosen_model = refined;
+      eff.refine.entry_weights = std::move(again.entry_weights);
+      res.refinement.applied = res.refinement.applied || second.applied;
+      res.refinement.iterations += second.iterations;
+      res.refinement.error_after = second.error_after;
+      res.refinement.message += "; refined again with the weights of its own FRF";
+    }
+  }
   res.chosen_rule = options.both ? std::string("both fitted; the one whose realisation has the smaller weighted FRF error")
                                  : std::string("given");
   res.model = chosen_model;

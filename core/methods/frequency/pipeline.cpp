@@ -131,7 +131,9 @@ FrequencyIdentifyResult identify_frequency_frf(const FrequencyData& frf, const D
     res.detrend.u_mean = Eigen::VectorXd::Zero(m);
     res.detrend.y_mean = Eigen::VectorXd::Zero(q);
     res.operating_point = res.detrend;
-    if (fit_frf(options, frequency, cancel, clock, &out) != Status::kSuccess) return res.status;
+    FrequencyOptions fo = frequency;
+    fo.model_weights = true;  // FRF data: the fit's weights from its own FRF
+    if (fit_frf(options, fo, cancel, clock, &out) != Status::kSuccess) return res.status;
     if (validation != nullptr) {
       // A model fitted to an FRF is linear about the validation data's means.
       DetrendInfo means;
@@ -166,7 +168,9 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     out.frf = out.welch.frf;
     coherence_weights(out.welch, &out.frf);
     res.method_reason = "given (FRF estimated from the time data: " + out.welch.estimator + ")";
-    if (fit_frf(options, frequency, cancel, clock, &out) != Status::kSuccess) return res.status;
+    FrequencyOptions fo = frequency;
+    fo.model_weights = true;  // FRF data: the fit's weights from its own FRF
+    if (fit_frf(options, fo, cancel, clock, &out) != Status::kSuccess) return res.status;
     // The Welch estimate is biased by leakage wherever a mode is narrower
     // than the segments resolve (on the robot arm's 128-sample segments the
     // fitted modes come out over-damped and the model simulates the second
