@@ -47,7 +47,8 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
   if (P > 0 && std::isfinite(at.fit.cost)) {
     // The fit minimises ‖r(θ)‖² (r unwhitened), so cov θ̂ = H⁻¹ (Jᵀ Σ J) H⁻¹
     // with H = JᵀJ, J = ∂r/∂θ and Σ = cov r from the AR model of each channel,
-    // r_i = a_i(q)⁻¹ ε_i with ε_i of unit variance: Jᵢᵀ Σᵢ Jᵢ = ‖A_i⁻ᵀ J_i‖².
+    // r_i = a_i(q)⁻¹ ε_i with ε_i of unit variance, the channels' ε correlated
+    // at lag 0 (below).
     // (The whitened information alone is the covariance of the estimate that
     // minimises the whitened cost, smaller than this one's when r is coloured.)
     const Eigen::MatrixXd r0 = at.residual.reshaped(rows, c.N);
@@ -72,35 +73,56 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       const Eigen::VectorXd gi = flatten(report(th));
       G.col(i) = gi.size() == g0.size() ? Eigen::VectorXd((gi - g0) / h) : Eigen::VectorXd::Zero(g0.size());
     }
+    // The channels' whitened residuals are white in time but correlated
+    // with each other at the same sample (in closed loop u and y carry the
+    // same noise; outputs share process noise): R, their covariance at lag
+    // 0, weighs the channel pairs of the meat below. (Per channel alone,
+    // as before, the closed-loop intervals came out too narrow.)
+    const Eigen::MatrixXd R = w0.cols() > 0 ? Eigen::MatrixXd(w0 * w0.transpose() / static_cast<double>(w0.cols()))
+                                            : Eigen::MatrixXd::Zero(rows, rows);
+    using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>;
+    // Σ_ch,ch' R(ch, ch') X_chᵀ X_ch', X_ch the P columns of channel ch.
+    const auto paired = [&](const std::vector<Eigen::MatrixXd>& X) {
+      Eigen::MatrixXd m = Eigen::MatrixXd::Zero(P, P);
+      for (Eigen::Index a = 0; a < rows; ++a)
+        for (Eigen::Index b = 0; b < rows; ++b)
+          if (X[static_cast<size_t>(a)].size() && X[static_cast<size_t>(b)].size() && R(a, b) != 0)
+            m += R(a, b) * X[static_cast<size_t>(a)].transpose() * X[static_cast<size_t>(b)];
+      return m;
+    };
+    const auto pinv = [](const Eigen::MatrixXd& H, Eigen::MatrixXd* out) {
+      Eigen::JacobiSVD<Eigen::MatrixXd> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
+      const Eigen::VectorXd sv = svd.singularValues();
+      if (!(sv.size() && sv(sv.size() - 1) > 1e-12 * sv(0))) return false;
+      *out = svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
+      return true;
+    };
+    std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
+    Eigen::MatrixXd H, Hinv;
     if (ok && whitened_estimate) {
-      // θ̂ minimises ‖W r‖²: cov θ̂ = s² τ (J_wᵀ J_w)⁻¹, J_w = W J.
+      // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
+      // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
       Eigen::MatrixXd Jw(w0.size(), P);
       for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
-      Eigen::JacobiSVD<Eigen::MatrixXd> svd(Jw.transpose() * Jw, Eigen::ComputeFullU | Eigen::ComputeFullV);
-      const Eigen::VectorXd sv = svd.singularValues();
-      if (sv.size() && sv(sv.size() - 1) > 1e-12 * sv(0))
-        covp = G * (s2 * tau * svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose()) *
-               G.transpose();
+      const Eigen::Index Nw = w0.cols();
+      for (Eigen::Index ch = 0; ch < rows; ++ch)
+        X[static_cast<size_t>(ch)] =
+            Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
+      H = Jw.transpose() * Jw;
     } else if (ok) {
-      const Eigen::MatrixXd H = J.transpose() * J;
-      Eigen::MatrixXd meat = Eigen::MatrixXd::Zero(P, P);
-      using Strided = Eigen::Map<const Eigen::MatrixXd, 0, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>>;
+      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, r_a = A_a⁻¹ ε_a
+      // with the innovations ε white, cov(ε_a, ε_b) = R_ab at lag 0:
+      // Jᵀ Σ J = Σ R_ab K_aᵀ K_b, K_a = A_a⁻ᵀ J_a.
+      H = J.transpose() * J;
       for (Eigen::Index ch = 0; ch < rows; ++ch) {
         // A channel without residual (σ = 0: its filter is zero) adds nothing.
         if (!(wf.a[static_cast<size_t>(ch)].size() > 0 && wf.a[static_cast<size_t>(ch)](0) > 0)) continue;
         // Channel ch's rows of J: every rows-th from ch (samples × P).
         const Strided Ji(J.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(J.rows(), rows));
-        const Eigen::MatrixXd K = backward_inverse_filter(wf.a[static_cast<size_t>(ch)], Ji);
-        meat += K.transpose() * K;
-      }
-      Eigen::JacobiSVD<Eigen::MatrixXd> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
-      const Eigen::VectorXd sv = svd.singularValues();
-      if (sv.size() && sv(sv.size() - 1) > 1e-12 * sv(0)) {
-        const Eigen::MatrixXd Hinv = svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
-        const Eigen::MatrixXd cov = s2 * tau * Hinv * meat * Hinv;
-        covp = G * cov * G.transpose();
+        X[static_cast<size_t>(ch)] = backward_inverse_filter(wf.a[static_cast<size_t>(ch)], Ji);
       }
     }
+    if (ok && s2 > 0 && pinv(H, &Hinv)) covp = G * (tau * Hinv * paired(X) * Hinv) * G.transpose();
   }
   Eigen::Index k = 0;
   for (const auto& [key, values] : p0) {

@@ -5,13 +5,16 @@
 /// Continuous parameters. With r(θ) the scaled residual of the extension at
 /// θ on the identification data, J = ∂r/∂θ by forward differences, W each
 /// channel's AR whitening filter of r(θ̂) (residuals.hpp: r_i = a_i(q)⁻¹ ε_i,
-/// ε_i of unit variance) and s², τ the variance and remaining correlation
-/// time of W r(θ̂) (both about 1):
+/// ε_i of unit variance), R the covariance of the channels' W r(θ̂) at the
+/// same sample (in closed loop u and y carry the same noise) and τ the
+/// remaining correlation time of W r(θ̂) (about 1):
 ///  - an estimate of the whitened criterion (family.hpp whitened_refit):
-///    cov θ̂ = s² τ (J_wᵀ J_w)⁻¹, J_w = W J;
+///    cov θ̂ = τ H⁻¹ (Σ_ab R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J, H = J_wᵀ J_w
+///    (s² τ H⁻¹ with independent channels of variance s²);
 ///  - an estimate of the plain ‖r‖² (a closed-form fit): the sandwich
-///    cov θ̂ = s² τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from the AR model,
-///    Jᵢᵀ Σᵢ Jᵢ = ‖A_i⁻ᵀ J_i‖² (the filter 1/a_i(q) run backwards over J_i).
+///    cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from the AR models,
+///    Jᵀ Σ J = Σ_ab R_ab K_aᵀ K_b, K_a = A_a⁻ᵀ J_a (the filter 1/a_a(q) run
+///    backwards over channel a's rows of J).
 /// A reported parameter p = g(θ) gets var p = G cov Gᵀ (G = ∂g/∂θ, forward
 /// differences) and the interval p ± 1.96 √var.
 ///

@@ -290,7 +290,8 @@ class Lifecycle(unittest.TestCase):
 
     def test_sigterm_lets_short_jobs_finish(self):
         # The drain timeout is the job's budget, not the subject: it scales with the server's speed.
-        s = self.server("--workers", "1", "--drain-timeout", str(int(scaled(30))))
+        # (90 s scaled: a loaded machine ran a 30 s budget out once.)
+        s = self.server("--workers", "1", "--drain-timeout", str(int(scaled(90))))
         code, _, job = s.submit_csv(gen_data.closed_loop_csv(100000, seed=8), "method=ocid&markov_order=100")
         self.assertEqual(code, 202)
         wait_for_state(s, job["id"], ("running", "succeeded"))
