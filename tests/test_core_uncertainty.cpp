@@ -401,12 +401,12 @@ Table frf_table(int runs) {
 }
 
 TEST_CASE("uncertainty: coverage of the FRF fit's intervals on FRF data in a bounded sample", "[uncertainty]") {
-  // 15 runs of each (30): pooled coverage of each quantity >= 75 %. The
-  // long mode measures 87-89 % (docs/uncertainty.md): below the goal, the
-  // relative weights 1/|G| of the noisy data bias the fit itself.
+  // 15 runs of each (30): pooled coverage of each quantity >= 85 % (the
+  // issue's smoke-test level; the long mode measures 94-96 %,
+  // docs/uncertainty.md).
   const Table t = frf_table(15);
   print(t);
-  check_pooled_rate(t, 15, 0.75);
+  check_pooled_rate(t, 15, 0.85);
   CHECK(t.failed.size() * 10 <= static_cast<size_t>(t.runs));
 }
 

@@ -352,10 +352,11 @@ struct FrequencyIdentifyResult {
 /// The covariance of the FRF fit's A, B, C, D (K = 0 and x̂(0) fixed) from its
 /// own weighted least squares, Σ_k Σ_ij |w_k ω_k,ij (G_ij(θ; z_k) − Ĝ_ij,k)|²
 /// (`weights` ω, empty = ones; w from `data`): the sandwich H⁺ M H⁺ with
-/// H = Σ J_kᴴJ_k (real form) and M = Σ_k s_k s_kᵀ, s_k = Re(J_kᴴ e_k) the
-/// score of frequency k (FRF errors independent across frequencies, of
-/// any variance), restricted to the basis-free directions, times
-/// n/(n − r) for the n real residuals. Its parameters are those of the
+/// H = Σ J_kᴴJ_k (real form) and M = Σ_k J_kᵀ diag(σ̂²_k) J_k (FRF errors
+/// independent across frequencies), σ̂²_k,ij the error variance of entry ij
+/// pooled over the 21 nearest frequencies from residuals with each
+/// frequency's leverage undone, (I − J_k H⁺ J_kᵀ)^(-1/2) e_k (HC2);
+/// restricted to the basis-free directions. Its parameters are those of the
 /// prediction-error covariance (core/okid/uncertainty.hpp), so every
 /// propagation applies. status kSuccess, or kRankDeficient / kNotEnoughData
 /// with the reason.
