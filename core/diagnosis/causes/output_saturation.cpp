@@ -43,8 +43,8 @@ NoiseSetter noise_before_clip(const DiagnosisContext& c, const ExtendedModel& mo
   for (int i = 0; i < c.q; ++i) {
     const double lo = model.output_low(i), hi = model.output_high(i), b = band(i);
     double inner = 0, plateau = 0, plateau_mean = 0;
-    int n_inner = 0, n_plateau = 0;
-    std::vector<double> on;
+    int n_inner = 0;
+    std::vector<double> on;  // the plateau's deviations from its limit
     for (Eigen::Index k = 0; k < c.N; ++k) {
       const double y = c.ident.y(i, k), yh = ys(i, k);
       const bool at_limit = y >= hi - b || y <= lo + b;
@@ -57,11 +57,9 @@ NoiseSetter noise_before_clip(const DiagnosisContext& c, const ExtendedModel& mo
     }
     for (double d : on) plateau_mean += d / static_cast<double>(on.size());
     for (double d : on) plateau += (d - plateau_mean) * (d - plateau_mean);
-    n_plateau = static_cast<int>(on.size());
     if (n_inner < 10) continue;
-    double total = inner / n_inner;
-    const double after = n_plateau > 1 ? plateau / (n_plateau - 1) : 0.0;
-
+    const double total = inner / n_inner;
+    const double after = on.size() > 1 ? plateau / static_cast<double>(on.size() - 1) : 0.0;
     s(i) = std::sqrt(std::max(0.0, total - after));
   }
   if (!s.allFinite()) return {};
