@@ -129,8 +129,9 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
                       int max_iterations) {
   // In closed-loop simulation from r the plain estimate is already
-  // consistent (r does not see the noise: the indirect method).
-  if (cx.closed || f.theta0.size() == 0 || !std::isfinite(fit.cost)) return fit;
+  // consistent (r does not see the noise: the indirect method), unless the
+  // extension's input is built from the measured outputs.
+  if ((cx.closed && !f.endogenous) || f.theta0.size() == 0 || !std::isfinite(fit.cost)) return fit;
   StateBasis own;
   if (shared == nullptr) own = state_basis(fit.model, cx.ident, cx.controller, 0, cx.cancel);
   const StateBasis* basis = shared != nullptr ? shared : &own;

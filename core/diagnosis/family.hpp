@@ -29,6 +29,11 @@ struct Family {
   /// the fit keeps θ ≥ 0 by projected steps (an entry on 0 that would step
   /// below it is held there and the step solved for the others).
   bool nonnegative = false;
+  /// The extension's own input depends on the measured outputs (friction
+  /// against the measured motion): the loop's noise reaches it, so also in
+  /// closed-loop simulation the plain estimate is biased and whitened_refit
+  /// runs.
+  bool endogenous = false;
   std::function<ExtendedModel(const Eigen::VectorXd&)> make;
 };
 

@@ -10,6 +10,7 @@
 #include "core/diagnosis/family.hpp"
 #include "core/diagnosis/format.hpp"
 #include "core/diagnosis/intervals.hpp"
+#include "core/diagnosis/residuals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -54,6 +55,7 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       f.theta0 = Eigen::VectorXd::Zero(c.m);
       f.typical = c.ustd;
       f.nonnegative = true;
+      f.endogenous = mo.measured;
       f.make = [&base, j, mo](const Eigen::VectorXd& th) {
         ExtendedModel e = base;
         e.friction = th.cwiseAbs();
@@ -72,42 +74,54 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       c.check();
     }
   if (best_j < 0) return {};
-  // The sign the data's friction took is of the rig's motion, which the
-  // simulated one misses by the process noise: the fit goes on
-  // with the expected sign under that noise (ExtendedModel::velocity_noise),
-  // its standard deviation a parameter θ_m of the fit, from a grid up to the
-  // spread of the residual's own motion.
-  {
-    const Eigen::Index m = c.m;
-    const Evaluation at = evaluate(best.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-    const Eigen::RowVectorXd e = c.ident.y.row(best_j) - at.fit.signals.y.row(best_j);
-    const Eigen::RowVectorXd y = c.ident.y.row(best_j);
-    const double spread = c.N > 2 ? channel_std(e.tail(c.N - 1) - e.head(c.N - 1)) : 0.0;
-    const double motion = c.N > 2 ? channel_std(y.tail(c.N - 1) - y.head(c.N - 1)) : 0.0;
-    // Only for the simulated motion: on a measured one the smoothed sign
-    // is nearly linear in the measured output near rest, a predictor of
-    // coloured noise that any record confirms (a clean saturation record
-    // was named friction so); the 3-sample difference is its remedy.
-    if (!best_motion.measured && std::isfinite(spread) && spread > 0 && motion > 0) {
-      Family g = best_family;
-      g.theta0.resize(m + 1);
-      g.typical.resize(m + 1);
-      g.typical << c.ustd, motion;
-      const auto level_make = best_family.make;
-      // At most that spread, which holds all the noise: a larger size would
-      // turn the friction into a linear velocity feedback f √(2/π) v / σ,
-      // a term that explains any linear mismatch.
-      g.make = [level_make, m, spread](const Eigen::VectorXd& th) {
-        ExtendedModel e = level_make(th.head(m));
-        e.velocity_noise = std::min(std::abs(th(m)), spread);
-        return e;
-      };
-      // From the best of a grid of noise levels: a level near the motion's
-      // own size flattens the sign, and the fit would not find back.
+  // The sign the data's friction took is of the rig's motion, which either
+  // motion misses by noise: the simulated one by the process noise, the
+  // measured one by the sensor's. The fit goes on with the expected sign
+  // under that noise (ExtendedModel::velocity_noise), its standard deviation
+  // a parameter θ_m of the fit, bounded by what the residual allows: the
+  // simulated motion's noise by the spread of the residual's own motion,
+  // which holds all of it (a larger size would turn the friction into a
+  // linear velocity feedback f √(2/π) v / σ, a term that explains any linear
+  // mismatch); the sensor's noise on the measured difference by √2 times
+  // the residual's innovation (the standard deviation of the residual's
+  // error of prediction from its own past, at least the sensor's, which
+  // that past does not predict).
+  const Eigen::Index m = c.m;
+  const Evaluation at = evaluate(best.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+  const Eigen::RowVectorXd e = c.ident.y.row(best_j) - at.fit.signals.y.row(best_j);
+  const Eigen::RowVectorXd y = c.ident.y.row(best_j);
+  const double motion_std = c.N > 2 ? channel_std(y.tail(c.N - 1) - y.head(c.N - 1)) : 0.0;
+  double spread = c.N > 2 ? channel_std(e.tail(c.N - 1) - e.head(c.N - 1)) : 0.0;
+  if (best_motion.measured) {
+    const Whitening wf = whitening(e, kWhiteningOrder);
+    const double a0 = wf.a.empty() || wf.a.front().size() == 0 ? 0.0 : wf.a.front()(0);
+    spread = a0 > 0 ? std::min(spread, std::sqrt(2.0) / a0) : 0.0;
+  }
+  const bool noisy = std::isfinite(spread) && spread > 0 && motion_std > 0;
+  Family g = best_family;
+  g.theta0.resize(m + 1);
+  g.typical.resize(m + 1);
+  g.typical << c.ustd, motion_std;
+  const auto level_make = best_family.make;
+  g.make = [level_make, m, spread](const Eigen::VectorXd& th) {
+    ExtendedModel ex = level_make(th.head(m));
+    ex.velocity_noise = std::min(std::abs(th(m)), spread);
+    return ex;
+  };
+  const auto with_noise = [&](const Eigen::VectorXd& level, double share) {
+    Eigen::VectorXd th(m + 1);
+    th << level.cwiseAbs(), share * spread;
+    return th;
+  };
+  if (!best_motion.measured) {
+    // The simulated motion does not see the noise: in closed-loop simulation
+    // from r the plain fit is consistent. From the best of a grid of noise
+    // levels: a level near the motion's own size flattens the sign, and the
+    // fit would not find back.
+    if (noisy) {
       double start_cost = kInf;
       for (double share : {0.0, 0.03, 0.1, 0.3, 1.0}) {
-        Eigen::VectorXd th(m + 1);
-        th << best.theta.cwiseAbs(), share * spread;
+        const Eigen::VectorXd th = with_noise(best.theta, share);
         const double cost = evaluate(g.make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
         if (cost < start_cost) {
           start_cost = cost;
@@ -117,11 +131,51 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       Fitted r = fit_family(g, c, c.options.max_iterations, &c.base_basis);
       if (r.cost <= best.cost) {
         best = std::move(r);
-        best_family = std::move(g);
+        best_family = g;
+      }
+    }
+    best = whitened_refit(best_family, c, std::move(best), &c.base_basis);
+  } else {
+    // The measured motion carries the noise the residual carries: the
+    // plain fit would use its expected sign (nearly linear in the measured
+    // output near rest) as a predictor of coloured noise, which any record
+    // confirms. So the level is refitted on the whitened criterion
+    // (Family::endogenous), whose errors are nearly the innovations, which
+    // the past motion does not predict, and θ_m is fitted only on it, from
+    // the best of a grid by the whitened cost. Without θ_m the sensor's
+    // sign flips near rest bias the level low (by twice their share).
+    // Only on the one-sample difference: the 3-sample one averages the
+    // sensor's noise already, and its expected sign, a smooth function of
+    // four measured samples, predicted more than the whitening takes out (a
+    // saturation record got a confirmed friction so).
+    best = whitened_refit(best_family, c, std::move(best), &c.base_basis);
+    if (noisy && best.whitened && best_motion.span == 0) {
+      const Evaluation hard = evaluate(best.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+      const Eigen::Index rows = c.q + (c.closed ? m : 0);
+      double start_excess = kInf;
+      for (double share : {0.03, 0.1, 0.3}) {
+        const Eigen::VectorXd th = with_noise(best.theta, share);
+        const double ex =
+            cost_excess(hard, evaluate(g.make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel), rows, c.N);
+        if (ex < start_excess) {
+          start_excess = ex;
+          g.theta0 = th;
+        }
+      }
+      Fitted start;
+      start.theta = g.theta0;
+      start.model = g.make(start.theta);
+      start.cost = evaluate(start.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
+      Fitted r = whitened_refit(g, c, std::move(start), &c.base_basis);
+      // Kept when it lowers the whitened cost of the hard sign's refit.
+      if (r.whitened &&
+          cost_excess(hard, evaluate(r.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel), rows, c.N) <
+              0) {
+        best = std::move(r);
+        best_family = g;
       }
     }
   }
-  best = whitened_refit(best_family, c, std::move(best), &c.base_basis);
   const Eigen::VectorXd level = best.theta.head(c.m).cwiseAbs();
   const std::string motion =
       !best_motion.measured ? "simulated sample difference"
