@@ -236,15 +236,15 @@ TEST_CASE("diagnosis on the broad hidden-effect family: a bounded sample", "[dia
   // Every finding carries an interval for each parameter, around its estimate.
   CHECK(board.intervals.complete == board.intervals.findings);
   // A smoke test of the intervals' coverage (the long mode's table is in
-  // docs/uncertainty.md, 88 % pooled): at least 75 % of the judged entries
-  // hold the truth. About 100 entries (89/103 = 86 % at ab17ded): a
-  // binomial standard error of 3.5 points, so 75 % is 3.5 of them below
-  // 88 %, and well above the 67 % the intervals had before the whitened
-  // refit.
+  // docs/uncertainty.md, 96 % pooled): at least 85 % of the judged entries
+  // hold the truth, as the issue asks of the bounded sample. About 100
+  // entries (100/103 = 97 % with the joint whitening filter): at a true 95 %
+  // a binomial standard error of 2.2 points, so 85 % is 4.5 of them below,
+  // and above the 86 % the intervals had with per-channel filters.
   INFO("top-finding intervals: " << board.intervals.covered << "/" << board.intervals.judged << "\n"
                                  << board.intervals.outside);
   CHECK(board.intervals.judged >= 30);
-  CHECK(board.intervals.covered >= 0.75 * board.intervals.judged);
+  CHECK(board.intervals.covered >= 0.85 * board.intervals.judged);
 }
 
 // The screen of long records (DiagnosisOptions::screen_samples) keeps the

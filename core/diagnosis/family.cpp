@@ -135,15 +135,26 @@ Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, c
   StateBasis own;
   if (shared == nullptr) own = state_basis(fit.model, cx.ident, cx.controller, 0, cx.cancel);
   const StateBasis* basis = shared != nullptr ? shared : &own;
-  Eigen::VectorXd r = evaluate(fit.model, cx.ident, cx.controller, 0, false, basis, cx.cancel).residual;
   const Eigen::Index rows = cx.q + (cx.closed ? cx.m : 0);
-  const Whitening wf = whitening(r.reshaped(rows, cx.N), kWhiteningOrder);
-  const auto whiten = [&](const Eigen::VectorXd& x) -> Eigen::VectorXd {
-    return wf.apply(x.reshaped(rows, cx.N)).reshaped();
-  };
+  const int iterations = max_iterations >= 0 ? max_iterations : cx.options.max_iterations;
   Fitted refit = fit;
-  levenberg_marquardt(f, cx, max_iterations >= 0 ? max_iterations : cx.options.max_iterations, basis, whiten,
-                      &refit, &r);
+  // The filter comes from the residual at the current estimate, which still
+  // holds that estimate's error; so the filter is refitted at the new
+  // estimate and the fit repeated (iterated: the prediction-error estimate
+  // with the AR noise model is its fixed point), until θ moves by less than
+  // 1e-4 of its scale.
+  for (int round = 0; round < kWhitenedRounds; ++round) {
+    Eigen::VectorXd r = evaluate(refit.model, cx.ident, cx.controller, 0, false, basis, cx.cancel).residual;
+    const Whitening wf = joint_whitening(r.reshaped(rows, cx.N), kWhiteningOrder);
+    const auto whiten = [&](const Eigen::VectorXd& x) -> Eigen::VectorXd {
+      return wf.apply(x.reshaped(rows, cx.N)).reshaped();
+    };
+    const Eigen::VectorXd before = refit.theta;
+    levenberg_marquardt(f, cx, iterations, basis, whiten, &refit, &r);
+    const Eigen::VectorXd scale = before.cwiseAbs().cwiseMax(f.typical);
+    if (!((refit.theta - before).cwiseQuotient(scale).cwiseAbs().maxCoeff() >= 1e-4)) break;
+    cx.check();
+  }
   // Kept when it keeps 90 % of the plain fit's reduction of the baseline's
   // cost: a filter that whitened part of the effect itself (a resonance
   // left in the residual) would let the refit drop what it explains.

@@ -50,17 +50,24 @@ struct Fitted {
 Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iterations,
                   const StateBasis* shared = nullptr);
 
+/// Rounds of whitened_refit at most (each refits the filter).
+constexpr int kWhitenedRounds = 4;
+
 /// The fit carried on to the whitened criterion: Levenberg–Marquardt on
-/// ‖W r(θ)‖² from `fit`, W each channel's AR whitening filter
-/// (residuals.hpp, order kWhiteningOrder) of the residual at fit.theta, at
-/// most `max_iterations` iterations (-1: options.max_iterations). On
+/// ‖W r(θ)‖² from `fit`, W the channels' joint AR whitening filter
+/// (residuals.hpp joint_whitening, order kWhiteningOrder) of the residual
+/// at the current estimate, at most `max_iterations` iterations (-1:
+/// options.max_iterations) per round; the filter is refitted at each
+/// round's estimate, up to kWhitenedRounds rounds (till θ moves by less
+/// than 1e-4 of its scale). On
 /// closed-loop data simulated on the measured u (open loop) the loop has
 /// correlated u with the output noise, and the plain simulation-error
 /// estimate is biased (the direct method without a noise model); with the
 /// AR noise model the whitened errors are nearly the innovations, which u_t
 /// does not depend on: a prediction-error estimate, consistent. In
 /// closed-loop simulation from r the plain estimate is consistent already
-/// (r does not see the noise) and is returned as it is. The fits of
+/// (r does not see the noise) and is returned as it is, unless the family
+/// is endogenous (Family::endogenous). The fits of
 /// a cause's final estimate go through it; searches over grids do not.
 /// Fitted::cost stays the plain J; Fitted::whitened is set. The refit is
 /// kept only when it keeps 90 % of the plain fit's reduction of the

@@ -31,6 +31,23 @@ Eigen::MatrixXd backward_inverse_filter(const Eigen::VectorXd& a, const Eigen::M
   return K;
 }
 
+// K = Mᵀ X for the colouring operator M of a joint filter (r = M ε:
+// r_t = Σ_l Φ_l r_{t−l} + C ε_t), X with sample t's d rows at d·t: the
+// adjoint run backwards, Z_t = X_t + Σ_l Φ_lᵀ Z_{t+l}, K_t = Cᵀ Z_t. Then
+// Xᵀ cov(r) X = KᵀK for white ε of unit covariance.
+Eigen::MatrixXd colouring_adjoint(const Whitening& wf, const Eigen::MatrixXd& X, Eigen::Index d) {
+  const Eigen::Index N = X.rows() / d, p = static_cast<Eigen::Index>(wf.Phi.size());
+  Eigen::MatrixXd Z(X.rows(), X.cols());
+  for (Eigen::Index t = N - 1; t >= 0; --t) {
+    Z.middleRows(d * t, d) = X.middleRows(d * t, d);
+    for (Eigen::Index l = 1; l <= p && t + l < N; ++l)
+      Z.middleRows(d * t, d).noalias() += wf.Phi[static_cast<size_t>(l - 1)].transpose() * Z.middleRows(d * (t + l), d);
+  }
+  Eigen::MatrixXd K(X.rows(), X.cols());
+  for (Eigen::Index t = 0; t < N; ++t) K.middleRows(d * t, d).noalias() = wf.colouring.transpose() * Z.middleRows(d * t, d);
+  return K;
+}
+
 }  // namespace
 
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
@@ -52,7 +69,7 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
     // (The whitened information alone is the covariance of the estimate that
     // minimises the whitened cost, smaller than this one's when r is coloured.)
     const Eigen::MatrixXd r0 = at.residual.reshaped(rows, c.N);
-    const Whitening wf = whitening(r0, kWhiteningOrder);
+    const Whitening wf = joint_whitening(r0, kWhiteningOrder);
     const Eigen::MatrixXd w0 = wf.apply(r0);
     const double n_eff = static_cast<double>(w0.size());
     const double s2 = n_eff > 0 ? w0.squaredNorm() / n_eff : 0.0;  // about 1: the filters carry 1/σ
@@ -114,7 +131,13 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       // with the innovations ε white, cov(ε_a, ε_b) = R_ab at lag 0:
       // Jᵀ Σ J = Σ R_ab K_aᵀ K_b, K_a = A_a⁻ᵀ J_a.
       H = J.transpose() * J;
-      for (Eigen::Index ch = 0; ch < rows; ++ch) {
+      // The joint filter: K = Mᵀ J, its channels' rows weighed by R as below.
+      Eigen::MatrixXd Kj;
+      if (!wf.A.empty()) Kj = colouring_adjoint(wf, J, rows);
+      for (Eigen::Index ch = 0; ch < rows && !wf.A.empty(); ++ch)
+        X[static_cast<size_t>(ch)] =
+            Strided(Kj.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Kj.rows(), rows));
+      for (Eigen::Index ch = 0; ch < rows && wf.A.empty(); ++ch) {
         // A channel without residual (σ = 0: its filter is zero) adds nothing.
         if (!(wf.a[static_cast<size_t>(ch)].size() > 0 && wf.a[static_cast<size_t>(ch)](0) > 0)) continue;
         // Channel ch's rows of J: every rows-th from ch (samples × P).
@@ -140,17 +163,26 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
   return out;
 }
 
-double cost_excess(const Evaluation& best, const Evaluation& alternative, Eigen::Index rows, Eigen::Index N) {
-  if (!std::isfinite(alternative.fit.cost)) return HUGE_VAL;
-  if (!std::isfinite(best.fit.cost)) return 0.0;
+CostExcess::CostExcess(const Evaluation& best, Eigen::Index rows, Eigen::Index N)
+    : rows_(rows), N_(N), finite_(std::isfinite(best.fit.cost)) {
+  if (!finite_) return;
   const Eigen::MatrixXd rb = best.residual.reshaped(rows, N);
-  const Whitening wf = whitening(rb, kWhiteningOrder);
-  const Eigen::MatrixXd wb = wf.apply(rb), wa = wf.apply(alternative.residual.reshaped(rows, N));
-  const double n_eff = static_cast<double>(wb.size());
-  const double sigma2 = n_eff > 0 ? wb.squaredNorm() / n_eff : 0.0;
-  if (!(sigma2 > 0)) return HUGE_VAL;
-  const double tau = correlation_time(wb);
-  return (wa.squaredNorm() - wb.squaredNorm()) / (sigma2 * tau);
+  filter_ = joint_whitening(rb, kWhiteningOrder);
+  const Eigen::MatrixXd wb = filter_.apply(rb);
+  // The channels with innovation (the joint filter gives the others 0).
+  Eigen::Index live = 0;
+  for (Eigen::Index i = 0; i < wb.rows(); ++i) live += wb.row(i).squaredNorm() > 0 ? 1 : 0;
+  const double n_eff = static_cast<double>(live * wb.cols());
+  best_cost_ = wb.squaredNorm();
+  const double sigma2 = n_eff > 0 ? best_cost_ / n_eff : 0.0;
+  scale_ = sigma2 * correlation_time(wb);
+}
+
+double CostExcess::operator()(const Evaluation& alternative) const {
+  if (!std::isfinite(alternative.fit.cost)) return HUGE_VAL;
+  if (!finite_) return 0.0;
+  if (!(scale_ > 0)) return HUGE_VAL;
+  return (filter_.apply(alternative.residual.reshaped(rows_, N_)).squaredNorm() - best_cost_) / scale_;
 }
 
 }  // namespace loopid::diagnosis

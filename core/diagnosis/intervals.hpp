@@ -3,24 +3,23 @@
 /// Internal to core/diagnosis: 95 % intervals of a finding's parameters.
 ///
 /// Continuous parameters. With r(θ) the scaled residual of the extension at
-/// θ on the identification data, J = ∂r/∂θ by forward differences, W each
-/// channel's AR whitening filter of r(θ̂) (residuals.hpp: r_i = a_i(q)⁻¹ ε_i,
-/// ε_i of unit variance), R the covariance of the channels' W r(θ̂) at the
-/// same sample (in closed loop u and y carry the same noise) and τ the
-/// remaining correlation time of W r(θ̂) (about 1):
+/// θ on the identification data, J = ∂r/∂θ by forward differences, W the
+/// channels' joint whitening filter of r(θ̂) (residuals.hpp joint_whitening:
+/// ε_t = Σ_l A_l r_{t−l}, white with unit covariance; one channel: its AR
+/// filter), R the covariance of W r(θ̂) at the same sample (about the
+/// identity) and τ the remaining correlation time of W r(θ̂) (about 1):
 ///  - an estimate of the whitened criterion (family.hpp whitened_refit):
-///    cov θ̂ = τ H⁻¹ (Σ_ab R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J, H = J_wᵀ J_w
-///    (s² τ H⁻¹ with independent channels of variance s²);
+///    cov θ̂ = τ H⁻¹ (Σ_ab R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J, H = J_wᵀ J_w;
 ///  - an estimate of the plain ‖r‖² (a closed-form fit): the sandwich
-///    cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from the AR models,
-///    Jᵀ Σ J = Σ_ab R_ab K_aᵀ K_b, K_a = A_a⁻ᵀ J_a (the filter 1/a_a(q) run
-///    backwards over channel a's rows of J).
+///    cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r = (WᵀW)⁻¹,
+///    Jᵀ Σ J = Σ_ab R_ab K_aᵀ K_b, K = W⁻ᵀ J (the block filter run backwards
+///    in time), K_a its channel a rows.
 /// A reported parameter p = g(θ) gets var p = G cov Gᵀ (G = ∂g/∂θ, forward
 /// differences) and the interval p ± 1.96 √var.
 ///
 /// Integer parameters (a delay, a change sample): the profile set, every
 /// value whose whitened cost exceeds the best one's by at most χ²₁(0.95) =
-/// 3.84 noise variances (cost_excess).
+/// 3.84 noise variances (CostExcess).
 
 #include <functional>
 #include <map>
@@ -28,6 +27,7 @@
 #include <vector>
 
 #include "core/diagnosis/causes.hpp"
+#include "core/diagnosis/residuals.hpp"
 
 namespace loopid::diagnosis {
 
@@ -42,10 +42,23 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
                                                           const ReportFn& report, bool whitened_estimate = false);
 
-/// The whitened cost excess of `alternative` over `best` (both on the same
-/// data, `rows` channels × N): (‖W e_alt‖² − ‖W e_best‖²)/(σ² τ) with the
-/// best's whitening filter W, σ² and τ. Below 3.84: within the 95 % set.
-double cost_excess(const Evaluation& best, const Evaluation& alternative, Eigen::Index rows, Eigen::Index N);
+/// The whitened cost excess of an alternative over `best` (both on the
+/// same data, `rows` channels × N): (‖W e_alt‖² − ‖W e_best‖²)/(σ² τ) with
+/// the best's joint whitening filter W (joint_whitening), σ² the mean square
+/// of W e_best over its channels with innovation and τ its correlation time.
+/// Below 3.84: within the 95 % set. The filter is computed once, at
+/// construction.
+class CostExcess {
+ public:
+  CostExcess(const Evaluation& best, Eigen::Index rows, Eigen::Index N);
+  double operator()(const Evaluation& alternative) const;
+
+ private:
+  Eigen::Index rows_, N_;
+  bool finite_;
+  Whitening filter_;
+  double best_cost_ = 0, scale_ = 0;  ///< ‖W e_best‖², σ² τ
+};
 
 /// χ²₁(0.95): the profile threshold.
 constexpr double kProfileThreshold = 3.841458820694124;

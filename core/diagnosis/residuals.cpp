@@ -142,6 +142,10 @@ double correlation_time(const Eigen::MatrixXd& e, const CancelToken* cancel) {
 Eigen::MatrixXd Whitening::apply(const Eigen::MatrixXd& e) const {
   const Eigen::Index N = e.cols();
   Eigen::MatrixXd w = Eigen::MatrixXd::Zero(e.rows(), std::max<Eigen::Index>(0, N - order));
+  if (!A.empty()) {
+    for (int l = 0; l <= order; ++l) w.noalias() += A[static_cast<size_t>(l)] * e.middleCols(order - l, N - order);
+    return w;
+  }
   for (Eigen::Index i = 0; i < e.rows(); ++i)
     for (int l = 0; l <= order; ++l)
       w.row(i) += a[static_cast<size_t>(i)](l) * e.row(i).segment(order - l, N - order);
@@ -189,6 +193,51 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
     }
     const double sigma = std::sqrt(std::max(err, 0.0));
     wf.a.push_back(sigma > 0 && std::isfinite(sigma) ? Eigen::VectorXd(a / sigma) : Eigen::VectorXd::Zero(p + 1));
+  }
+  return wf;
+}
+
+Whitening joint_whitening(const Eigen::MatrixXd& e, int order) {
+  const Eigen::Index d = e.rows(), N = e.cols();
+  if (d <= 1) return whitening(e, order);
+  Whitening wf;
+  wf.order = static_cast<int>(std::clamp<Eigen::Index>(order, 0, N / 4));
+  const int p = wf.order;
+  const Eigen::MatrixXd x = e.colwise() - e.rowwise().mean();
+  const Eigen::Index T = N - p;
+  // r_t = Σ_l Φ_l r_{t−l} + η_t over t = p … N−1, by least squares.
+  Eigen::MatrixXd Phi = Eigen::MatrixXd::Zero(d, d * p);
+  Eigen::MatrixXd eta = x.middleCols(p, T);
+  if (p > 0 && T > d * p) {
+    Eigen::MatrixXd Z(d * p, T);
+    for (int l = 1; l <= p; ++l) Z.middleRows((l - 1) * d, d) = x.middleCols(p - l, T);
+    const Eigen::MatrixXd G = Z * Z.transpose();
+    const Eigen::MatrixXd rhs = Z * eta.transpose();
+    Phi = G.ldlt().solve(rhs).transpose();
+    if (!Phi.allFinite()) Phi.setZero();
+    eta -= Phi * Z;
+  }
+  const Eigen::MatrixXd S = eta * eta.transpose() / static_cast<double>(std::max<Eigen::Index>(1, T));
+  if (!S.allFinite()) return whitening(e, order);
+  // S = U Λ Uᵀ; the directions of Λ below kJointRankTolerance · max carry no
+  // innovation (a channel the others determine: in closed-loop simulation
+  // the command's residual is the controller's response to the output's)
+  // and get weight 0 instead of an amplified rounding error.
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(S);
+  const Eigen::VectorXd lambda = es.eigenvalues();
+  const double top = lambda.maxCoeff();
+  if (!(top > 0)) return whitening(e, order);
+  Eigen::MatrixXd W0 = Eigen::MatrixXd::Zero(d, d);
+  wf.colouring = Eigen::MatrixXd::Zero(d, d);
+  for (Eigen::Index k = 0; k < d; ++k)
+    if (lambda(k) > kJointRankTolerance * top) {
+      W0.row(k) = es.eigenvectors().col(k).transpose() / std::sqrt(lambda(k));
+      wf.colouring.col(k) = es.eigenvectors().col(k) * std::sqrt(lambda(k));
+    }
+  wf.A.push_back(W0);
+  for (int l = 1; l <= p; ++l) {
+    wf.Phi.push_back(Phi.middleCols((l - 1) * d, d));
+    wf.A.push_back(-W0 * wf.Phi.back());
   }
   return wf;
 }

@@ -63,12 +63,28 @@ double correlation_time(const Eigen::MatrixXd& e, const CancelToken* cancel = nu
 struct Whitening {
   std::vector<Eigen::VectorXd> a;  ///< per row: 1, a_1 … a_p, times 1/σ
   int order = 0;
+  /// A joint filter (joint_whitening): ε_t = Σ_l A_l e_{t−l}, from the
+  /// model e_t = Σ_l Φ_l e_{t−l} + C ε_t (C = `colouring`, A_0 its
+  /// pseudo-inverse, A_l = −A_0 Φ_l); `a` is then empty. Rows of ε for
+  /// directions without innovation are zero.
+  std::vector<Eigen::MatrixXd> A;
+  std::vector<Eigen::MatrixXd> Phi;  ///< Φ_1 … Φ_p
+  Eigen::MatrixXd colouring;
   /// Row i of the result is the filtered row i of `e` from sample p on.
   Eigen::MatrixXd apply(const Eigen::MatrixXd& e) const;
 };
 
 /// The filters of the rows of `e`, order min(order, N/4).
 Whitening whitening(const Eigen::MatrixXd& e, int order);
+
+/// The joint whitening filter of the rows of `e` (a vector AR(p) model by
+/// least squares, p = min(order, N/4), its innovations η decorrelated:
+/// cov η = U Λ Uᵀ, ε = Λ^{-1/2} Uᵀ η), so ε is white in time and across rows
+/// with unit covariance when the model holds. Directions of Λ below
+/// kJointRankTolerance of its largest are dropped (weight 0). One row: as
+/// whitening().
+constexpr double kJointRankTolerance = 1e-9;
+Whitening joint_whitening(const Eigen::MatrixXd& e, int order);
 
 /// Significance of a candidate's cost reduction on the identification data.
 struct Significance {

@@ -150,13 +150,13 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
     // saturation record got a confirmed friction so).
     best = whitened_refit(best_family, c, std::move(best), &c.base_basis);
     if (noisy && best.whitened && best_motion.span == 0) {
-      const Evaluation hard = evaluate(best.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
       const Eigen::Index rows = c.q + (c.closed ? m : 0);
+      const CostExcess excess(evaluate(best.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel), rows,
+                              c.N);
       double start_excess = kInf;
       for (double share : {0.03, 0.1, 0.3}) {
         const Eigen::VectorXd th = with_noise(best.theta, share);
-        const double ex =
-            cost_excess(hard, evaluate(g.make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel), rows, c.N);
+        const double ex = excess(evaluate(g.make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel));
         if (ex < start_excess) {
           start_excess = ex;
           g.theta0 = th;
@@ -168,9 +168,7 @@ std::vector<Candidate> fit_friction(const DiagnosisContext& c) {
       start.cost = evaluate(start.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel).fit.cost;
       Fitted r = whitened_refit(g, c, std::move(start), &c.base_basis);
       // Kept when it lowers the whitened cost of the hard sign's refit.
-      if (r.whitened &&
-          cost_excess(hard, evaluate(r.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel), rows, c.N) <
-              0) {
+      if (r.whitened && excess(evaluate(r.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel)) < 0) {
         best = std::move(r);
         best_family = g;
       }

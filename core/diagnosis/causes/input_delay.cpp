@@ -202,6 +202,7 @@ std::vector<Candidate> fit_input_delay(const DiagnosisContext& c) {
     // stays within the threshold, stepping out from the best one.
     const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
     const Evaluation best_ev = evaluate(delayed(c.base, d_best), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+    const CostExcess excess(best_ev, rows, c.N);
     std::map<std::string, ParameterInterval> out;
     ParameterInterval& ps = out["samples"];
     ps.method = "profile of the whitened simulation-error cost (the other inputs' delays at their best)";
@@ -213,7 +214,7 @@ std::vector<Candidate> fit_input_delay(const DiagnosisContext& c) {
           d(j) += dir * k;
           if (d(j) < 0 || d(j) > max_d) break;
           const Evaluation e = evaluate(delayed(c.base, d), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-          if (cost_excess(best_ev, e, rows, c.N) > kProfileThreshold) break;
+          if (excess(e) > kProfileThreshold) break;
           set.push_back(d(j));
         }
       std::sort(set.begin(), set.end());

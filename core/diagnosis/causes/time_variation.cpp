@@ -140,11 +140,12 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
     const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
     const Evaluation best_ev = evaluate(change_at(c, at, ratio).make(ratio), c.ident, c.controller, 0, false,
                                         &c.base_basis, c.cancel);
+    const CostExcess excess(best_ev, rows, c.N);
     auto inside = [&](Eigen::Index s) {
       const Family fam = change_at(c, s, ratio);
       const Fitted f = whitened_refit(fam, c, fit_family(fam, c, 2, &c.base_basis), &c.base_basis, 2);
       const Evaluation e = evaluate(f.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-      return cost_excess(best_ev, e, rows, c.N) <= kProfileThreshold;
+      return excess(e) <= kProfileThreshold;
     };
     Eigen::Index lo = at, hi = at;
     for (int dir : {-1, 1}) {
