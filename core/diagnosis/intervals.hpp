@@ -19,7 +19,7 @@
 ///
 /// Integer parameters (a delay, a change sample): the profile set, every
 /// value whose whitened cost exceeds the best one's by at most χ²₁(0.95) =
-/// 3.84 noise variances (CostExcess).
+/// 3.84 noise variances (CostExcess; the change sample: kChangePointThreshold).
 
 #include <functional>
 #include <map>
@@ -62,5 +62,16 @@ class CostExcess {
 
 /// χ²₁(0.95): the profile threshold.
 constexpr double kProfileThreshold = 3.841458820694124;
+
+/// The change sample's profile threshold. A change point is not a regular
+/// parameter: near the true sample s0 the log-likelihood ℓ(s) − ℓ(s0) is a
+/// random walk on each side with drift −δ²/2 and variance δ² per sample
+/// (δ the change's size in noise units), whose supremum exceeds y with
+/// probability e^{−y} (Brownian approximation, any δ and any varying
+/// excitation); the cost excess at s0 is twice the larger of the two
+/// sides' suprema, so the 95 % set needs c with (1 − e^{−c/2})² = 0.95:
+/// c = −2 ln(1 − √0.95) = 7.35, not χ²₁'s 3.84 (whose sets held 40 of 48
+/// true change samples).
+constexpr double kChangePointThreshold = 7.352276694155739;
 
 }  // namespace loopid::diagnosis

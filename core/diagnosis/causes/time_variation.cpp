@@ -145,7 +145,7 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
       const Family fam = change_at(c, s, ratio);
       const Fitted f = whitened_refit(fam, c, fit_family(fam, c, 2, &c.base_basis), &c.base_basis, 2);
       const Evaluation e = evaluate(f.model, c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-      return excess(e) <= kProfileThreshold;
+      return excess(e) <= kChangePointThreshold;
     };
     Eigen::Index lo = at, hi = at;
     for (int dir : {-1, 1}) {

@@ -3,6 +3,7 @@
 // on the skeleton of core/okid/pipeline.hpp.
 #include <algorithm>
 #include <cmath>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -179,19 +180,60 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
     // from ERA (refine off: A and C of the FRF fit kept).
     const bool closed_loop = identification.has_reference() || identification.has_feedback();
     refine_in_time_domain(identification, options, !closed_loop, cancel, &clock, &res);
-    res.modes = modes(res.model);
-    if (res.refinement.applied) regrid_warnings(out.frf, out.welch.segment_length, &res);
-    if (closed_loop &&
-        (prior_controller == nullptr || prior_controller->empty())) {
-      // The controller that closes the loop in validation: OCID's feedback regression.
+    if (closed_loop) {
+      // OCID on the same data: the controller that closes the loop in
+      // validation (its feedback regression) when none is given, and a
+      // second start of the refinement at the same order. From the FRF fit
+      // the prediction-error refinement can end in a local minimum (on
+      // open-loop unstable plants a lightly damped pair rendered as two real
+      // poles, intervals that miss); the start whose refined one-step error
+      // is lower is kept (the same criterion, so the same estimator).
+      const bool want_controller = prior_controller == nullptr || prior_controller->empty();
       IdentifyOptions pre = options;
       pre.method = Method::kOcid;
+      pre.era.order = res.refinement.applied ? static_cast<int>(res.model.order()) : 0;
+      pre.uncertainty.enabled = false;  // the kept model's covariance comes below
+      pre.pem.keep_linearisation = pre.pem.keep_linearisation || options.uncertainty.enabled;
       clock.start("controller_run");
-      const IdentifyResult p = identify(identification, nullptr, pre, nullptr, nullptr, cancel);
+      IdentifyResult p = identify(identification, nullptr, pre, nullptr, nullptr, cancel);
+      if (p.status != Status::kSuccess && p.status != Status::kCancelled && pre.era.order > 0 && want_controller) {
+        pre.era.order = 0;
+        p = identify(identification, nullptr, pre, nullptr, nullptr, cancel);
+      }
       clock.stop();
       if (p.status == Status::kCancelled) throw Cancelled();
-      if (p.status == Status::kSuccess) res.identified_controller = p.identified_controller;
+      if (p.status == Status::kSuccess) {
+        if (want_controller) res.identified_controller = p.identified_controller;
+        if (res.refinement.applied && p.refinement.applied && p.model.order() == res.model.order()) {
+          // Each refinement's cost is relative to its own start's error: the
+          // two models are compared on one criterion, the one-step error
+          // from x̂(0) = 0 weighted by each output's inverse spread (+inf for
+          // an unstable predictor).
+          const Eigen::Index q = identification.num_outputs();
+          Eigen::VectorXd w(q);
+          for (Eigen::Index i = 0; i < q; ++i) {
+            const Eigen::RowVectorXd yi = id.y.row(i).array() - id.y.row(i).mean();
+            const double sd = std::sqrt(yi.squaredNorm() / static_cast<double>(std::max<Eigen::Index>(1, yi.size())));
+            w(i) = sd > 0 ? 1.0 / sd : 1.0;
+          }
+          const Eigen::VectorXd x0 = Eigen::VectorXd::Zero(res.model.order());
+          const double from_frf = prediction_cost(res.model, x0, id, w, nullptr, cancel);
+          const double from_ocid = prediction_cost(p.model, x0, id, w, nullptr, cancel);
+          if (from_ocid < from_frf) {
+            std::ostringstream why;
+            why << "; the refinement from OCID's model at the same order reached a lower one-step error ("
+                << from_ocid << " against " << from_frf
+                << " from the FRF fit, each output weighted by 1/std), and its model is kept";
+            const std::string message = res.refinement.message;
+            res.model = p.model;
+            res.refinement = p.refinement;
+            res.refinement.message = message + why.str();
+          }
+        }
+      }
     }
+    res.modes = modes(res.model);
+    if (res.refinement.applied) regrid_warnings(out.frf, out.welch.segment_length, &res);
     check_assumptions(&res, identification, cancel);
     validate_identified(&res, validation, options.validation, prior, prior_controller, cancel, &clock);
     estimate_uncertainty(&res, identification, validation, options, prior_controller, 0, cancel, &clock);
