@@ -205,17 +205,31 @@ Whitening joint_whitening(const Eigen::MatrixXd& e, int order) {
   const int p = wf.order;
   const Eigen::MatrixXd x = e.colwise() - e.rowwise().mean();
   const Eigen::Index T = N - p;
-  // r_t = Σ_l Φ_l r_{t−l} + η_t over t = p … N−1, by least squares.
+  // r_t = Σ_l Φ_l r_{t−l} + η_t over t = p … N−1, by least squares; the
+  // regressors z_t = [r_{t−1}; …; r_{t−p}] in blocks of samples (a long
+  // record's d p × N regressor matrix would not fit in memory).
   Eigen::MatrixXd Phi = Eigen::MatrixXd::Zero(d, d * p);
   Eigen::MatrixXd eta = x.middleCols(p, T);
   if (p > 0 && T > d * p) {
-    Eigen::MatrixXd Z(d * p, T);
-    for (int l = 1; l <= p; ++l) Z.middleRows((l - 1) * d, d) = x.middleCols(p - l, T);
-    const Eigen::MatrixXd G = Z * Z.transpose();
-    const Eigen::MatrixXd rhs = Z * eta.transpose();
+    constexpr Eigen::Index kBlock = 4096;
+    const auto regressors = [&](Eigen::Index t0, Eigen::Index len) {
+      Eigen::MatrixXd Z(d * p, len);
+      for (int l = 1; l <= p; ++l) Z.middleRows((l - 1) * d, d) = x.middleCols(p + t0 - l, len);
+      return Z;
+    };
+    Eigen::MatrixXd G = Eigen::MatrixXd::Zero(d * p, d * p), rhs = Eigen::MatrixXd::Zero(d * p, d);
+    for (Eigen::Index t0 = 0; t0 < T; t0 += kBlock) {
+      const Eigen::Index len = std::min(kBlock, T - t0);
+      const Eigen::MatrixXd Z = regressors(t0, len);
+      G.noalias() += Z * Z.transpose();
+      rhs.noalias() += Z * eta.middleCols(t0, len).transpose();
+    }
     Phi = G.ldlt().solve(rhs).transpose();
     if (!Phi.allFinite()) Phi.setZero();
-    eta -= Phi * Z;
+    for (Eigen::Index t0 = 0; t0 < T; t0 += kBlock) {
+      const Eigen::Index len = std::min(kBlock, T - t0);
+      eta.middleCols(t0, len).noalias() -= Phi * regressors(t0, len);
+    }
   }
   const Eigen::MatrixXd S = eta * eta.transpose() / static_cast<double>(std::max<Eigen::Index>(1, T));
   if (!S.allFinite()) return whitening(e, order);
