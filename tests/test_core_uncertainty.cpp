@@ -65,9 +65,24 @@ void add_run(Table* t, const std::string& family, const CoverageRun& r) {
   t->worst.push_back({r.worst_z, r.note + ": " + r.worst});
 }
 
+// Long-mode filters: LOOPID_COVERAGE_FAMILIES (a substring of the family
+// names, e.g. "SISO unstable"; all when unset) and LOOPID_COVERAGE_VERBOSE=1
+// (each run's description and worst |z| as it finishes).
+bool family_selected(const std::string& name) {
+  const char* env = std::getenv("LOOPID_COVERAGE_FAMILIES");
+  return env == nullptr || name.find(env) != std::string::npos;
+}
+
 void run_families(int runs, Table* t, Refinement refine = Refinement::kAuto, Method method = Method::kAuto) {
-  for (const CoverageFamily& f : coverage_families())
-    for (int s = 1; s <= runs; ++s) add_run(t, f.name, coverage_run(f, static_cast<std::uint64_t>(s), refine, method));
+  const bool verbose = std::getenv("LOOPID_COVERAGE_VERBOSE") != nullptr;
+  for (const CoverageFamily& f : coverage_families()) {
+    if (!family_selected(f.name)) continue;
+    for (int s = 1; s <= runs; ++s) {
+      const CoverageRun r = coverage_run(f, static_cast<std::uint64_t>(s), refine, method);
+      if (verbose) std::cout << r.note << "  worst z " << r.worst_z << " " << r.worst << std::endl;
+      add_run(t, f.name, r);
+    }
+  }
 }
 
 void print(const Table& t) {
@@ -418,7 +433,10 @@ TEST_CASE("uncertainty: coverage of the FRF fit's intervals on FRF data in long 
 
 TEST_CASE("uncertainty: coverage of the recursive and frequency methods' intervals in long mode",
           "[.][uncertainty-methods-long]") {
+  // LOOPID_COVERAGE_METHOD=recursive or frequency: that method alone.
+  const char* only = std::getenv("LOOPID_COVERAGE_METHOD");
   for (Method m : {Method::kRecursive, Method::kFrequency}) {
+    if (only != nullptr && std::string(to_string(m)) != only) continue;
     Table t;
     run_families(coverage_runs(100), &t, Refinement::kAuto, m);
     std::cout << to_string(m) << ":\n";

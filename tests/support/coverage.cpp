@@ -127,8 +127,7 @@ void judge_model(const StateSpace& truth, const IdentifyResult& res, CoverageRun
 
 }  // namespace
 
-CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine, Method method) {
-  CoverageRun run;
+Experiment coverage_experiment(const CoverageFamily& family, std::uint64_t seed, double* snr_out) {
   std::mt19937_64 rng(seed * 7919 + 17);
   std::uniform_real_distribution<double> unit(0.0, 1.0);
   const int orders_siso[] = {2, 3, 4, 6}, orders_mimo[] = {2, 4};
@@ -150,14 +149,21 @@ CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refin
     eo.process_noise = 0.05 * snr;
     eo.measurement_noise = snr;
   }
-  run.samples = eo.samples;
+  if (snr_out != nullptr) *snr_out = snr;
+  return make_experiment(po, eo, seed);
+}
+
+CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refinement refine, Method method) {
+  CoverageRun run;
+  double snr = 0.0;
   Experiment ex;
   try {
-    ex = make_experiment(po, eo, seed);
+    ex = coverage_experiment(family, seed, &snr);
   } catch (const std::exception& e) {
     run.note = std::string("experiment: ") + e.what();
     return run;
   }
+  run.samples = ex.data.samples();
   IdentifyOptions io;
   io.uncertainty.order_draws = 0;
   io.refine = refine;
@@ -167,8 +173,8 @@ CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refin
       : method == Method::kFrequency ? identify_frequency_data(ex.data, nullptr, io, FrequencyOptions(), WelchOptions()).result
                                      : identify(ex.data, nullptr, io);
   std::ostringstream desc;
-  desc << to_string(method) << " " << family.name << " seed " << seed << " n " << po.order << " N " << eo.samples << " dt " << eo.dt << " noise "
-       << snr;
+  desc << to_string(method) << " " << family.name << " seed " << seed << " n " << ex.truth.plant.order() << " N "
+       << ex.data.samples() << " dt " << ex.data.dt << " noise " << snr;
   if (res.status != Status::kSuccess || res.uncertainty.status != Status::kSuccess) {
     run.note = desc.str() + ": " + res.message + " / " + res.uncertainty.reason;
     return run;

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "core/okid/identify.hpp"
+#include "support/closed_loop.hpp"
 
 namespace loopid::testing {
 
@@ -48,6 +49,10 @@ struct CoverageRun {
   double worst_z = 0.0;
   std::string worst;
 };
+
+/// The seeded closed-loop experiment of `family` that `coverage_run` uses
+/// (its noise level, std relative to the excitation, into `snr`).
+Experiment coverage_experiment(const CoverageFamily& family, std::uint64_t seed, double* snr = nullptr);
 
 /// One run with the default options but `refine` (off: the intervals are the
 /// ERA model's bootstrap ones) and `method` (kRecursive and kFrequency by

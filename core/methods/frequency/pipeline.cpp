@@ -186,12 +186,15 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
       // second start of the refinement at the same order. From the FRF fit
       // the prediction-error refinement can end in a local minimum (on
       // open-loop unstable plants a lightly damped pair rendered as two real
-      // poles, intervals that miss); the start whose refined one-step error
-      // is lower is kept (the same criterion, so the same estimator).
+      // poles, intervals that miss) or not move at all (the FRF fit keeps
+      // its poles inside the unit circle, so an unstable plant's real pole
+      // sits at 1, and from K = 0 its predictor is the simulation, at the
+      // edge of stability); the model whose one-step error is lower is kept,
+      // refined or not (the same criterion, so the same estimator).
       const bool want_controller = prior_controller == nullptr || prior_controller->empty();
       IdentifyOptions pre = options;
       pre.method = Method::kOcid;
-      pre.era.order = res.refinement.applied ? static_cast<int>(res.model.order()) : 0;
+      pre.era.order = static_cast<int>(res.model.order());
       pre.uncertainty.enabled = false;  // the kept model's covariance comes below
       pre.pem.keep_linearisation = pre.pem.keep_linearisation || options.uncertainty.enabled;
       clock.start("controller_run");
@@ -204,7 +207,7 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
       if (p.status == Status::kCancelled) throw Cancelled();
       if (p.status == Status::kSuccess) {
         if (want_controller) res.identified_controller = p.identified_controller;
-        if (res.refinement.applied && p.refinement.applied && p.model.order() == res.model.order()) {
+        if (options.refine != Refinement::kOff && p.model.order() == res.model.order()) {
           // Each refinement's cost is relative to its own start's error: the
           // two models are compared on one criterion, the one-step error
           // from x̂(0) = 0 weighted by each output's inverse spread (+inf for
@@ -221,9 +224,10 @@ FrequencyIdentifyResult identify_frequency_data(const Dataset& identification, c
           const double from_ocid = prediction_cost(p.model, x0, id, w, nullptr, cancel);
           if (from_ocid < from_frf) {
             std::ostringstream why;
-            why << "; the refinement from OCID's model at the same order reached a lower one-step error ("
-                << from_ocid << " against " << from_frf
-                << " from the FRF fit, each output weighted by 1/std), and its model is kept";
+            why << "; OCID's " << (p.refinement.applied ? "refined " : "") << "model at the same order has a lower "
+                << "one-step error (" << from_ocid << " against " << from_frf << " for the "
+                << (res.refinement.applied ? "refinement from the FRF fit" : "FRF fit")
+                << ", each output weighted by 1/std), and it is kept";
             const std::string message = res.refinement.message;
             res.model = p.model;
             res.refinement = p.refinement;
