@@ -138,3 +138,40 @@ TEST_CASE("the joint whitening filter gives a channel the others determine no we
   CHECK(unit_rows == 2);
   CHECK(w.allFinite());
 }
+
+TEST_CASE("both whitening forms' colouring model inverts their filter", "[diagnosis][whitening]") {
+  // The sandwich covariance runs the colouring model r_t = Σ_l Φ_l r_{t−l} +
+  // C ε_t (its adjoint) for either form: colouring any ε with it and
+  // filtering with apply() must give ε back from sample p on, to rounding
+  // (1e-9 of its size: 20 lags of a stable recursion). Per-row filters on
+  // 1–3 rows, one of them without residual (zero filter, zero colouring);
+  // the joint filter on coupled rows.
+  std::mt19937_64 rng(29);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  for (int rows = 1; rows <= 3; ++rows)
+    for (bool joint : {false, true}) {
+      const Eigen::Index N = 3000;
+      Eigen::MatrixXd x = Eigen::MatrixXd::Zero(rows, N);
+      for (Eigen::Index t = 1; t < N; ++t)
+        for (int i = 0; i < rows; ++i)
+          x(i, t) = (i == 2 && !joint) ? 0.0
+                                       : 0.7 * x(i, t - 1) + (rows > 1 ? 0.2 * x((i + 1) % rows, t - 1) : 0.0) +
+                                             normal(rng);  // spectral radius 0.9
+      const Whitening wf = joint ? joint_whitening(x, kWhiteningOrder) : whitening(x, kWhiteningOrder);
+      const int p = static_cast<int>(wf.Phi.size());
+      REQUIRE(p == wf.order);
+      Eigen::MatrixXd eps(rows, N), r = Eigen::MatrixXd::Zero(rows, N);
+      for (Eigen::Index t = 0; t < N; ++t) {
+        for (int i = 0; i < rows; ++i) eps(i, t) = normal(rng);
+        r.col(t) = wf.colouring * eps.col(t);
+        for (int l = 1; l <= p && t - l >= 0; ++l) r.col(t) += wf.Phi[static_cast<size_t>(l - 1)] * r.col(t - l);
+      }
+      const Eigen::MatrixXd back = wf.apply(r);
+      Eigen::MatrixXd expect = eps.rightCols(N - p);
+      // A row the filter gives no weight (no residual) comes back zero.
+      for (int i = 0; i < rows; ++i)
+        if (wf.colouring.row(i).isZero() && wf.colouring.col(i).isZero()) expect.row(i).setZero();
+      INFO("rows " << rows << (joint ? " joint" : " per row"));
+      CHECK((back - expect).cwiseAbs().maxCoeff() <= 1e-9 * eps.cwiseAbs().maxCoeff());
+    }
+}

@@ -17,20 +17,6 @@ Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
   return Eigen::Map<const Eigen::VectorXd>(v.data(), static_cast<Eigen::Index>(v.size()));
 }
 
-// K = A⁻ᵀ X for the lower-triangular Toeplitz matrix A of the filter a
-// (a(0) on the diagonal): the all-pole filter 1/a(q) run backwards in time
-// over the rows of X (samples × columns).
-Eigen::MatrixXd backward_inverse_filter(const Eigen::VectorXd& a, const Eigen::MatrixXd& X) {
-  const Eigen::Index N = X.rows(), p = a.size() - 1;
-  Eigen::MatrixXd K(N, X.cols());
-  for (Eigen::Index t = N - 1; t >= 0; --t) {
-    K.row(t) = X.row(t);
-    for (Eigen::Index k = 1; k <= p && t + k < N; ++k) K.row(t) -= a(k) * K.row(t + k);
-    K.row(t) /= a(0);
-  }
-  return K;
-}
-
 // K = Mᵀ X for the colouring operator M of a joint filter (r = M ε:
 // r_t = Σ_l Φ_l r_{t−l} + C ε_t), X with sample t's d rows at d·t: the
 // adjoint run backwards, Z_t = X_t + Σ_l Φ_lᵀ Z_{t+l}, K_t = Cᵀ Z_t. Then
@@ -63,9 +49,9 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
   Eigen::MatrixXd covp = Eigen::MatrixXd::Constant(g0.size(), g0.size(), HUGE_VAL);
   if (P > 0 && std::isfinite(at.fit.cost)) {
     // The fit minimises ‖r(θ)‖² (r unwhitened), so cov θ̂ = H⁻¹ (Jᵀ Σ J) H⁻¹
-    // with H = JᵀJ, J = ∂r/∂θ and Σ = cov r from the AR model of each channel,
-    // r_i = a_i(q)⁻¹ ε_i with ε_i of unit variance, the channels' ε correlated
-    // at lag 0 (below).
+    // with H = JᵀJ, J = ∂r/∂θ and Σ = cov r from the channels' joint AR
+    // model (per channel when the joint fit fails), r = M ε with ε of unit
+    // variance, the channels' ε correlated at lag 0 (below).
     // (The whitened information alone is the covariance of the estimate that
     // minimises the whitened cost, smaller than this one's when r is coloured.)
     const Eigen::MatrixXd r0 = at.residual.reshaped(rows, c.N);
@@ -127,23 +113,15 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
             Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
       H = Jw.transpose() * Jw;
     } else if (ok) {
-      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, r_a = A_a⁻¹ ε_a
-      // with the innovations ε white, cov(ε_a, ε_b) = R_ab at lag 0:
-      // Jᵀ Σ J = Σ R_ab K_aᵀ K_b, K_a = A_a⁻ᵀ J_a.
+      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, r = M ε with
+      // M the filter's colouring operator and ε white, cov(ε_a, ε_b) = R_ab
+      // at lag 0: Jᵀ Σ J = Σ R_ab K_aᵀ K_b, K = Mᵀ J (a channel without
+      // residual has C's row zero and adds nothing).
       H = J.transpose() * J;
-      // The joint filter: K = Mᵀ J, its channels' rows weighed by R as below.
-      Eigen::MatrixXd Kj;
-      if (!wf.A.empty()) Kj = colouring_adjoint(wf, J, rows);
-      for (Eigen::Index ch = 0; ch < rows && !wf.A.empty(); ++ch)
+      const Eigen::MatrixXd Kj = colouring_adjoint(wf, J, rows);
+      for (Eigen::Index ch = 0; ch < rows; ++ch)
         X[static_cast<size_t>(ch)] =
             Strided(Kj.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Kj.rows(), rows));
-      for (Eigen::Index ch = 0; ch < rows && wf.A.empty(); ++ch) {
-        // A channel without residual (σ = 0: its filter is zero) adds nothing.
-        if (!(wf.a[static_cast<size_t>(ch)].size() > 0 && wf.a[static_cast<size_t>(ch)](0) > 0)) continue;
-        // Channel ch's rows of J: every rows-th from ch (samples × P).
-        const Strided Ji(J.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(J.rows(), rows));
-        X[static_cast<size_t>(ch)] = backward_inverse_filter(wf.a[static_cast<size_t>(ch)], Ji);
-      }
     }
     if (ok && s2 > 0 && pinv(H, &Hinv)) covp = G * (tau * Hinv * paired(X) * Hinv) * G.transpose();
   }

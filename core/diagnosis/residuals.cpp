@@ -194,6 +194,17 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
     const double sigma = std::sqrt(std::max(err, 0.0));
     wf.a.push_back(sigma > 0 && std::isfinite(sigma) ? Eigen::VectorXd(a / sigma) : Eigen::VectorXd::Zero(p + 1));
   }
+  // The same filters as a colouring model: row i's e_i,t = −Σ_l (a_l/a_0)
+  // e_i,t−l + ε_i,t / a_0 (a row without residual: zero).
+  const Eigen::Index d = e.rows();
+  wf.Phi.assign(static_cast<size_t>(p), Eigen::MatrixXd::Zero(d, d));
+  wf.colouring = Eigen::MatrixXd::Zero(d, d);
+  for (Eigen::Index i = 0; i < d; ++i) {
+    const Eigen::VectorXd& ai = wf.a[static_cast<size_t>(i)];
+    if (!(ai(0) > 0)) continue;
+    wf.colouring(i, i) = 1.0 / ai(0);
+    for (int l = 1; l <= p; ++l) wf.Phi[static_cast<size_t>(l - 1)](i, i) = -ai(l) / ai(0);
+  }
   return wf;
 }
 

@@ -68,7 +68,9 @@ struct Whitening {
   /// pseudo-inverse, A_l = −A_0 Φ_l); `a` is then empty. Rows of ε for
   /// directions without innovation are zero.
   std::vector<Eigen::MatrixXd> A;
-  std::vector<Eigen::MatrixXd> Phi;  ///< Φ_1 … Φ_p
+  /// The colouring model both forms share: Φ_1 … Φ_p and C (per-row
+  /// filters: diagonal, Φ_l = −a_l/a_0, C = 1/a_0).
+  std::vector<Eigen::MatrixXd> Phi;
   Eigen::MatrixXd colouring;
   /// Row i of the result is the filtered row i of `e` from sample p on.
   Eigen::MatrixXd apply(const Eigen::MatrixXd& e) const;
