@@ -49,6 +49,7 @@ struct IntervalCount {
   int findings = 0, complete = 0, judged = 0, covered = 0;
   std::string incomplete;
   std::map<std::string, std::pair<int, int>> per_parameter;  ///< cause.key -> (covered, judged)
+  std::map<std::string, std::pair<int, int>> per_kind;       ///< plant kind -> (covered, judged)
   std::string outside;  ///< the top finding's entries whose truth is outside, one line each
 };
 
@@ -83,9 +84,11 @@ void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalC
       const bool in = it->second.low[i] <= truth[i] && truth[i] <= it->second.high[i];
       ++ic->judged;
       ic->covered += in;
-      auto& pp = ic->per_parameter[std::string(to_string(top.cause)) + "." + key];
-      pp.first += in;
-      ++pp.second;
+      for (auto* pp : {&ic->per_parameter[std::string(to_string(top.cause)) + "." + key],
+                       &ic->per_kind[to_string(r.hc.kind)]}) {
+        pp->first += in;
+        ++pp->second;
+      }
       if (!in) {
         std::ostringstream o;
         o << "  " << to_string(top.cause) << "." << key << "[" << i << "] " << to_string(r.hc.kind) << " ("
@@ -154,6 +157,8 @@ struct Board {
       << "\n";
     o << "interval coverage per parameter of the top finding:";
     for (const auto& [name, cj] : intervals.per_parameter) o << " " << name << " " << pct(cj.first, cj.second);
+    o << "\ninterval coverage per plant kind:";
+    for (const auto& [name, cj] : intervals.per_kind) o << " " << name << " " << pct(cj.first, cj.second);
     o << "\n";
     if (skipped > 0) o << "skipped: " << skipped << " cases the generator could not draw\n";
     return o.str();
