@@ -402,3 +402,45 @@ TEST_CASE("diagnosis names two hidden effects at once: long mode", "[.][pairs-lo
             << pc.misses << std::flush;
   if (std::getenv("LOOPID_SHARD") == nullptr) CHECK(pc.both >= 0.8 * pc.findable);
 }
+
+// Strong plant changes on the 2×2 plants (stable, and B of rank 1), seeds
+// 1–12 with strength ≥ 0.4 (12 of them named): where the top finding names
+// the change, its ratios' 95 % intervals contain the truth in at least 85 %
+// of the entries (on closed-loop data simulated on the measured
+// u the plain ratio is biased toward 1 by the feedback, 8 % low on the
+// strongest, outside its interval: the whitened refit must be kept there).
+TEST_CASE("diagnosis of strong plant changes: the ratio's interval contains the truth", "[diagnose][broad]") {
+  int cases = 0, judged = 0, covered = 0;
+  double worst = 0;
+  for (HiddenPlant kind : {HiddenPlant::kMimo, HiddenPlant::kMimoDeficient})
+    for (std::uint64_t seed = 1; seed <= 12; ++seed) {
+      HiddenCase hc;
+      try {
+        hc = broad_hidden_case({Cause::kTimeVariation}, kind, seed);
+      } catch (const std::exception&) {
+        continue;  // no well-behaved loop drawn
+      }
+      if (hc.strength < 0.4) continue;
+      const DiagnosisRun r = run_diagnosis_case(hc);
+      // Detection has its own rates (above); the intervals are judged where
+      // the change is named.
+      if (r.dx.findings.empty() || r.dx.findings.front().cause != Cause::kTimeVariation) continue;
+      ++cases;
+      const Finding& top = r.dx.findings.front();
+      const std::vector<double>& truth = r.hc.parameters.at("ratio");
+      const std::vector<double>& est = top.parameters.at("ratio");
+      const ParameterInterval& in = top.parameter_intervals.at("ratio");
+      for (size_t i = 0; i < truth.size(); ++i) {
+        ++judged;
+        covered += in.low[i] <= truth[i] && truth[i] <= in.high[i];
+        worst = std::max(worst, std::abs(est[i] / truth[i] - 1));
+      }
+    }
+  std::cout << "strong plant changes: " << cases << " cases, ratio inside its interval " << covered << "/" << judged
+            << ", worst relative error " << worst << "\n";
+  CHECK(cases >= 6);
+  CHECK(covered >= 0.85 * judged);
+  // Within 5 % of the truth (2.5 % at worst measured; the biased plain
+  // estimate was 8.7 % off).
+  CHECK(worst <= 0.05);
+}

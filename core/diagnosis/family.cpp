@@ -157,9 +157,20 @@ Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, c
   }
   // Kept when it keeps 90 % of the plain fit's reduction of the baseline's
   // cost: a filter that whitened part of the effect itself (a resonance
-  // left in the residual) would let the refit drop what it explains.
+  // left in the residual) would let the refit drop what it explains. Such a
+  // refit moves the simulation back toward the baseline's; one that moves
+  // it further than the plain fit did is kept while it still lowers the
+  // baseline's cost (on closed-loop data simulated on the measured u the
+  // plain estimate is biased toward the baseline: a strong gain change's
+  // ratio 1.30 for 1.42, the refit's 1.425, at 85 % of the plain reduction).
   const double gained = cx.before.fit.cost - fit.cost;
-  if (std::isfinite(gained) && gained > 0 && !(refit.cost <= fit.cost + 0.1 * gained)) return fit;
+  if (std::isfinite(gained) && gained > 0 && !(refit.cost <= fit.cost + 0.1 * gained)) {
+    if (!(refit.cost < cx.before.fit.cost)) return fit;
+    const Eigen::VectorXd& rb = cx.before.residual;
+    const Eigen::VectorXd rw = evaluate(refit.model, cx.ident, cx.controller, 0, false, basis, cx.cancel).residual;
+    const Eigen::VectorXd rp = evaluate(fit.model, cx.ident, cx.controller, 0, false, basis, cx.cancel).residual;
+    if (rb.size() != rw.size() || rb.size() != rp.size() || !((rb - rw).norm() > (rb - rp).norm())) return fit;
+  }
   refit.whitened = true;
   return refit;
 }

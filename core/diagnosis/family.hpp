@@ -73,7 +73,10 @@ constexpr int kWhitenedRounds = 4;
 /// kept only when it keeps 90 % of the plain fit's reduction of the
 /// baseline's cost (cx.before): a filter that whitened part of the effect
 /// itself (a resonance left in the residual) would let it drop what the
-/// plain fit explains; else `fit` is returned as it was.
+/// plain fit explains; or when it moves the simulation further from the
+/// baseline's than the plain fit did and still lowers the baseline's cost
+/// (the plain estimate's feedback bias points toward the baseline); else
+/// `fit` is returned as it was.
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
                       int max_iterations = -1);
 
