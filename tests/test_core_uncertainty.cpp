@@ -7,7 +7,9 @@
 // hidden): LOOPID_COVERAGE_RUNS runs per family (default 200); prints the
 // table with Wilson 95 % intervals and the worst runs, and passes when each
 // quantity's pooled interval meets [92 %, 98 %] and no family's upper bound
-// is below 88 %.
+// is below 88 %. LOOPID_COVERAGE_FAMILIES (a substring of the family names),
+// LOOPID_COVERAGE_METHOD (recursive or frequency, "[uncertainty-methods-long]")
+// and LOOPID_COVERAGE_VERBOSE=1 (every run as it ends) narrow a long run.
 
 #include <catch2/catch.hpp>
 #include <cmath>
