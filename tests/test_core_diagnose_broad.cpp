@@ -47,6 +47,12 @@ struct Tally {
 // entries whose true value is inside (`covered` of `judged`).
 struct IntervalCount {
   int findings = 0, complete = 0, judged = 0, covered = 0;
+  int unbounded = 0;  ///< judged entries whose interval is infinite on a side
+  /// Of them, on plants other than the rank-1 B one (whose per-input offsets
+  /// and levels the data cannot separate: singular information, (−inf, inf)
+  /// by design).
+  int unbounded_regular = 0;
+  std::string unbounded_list;  ///< cause.key (plant kind) of each
   std::string incomplete;
   std::map<std::string, std::pair<int, int>> per_parameter;  ///< cause.key -> (covered, judged)
   std::map<std::string, std::pair<int, int>> per_kind;       ///< plant kind -> (covered, judged)
@@ -82,6 +88,11 @@ void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalC
     const auto est = top.parameters.find(key);
     for (size_t i = 0; i < truth.size(); ++i) {
       const bool in = it->second.low[i] <= truth[i] && truth[i] <= it->second.high[i];
+      if (!std::isfinite(it->second.low[i]) || !std::isfinite(it->second.high[i])) {
+        ++ic->unbounded;
+        ic->unbounded_regular += r.hc.kind != HiddenPlant::kMimoDeficient;
+        ic->unbounded_list += std::string(to_string(top.cause)) + "." + key + " (" + to_string(r.hc.kind) + ") ";
+      }
       ++ic->judged;
       ic->covered += in;
       for (auto* pp : {&ic->per_parameter[std::string(to_string(top.cause)) + "." + key],
@@ -153,7 +164,9 @@ struct Board {
       << " of all\nclean records: " << pct(clean.cases - clean.right, clean.cases) << " false alarms\n"
       << "intervals: " << pct(intervals.complete, intervals.findings) << " findings with an interval for every "
       << "parameter containing the estimate; true value inside the top finding's 95 % interval: "
-      << pct(intervals.covered, intervals.judged) << (intervals.incomplete.empty() ? "" : "; incomplete: " + intervals.incomplete)
+      << pct(intervals.covered, intervals.judged) << ", unbounded " << pct(intervals.unbounded, intervals.judged)
+      << (intervals.unbounded_list.empty() ? "" : " (" + intervals.unbounded_list + ")")
+      << (intervals.incomplete.empty() ? "" : "; incomplete: " + intervals.incomplete)
       << "\n";
     o << "interval coverage per parameter of the top finding:";
     for (const auto& [name, cj] : intervals.per_parameter) o << " " << name << " " << pct(cj.first, cj.second);
@@ -238,8 +251,13 @@ TEST_CASE("diagnosis on the broad hidden-effect family: a bounded sample", "[dia
   CHECK(board.all.cases >= 50);
   CHECK(board.all.right_findable >= 0.9 * board.all.findable);
   CHECK(board.clean.right == board.clean.cases);
-  // Every finding carries an interval for each parameter, around its estimate.
+  // Every finding carries an interval for each parameter, around its estimate,
+  // bounded wherever the plant lets the data pin it down (an interval that
+  // is infinite because its covariance failed numerically would count as
+  // covering: the sandwich's time-domain recursion overflowed on
+  // closed-loop simulations until 2026-12-24).
   CHECK(board.intervals.complete == board.intervals.findings);
+  CHECK(board.intervals.unbounded_regular == 0);
   // A smoke test of the intervals' coverage (the long mode's table is in
   // docs/uncertainty.md, 96 % pooled): at least 85 % of the judged entries
   // hold the truth, as the issue asks of the bounded sample. About 100
@@ -432,7 +450,9 @@ TEST_CASE("diagnosis of strong plant changes: the ratio's interval contains the 
       const ParameterInterval& in = top.parameter_intervals.at("ratio");
       for (size_t i = 0; i < truth.size(); ++i) {
         ++judged;
-        covered += in.low[i] <= truth[i] && truth[i] <= in.high[i];
+        // Bounded: the ratios are identifiable on both plants (a rank-1 B
+        // scaled per input is still known per input).
+        covered += std::isfinite(in.low[i]) && std::isfinite(in.high[i]) && in.low[i] <= truth[i] && truth[i] <= in.high[i];
         worst = std::max(worst, std::abs(est[i] / truth[i] - 1));
       }
     }

@@ -140,8 +140,9 @@ TEST_CASE("the joint whitening filter gives a channel the others determine no we
 }
 
 TEST_CASE("both whitening forms' colouring model inverts their filter", "[diagnosis][whitening]") {
-  // The sandwich covariance runs the colouring model r_t = Σ_l Φ_l r_{t−l} +
-  // C ε_t (its adjoint) for either form: colouring any ε with it and
+  // The sandwich covariance takes Σ from the colouring model r_t = Σ_l Φ_l
+  // r_{t−l} + C ε_t (its spectrum, intervals.hpp coloured_meat) for either
+  // form: colouring any ε with it and
   // filtering with apply() must give ε back from sample p on, to rounding
   // (1e-9 of its size: 20 lags of a stable recursion). Per-row filters on
   // 1–3 rows, one of them without residual (zero filter, zero colouring);

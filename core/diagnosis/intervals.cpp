@@ -3,6 +3,8 @@
 #include "core/diagnosis/intervals.hpp"
 
 #include <cmath>
+#include <complex>
+#include <unsupported/Eigen/FFT>
 
 #include "core/diagnosis/residuals.hpp"
 
@@ -17,24 +19,54 @@ Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
   return Eigen::Map<const Eigen::VectorXd>(v.data(), static_cast<Eigen::Index>(v.size()));
 }
 
-// K = Mᵀ X for the colouring operator M of a joint filter (r = M ε:
-// r_t = Σ_l Φ_l r_{t−l} + C ε_t), X with sample t's d rows at d·t: the
-// adjoint run backwards, Z_t = X_t + Σ_l Φ_lᵀ Z_{t+l}, K_t = Cᵀ Z_t. Then
-// Xᵀ cov(r) X = KᵀK for white ε of unit covariance.
-Eigen::MatrixXd colouring_adjoint(const Whitening& wf, const Eigen::MatrixXd& X, Eigen::Index d) {
-  const Eigen::Index N = X.rows() / d, p = static_cast<Eigen::Index>(wf.Phi.size());
-  Eigen::MatrixXd Z(X.rows(), X.cols());
-  for (Eigen::Index t = N - 1; t >= 0; --t) {
-    Z.middleRows(d * t, d) = X.middleRows(d * t, d);
-    for (Eigen::Index l = 1; l <= p && t + l < N; ++l)
-      Z.middleRows(d * t, d).noalias() += wf.Phi[static_cast<size_t>(l - 1)].transpose() * Z.middleRows(d * (t + l), d);
-  }
-  Eigen::MatrixXd K(X.rows(), X.cols());
-  for (Eigen::Index t = 0; t < N; ++t) K.middleRows(d * t, d).noalias() = wf.colouring.transpose() * Z.middleRows(d * t, d);
-  return K;
-}
-
 }  // namespace
+
+// Xᵀ Σ X for Σ = cov r under a filter's colouring model (r_t = Σ_l Φ_l
+// r_{t−l} + C ε_t, ε white in time with cov(ε_a, ε_b) = R_ab at lag 0), X
+// with sample t's d rows at d·t: from the model's spectrum S(ω) = Y R Yᴴ,
+// Y = Φ(ω)⁻¹ C, Φ(ω) = I − Σ_l Φ_l e^{−iωl}, by Parseval,
+// Xᵀ Σ X = (1/L) Σ_k X̂(ω_k)ᴴ S(ω_k) X̂(ω_k), X̂ the DFT of X's channels
+// zero-padded to L ≥ 2N (the stationary covariance at lags below L − N).
+// Not by the colouring operator's adjoint run backwards in time: in
+// closed-loop simulation the command's residual is the controller's
+// response to the output's, the joint AR fit's regressors are collinear and
+// its companion matrix has roots far outside the unit circle along
+// directions C never excites (spectral radius up to 19 on 2×2 records); the
+// recursion then overflows where the spectrum, the same for every such fit,
+// is well defined. Non-finite when Φ(ω) is singular at a frequency.
+Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eigen::Index d, const Eigen::MatrixXd& R) {
+  const Eigen::Index N = X.rows() / d, P = X.cols(), p = static_cast<Eigen::Index>(wf.Phi.size());
+  const Eigen::Index L = fast_fft_size(2 * N), half = L / 2;
+  // X̂ per frequency bin k ≤ L/2: a d × P block (real data: bin L − k is the
+  // conjugate of bin k).
+  std::vector<Eigen::MatrixXcd> Xh(static_cast<size_t>(half + 1), Eigen::MatrixXcd::Zero(d, P));
+  Eigen::FFT<double> fft;
+  std::vector<double> buf(static_cast<size_t>(L));
+  std::vector<std::complex<double>> spec;
+  for (Eigen::Index j = 0; j < P; ++j)
+    for (Eigen::Index a = 0; a < d; ++a) {
+      std::fill(buf.begin(), buf.end(), 0.0);
+      for (Eigen::Index t = 0; t < N; ++t) buf[static_cast<size_t>(t)] = X(d * t + a, j);
+      fft.fwd(spec, buf);
+      for (Eigen::Index k = 0; k <= half; ++k) Xh[static_cast<size_t>(k)](a, j) = spec[static_cast<size_t>(k)];
+    }
+  const Eigen::MatrixXcd C = wf.colouring.cast<std::complex<double>>();
+  const Eigen::MatrixXcd Rc = R.cast<std::complex<double>>();
+  Eigen::MatrixXd meat = Eigen::MatrixXd::Zero(P, P);
+  for (Eigen::Index k = 0; k <= half; ++k) {
+    const std::complex<double> z = std::polar(1.0, -2.0 * M_PI * static_cast<double>(k) / static_cast<double>(L));
+    Eigen::MatrixXcd Phi = Eigen::MatrixXcd::Identity(d, d);
+    std::complex<double> zl = 1.0;
+    for (Eigen::Index l = 1; l <= p; ++l) {
+      zl *= z;
+      Phi -= zl * wf.Phi[static_cast<size_t>(l - 1)].cast<std::complex<double>>();
+    }
+    const Eigen::MatrixXcd T = Phi.partialPivLu().solve(C).adjoint() * Xh[static_cast<size_t>(k)];  // Yᴴ X̂
+    const double weight = (k == 0 || 2 * k == L) ? 1.0 : 2.0;
+    meat.noalias() += weight * (T.adjoint() * Rc * T).real();
+  }
+  return meat / static_cast<double>(L);
+}
 
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
                                                           const std::function<ExtendedModel(const Eigen::VectorXd&)>& make,
@@ -100,30 +132,27 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       *out = svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
       return true;
     };
-    std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
-    Eigen::MatrixXd H, Hinv;
+    Eigen::MatrixXd H, Hinv, meat;
     if (ok && whitened_estimate) {
       // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
       // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
       Eigen::MatrixXd Jw(w0.size(), P);
       for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
       const Eigen::Index Nw = w0.cols();
+      std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
       for (Eigen::Index ch = 0; ch < rows; ++ch)
         X[static_cast<size_t>(ch)] =
             Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
       H = Jw.transpose() * Jw;
+      meat = paired(X);
     } else if (ok) {
-      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, r = M ε with
-      // M the filter's colouring operator and ε white, cov(ε_a, ε_b) = R_ab
-      // at lag 0: Jᵀ Σ J = Σ R_ab K_aᵀ K_b, K = Mᵀ J (a channel without
+      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from
+      // the filter's colouring model (coloured_meat; a channel without
       // residual has C's row zero and adds nothing).
       H = J.transpose() * J;
-      const Eigen::MatrixXd Kj = colouring_adjoint(wf, J, rows);
-      for (Eigen::Index ch = 0; ch < rows; ++ch)
-        X[static_cast<size_t>(ch)] =
-            Strided(Kj.data() + ch, c.N, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Kj.rows(), rows));
+      meat = coloured_meat(wf, J, rows, R);
     }
-    if (ok && s2 > 0 && pinv(H, &Hinv)) covp = G * (tau * Hinv * paired(X) * Hinv) * G.transpose();
+    if (ok && s2 > 0 && meat.allFinite() && pinv(H, &Hinv)) covp = G * (tau * Hinv * meat * Hinv) * G.transpose();
   }
   Eigen::Index k = 0;
   for (const auto& [key, values] : p0) {

@@ -42,6 +42,14 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
                                                           const ReportFn& report, bool whitened_estimate = false);
 
+/// Xᵀ Σ X for Σ = cov r under the colouring model of `wf` (r_t = Σ_l Φ_l
+/// r_{t−l} + C ε_t, ε white in time, cov(ε_t) = R), X with sample t's d rows
+/// at rows d·t … d·t + d − 1: from the model's spectrum (Parseval over a
+/// zero-padded DFT of length L ≥ 2N), which stays defined where the model's
+/// causal recursion is unstable along directions C does not excite. Non-finite
+/// when I − Σ_l Φ_l z^{−l} is singular on the unit circle.
+Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eigen::Index d, const Eigen::MatrixXd& R);
+
 /// The whitened cost excess of an alternative over `best` (both on the
 /// same data, `rows` channels × N): (‖W e_alt‖² − ‖W e_best‖²)/(σ² τ) with
 /// the best's joint whitening filter W (joint_whitening), σ² the mean square

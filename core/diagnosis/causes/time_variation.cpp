@@ -83,36 +83,59 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
       best.at = at;
     }
   }
-  // To one sample: within a quarter spacing of the best, every eighth of
-  // that, then every sample within one such step of the best, the ratio
-  // held (one simulation each); the ratio is then refitted there. (The
-  // grids alone leave the change up to an eighth of the spacing from the
-  // optimum, and the profile set below is taken about this point.)
-  const auto cost_at = [&](Eigen::Index s) {
-    return evaluate(change_at(c, s, best.fit.theta).make(best.fit.theta), c.ident, c.controller, 0, false,
-                    &c.base_basis, c.cancel)
-        .fit.cost;
-  };
-  const Eigen::Index quarter = std::max<Eigen::Index>(1, std::lround(spacing / 4.0));
-  const Eigen::Index step = std::max<Eigen::Index>(1, quarter / 8);
-  for (int pass = 0; pass < 2; ++pass) {
-    const Eigen::Index centre = best.at, reach = pass == 0 ? quarter : step, stride = pass == 0 ? step : 1;
-    double best_cost = cost_at(centre);
+  // To one sample, on the criterion of the change sample's profile set
+  // (below): the whitened simulation-error cost, the filter from the
+  // residual at the current best. The plain cost's minimum in the change
+  // sample can lie far from the whitened one's when the residual is
+  // strongly coloured (an unstable plant in closed loop: 93 samples, the
+  // truth's whitened cost 6000 noise variances below the plain optimum's),
+  // and a set measured in one criterion about the other's optimum misses
+  // the truth. Within a quarter spacing of the best, every eighth of that,
+  // then every sample within one such step of the best, the ratio held (one
+  // simulation each); the ratio is then refitted there, and the last pass
+  // repeated once with it (the grids alone leave the change up to an eighth
+  // of the spacing from the optimum).
+  const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
+  const auto model_at = [&](Eigen::Index s, const Eigen::VectorXd& th) { return change_at(c, s, th).make(th); };
+  const auto scan = [&](Eigen::Index reach, Eigen::Index stride) {
+    const Eigen::Index centre = best.at;
+    const CostExcess excess(evaluate(model_at(centre, best.fit.theta), c.ident, c.controller, 0, false,
+                                     &c.base_basis, c.cancel),
+                            rows, c.N);
+    double lowest = 0.0;
     for (Eigen::Index s = centre - reach; s <= centre + reach; s += stride) {
       if (s <= 1 || s >= c.N - 1 || s == centre) continue;
-      const double cost = cost_at(s);
-      if (cost < best_cost) {
-        best_cost = cost;
+      const double e =
+          excess(evaluate(model_at(s, best.fit.theta), c.ident, c.controller, 0, false, &c.base_basis, c.cancel));
+      if (e < lowest) {
+        lowest = e;
         best.at = s;
       }
       c.check();
     }
-    if (step == 1) break;
+  };
+  const auto refit_at_best = [&]() {
+    Fitted f = fit_family(change_at(c, best.at, best.fit.theta), c, c.options.max_iterations, &c.base_basis);
+    const Family at_fit = change_at(c, best.at, f.theta);  // before f is moved from
+    best.fit = whitened_refit(at_fit, c, std::move(f), &c.base_basis);
+  };
+  const Eigen::Index quarter = std::max<Eigen::Index>(1, std::lround(spacing / 4.0));
+  const Eigen::Index step = std::max<Eigen::Index>(1, quarter / 8);
+  if (best.at != c0)  // the finer grid's fits ran two iterations
+    refit_at_best();
+  else {
+    const Family at_fit = change_at(c, best.at, best.fit.theta);  // before best.fit is moved from
+    best.fit = whitened_refit(at_fit, c, std::move(best.fit), &c.base_basis);
   }
-  if (best.at != c0)
-    best.fit = fit_family(change_at(c, best.at, best.fit.theta), c, c.options.max_iterations, &c.base_basis);
-  const Family at_best = change_at(c, best.at, best.fit.theta);  // before best.fit is moved from
-  best.fit = whitened_refit(at_best, c, std::move(best.fit), &c.base_basis);
+  const Eigen::Index start = best.at;
+  if (step > 1) scan(quarter, step);
+  scan(step, 1);
+  if (best.at != start) {
+    refit_at_best();
+    const Eigen::Index moved = best.at;
+    scan(step, 1);
+    if (best.at != moved) refit_at_best();
+  }
   const double t = c.ident.t0 + best.at * c.dt;
   std::ostringstream ev;
   ev << "plant gain after t = " << fmt(t, 5) << " s (sample " << best.at << ") is [" << vec_list(best.fit.theta)
@@ -127,7 +150,7 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   const Eigen::Index at = best.at;
   const Eigen::VectorXd ratio = best.fit.theta;
   const bool whitened = best.fit.whitened;
-  cand.intervals = [&c, at, ratio, whitened]() {
+  cand.intervals = [&c, at, ratio, whitened, rows]() {
     auto out = fisher_intervals(
         c, change_at(c, at, ratio).make, ratio, Eigen::VectorXd::Ones(c.m),
         [](const Eigen::VectorXd& th) { return std::map<std::string, std::vector<double>>{{"ratio", to_vec(th)}}; },
@@ -137,7 +160,6 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
     // exceeds the best one's by at most the threshold. Each side's edge by a
     // doubling search from the best sample and a bisection (the excess grows
     // away from the optimum), so that the set is resolved to one sample.
-    const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
     const Evaluation best_ev = evaluate(change_at(c, at, ratio).make(ratio), c.ident, c.controller, 0, false,
                                         &c.base_basis, c.cancel);
     const CostExcess excess(best_ev, rows, c.N);
