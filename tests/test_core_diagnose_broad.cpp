@@ -464,3 +464,27 @@ TEST_CASE("diagnosis of strong plant changes: the ratio's interval contains the 
   // estimate was 8.7 % off).
   CHECK(worst <= 0.05);
 }
+
+// A direction the data do not determine leaves the others' intervals
+// bounded: on the 3×2 plant of seed 6 one output's clip limit is estimated
+// where no sample reaches it (a zero column of the information), and the
+// other two limits must still get bounded intervals holding the truth (the
+// whole covariance was (−inf, inf) when the information was singular
+// anywhere).
+TEST_CASE("diagnosis: an undetermined limit leaves the other limits' intervals bounded", "[diagnose][broad]") {
+  const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kOutputSaturation}, HiddenPlant::kMimo3x2, 6));
+  INFO(summary(r));
+  REQUIRE_FALSE(r.dx.findings.empty());
+  const Finding& top = r.dx.findings.front();
+  REQUIRE(top.cause == Cause::kOutputSaturation);
+  const std::vector<double>& truth = r.hc.parameters.at("limit");
+  const ParameterInterval& in = top.parameter_intervals.at("limit");
+  REQUIRE(in.low.size() == truth.size());
+  int bounded_covering = 0;
+  for (size_t i = 0; i < truth.size(); ++i) {
+    const bool bounded = std::isfinite(in.low[i]) && std::isfinite(in.high[i]);
+    INFO("limit " << i << ": truth " << truth[i] << ", interval [" << in.low[i] << ", " << in.high[i] << "]");
+    bounded_covering += bounded && in.low[i] <= truth[i] && truth[i] <= in.high[i];
+  }
+  CHECK(bounded_covering >= 2);
+}

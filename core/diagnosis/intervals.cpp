@@ -125,14 +125,22 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
             m += R(a, b) * X[static_cast<size_t>(a)].transpose() * X[static_cast<size_t>(b)];
       return m;
     };
-    const auto pinv = [](const Eigen::MatrixXd& H, Eigen::MatrixXd* out) {
+    // H⁺ on the directions the data determine (singular values above 1e-12
+    // of the largest); `null`: the others (a limit no sample reaches, an
+    // input offset a rank-1 B cannot separate from the other's). A reported
+    // parameter that moves along them gets an infinite variance below, the
+    // rest keep theirs.
+    const auto pinv = [](const Eigen::MatrixXd& H, Eigen::MatrixXd* out, Eigen::MatrixXd* null) {
       Eigen::JacobiSVD<Eigen::MatrixXd> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
       const Eigen::VectorXd sv = svd.singularValues();
-      if (!(sv.size() && sv(sv.size() - 1) > 1e-12 * sv(0))) return false;
-      *out = svd.matrixV() * sv.cwiseInverse().asDiagonal() * svd.matrixU().transpose();
+      if (!(sv.size() && sv(0) > 0 && std::isfinite(sv(0)))) return false;
+      Eigen::Index r = 0;
+      while (r < sv.size() && sv(r) > 1e-12 * sv(0)) ++r;
+      *out = svd.matrixV().leftCols(r) * sv.head(r).cwiseInverse().asDiagonal() * svd.matrixU().leftCols(r).transpose();
+      *null = svd.matrixV().rightCols(sv.size() - r);
       return true;
     };
-    Eigen::MatrixXd H, Hinv, meat;
+    Eigen::MatrixXd H, Hinv, meat, null;
     if (ok && whitened_estimate) {
       // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
       // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
@@ -152,7 +160,11 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       H = J.transpose() * J;
       meat = coloured_meat(wf, J, rows, R);
     }
-    if (ok && s2 > 0 && meat.allFinite() && pinv(H, &Hinv)) covp = G * (tau * Hinv * meat * Hinv) * G.transpose();
+    if (ok && s2 > 0 && meat.allFinite() && pinv(H, &Hinv, &null)) {
+      covp = G * (tau * Hinv * meat * Hinv) * G.transpose();
+      for (Eigen::Index k = 0; k < G.rows(); ++k)
+        if (null.cols() > 0 && (G.row(k) * null).norm() > 1e-6 * G.row(k).norm()) covp(k, k) = HUGE_VAL;
+    }
   }
   Eigen::Index k = 0;
   for (const auto& [key, values] : p0) {

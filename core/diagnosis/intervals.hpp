@@ -36,7 +36,9 @@ using ReportFn = std::function<std::map<std::string, std::vector<double>>(const 
 
 /// The Fisher intervals of the parameters `report` gives, for the family
 /// `make` at its optimum `theta` (finite-difference steps from `typical`).
-/// Parameters whose information is singular get (−inf, inf).
+/// A parameter that moves along a direction the information leaves
+/// undetermined (a limit no sample reaches) gets (−inf, inf); the others
+/// keep theirs.
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
                                                           const std::function<ExtendedModel(const Eigen::VectorXd&)>& make,
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
