@@ -15,6 +15,9 @@ namespace loopid::diagnosis {
 
 namespace {
 
+// Rounds of the change sample's refinement at most (time_variation below).
+constexpr int kChangeRounds = 4;
+
 // The ratios θ of a change at sample `at`, from θ0.
 Family change_at(const DiagnosisContext& c, Eigen::Index at, const Eigen::VectorXd& theta0) {
   Family f;
@@ -92,9 +95,8 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   // and a set measured in one criterion about the other's optimum misses
   // the truth. Within a quarter spacing of the best, every eighth of that,
   // then every sample within one such step of the best, the ratio held (one
-  // simulation each); the ratio is then refitted there, and the last pass
-  // repeated once with it (the grids alone leave the change up to an eighth
-  // of the spacing from the optimum).
+  // simulation each); the ratio is then refitted there (the grids alone
+  // leave the change up to an eighth of the spacing from the optimum).
   const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
   const auto model_at = [&](Eigen::Index s, const Eigen::VectorXd& th) { return change_at(c, s, th).make(th); };
   const auto scan = [&](Eigen::Index reach, Eigen::Index stride) {
@@ -127,14 +129,16 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
     const Family at_fit = change_at(c, best.at, best.fit.theta);  // before best.fit is moved from
     best.fit = whitened_refit(at_fit, c, std::move(best.fit), &c.base_basis);
   }
-  const Eigen::Index start = best.at;
-  if (step > 1) scan(quarter, step);
-  scan(step, 1);
-  if (best.at != start) {
-    refit_at_best();
-    const Eigen::Index moved = best.at;
+  // Rounds follow the descent: while a round moves the change, the ratio is
+  // refitted there and the next round's window centred on it (the plain
+  // grids can leave the whitened optimum more than a quarter spacing away:
+  // 104 samples with a quarter of 78 on a 2×2 record simulated on u).
+  for (int round = 0; round < kChangeRounds; ++round) {
+    const Eigen::Index start = best.at;
+    if (step > 1) scan(quarter, step);
     scan(step, 1);
-    if (best.at != moved) refit_at_best();
+    if (best.at == start) break;
+    refit_at_best();
   }
   const double t = c.ident.t0 + best.at * c.dt;
   std::ostringstream ev;
