@@ -865,7 +865,9 @@ components:
                 description: |
                   95 % interval of each numeric parameter (same keys as parameters):
                   [low, high] for a scalar, one [low, high] per entry for a vector; for
-                  an integer parameter (samples, change_sample) the set of values.
+                  an integer parameter (samples, change_sample) the set of values. A bound
+                  is null where the data do not determine the parameter (a clip limit no
+                  sample reaches, the input offsets of a rank-1 B).
               status:
                 type: string
                 enum: [confirmed, unconfirmed]
