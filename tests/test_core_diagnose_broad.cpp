@@ -259,11 +259,11 @@ TEST_CASE("diagnosis on the broad hidden-effect family: a bounded sample", "[dia
   CHECK(board.intervals.complete == board.intervals.findings);
   CHECK(board.intervals.unbounded_regular == 0);
   // A smoke test of the intervals' coverage (the long mode's table is in
-  // docs/uncertainty.md, 96 % pooled): at least 85 % of the judged entries
+  // docs/uncertainty.md, 94 % pooled): at least 85 % of the judged entries
   // hold the truth, as the issue asks of the bounded sample. About 100
-  // entries (100/103 = 97 % with the joint whitening filter): at a true 95 %
-  // a binomial standard error of 2.2 points, so 85 % is 4.5 of them below,
-  // and above the 86 % the intervals had with per-channel filters.
+  // entries (97/103 = 94 % at c1ad779): at a true 95 % a binomial standard
+  // error of 2.2 points, so 85 % is 4.5 of them below, and above the 86 %
+  // the intervals had with per-channel filters.
   INFO("top-finding intervals: " << board.intervals.covered << "/" << board.intervals.judged << "\n"
                                  << board.intervals.outside);
   CHECK(board.intervals.judged >= 30);
