@@ -37,9 +37,9 @@ Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
 Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eigen::Index d, const Eigen::MatrixXd& R) {
   const Eigen::Index N = X.rows() / d, P = X.cols(), p = static_cast<Eigen::Index>(wf.Phi.size());
   const Eigen::Index L = fast_fft_size(2 * N), half = L / 2;
-  // X̂ per frequency bin k ≤ L/2: a d × P block (real data: bin L − k is the
-  // conjugate of bin k).
-  std::vector<Eigen::MatrixXcd> Xh(static_cast<size_t>(half + 1), Eigen::MatrixXcd::Zero(d, P));
+  // X̂ per frequency bin k ≤ L/2: column k holds its d × P block, channel a
+  // of column j at a + d·j (real data: bin L − k is the conjugate of bin k).
+  Eigen::MatrixXcd Xh(d * P, half + 1);
   Eigen::FFT<double> fft;
   std::vector<double> buf(static_cast<size_t>(L));
   std::vector<std::complex<double>> spec;
@@ -48,7 +48,7 @@ Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eig
       std::fill(buf.begin(), buf.end(), 0.0);
       for (Eigen::Index t = 0; t < N; ++t) buf[static_cast<size_t>(t)] = X(d * t + a, j);
       fft.fwd(spec, buf);
-      for (Eigen::Index k = 0; k <= half; ++k) Xh[static_cast<size_t>(k)](a, j) = spec[static_cast<size_t>(k)];
+      for (Eigen::Index k = 0; k <= half; ++k) Xh(a + d * j, k) = spec[static_cast<size_t>(k)];
     }
   const Eigen::MatrixXcd C = wf.colouring.cast<std::complex<double>>();
   const Eigen::MatrixXcd Rc = R.cast<std::complex<double>>();
@@ -61,7 +61,7 @@ Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eig
       zl *= z;
       Phi -= zl * wf.Phi[static_cast<size_t>(l - 1)].cast<std::complex<double>>();
     }
-    const Eigen::MatrixXcd T = Phi.partialPivLu().solve(C).adjoint() * Xh[static_cast<size_t>(k)];  // Yᴴ X̂
+    const Eigen::MatrixXcd T = Phi.partialPivLu().solve(C).adjoint() * Xh.col(k).reshaped(d, P);  // Yᴴ X̂
     const double weight = (k == 0 || 2 * k == L) ? 1.0 : 2.0;
     meat.noalias() += weight * (T.adjoint() * Rc * T).real();
   }
