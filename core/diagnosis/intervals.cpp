@@ -2,6 +2,7 @@
 
 #include "core/diagnosis/intervals.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <complex>
 #include <unsupported/Eigen/FFT>
@@ -11,6 +12,9 @@
 namespace loopid::diagnosis {
 
 namespace {
+
+// Fourfold growths of a difference step at most (fisher_intervals).
+constexpr int kStepRounds = 5;
 
 // Every value of a report, in key order, flattened.
 Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
@@ -92,21 +96,50 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
     const double n_eff = static_cast<double>(w0.size());
     const double s2 = n_eff > 0 ? w0.squaredNorm() / n_eff : 0.0;  // about 1: the filters carry 1/σ
     const double tau = correlation_time(w0, c.cancel);
+    // J and G by forward differences. A simulation with a sign or a switch
+    // in its loop (friction against the simulated motion, a limit the
+    // closed loop hits) is not differentiable at every scale: with
+    // friction in closed loop on a stable 2×2 plant, a step of 1e-4 of the
+    // level changed the residual about as much as a step of 1e-2 (the
+    // stick–slip pattern reshuffles), so the quotient grew as the step
+    // shrank and the half-width came out 1.2e-5 of a level of 0.42. So a
+    // step is kept only where the response is linear over it (the residual
+    // at 2h within 20 % of twice that at h, a smooth family's at once);
+    // otherwise it grows fourfold, up to a tenth of the scale.
+    const auto residual_at = [&](Eigen::Index i, double h, Eigen::VectorXd* dr, Eigen::VectorXd* dg) {
+      c.check();
+      Eigen::VectorXd th = theta;
+      th(i) += h;
+      const Evaluation e = evaluate(make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+      if (!std::isfinite(e.fit.cost) || e.residual.size() != at.residual.size()) return false;
+      *dr = e.residual - at.residual;
+      if (dg != nullptr) {
+        const Eigen::VectorXd gi = flatten(report(th));
+        *dg = gi.size() == g0.size() ? Eigen::VectorXd(gi - g0) : Eigen::VectorXd::Zero(g0.size());
+      }
+      return true;
+    };
     Eigen::MatrixXd J(at.residual.size(), P), G(g0.size(), P);
     bool ok = s2 > 0;
     for (Eigen::Index i = 0; i < P && ok; ++i) {
-      c.check();
-      Eigen::VectorXd th = theta;
-      const double h = 1e-4 * std::max(std::abs(theta(i)), typical(i) > 0 ? typical(i) : 1.0);
-      th(i) += h;
-      const Evaluation e = evaluate(make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-      if (!std::isfinite(e.fit.cost) || e.residual.size() != at.residual.size()) {
-        ok = false;
-        break;
+      const double scale = std::max(std::abs(theta(i)), typical(i) > 0 ? typical(i) : 1.0);
+      double h = 1e-4 * scale;
+      Eigen::VectorXd d1, d2, dg;
+      ok = residual_at(i, h, &d1, &dg);
+      for (int round = 0; ok && round < kStepRounds; ++round) {
+        // Unchanged: the parameter does not act here (a limit no sample
+        // reaches); a longer step must not make it act.
+        if (d1.squaredNorm() == 0 || !residual_at(i, 2 * h, &d2, nullptr)) break;
+        if ((d2 - 2 * d1).norm() <= 0.2 * (2 * d1).norm() || 4 * h > 0.1 * scale) break;
+        h *= 4;
+        Eigen::VectorXd d1n, dgn;
+        if (!residual_at(i, h, &d1n, &dgn)) break;
+        d1 = std::move(d1n);
+        dg = std::move(dgn);
       }
-      J.col(i) = (e.residual - at.residual) / h;
-      const Eigen::VectorXd gi = flatten(report(th));
-      G.col(i) = gi.size() == g0.size() ? Eigen::VectorXd((gi - g0) / h) : Eigen::VectorXd::Zero(g0.size());
+      if (!ok) break;
+      J.col(i) = d1 / h;
+      G.col(i) = dg / h;
     }
     // The channels' whitened residuals are white in time but correlated
     // with each other at the same sample (in closed loop u and y carry the
@@ -140,28 +173,35 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       *null = svd.matrixV().rightCols(sv.size() - r);
       return true;
     };
-    Eigen::MatrixXd H, Hinv, meat, null;
-    if (ok && whitened_estimate) {
-      // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
-      // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
-      Eigen::MatrixXd Jw(w0.size(), P);
-      for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
-      const Eigen::Index Nw = w0.cols();
-      std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
-      for (Eigen::Index ch = 0; ch < rows; ++ch)
-        X[static_cast<size_t>(ch)] =
-            Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
-      H = Jw.transpose() * Jw;
-      meat = paired(X);
-    } else if (ok) {
-      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from
-      // the filter's colouring model (coloured_meat; a channel without
-      // residual has C's row zero and adds nothing).
-      H = J.transpose() * J;
-      meat = coloured_meat(wf, J, rows, R);
-    }
-    if (ok && s2 > 0 && meat.allFinite() && pinv(H, &Hinv, &null)) {
-      covp = G * (tau * Hinv * meat * Hinv) * G.transpose();
+    // cov θ̂ from J, and the directions the data leave undetermined.
+    const auto covariance = [&](const Eigen::MatrixXd& J, Eigen::MatrixXd* cov, Eigen::MatrixXd* null) {
+      Eigen::MatrixXd H, Hinv, meat;
+      if (whitened_estimate) {
+        // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
+        // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
+        Eigen::MatrixXd Jw(w0.size(), P);
+        for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
+        const Eigen::Index Nw = w0.cols();
+        std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
+        for (Eigen::Index ch = 0; ch < rows; ++ch)
+          X[static_cast<size_t>(ch)] =
+              Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
+        H = Jw.transpose() * Jw;
+        meat = paired(X);
+      } else {
+        // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from
+        // the filter's colouring model (coloured_meat; a channel without
+        // residual has C's row zero and adds nothing).
+        H = J.transpose() * J;
+        meat = coloured_meat(wf, J, rows, R);
+      }
+      if (!(meat.allFinite() && pinv(H, &Hinv, null))) return false;
+      *cov = tau * Hinv * meat * Hinv;
+      return true;
+    };
+    Eigen::MatrixXd cov, null;
+    if (ok && covariance(J, &cov, &null)) {
+      covp = G * cov * G.transpose();
       for (Eigen::Index k = 0; k < G.rows(); ++k)
         if (null.cols() > 0 && (G.row(k) * null).norm() > 1e-6 * G.row(k).norm()) covp(k, k) = HUGE_VAL;
     }

@@ -3,7 +3,9 @@
 /// Internal to core/diagnosis: 95 % intervals of a finding's parameters.
 ///
 /// Continuous parameters. With r(θ) the scaled residual of the extension at
-/// θ on the identification data, J = ∂r/∂θ by forward differences, W the
+/// θ on the identification data, J = ∂r/∂θ by forward differences (each
+/// step from 1e-4 of the scale, grown fourfold while the residual change at
+/// 2h is not within 20 % of twice that at h, up to a tenth), W the
 /// channels' joint whitening filter of r(θ̂) (residuals.hpp joint_whitening:
 /// ε_t = Σ_l A_l r_{t−l}, white with unit covariance; one channel: its AR
 /// filter), R the covariance of W r(θ̂) at the same sample (about the

@@ -198,25 +198,53 @@ std::vector<Candidate> fit_input_delay(const DiagnosisContext& c) {
   cand.search_multiplicity = std::pow(static_cast<double>(std::max(1, max_d)), m);
   const Eigen::VectorXi d_best = best.d;
   cand.intervals = [&c, d_best, max_d]() {
-    // Per input, the delays (the others at their best) whose cost excess
-    // stays within the threshold, stepping out from the best one.
+    // Per input, the delays whose profile cost excess stays within the
+    // threshold, stepping out from the best one: the excess minimised over
+    // the other inputs' delays (a descent by single samples from where the
+    // previous step left them). The others held at their best would cut the
+    // set short where two inputs' delays trade against each other: on a
+    // 3×2 plant the truth (8, 2) lay outside the sets {9} × {1} so.
     const Eigen::Index rows = c.q + (c.closed ? c.m : 0);
     const Evaluation best_ev = evaluate(delayed(c.base, d_best), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
     const CostExcess excess(best_ev, rows, c.N);
+    const auto excess_at = [&](const Eigen::VectorXi& d) {
+      return excess(evaluate(delayed(c.base, d), c.ident, c.controller, 0, false, &c.base_basis, c.cancel));
+    };
+    // min over the delays other than input j's, from d (updated in place).
+    const auto profile = [&](Eigen::VectorXi* d, Eigen::Index j) {
+      double at = excess_at(*d);
+      for (bool moved = true; moved;) {
+        moved = false;
+        for (Eigen::Index i = 0; i < d->size(); ++i)
+          for (int s : {-1, 1}) {
+            if (i == j || (*d)(i) + s < 0 || (*d)(i) + s > max_d) continue;
+            Eigen::VectorXi t = *d;
+            t(i) += s;
+            const double e = excess_at(t);
+            if (e < at) {
+              at = e;
+              *d = t;
+              moved = true;
+            }
+          }
+        c.check();
+      }
+      return at;
+    };
     std::map<std::string, ParameterInterval> out;
     ParameterInterval& ps = out["samples"];
-    ps.method = "profile of the whitened simulation-error cost (the other inputs' delays at their best)";
+    ps.method = "profile of the whitened simulation-error cost (minimised over the other inputs' delays)";
     for (Eigen::Index j = 0; j < d_best.size(); ++j) {
       std::vector<double> set{static_cast<double>(d_best(j))};
-      for (int dir : {-1, 1})
+      for (int dir : {-1, 1}) {
+        Eigen::VectorXi d = d_best;
         for (int k = 1; k <= 5; ++k) {
-          Eigen::VectorXi d = d_best;
-          d(j) += dir * k;
+          d(j) = d_best(j) + dir * k;
           if (d(j) < 0 || d(j) > max_d) break;
-          const Evaluation e = evaluate(delayed(c.base, d), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-          if (excess(e) > kProfileThreshold) break;
+          if (profile(&d, j) > kProfileThreshold) break;
           set.push_back(d(j));
         }
+      }
       std::sort(set.begin(), set.end());
       ps.sets.push_back(set);
       ps.low.push_back(set.front());

@@ -133,6 +133,15 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
   // refitted there and the next round's window centred on it (the plain
   // grids can leave the whitened optimum more than a quarter spacing away:
   // 104 samples with a quarter of 78 on a 2×2 record simulated on u).
+  // First over the whole record every quarter spacing: the plain grids
+  // can also pick another basin (a weak change on a 2×2 record with a
+  // rank-1 B: the plain optimum at 1696, the whitened one's at 1875, 38
+  // noise variances lower, the truth 1887).
+  {
+    const Eigen::Index start = best.at;
+    scan(c.N, quarter);
+    if (best.at != start) refit_at_best();
+  }
   for (int round = 0; round < kChangeRounds; ++round) {
     const Eigen::Index start = best.at;
     if (step > 1) scan(quarter, step);
