@@ -72,6 +72,30 @@ Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eig
   return meat / static_cast<double>(L);
 }
 
+// The step (intervals.hpp). A simulation with a sign or a switch in its
+// loop (friction against the simulated motion, a limit the closed loop
+// hits) is not differentiable at every scale: with friction in closed loop
+// on a stable 2×2 plant, a step of 1e-4 of the level changed the residual
+// about as much as a step of 1e-2 (the stick–slip pattern reshuffles), so
+// the quotient grew as the step shrank and the half-width came out 1.2e-5
+// of a level of 0.42.
+bool linear_step(const std::function<bool(double, Eigen::VectorXd*)>& change, double h0, double cap, double* h,
+                 Eigen::VectorXd* dr) {
+  *h = h0;
+  if (!change(h0, dr)) return false;
+  Eigen::VectorXd d2, d1;
+  for (int round = 0; round < kStepRounds; ++round) {
+    // Unchanged: the parameter does not act here (a limit no sample
+    // reaches); a longer step must not make it act.
+    if (dr->squaredNorm() == 0 || !change(2 * *h, &d2)) break;
+    if ((d2 - 2 * *dr).norm() <= 0.2 * (2 * *dr).norm() || 4 * *h > cap) break;
+    if (!change(4 * *h, &d1)) break;
+    *h *= 4;
+    *dr = std::move(d1);
+  }
+  return true;
+}
+
 std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext& c,
                                                           const std::function<ExtendedModel(const Eigen::VectorXd&)>& make,
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
@@ -96,50 +120,30 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
     const double n_eff = static_cast<double>(w0.size());
     const double s2 = n_eff > 0 ? w0.squaredNorm() / n_eff : 0.0;  // about 1: the filters carry 1/σ
     const double tau = correlation_time(w0, c.cancel);
-    // J and G by forward differences. A simulation with a sign or a switch
-    // in its loop (friction against the simulated motion, a limit the
-    // closed loop hits) is not differentiable at every scale: with
-    // friction in closed loop on a stable 2×2 plant, a step of 1e-4 of the
-    // level changed the residual about as much as a step of 1e-2 (the
-    // stick–slip pattern reshuffles), so the quotient grew as the step
-    // shrank and the half-width came out 1.2e-5 of a level of 0.42. So a
-    // step is kept only where the response is linear over it (the residual
-    // at 2h within 20 % of twice that at h, a smooth family's at once);
-    // otherwise it grows fourfold, up to a tenth of the scale.
-    const auto residual_at = [&](Eigen::Index i, double h, Eigen::VectorXd* dr, Eigen::VectorXd* dg) {
-      c.check();
-      Eigen::VectorXd th = theta;
-      th(i) += h;
-      const Evaluation e = evaluate(make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
-      if (!std::isfinite(e.fit.cost) || e.residual.size() != at.residual.size()) return false;
-      *dr = e.residual - at.residual;
-      if (dg != nullptr) {
-        const Eigen::VectorXd gi = flatten(report(th));
-        *dg = gi.size() == g0.size() ? Eigen::VectorXd(gi - g0) : Eigen::VectorXd::Zero(g0.size());
-      }
-      return true;
-    };
+    // J and G by forward differences, each step where the response is
+    // linear over it (linear_step).
     Eigen::MatrixXd J(at.residual.size(), P), G(g0.size(), P);
     bool ok = s2 > 0;
     for (Eigen::Index i = 0; i < P && ok; ++i) {
+      const auto change = [&](double h, Eigen::VectorXd* dr) {
+        c.check();
+        Eigen::VectorXd th = theta;
+        th(i) += h;
+        const Evaluation e = evaluate(make(th), c.ident, c.controller, 0, false, &c.base_basis, c.cancel);
+        if (!std::isfinite(e.fit.cost) || e.residual.size() != at.residual.size()) return false;
+        *dr = e.residual - at.residual;
+        return true;
+      };
       const double scale = std::max(std::abs(theta(i)), typical(i) > 0 ? typical(i) : 1.0);
-      double h = 1e-4 * scale;
-      Eigen::VectorXd d1, d2, dg;
-      ok = residual_at(i, h, &d1, &dg);
-      for (int round = 0; ok && round < kStepRounds; ++round) {
-        // Unchanged: the parameter does not act here (a limit no sample
-        // reaches); a longer step must not make it act.
-        if (d1.squaredNorm() == 0 || !residual_at(i, 2 * h, &d2, nullptr)) break;
-        if ((d2 - 2 * d1).norm() <= 0.2 * (2 * d1).norm() || 4 * h > 0.1 * scale) break;
-        h *= 4;
-        Eigen::VectorXd d1n, dgn;
-        if (!residual_at(i, h, &d1n, &dgn)) break;
-        d1 = std::move(d1n);
-        dg = std::move(dgn);
-      }
+      double h = 0;
+      Eigen::VectorXd dr;
+      ok = linear_step(change, 1e-4 * scale, 0.1 * scale, &h, &dr);
       if (!ok) break;
-      J.col(i) = d1 / h;
-      G.col(i) = dg / h;
+      J.col(i) = dr / h;
+      Eigen::VectorXd th = theta;
+      th(i) += h;
+      const Eigen::VectorXd gi = flatten(report(th));
+      G.col(i) = gi.size() == g0.size() ? Eigen::VectorXd((gi - g0) / h) : Eigen::VectorXd::Zero(g0.size());
     }
     // The channels' whitened residuals are white in time but correlated
     // with each other at the same sample (in closed loop u and y carry the

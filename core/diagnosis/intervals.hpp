@@ -46,6 +46,14 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
                                                           const Eigen::VectorXd& theta, const Eigen::VectorXd& typical,
                                                           const ReportFn& report, bool whitened_estimate = false);
 
+/// A forward-difference step for a response whose change at step h is
+/// `change(h, &dr)` (false where it cannot be evaluated): from h0, grown
+/// fourfold while the change at 2h is not within 20 % of twice that at h
+/// (5 times at most, never beyond `cap`); a change of exactly zero keeps
+/// h0. `*h` the step, `*dr` the change at it. False when `change` fails at h0.
+bool linear_step(const std::function<bool(double, Eigen::VectorXd*)>& change, double h0, double cap, double* h,
+                 Eigen::VectorXd* dr);
+
 /// Xᵀ Σ X for Σ = cov r under the colouring model of `wf` (r_t = Σ_l Φ_l
 /// r_{t−l} + C ε_t, ε white in time, cov(ε_t) = R), X with sample t's d rows
 /// at rows d·t … d·t + d − 1: from the model's spectrum (Parseval over a

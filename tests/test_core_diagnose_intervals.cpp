@@ -1,0 +1,73 @@
+// Diagnosis intervals on broad hidden cases where each of three mechanisms
+// was once wrong (the coverage over the family is the broad board's,
+// test_core_diagnose_broad.cpp; these keep the three causes found there):
+//
+// 1. Delay sets from the profile: per input, the cost minimised over the
+//    other inputs' delays. Held at their best, the 3×2 plant of seed 10 got
+//    the sets {9} × {1} for the truth (8, 2).
+// 2. The change search scans the whole record on the whitened excess: on a
+//    weak change (strength 0.07) of a 2×2 record with a rank-1 B, seed 3,
+//    the plain grids chose sample 1696, 191 from the truth 1887; the whitened
+//    excess is 38 noise variances lower near 1875. The estimate must lie in
+//    the truth's basin: within 100 samples (the two basins' minima are 180
+//    apart; the whitened optimum was found at 1835, its set reaching 1881).
+// 3. Difference steps grown where the response reshuffles: friction against
+//    the simulated motion in closed loop (stable 2×2, seed 1) got half-widths
+//    of 3e-5 and 2e-4 of the levels at a fixed step of 1e-4, 2.1e-3 and
+//    1.9e-3 with the grown steps; the check is 1e-3 of the level (the
+//    estimate is 0.5–2 % off the truth there, from the sign model, so even
+//    the grown interval does not hold it: docs/uncertainty.md).
+
+#include <catch2/catch.hpp>
+#include <cmath>
+
+#include "support/diagnosis_runs.hpp"
+
+using namespace loopid;
+using namespace loopid::testing;
+
+TEST_CASE("diagnosis intervals: a delay set is the profile over the other inputs' delays", "[diagnose][broad]") {
+  const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kInputDelay}, HiddenPlant::kMimo3x2, 10));
+  INFO(summary(r));
+  REQUIRE_FALSE(r.dx.findings.empty());
+  const Finding& top = r.dx.findings.front();
+  REQUIRE(top.cause == Cause::kInputDelay);
+  const std::vector<double>& truth = r.hc.parameters.at("samples");
+  const ParameterInterval& in = top.parameter_intervals.at("samples");
+  REQUIRE(in.low.size() == truth.size());
+  for (size_t j = 0; j < truth.size(); ++j) {
+    INFO("input " << j << ": truth " << truth[j] << ", set [" << in.low[j] << ", " << in.high[j] << "]");
+    CHECK(in.low[j] <= truth[j]);
+    CHECK(truth[j] <= in.high[j]);
+  }
+}
+
+TEST_CASE("diagnosis intervals: a weak change is found in the whitened cost's basin", "[diagnose][broad]") {
+  const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kTimeVariation}, HiddenPlant::kMimoDeficient, 3));
+  INFO(summary(r));
+  REQUIRE_FALSE(r.dx.findings.empty());
+  const Finding& top = r.dx.findings.front();
+  REQUIRE(top.cause == Cause::kTimeVariation);
+  const double truth = r.hc.parameters.at("change_sample").at(0);
+  const double est = top.parameters.at("change_sample").at(0);
+  INFO("change sample " << est << ", truth " << truth);
+  CHECK(std::abs(est - truth) <= 100);
+}
+
+TEST_CASE("diagnosis intervals: friction in closed loop is not narrowed by the difference step", "[diagnose][broad]") {
+  const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kFriction}, HiddenPlant::kMimo, 1));
+  INFO(summary(r));
+  REQUIRE(r.dx.simulation == SimulationMode::kClosedLoop);
+  REQUIRE_FALSE(r.dx.findings.empty());
+  const Finding& top = r.dx.findings.front();
+  REQUIRE(top.cause == Cause::kFriction);
+  const std::vector<double>& level = top.parameters.at("level");
+  const ParameterInterval& in = top.parameter_intervals.at("level");
+  REQUIRE(in.low.size() == level.size());
+  for (size_t j = 0; j < level.size(); ++j) {
+    const double half = (in.high[j] - in.low[j]) / 2;
+    INFO("input " << j << ": level " << level[j] << ", half-width " << half);
+    CHECK(std::isfinite(half));
+    CHECK(half >= 1e-3 * level[j]);
+  }
+}
