@@ -1,6 +1,6 @@
-// Diagnosis intervals on broad hidden cases where each of three mechanisms
+// Diagnosis intervals on broad hidden cases where each of two mechanisms
 // was once wrong (the coverage over the family is the broad board's,
-// test_core_diagnose_broad.cpp; these keep the three causes found there):
+// test_core_diagnose_broad.cpp; these keep the two causes found there):
 //
 // 1. Delay sets from the profile: per input, the cost minimised over the
 //    other inputs' delays. Held at their best, the 3×2 plant of seed 10 got
@@ -11,12 +11,9 @@
 //    excess is 38 noise variances lower near 1875. The estimate must lie in
 //    the truth's basin: within 100 samples (the two basins' minima are 180
 //    apart; the whitened optimum was found at 1835, its set reaching 1881).
-// 3. Difference steps grown where the response reshuffles: friction against
-//    the simulated motion in closed loop (stable 2×2, seed 1) got half-widths
-//    of 3e-5 and 2e-4 of the levels at a fixed step of 1e-4, 2.1e-3 and
-//    1.9e-3 with the grown steps; the check is 1e-3 of the level (the
-//    estimate is 0.5–2 % off the truth there, from the sign model, so even
-//    the grown interval does not hold it: docs/uncertainty.md).
+// (The difference steps of the continuous parameters, core/diagnosis/
+// intervals.hpp linear_step, have their own families in
+// test_core_difference_step.cpp.)
 
 #include <catch2/catch.hpp>
 #include <cmath>
@@ -52,22 +49,4 @@ TEST_CASE("diagnosis intervals: a weak change is found in the whitened cost's ba
   const double est = top.parameters.at("change_sample").at(0);
   INFO("change sample " << est << ", truth " << truth);
   CHECK(std::abs(est - truth) <= 100);
-}
-
-TEST_CASE("diagnosis intervals: friction in closed loop is not narrowed by the difference step", "[diagnose][broad]") {
-  const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kFriction}, HiddenPlant::kMimo, 1));
-  INFO(summary(r));
-  REQUIRE(r.dx.simulation == SimulationMode::kClosedLoop);
-  REQUIRE_FALSE(r.dx.findings.empty());
-  const Finding& top = r.dx.findings.front();
-  REQUIRE(top.cause == Cause::kFriction);
-  const std::vector<double>& level = top.parameters.at("level");
-  const ParameterInterval& in = top.parameter_intervals.at("level");
-  REQUIRE(in.low.size() == level.size());
-  for (size_t j = 0; j < level.size(); ++j) {
-    const double half = (in.high[j] - in.low[j]) / 2;
-    INFO("input " << j << ": level " << level[j] << ", half-width " << half);
-    CHECK(std::isfinite(half));
-    CHECK(half >= 1e-3 * level[j]);
-  }
 }

@@ -7,17 +7,24 @@
 //    stays at h0 = 1e-4 and the quotient matches the derivative to 1e-3
 //    (the forward difference's error is h ω² / 2 of the slope, at most 2e-4
 //    here).
-// 2. Reshuffling: r_t(θ) = a θ x_t + b sign(sin(10⁷ θ (t + 1) φ_t)), the
+// 2. Curved: r_t(θ) = a_t sin(ω θ t), the phase of a long record's sinusoid
+//    (ω ∈ [0.5, 2] rad/sample per unit θ, N = 2000–5000): at h0 = 1e-4 the
+//    phase at the end moves by 0.1–1 rad, so h0 is not in the linear range.
+//    The step must shrink (never grow) and the quotient match the
+//    derivative to 25 % (its relative error is about the accepted
+//    departure from linearity, ≤ 0.2), where at h0 it is off by more on
+//    some draws.
+// 3. Reshuffling: r_t(θ) = a θ x_t + b sign(sin(10⁷ θ (t + 1) φ_t)), the
 //    second term re-drawn by any step above 1e-6 (as a sign of a simulated
 //    motion near rest is), b/a ∈ [1e-4, 2e-3]. At h0 the quotient is off the
 //    slope by b√2/(a h0) = 1.4–28 times the slope; the grown step must
 //    bring it within 30 % (accepted where the jumps are below a fifth of the
 //    linear change over 2h: the error then at most 0.18, plus sampling).
-// 3. A kink: r_t(θ) = max(0, x_t − θ) (a clip): few samples cross it over a
+// 4. A kink: r_t(θ) = max(0, x_t − θ) (a clip): few samples cross it over a
 //    small step (N h φ(θ) ≤ 0.8 expected within 4 h0), so the step stays
 //    small and the quotient is −1{x_t > θ} to 10 % (one crossing sample
 //    errs by at most 1 against the slope's norm √(N/2) ≥ 12).
-// 4. No response at all (a limit no sample reaches): h0 kept, change zero.
+// 5. No response at all (a limit no sample reaches): h0 kept, change zero.
 
 #include <catch2/catch.hpp>
 #include <cmath>
@@ -62,6 +69,39 @@ TEST_CASE("difference step: a smooth response keeps the first step", "[diagnosis
   }
   INFO("worst relative error of the quotient " << worst);
   CHECK(worst <= 1e-3);
+}
+
+TEST_CASE("difference step: a curved response shrinks the step", "[diagnosis][intervals]") {
+  double worst = 0, naive_worst = 0;
+  int shrunk = 0;
+  for (std::uint64_t seed = 1; seed <= 40; ++seed) {
+    std::mt19937_64 rng(300 + seed);
+    std::uniform_real_distribution<double> u01;
+    const Eigen::Index N = 2000 + static_cast<Eigen::Index>(3000 * u01(rng));
+    const double omega = 0.5 + 1.5 * u01(rng), theta = 0.5 + 1.5 * u01(rng);
+    const Eigen::VectorXd a = gaussian(rng, N);
+    const Eigen::VectorXd t = Eigen::VectorXd::LinSpaced(N, 1.0, static_cast<double>(N));
+    const auto r = [&](double th) { return Eigen::VectorXd((omega * th * t).array().sin() * a.array()); };
+    const Eigen::VectorXd r0 = r(theta);
+    const Eigen::VectorXd slope = (omega * theta * t).array().cos() * (omega * t).array() * a.array();
+    const auto change = [&](double h, Eigen::VectorXd* dr) {
+      *dr = r(theta + h) - r0;
+      return true;
+    };
+    const double h0 = 1e-4 * theta;
+    naive_worst = std::max(naive_worst, ((r(theta + h0) - r0) / h0 - slope).norm() / slope.norm());
+    double h = 0;
+    Eigen::VectorXd dr;
+    REQUIRE(linear_step(change, h0, 0.1 * theta, &h, &dr));
+    CHECK(h <= h0);
+    shrunk += h < h0;
+    worst = std::max(worst, (dr / h - slope).norm() / slope.norm());
+  }
+  INFO("quotient at h0 off by up to " << naive_worst << "; at the chosen step by at most " << worst << "; " << shrunk
+                                      << " of 40 shrunk");
+  CHECK(naive_worst >= 0.3);  // the family is one h0 gets wrong
+  CHECK(shrunk >= 10);
+  CHECK(worst <= 0.25);
 }
 
 TEST_CASE("difference step: a reshuffling response grows the step until it is linear", "[diagnosis][intervals]") {

@@ -13,8 +13,10 @@ namespace loopid::diagnosis {
 
 namespace {
 
-// Fourfold growths of a difference step at most (fisher_intervals).
+// Fourfold changes of a difference step at most, each way (linear_step).
 constexpr int kStepRounds = 5;
+// The departure from linearity over a step that is accepted (linear_step).
+constexpr double kLinearDeparture = 0.2;
 
 // Every value of a report, in key order, flattened.
 Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
@@ -72,26 +74,49 @@ Eigen::MatrixXd coloured_meat(const Whitening& wf, const Eigen::MatrixXd& X, Eig
   return meat / static_cast<double>(L);
 }
 
-// The step (intervals.hpp). A simulation with a sign or a switch in its
-// loop (friction against the simulated motion, a limit the closed loop
-// hits) is not differentiable at every scale: with friction in closed loop
-// on a stable 2×2 plant, a step of 1e-4 of the level changed the residual
-// about as much as a step of 1e-2 (the stick–slip pattern reshuffles), so
-// the quotient grew as the step shrank and the half-width came out 1.2e-5
-// of a level of 0.42.
+// The step (intervals.hpp). Two ways a forward difference fails, with
+// ρ(h) = ‖d(2h) − 2 d(h)‖ / ‖2 d(h)‖ the departure from linearity:
+//  - a reshuffle (a sign or a switch in a simulated loop: friction against
+//    the simulated motion, a limit the closed loop hits): the residual
+//    changes by about as much at any small step (friction in closed loop on
+//    a stable 2×2 plant: about as much at 1e-4 of the level as at 1e-2), so
+//    a fixed small step's quotient, and the information, grew as the step
+//    shrank (a half-width of 1.2e-5 of a level of 0.42). The trend shows
+//    over a longer step;
+//  - curvature (a disturbance's frequency over a long record: the phase
+//    drifts by N h): the step must shrink. Growing it there widened a
+//    frequency's interval 125-fold.
+// Far outside the linear range both look alike (the change about the same
+// at any step), and a reshuffle can look linear again at a step so small
+// that no sample flips, where the quotient ignores the jumps; so a longer
+// step is tried first, and only where none is linear up to the cap, a
+// shorter one. Neither: h0.
 bool linear_step(const std::function<bool(double, Eigen::VectorXd*)>& change, double h0, double cap, double* h,
                  Eigen::VectorXd* dr) {
   *h = h0;
   if (!change(h0, dr)) return false;
-  Eigen::VectorXd d2, d1;
-  for (int round = 0; round < kStepRounds; ++round) {
-    // Unchanged: the parameter does not act here (a limit no sample
-    // reaches); a longer step must not make it act.
-    if (dr->squaredNorm() == 0 || !change(2 * *h, &d2)) break;
-    if ((d2 - 2 * *dr).norm() <= 0.2 * (2 * *dr).norm() || 4 * *h > cap) break;
-    if (!change(4 * *h, &d1)) break;
-    *h *= 4;
-    *dr = std::move(d1);
+  // Unchanged: the parameter does not act here (a limit no sample reaches);
+  // another step must not make it act.
+  if (dr->squaredNorm() == 0) return true;
+  // ρ at step s with d(s) = ds; +inf where d(2s) cannot be evaluated.
+  const auto departure = [&](double s, const Eigen::VectorXd& ds) {
+    Eigen::VectorXd d2;
+    if (!change(2 * s, &d2) || !(ds.squaredNorm() > 0)) return HUGE_VAL;
+    return (d2 - 2 * ds).norm() / (2 * ds).norm();
+  };
+  if (departure(h0, *dr) <= kLinearDeparture) return true;
+  for (double factor : {4.0, 0.25}) {
+    double s = h0;
+    for (int round = 0; round < kStepRounds; ++round) {
+      s *= factor;
+      Eigen::VectorXd ds;
+      if (s > cap || !change(s, &ds)) break;
+      if (departure(s, ds) <= kLinearDeparture) {
+        *h = s;
+        *dr = std::move(ds);
+        return true;
+      }
+    }
   }
   return true;
 }

@@ -4,8 +4,8 @@
 ///
 /// Continuous parameters. With r(θ) the scaled residual of the extension at
 /// θ on the identification data, J = ∂r/∂θ by forward differences (each
-/// step from 1e-4 of the scale, grown fourfold while the residual change at
-/// 2h is not within 20 % of twice that at h, up to a tenth), W the
+/// step from 1e-4 of the scale, moved where the response is linear over
+/// it: linear_step, up to a tenth of the scale), W the
 /// channels' joint whitening filter of r(θ̂) (residuals.hpp joint_whitening:
 /// ε_t = Σ_l A_l r_{t−l}, white with unit covariance; one channel: its AR
 /// filter), R the covariance of W r(θ̂) at the same sample (about the
@@ -47,10 +47,13 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
                                                           const ReportFn& report, bool whitened_estimate = false);
 
 /// A forward-difference step for a response whose change at step h is
-/// `change(h, &dr)` (false where it cannot be evaluated): from h0, grown
-/// fourfold while the change at 2h is not within 20 % of twice that at h
-/// (5 times at most, never beyond `cap`); a change of exactly zero keeps
-/// h0. `*h` the step, `*dr` the change at it. False when `change` fails at h0.
+/// `change(h, &dr)` (false where it cannot be evaluated): h0 when the change
+/// at 2h0 is within 20 % of twice that at h0 (a smooth response); else the
+/// first step so linear of h0 grown fourfold up to 5 times, never beyond
+/// `cap` (a sign or switch that reshuffles the response at small steps),
+/// then of h0 shrunk so (curvature); h0 when none is. A change of exactly
+/// zero keeps h0. `*h` the step, `*dr` the change at it. False when
+/// `change` fails at h0.
 bool linear_step(const std::function<bool(double, Eigen::VectorXd*)>& change, double h0, double cap, double* h,
                  Eigen::VectorXd* dr);
 
