@@ -28,6 +28,7 @@
 
 #include <catch2/catch.hpp>
 #include <cmath>
+#include <functional>
 #include <random>
 
 #include "core/diagnosis/intervals.hpp"
@@ -43,6 +44,27 @@ Eigen::VectorXd gaussian(std::mt19937_64& rng, Eigen::Index n) {
   return v;
 }
 
+// linear_step on the response r about θ: the step and the quotient at it.
+struct Step {
+  double h = 0;
+  Eigen::VectorXd quotient;
+};
+Step step_of(const std::function<Eigen::VectorXd(double)>& r, double theta, double h0, double cap) {
+  const Eigen::VectorXd r0 = r(theta);
+  const auto change = [&](double h, Eigen::VectorXd* dr) {
+    *dr = r(theta + h) - r0;
+    return true;
+  };
+  Step s;
+  Eigen::VectorXd dr;
+  REQUIRE(linear_step(change, h0, cap, &s.h, &dr));
+  s.quotient = dr / s.h;
+  return s;
+}
+
+// ‖q − slope‖ / ‖slope‖.
+double off(const Eigen::VectorXd& q, const Eigen::VectorXd& slope) { return (q - slope).norm() / slope.norm(); }
+
 }  // namespace
 
 TEST_CASE("difference step: a smooth response keeps the first step", "[diagnosis][intervals]") {
@@ -55,17 +77,10 @@ TEST_CASE("difference step: a smooth response keeps the first step", "[diagnosis
     Eigen::VectorXd w(N), a = gaussian(rng, N);
     for (Eigen::Index t = 0; t < N; ++t) w(t) = 0.1 + 1.9 * u01(rng);
     const auto r = [&](double th) { return Eigen::VectorXd((w * th).array().sin() * a.array()); };
-    const Eigen::VectorXd r0 = r(theta);
-    const auto change = [&](double h, Eigen::VectorXd* dr) {
-      *dr = r(theta + h) - r0;
-      return true;
-    };
-    double h = 0;
-    Eigen::VectorXd dr;
-    REQUIRE(linear_step(change, 1e-4, 0.1, &h, &dr));
-    CHECK(h == 1e-4);
+    const Step st = step_of(r, theta, 1e-4, 0.1);
+    CHECK(st.h == 1e-4);
     const Eigen::VectorXd slope = (w * theta).array().cos() * w.array() * a.array();
-    worst = std::max(worst, (dr / h - slope).norm() / slope.norm());
+    worst = std::max(worst, off(st.quotient, slope));
   }
   INFO("worst relative error of the quotient " << worst);
   CHECK(worst <= 1e-3);
@@ -82,20 +97,13 @@ TEST_CASE("difference step: a curved response shrinks the step", "[diagnosis][in
     const Eigen::VectorXd a = gaussian(rng, N);
     const Eigen::VectorXd t = Eigen::VectorXd::LinSpaced(N, 1.0, static_cast<double>(N));
     const auto r = [&](double th) { return Eigen::VectorXd((omega * th * t).array().sin() * a.array()); };
-    const Eigen::VectorXd r0 = r(theta);
     const Eigen::VectorXd slope = (omega * theta * t).array().cos() * (omega * t).array() * a.array();
-    const auto change = [&](double h, Eigen::VectorXd* dr) {
-      *dr = r(theta + h) - r0;
-      return true;
-    };
     const double h0 = 1e-4 * theta;
-    naive_worst = std::max(naive_worst, ((r(theta + h0) - r0) / h0 - slope).norm() / slope.norm());
-    double h = 0;
-    Eigen::VectorXd dr;
-    REQUIRE(linear_step(change, h0, 0.1 * theta, &h, &dr));
-    CHECK(h <= h0);
-    shrunk += h < h0;
-    worst = std::max(worst, (dr / h - slope).norm() / slope.norm());
+    naive_worst = std::max(naive_worst, off((r(theta + h0) - r(theta)) / h0, slope));
+    const Step st = step_of(r, theta, h0, 0.1 * theta);
+    CHECK(st.h <= h0);
+    shrunk += st.h < h0;
+    worst = std::max(worst, off(st.quotient, slope));
   }
   INFO("quotient at h0 off by up to " << naive_worst << "; at the chosen step by at most " << worst << "; " << shrunk
                                       << " of 40 shrunk");
@@ -120,18 +128,12 @@ TEST_CASE("difference step: a reshuffling response grows the step until it is li
       for (Eigen::Index t = 0; t < N; ++t) v(t) += b * (std::sin(1e7 * th * static_cast<double>(t + 1) * phi(t)) > 0 ? 1 : -1);
       return v;
     };
-    const Eigen::VectorXd r0 = r(theta), slope = a * x;
-    const auto change = [&](double h, Eigen::VectorXd* dr) {
-      *dr = r(theta + h) - r0;
-      return true;
-    };
-    naive_best = std::min(naive_best, ((r(theta + 1e-4) - r0) / 1e-4 - slope).norm() / slope.norm());
-    double h = 0;
-    Eigen::VectorXd dr;
-    REQUIRE(linear_step(change, 1e-4, 0.1, &h, &dr));
-    CHECK(h > 1e-4);
-    CHECK(h <= 0.1);
-    worst = std::max(worst, (dr / h - slope).norm() / slope.norm());
+    const Eigen::VectorXd slope = a * x;
+    naive_best = std::min(naive_best, off((r(theta + 1e-4) - r(theta)) / 1e-4, slope));
+    const Step st = step_of(r, theta, 1e-4, 0.1);
+    CHECK(st.h > 1e-4);
+    CHECK(st.h <= 0.1);
+    worst = std::max(worst, off(st.quotient, slope));
   }
   INFO("quotient at the first step off by at least " << naive_best << "; at the grown step by at most " << worst);
   CHECK(naive_best >= 1.0);  // the family is one the first step gets wrong
@@ -147,23 +149,18 @@ TEST_CASE("difference step: a kink keeps a small step; no response keeps the fir
     const Eigen::VectorXd x = gaussian(rng, N);
     const double theta = -1 + 2 * u01(rng);
     const auto r = [&](double th) { return Eigen::VectorXd((x.array() - th).max(0.0)); };
-    const Eigen::VectorXd r0 = r(theta);
-    const auto change = [&](double h, Eigen::VectorXd* dr) {
-      *dr = r(theta + h) - r0;
-      return true;
-    };
-    double h = 0;
-    Eigen::VectorXd dr;
-    REQUIRE(linear_step(change, 1e-4, 0.1, &h, &dr));
-    CHECK(h <= 1.6e-3);
+    const Step st = step_of(r, theta, 1e-4, 0.1);
+    CHECK(st.h <= 1.6e-3);
     const Eigen::VectorXd slope = -(x.array() > theta).cast<double>();
-    worst = std::max(worst, (dr / h - slope).norm() / slope.norm());
+    worst = std::max(worst, off(st.quotient, slope));
 
     // A limit beyond every sample: no change at h0, none sought further.
     const auto none = [&](double, Eigen::VectorXd* d) {
       *d = Eigen::VectorXd::Zero(N);
       return true;
     };
+    double h = 0;
+    Eigen::VectorXd dr;
     REQUIRE(linear_step(none, 1e-4, 0.1, &h, &dr));
     CHECK(h == 1e-4);
     CHECK(dr.squaredNorm() == 0);

@@ -202,35 +202,28 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       *null = svd.matrixV().rightCols(sv.size() - r);
       return true;
     };
-    // cov θ̂ from J, and the directions the data leave undetermined.
-    const auto covariance = [&](const Eigen::MatrixXd& J, Eigen::MatrixXd* cov, Eigen::MatrixXd* null) {
-      Eigen::MatrixXd H, Hinv, meat;
-      if (whitened_estimate) {
-        // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
-        // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
-        Eigen::MatrixXd Jw(w0.size(), P);
-        for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
-        const Eigen::Index Nw = w0.cols();
-        std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
-        for (Eigen::Index ch = 0; ch < rows; ++ch)
-          X[static_cast<size_t>(ch)] =
-              Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
-        H = Jw.transpose() * Jw;
-        meat = paired(X);
-      } else {
-        // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from
-        // the filter's colouring model (coloured_meat; a channel without
-        // residual has C's row zero and adds nothing).
-        H = J.transpose() * J;
-        meat = coloured_meat(wf, J, rows, R);
-      }
-      if (!(meat.allFinite() && pinv(H, &Hinv, null))) return false;
-      *cov = tau * Hinv * meat * Hinv;
-      return true;
-    };
-    Eigen::MatrixXd cov, null;
-    if (ok && covariance(J, &cov, &null)) {
-      covp = G * cov * G.transpose();
+    Eigen::MatrixXd H, Hinv, meat, null;
+    if (ok && whitened_estimate) {
+      // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
+      // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
+      Eigen::MatrixXd Jw(w0.size(), P);
+      for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
+      const Eigen::Index Nw = w0.cols();
+      std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
+      for (Eigen::Index ch = 0; ch < rows; ++ch)
+        X[static_cast<size_t>(ch)] =
+            Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
+      H = Jw.transpose() * Jw;
+      meat = paired(X);
+    } else if (ok) {
+      // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from
+      // the filter's colouring model (coloured_meat; a channel without
+      // residual has C's row zero and adds nothing).
+      H = J.transpose() * J;
+      meat = coloured_meat(wf, J, rows, R);
+    }
+    if (ok && s2 > 0 && meat.allFinite() && pinv(H, &Hinv, &null)) {
+      covp = G * (tau * Hinv * meat * Hinv) * G.transpose();
       for (Eigen::Index k = 0; k < G.rows(); ++k)
         if (null.cols() > 0 && (G.row(k) * null).norm() > 1e-6 * G.row(k).norm()) covp(k, k) = HUGE_VAL;
     }

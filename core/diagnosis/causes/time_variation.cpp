@@ -129,10 +129,6 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
     const Family at_fit = change_at(c, best.at, best.fit.theta);  // before best.fit is moved from
     best.fit = whitened_refit(at_fit, c, std::move(best.fit), &c.base_basis);
   }
-  // Rounds follow the descent: while a round moves the change, the ratio is
-  // refitted there and the next round's window centred on it (the plain
-  // grids can leave the whitened optimum more than a quarter spacing away:
-  // 104 samples with a quarter of 78 on a 2×2 record simulated on u).
   // First over the whole record every quarter spacing: the plain grids
   // can also pick another basin (a weak change on a 2×2 record with a
   // rank-1 B: the plain optimum at 1696, the whitened one's at 1875, 38
@@ -142,6 +138,10 @@ std::vector<Candidate> fit_time_variation(const DiagnosisContext& c) {
     scan(c.N, quarter);
     if (best.at != start) refit_at_best();
   }
+  // Rounds follow the descent: while a round moves the change, the ratio is
+  // refitted there and the next round's window centred on it (the plain
+  // grids can leave the whitened optimum more than a quarter spacing away:
+  // 104 samples with a quarter of 78 on a 2×2 record simulated on u).
   for (int round = 0; round < kChangeRounds; ++round) {
     const Eigen::Index start = best.at;
     if (step > 1) scan(quarter, step);
