@@ -16,6 +16,7 @@
 // matrix, the rates per cause and per plant kind, and the worst cases.
 
 #include <catch2/catch.hpp>
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <iomanip>
@@ -57,7 +58,26 @@ struct IntervalCount {
   std::map<std::string, std::pair<int, int>> per_parameter;  ///< cause.key -> (covered, judged)
   std::map<std::string, std::pair<int, int>> per_kind;       ///< plant kind -> (covered, judged)
   std::string outside;  ///< the top finding's entries whose truth is outside, one line each
+  /// cause.key and cause.key/simulation -> each bounded entry's z, the
+  /// truth's distance from the estimate in half-widths on its side (calibration()).
+  std::map<std::string, std::vector<double>> z;
 };
+
+// The spread of an interval's errors against its claim: 1.96·median(z)/0.674
+// (z = |truth − estimate| / half-width; a calibrated 95 % interval of a
+// normal estimate has median |error| 0.674 σ, half-width 1.96 σ), about 1
+// when the widths are right, above when they are too narrow. Robust to the
+// few far misses a bias gives, unlike the coverage count's tail.
+std::string calibration(const std::map<std::string, std::vector<double>>& z) {
+  std::ostringstream o;
+  for (const auto& [name, v] : z) {
+    std::vector<double> s = v;
+    std::nth_element(s.begin(), s.begin() + static_cast<std::ptrdiff_t>(s.size() / 2), s.end());
+    o << " " << name << " " << std::setprecision(3) << 1.959963984540054 * s[s.size() / 2] / 0.6744897501960817
+      << " (" << s.size() << ")";
+  }
+  return o.str();
+}
 
 void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalCount* ic) {
   for (const Finding& f : r.dx.findings) {
@@ -100,13 +120,21 @@ void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalC
         pp->first += in;
         ++pp->second;
       }
+      // z: the truth's distance from the estimate in half-widths on its side
+      // (beyond 1 is outside; how far tells a narrow interval from a biased estimate).
+      const double e = est != top.parameters.end() && i < est->second.size() ? est->second[i] : NAN;
+      const double side = truth[i] > e ? it->second.high[i] - e : e - it->second.low[i];
+      const std::string name = std::string(to_string(top.cause)) + "." + key;
+      if (std::isfinite(side) && side > 0 && std::isfinite(e))
+        for (const std::string& k : {name, name + "/" + to_string(r.dx.simulation)})
+          ic->z[k].push_back(std::abs(truth[i] - e) / side);
       if (!in) {
         std::ostringstream o;
-        o << "  " << to_string(top.cause) << "." << key << "[" << i << "] " << to_string(r.hc.kind) << " ("
-          << to_string(r.dx.simulation) << " simulation) strength "
-          << r.hc.strength << ": truth " << truth[i] << " est "
-          << (est != top.parameters.end() && i < est->second.size() ? est->second[i] : NAN) << " interval ["
-          << it->second.low[i] << ", " << it->second.high[i] << "]\n";
+        o << std::setprecision(9) << "  " << to_string(top.cause) << "." << key << "[" << i << "] "
+          << r.hc.description.substr(0, r.hc.description.find("): ") + 1) << " (" << to_string(r.dx.simulation)
+          << " simulation): truth " << truth[i] << " est " << e << " interval ["
+          << it->second.low[i] << ", " << it->second.high[i] << "] z " << std::setprecision(3)
+          << std::abs(truth[i] - e) / side << "\n";
         ic->outside += o.str();
       }
     }
@@ -170,6 +198,8 @@ struct Board {
       << "\n";
     o << "interval coverage per parameter of the top finding:";
     for (const auto& [name, cj] : intervals.per_parameter) o << " " << name << " " << pct(cj.first, cj.second);
+    o << "\ninterval calibration per parameter (1.96 median z / 0.674, about 1 when calibrated; entries):"
+      << calibration(intervals.z);
     o << "\ninterval coverage per plant kind:";
     for (const auto& [name, cj] : intervals.per_kind) o << " " << name << " " << pct(cj.first, cj.second);
     o << "\n";
