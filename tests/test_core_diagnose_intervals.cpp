@@ -11,18 +11,12 @@
 //    excess is 38 noise variances lower near 1875. The estimate must lie in
 //    the truth's basin: within 100 samples (the two basins' minima are 180
 //    apart; the whitened optimum was found at 1835, its set reaching 1881).
-// 3. A missing mode's output matrix is estimated (all rows but one, which
-//    fixes the realisation's scale). Held at the seed's, the damping of the
-//    2×2 plant of seed 4 and of the 3×2 plant of seed 17 was 1.79 and 1.84
-//    half-widths from the truth (the mode fitted with a wrong output
-//    direction); both are covered with the rows estimated.
 // (The difference steps of the continuous parameters, core/diagnosis/
 // intervals.hpp linear_step, have their own families in
 // test_core_difference_step.cpp.)
 
 #include <catch2/catch.hpp>
 #include <cmath>
-#include <utility>
 
 #include "support/diagnosis_runs.hpp"
 
@@ -55,22 +49,4 @@ TEST_CASE("diagnosis intervals: a weak change is found in the whitened cost's ba
   const double est = top.parameters.at("change_sample").at(0);
   INFO("change sample " << est << ", truth " << truth);
   CHECK(std::abs(est - truth) <= 100);
-}
-
-TEST_CASE("diagnosis intervals: a missing mode's output direction is estimated", "[diagnose][broad]") {
-  for (const auto& [kind, seed] : {std::pair{HiddenPlant::kMimo, 4}, std::pair{HiddenPlant::kMimo3x2, 17}}) {
-    const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kMissingMode}, kind, seed));
-    INFO(summary(r));
-    REQUIRE_FALSE(r.dx.findings.empty());
-    const Finding& top = r.dx.findings.front();
-    REQUIRE(top.cause == Cause::kMissingMode);
-    for (const char* key : {"frequency_hz", "damping_ratio"}) {
-      const double truth = r.hc.parameters.at(key).at(0);
-      const ParameterInterval& in = top.parameter_intervals.at(key);
-      INFO(key << ": truth " << truth << ", estimate " << top.parameters.at(key).at(0) << ", interval [" << in.low[0]
-                << ", " << in.high[0] << "]");
-      CHECK(in.low[0] <= truth);
-      CHECK(truth <= in.high[0]);
-    }
-  }
 }

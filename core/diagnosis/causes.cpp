@@ -32,10 +32,9 @@ const std::vector<CauseEntry>& cause_table() {
       {Cause::kPeriodicDisturbance, "periodic_disturbance", fit_periodic_disturbance,
        [](int, int q) { return 1 + 2 * q; }, nullptr,
        screen_periodic_disturbance},
-      // The pole (modulus and angle), its 2×m input matrix and the output
-      // matrix's rows but one (that one fixes the realisation's scale).
-      {Cause::kMissingMode, "missing_mode", fit_missing_mode, [](int m, int q) { return 2 + 2 * m + 2 * (q - 1); },
-       probe_missing_mode},
+      // The pole (modulus and angle) and its 2×m input matrix (the output
+      // matrix is the seed's).
+      {Cause::kMissingMode, "missing_mode", fit_missing_mode, [](int m, int) { return 2 + 2 * m; }, probe_missing_mode},
   };
   return table;
 }

@@ -1,8 +1,8 @@
 // Cause `missing_mode`: a mode the baseline lacks, added in parallel to the
 // plant. Seeds: the identified model's modes that the baseline lacks (its
 // modal input and output matrices), and a lightly damped mode at the largest
-// line of the residual spectrum; each is fitted (pole, input matrix and the
-// output matrix but one row) by Levenberg–Marquardt, the best kept.
+// line of the residual spectrum; each is fitted (pole and input matrix) by
+// Levenberg–Marquardt, the best kept.
 
 #include <algorithm>
 #include <cmath>
@@ -136,27 +136,18 @@ std::vector<Seed> seeds(const DiagnosisContext& c) {
   return out;
 }
 
-// θ = [λ; vec Bm; vec Cm'] for a real pole, [log|λ|; arg λ; vec Bm; vec Cm']
-// for a pair, Cm' the rows of Cm but one: the block's transfer
-// Cm (zI − Am)⁻¹ Bm is unchanged by Cm T, T⁻¹ Bm for any T that commutes with
-// Am (a scalar for a real pole, a I + b J for a pair: a complex scalar), so
-// one nonzero row of Cm, the seed's largest, is held and fixes that freedom.
-// The other outputs' rows are estimated: held at the seed's (an identified
-// model's estimate, or ones for a line), a 2×2 plant's mode would be fitted
-// with a wrong output direction, its pole pulled to make up for it.
+// θ = [λ; vec Bm] for a real pole, [log|λ|; arg λ; vec Bm] for a pair; Cm fixed.
 std::complex<double> pole_of(const Eigen::VectorXd& th, bool real) {
   return real ? std::complex<double>(th(0), 0.0) : std::polar(std::exp(th(0)), th(1));
 }
 
 Family mode_family(const DiagnosisContext& c, const Seed& s) {
   const bool real = s.Bm.rows() == 1;
-  const int m = c.m, q = c.q;
-  const Eigen::Index k = real ? 1 : 2, nb = s.Bm.size(), nc = (q - 1) * k;
-  Eigen::Index held = 0;
-  s.Cm.rowwise().squaredNorm().maxCoeff(&held);
+  const int m = c.m;
   Family f;
   f.cause = Cause::kMissingMode;
-  f.theta0.resize(k + nb + nc);
+  const Eigen::Index nb = s.Bm.size();
+  f.theta0.resize((real ? 1 : 2) + nb);
   f.typical.resize(f.theta0.size());
   if (real) {
     f.theta0(0) = s.lambda.real();
@@ -167,21 +158,13 @@ Family mode_family(const DiagnosisContext& c, const Seed& s) {
     f.typical(0) = 0.01;
     f.typical(1) = 0.01;
   }
-  f.theta0.segment(k, nb) = s.Bm.reshaped();
-  f.typical.segment(k, nb).setConstant(std::max(s.Bm.cwiseAbs().maxCoeff(), 1e-6));
-  Eigen::MatrixXd rest(q - 1, k);
-  for (Eigen::Index i = 0, r = 0; i < q; ++i)
-    if (i != held) rest.row(r++) = s.Cm.row(i);
-  f.theta0.tail(nc) = rest.reshaped();
-  f.typical.tail(nc).setConstant(std::max(s.Cm.cwiseAbs().maxCoeff(), 1e-6));
-  const Eigen::RowVectorXd fixed = s.Cm.row(held);
-  f.make = [&base = c.base, real, k, nb, nc, m, q, held, fixed](const Eigen::VectorXd& th) {
+  f.theta0.tail(nb) = s.Bm.reshaped();
+  f.typical.tail(nb).setConstant(std::max(s.Bm.cwiseAbs().maxCoeff(), 1e-6));
+  const Eigen::MatrixXd Cm = s.Cm;
+  f.make = [&base = c.base, real, nb, m, Cm](const Eigen::VectorXd& th) {
     ExtendedModel e = base;
     const std::complex<double> l = pole_of(th, real);
-    const Eigen::MatrixXd Bm = th.segment(k, nb).reshaped(k, m);
-    const Eigen::MatrixXd others = th.tail(nc).reshaped(q - 1, k);
-    Eigen::MatrixXd Cm(q, k);
-    for (Eigen::Index i = 0, r = 0; i < q; ++i) Cm.row(i) = i == held ? fixed : Eigen::RowVectorXd(others.row(r++));
+    const Eigen::MatrixXd Bm = th.tail(nb).reshaped(real ? 1 : 2, m);
     e.plant = add_parallel(base.plant, mode_block(l, !real), Bm, Cm);
     return e;
   };
