@@ -115,7 +115,8 @@ void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalC
       }
       ++ic->judged;
       ic->covered += in;
-      for (auto* pp : {&ic->per_parameter[std::string(to_string(top.cause)) + "." + key],
+      const std::string name = std::string(to_string(top.cause)) + "." + key;
+      for (auto* pp : {&ic->per_parameter[name],
                        &ic->per_kind[to_string(r.hc.kind)]}) {
         pp->first += in;
         ++pp->second;
@@ -124,17 +125,15 @@ void count_intervals(const DiagnosisRun& r, const DiagnosisVerdict& v, IntervalC
       // (beyond 1 is outside; how far tells a narrow interval from a biased estimate).
       const double e = est != top.parameters.end() && i < est->second.size() ? est->second[i] : NAN;
       const double side = truth[i] > e ? it->second.high[i] - e : e - it->second.low[i];
-      const std::string name = std::string(to_string(top.cause)) + "." + key;
+      const double z = std::abs(truth[i] - e) / side;
       if (std::isfinite(side) && side > 0 && std::isfinite(e))
-        for (const std::string& k : {name, name + "/" + to_string(r.dx.simulation)})
-          ic->z[k].push_back(std::abs(truth[i] - e) / side);
+        for (const std::string& k : {name, name + "/" + to_string(r.dx.simulation)}) ic->z[k].push_back(z);
       if (!in) {
         std::ostringstream o;
-        o << std::setprecision(9) << "  " << to_string(top.cause) << "." << key << "[" << i << "] "
+        o << std::setprecision(9) << "  " << name << "[" << i << "] "
           << r.hc.description.substr(0, r.hc.description.find("): ") + 1) << " (" << to_string(r.dx.simulation)
           << " simulation): truth " << truth[i] << " est " << e << " interval ["
-          << it->second.low[i] << ", " << it->second.high[i] << "] z " << std::setprecision(3)
-          << std::abs(truth[i] - e) / side << "\n";
+          << it->second.low[i] << ", " << it->second.high[i] << "] z " << std::setprecision(3) << z << "\n";
         ic->outside += o.str();
       }
     }
