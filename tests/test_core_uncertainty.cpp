@@ -28,14 +28,6 @@ using namespace loopid::testing;
 
 namespace {
 
-// Wilson score interval of k successes in n at 95 %.
-std::pair<double, double> wilson(int k, int n) {
-  if (n == 0) return {0.0, 1.0};
-  const double z = 1.959963984540054, p = static_cast<double>(k) / n, d = 1 + z * z / n;
-  const double c = (p + z * z / (2.0 * n)) / d, h = z * std::sqrt(p * (1 - p) / n + z * z / (4.0 * n * n)) / d;
-  return {c - h, c + h};
-}
-
 struct Table {
   std::map<std::string, std::map<std::string, CoverageCount>> by_family;  // family → quantity
   std::map<std::string, CoverageCount> pooled;

@@ -242,4 +242,11 @@ CoverageRun frf_coverage_run(int outputs, std::uint64_t seed) {
   return run;
 }
 
+std::pair<double, double> wilson(int k, int n) {
+  if (n == 0) return {0.0, 1.0};
+  const double z = 1.959963984540054, p = static_cast<double>(k) / n, d = 1 + z * z / n;
+  const double c = (p + z * z / (2.0 * n)) / d, h = z * std::sqrt(p * (1 - p) / n + z * z / (4.0 * n * n)) / d;
+  return {c - h, c + h};
+}
+
 }  // namespace loopid::testing

@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/okid/identify.hpp"
@@ -65,5 +66,8 @@ CoverageRun coverage_run(const CoverageFamily& family, std::uint64_t seed, Refin
 /// frequencies with complex Gaussian relative errors of 0.3–10 %, fitted at
 /// the true order; its intervals judged as `coverage_run`'s.
 CoverageRun frf_coverage_run(int outputs, std::uint64_t seed);
+
+/// The Wilson score interval of k successes in n at 95 % ({0, 1} for n = 0).
+std::pair<double, double> wilson(int k, int n);
 
 }  // namespace loopid::testing

@@ -483,6 +483,7 @@ struct Setup {
   bool pid = false;
   bool step_validation = false;
   double step_amplitude = 2.0;  ///< of the step test, in standard deviations of r
+  std::uint64_t noise_redraw = 0;  ///< added to the recorded run's seed (broad_hidden_case)
 };
 
 HiddenCase draw_case(const std::vector<Cause>& causes_in, HiddenPlant kind, Rng& rng, const Setup& setup,
@@ -556,7 +557,7 @@ HiddenCase draw_case(const std::vector<Cause>& causes_in, HiddenPlant kind, Rng&
     for (Cause c : causes) install_effect(c, hc.truth, hc.nominal, &oe, hc.truth.change_sample);
     Experiment ex;
     try {
-      ex = run_closed_loop(nominal, oe, run_seed);
+      ex = run_closed_loop(nominal, oe, run_seed + setup.noise_redraw);
     } catch (const std::runtime_error& e) {
       last_failure = e.what();
       continue;
@@ -633,7 +634,8 @@ HiddenCase hidden_case_step_test(Cause cause, HiddenPlant kind, std::uint64_t se
   return hc;
 }
 
-HiddenCase broad_hidden_case(const std::vector<Cause>& causes, HiddenPlant kind, std::uint64_t seed) {
+HiddenCase broad_hidden_case(const std::vector<Cause>& causes, HiddenPlant kind, std::uint64_t seed,
+                             std::uint64_t noise_redraw) {
   std::vector<std::uint64_t> key{seed, std::uint64_t{0xb40ad}, static_cast<std::uint64_t>(kind)};
   for (Cause c : causes) key.push_back(static_cast<std::uint64_t>(c) + 1);
   std::seed_seq seq(key.begin(), key.end());
@@ -664,6 +666,7 @@ HiddenCase broad_hidden_case(const std::vector<Cause>& causes, HiddenPlant kind,
   setup.strength = unit(rng);
   setup.pid = unit(rng) < 0.4;
   setup.step_validation = unit(rng) < 0.4;
+  setup.noise_redraw = noise_redraw;
   return draw_case(causes, kind, rng, setup, true, seed);
 }
 

@@ -73,7 +73,12 @@ HiddenCase hidden_case_step_test(Cause cause, HiddenPlant kind, std::uint64_t se
 
 /// The broad family (see the file comment): deterministic in (causes, kind,
 /// seed); one cause, or two distinct causes hidden at once.
-HiddenCase broad_hidden_case(const std::vector<Cause>& causes, HiddenPlant kind, std::uint64_t seed);
+/// `noise_redraw` > 1: the same case (plant, loop, effect and its size) with
+/// the recorded run's reference and noise drawn afresh (its seed plus
+/// `noise_redraw`; 1 would reuse the step test's, 0 is the case as the board
+/// draws it).
+HiddenCase broad_hidden_case(const std::vector<Cause>& causes, HiddenPlant kind, std::uint64_t seed,
+                             std::uint64_t noise_redraw = 0);
 
 }  // namespace testing
 }  // namespace loopid
