@@ -34,8 +34,7 @@ using namespace loopid::testing;
 
 namespace {
 
-const std::vector<HiddenPlant> kKinds = {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo,
-                                         HiddenPlant::kMimoDeficient, HiddenPlant::kMimo3x2};
+const std::vector<HiddenPlant>& kKinds = all_kinds();
 
 
 struct Tally {

@@ -51,8 +51,7 @@ TEST_CASE("diagnosis intervals over fresh noise on fixed broad cases: long mode"
     if (cause_name == to_string(c)) cause = c;
   HiddenPlant kind = HiddenPlant::kSisoStable;
   bool kind_found = false;
-  for (HiddenPlant k : {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable, HiddenPlant::kMimo,
-                        HiddenPlant::kMimoDeficient, HiddenPlant::kMimo3x2})
+  for (HiddenPlant k : all_kinds())
     if (kind_name == to_string(k)) {
       kind = k;
       kind_found = true;

@@ -24,6 +24,13 @@ const char* to_string(HiddenPlant kind) {
   return "?";
 }
 
+const std::vector<HiddenPlant>& all_kinds() {
+  static const std::vector<HiddenPlant> kinds = {HiddenPlant::kSisoStable, HiddenPlant::kSisoUnstable,
+                                                 HiddenPlant::kMimo, HiddenPlant::kMimoDeficient,
+                                                 HiddenPlant::kMimo3x2};
+  return kinds;
+}
+
 namespace {
 
 using Rng = std::mt19937_64;

@@ -40,6 +40,8 @@ enum class HiddenPlant {
   kMimo3x2,        ///< stable, 3 outputs and 2 inputs (broad generator only)
 };
 const char* to_string(HiddenPlant kind);
+/// Every kind, in the broad board's order.
+const std::vector<HiddenPlant>& all_kinds();
 
 struct HiddenCase {
   Cause cause = Cause::kNone;
