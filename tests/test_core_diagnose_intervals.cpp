@@ -11,12 +11,21 @@
 //    excess is 38 noise variances lower near 1875. The estimate must lie in
 //    the truth's basin: within 100 samples (the two basins' minima are 180
 //    apart; the whitened optimum was found at 1835, its set reaching 1881).
+// 3. A missing mode the process noise excites (it rings with the noise): on
+//    the 2×2 plants of seeds 97 and 98 the plain simulation-error estimate
+//    is biased under feedback (damping 0.052 for 0.012, 0.070 for 0.028),
+//    the fixed-filter whitened refit creeps toward the consistent estimate
+//    and was rejected anyway (it simulates the data worse than the
+//    baseline, as the true model does). The final estimate minimises the
+//    prediction-error criterion: the damping within 30 % of the truth, and
+//    the frequency and damping inside their intervals.
 // (The difference steps of the continuous parameters, core/diagnosis/
 // intervals.hpp linear_step, have their own families in
 // test_core_difference_step.cpp.)
 
 #include <catch2/catch.hpp>
 #include <cmath>
+#include <cstdint>
 
 #include "support/diagnosis_runs.hpp"
 
@@ -49,4 +58,24 @@ TEST_CASE("diagnosis intervals: a weak change is found in the whitened cost's ba
   const double est = top.parameters.at("change_sample").at(0);
   INFO("change sample " << est << ", truth " << truth);
   CHECK(std::abs(est - truth) <= 100);
+}
+
+TEST_CASE("diagnosis intervals: a missing mode the noise excites has its prediction-error estimate",
+          "[diagnose][broad]") {
+  for (std::uint64_t seed : {97u, 98u}) {
+    const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kMissingMode}, HiddenPlant::kMimo, seed));
+    INFO(summary(r));
+    REQUIRE_FALSE(r.dx.findings.empty());
+    const Finding& top = r.dx.findings.front();
+    REQUIRE(top.cause == Cause::kMissingMode);
+    for (const char* key : {"frequency_hz", "damping_ratio"}) {
+      const double truth = r.hc.parameters.at(key).at(0), est = top.parameters.at(key).at(0);
+      const ParameterInterval& in = top.parameter_intervals.at(key);
+      INFO(key << ": truth " << truth << ", estimate " << est << ", interval [" << in.low[0] << ", " << in.high[0]
+                << "]");
+      CHECK(std::abs(est - truth) <= 0.3 * truth);
+      CHECK(in.low[0] <= truth);
+      CHECK(truth <= in.high[0]);
+    }
+  }
 }

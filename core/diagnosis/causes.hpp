@@ -20,6 +20,17 @@
 
 namespace loopid::diagnosis {
 
+/// A cause's final estimate for a finding the ranking kept
+/// (Candidate::refine).
+struct Estimate {
+  ExtendedModel model;
+  double ident_cost;  ///< its cost J on the identification data
+  std::map<std::string, std::vector<double>> parameters;
+  std::string evidence;
+  /// The 95 % intervals of `parameters`, computed when called; null = none.
+  std::function<std::map<std::string, ParameterInterval>()> intervals = {};
+};
+
 /// One fitted extension of the baseline, before it is measured on the
 /// validation data.
 struct Candidate {
@@ -41,6 +52,16 @@ struct Candidate {
   /// The 95 % intervals of `parameters` (Finding::parameter_intervals),
   /// computed on demand for a finding that may be kept; null = none.
   std::function<std::map<std::string, ParameterInterval>()> intervals = {};
+  /// The final estimate, when the cause's fit holds parameters that its
+  /// finding should have estimated (the missing mode's output direction,
+  /// held at its seed's so that the extra freedom does not let the cause
+  /// take other causes' effects): called once the ranking has kept the
+  /// finding. Its model, parameters, evidence and intervals replace the
+  /// candidate's and its fits on the validation data are measured again;
+  /// the significance, the held-out verdict and the rank stay this
+  /// candidate's. Null: the candidate is the final estimate. A cause with a
+  /// refine returns one candidate.
+  std::function<Estimate()> refine = {};
 };
 
 /// A small change of the baseline in one direction of a cause (a unit

@@ -131,6 +131,41 @@ void analyse_residual(DiagnosisContext* c) {
   for (int i = 0; i < c->q; ++i) c->ystd(i) = std::max(channel_std(c->ident.y.row(i)), 1e-12);
 }
 
+// The estimate `e` reported in `f`: its model, parameters, evidence and
+// identification cost, its fits on the validation data and their gains over
+// the baseline's (`before`). Returns its evaluation on the validation data.
+Evaluation report_estimate(const DiagnosisContext& c, const Estimate& e, const Evaluation& before, Finding* f) {
+  const int m = c.m, q = c.q;
+  f->parameters = e.parameters;
+  f->evidence = e.evidence;
+  f->identification_cost = e.ident_cost;
+  f->identification_reduction = std::isfinite(c.before.fit.cost) && c.before.fit.cost > 0
+                                    ? 1.0 - e.ident_cost / c.before.fit.cost
+                                    : (std::isfinite(e.ident_cost) ? 1.0 : 0.0);
+  ExtendedModel on_validation = e.model;
+  if (on_validation.disturbance_omega > 0 && c.options.validation_continues) on_validation.disturbance_known = true;
+  f->model = on_validation;
+  Evaluation e_val = evaluate(on_validation, c.valid, c.controller, c.valid_offset, false, nullptr, c.cancel);
+  const ExtendedFit& v = e_val.fit;
+  f->fit_percent_after = v.fit_percent;
+  f->input_fit_percent_after = v.input_fit_percent;
+  const ExtendedFit& b = before.fit;
+  f->gain_percent.resize(q);
+  for (int i = 0; i < q; ++i) {
+    double g = v.fit_percent(i) - b.fit_percent(i);
+    if (c.closed && v.input_fit_percent.size() == m) {
+      const double gu = (m == q) ? v.input_fit_percent(i) - b.input_fit_percent(i)
+                                 : (v.input_fit_percent - b.input_fit_percent).maxCoeff();
+      if (std::isfinite(gu)) g = std::isfinite(g) ? std::max(g, gu) : gu;
+    }
+    f->gain_percent(i) = g;
+  }
+  const double before_cost = b.cost;
+  f->score = std::isfinite(before_cost) && before_cost > 0 ? std::clamp(1.0 - v.cost / before_cost, 0.0, 1.0)
+                                                           : (std::isfinite(v.cost) ? 1.0 : 0.0);
+  return e_val;
+}
+
 // A candidate measured: its significance on the identification data, its
 // fits on the validation data and their gains over the baseline's
 // (`before`), the held-out test, the ranking key.
@@ -148,46 +183,45 @@ Finding assess(const DiagnosisContext& c, const Candidate& cand, const Evaluatio
     f.significance += ", x " + fmt(looks, 3) + " alternatives searched: p = " + fmt(f.p_value, 2);
   f.cause = cand.cause;
   f.search_multiplicity = looks;
-  f.parameters = cand.parameters;
   f.velocity_from = cand.velocity_from;
-  f.identification_cost = cand.ident_cost;
-  f.identification_reduction = std::isfinite(c.before.fit.cost) && c.before.fit.cost > 0
-                                   ? 1.0 - cand.ident_cost / c.before.fit.cost
-                                   : (std::isfinite(cand.ident_cost) ? 1.0 : 0.0);
-  ExtendedModel on_validation = cand.model;
-  if (on_validation.disturbance_omega > 0 && c.options.validation_continues) on_validation.disturbance_known = true;
-  f.model = on_validation;
-  const Evaluation e_val = evaluate(on_validation, c.valid, c.controller, c.valid_offset, false, nullptr, c.cancel);
-  const ExtendedFit& v = e_val.fit;
-  const int fitted_here = has_disturbance(on_validation) ? 2 * q : 0;
+  f.untestable_detail = cand.untestable_detail;
+  const Evaluation e_val =
+      report_estimate(c, Estimate{cand.model, cand.ident_cost, cand.parameters, cand.evidence}, before, &f);
+  const int fitted_here = has_disturbance(f.model) ? 2 * q : 0;
   const HeldOut ho =
       held_out_test(e_val, before, rows, c.valid.samples(), c.options.held_out_level, fitted_here, c.cancel);
   f.held_out_p_value = ho.p_value;
   f.held_out = ho.text;
   f.held_out_testable = ho.testable;
-  f.fit_percent_after = v.fit_percent;
-  f.input_fit_percent_after = v.input_fit_percent;
-  const ExtendedFit& b = before.fit;
-  f.gain_percent.resize(q);
-  for (int i = 0; i < q; ++i) {
-    double g = v.fit_percent(i) - b.fit_percent(i);
-    if (c.closed && v.input_fit_percent.size() == m) {
-      const double gu = (m == q) ? v.input_fit_percent(i) - b.input_fit_percent(i)
-                                 : (v.input_fit_percent - b.input_fit_percent).maxCoeff();
-      if (std::isfinite(gu)) g = std::isfinite(g) ? std::max(g, gu) : gu;
-    }
-    f.gain_percent(i) = g;
-  }
-  const double before_cost = b.cost;
-  f.score = std::isfinite(before_cost) && before_cost > 0 ? std::clamp(1.0 - v.cost / before_cost, 0.0, 1.0)
-                                                          : (std::isfinite(v.cost) ? 1.0 : 0.0);
   f.rank_gain = mean_or(f.gain_percent, 100.0 * f.score);
-  if (!std::isfinite(f.rank_gain)) f.rank_gain = std::isfinite(v.cost) ? 100.0 * f.score : -kInf;
-  f.evidence = cand.evidence;
-  f.untestable_detail = cand.untestable_detail;
-  // Intervals only for a finding that may be kept (significant here).
-  if (f.p_value <= c.options.max_p_value && cand.intervals) f.parameter_intervals = cand.intervals();
+  if (!std::isfinite(f.rank_gain)) f.rank_gain = std::isfinite(e_val.fit.cost) ? 100.0 * f.score : -kInf;
+  // Intervals only for a finding that may be kept (significant here), and
+  // for one with a final estimate only once it is kept (final_estimate).
+  if (f.p_value <= c.options.max_p_value && cand.intervals && !cand.refine)
+    f.parameter_intervals = cand.intervals();
   return f;
+}
+
+// The final estimate of finding `f`, which the ranking kept, when its
+// candidate (the one of `candidates` with its cause and parameters) has one
+// (Candidate::refine): its model, parameters, evidence, intervals and fits
+// on the validation data (against `before`) replace the finding's; the
+// significance, the held-out verdict and the ranking key stay.
+void final_estimate(const DiagnosisContext& c, const std::vector<Candidate>& candidates, const Evaluation& before,
+                    Finding* f) {
+  for (const Candidate& cand : candidates) {
+    if (!(cand.refine && cand.cause == f->cause && cand.parameters == f->parameters)) continue;
+    const Estimate e = cand.refine();
+    report_estimate(c, e, before, f);
+    const double gain = mean_or(f->gain_percent, 100.0 * f->score);
+    if (gain < f->rank_gain - 1.0)
+      f->evidence += "; the final estimate gains " + fmt(gain, 3) + " points on the validation data, the ranking's fit " +
+                     fmt(f->rank_gain, 3) +
+                     " (the plain simulation-error fit, which the noise running through the effect biases toward what "
+                     "a noise-free simulation can follow)";
+    f->parameter_intervals = e.intervals ? e.intervals() : std::map<std::string, ParameterInterval>{};
+    return;
+  }
 }
 
 // Whether finding `a` explains significantly more of the identification
@@ -363,8 +397,11 @@ Verdict verdict(const DiagnosisOptions& o, const Finding& f) {
 
 // Ranks the findings of `res`: the confirmed ones by gain (best first), then
 // the unconfirmed ones by their significance on the identification data
-// (`none` when there is neither).
-void rank(const DiagnosisContext& c, DiagnosisResult* res) {
+// (`none` when there is neither). A kept finding gets its final estimate
+// (final_estimate, from `candidates`; `before`: the baseline on the
+// validation data).
+void rank(const DiagnosisContext& c, const std::vector<Candidate>& candidates, const Evaluation& before,
+          DiagnosisResult* res) {
   std::stable_sort(res->findings.begin(), res->findings.end(),
                    [](const Finding& a, const Finding& b) { return a.rank_gain > b.rank_gain; });
   prefer_simpler(c, &res->findings);
@@ -373,6 +410,7 @@ void rank(const DiagnosisContext& c, DiagnosisResult* res) {
   for (Finding& f : res->findings) {
     const Verdict v = verdict(c.options, f);
     if (v == Verdict::kDropped) continue;
+    final_estimate(c, candidates, before, &f);
     if (!f.significance.empty()) f.evidence += "; significance on the identification data: " + f.significance;
     if (!f.held_out.empty()) f.evidence += "; " + f.held_out;
     if (v == Verdict::kConfirmed) {
@@ -397,10 +435,11 @@ void rank(const DiagnosisContext& c, DiagnosisResult* res) {
 }
 
 // The candidates of every cause of the table but those in `skip`, fitted on
-// cx's identification data and measured against `before_val`.
+// cx's identification data (into `candidates`) and measured against
+// `before_val`.
 std::vector<Finding> fit_and_assess(const DiagnosisContext& cx, const Evaluation& before_val,
-                                    const std::vector<Cause>& skip) {
-  std::vector<Candidate> candidates;
+                                    const std::vector<Cause>& skip, std::vector<Candidate>* out) {
+  std::vector<Candidate>& candidates = *out;
   for (const CauseEntry& entry : cause_table()) {
     if (std::find(skip.begin(), skip.end(), entry.cause) != skip.end()) continue;
     for (Candidate& cand : entry.fit(cx)) candidates.push_back(std::move(cand));
@@ -433,12 +472,14 @@ void add_second_effect(const DiagnosisContext& first, const std::vector<Cause>& 
   const Evaluation before_val = evaluate(on_validation, cx.valid, cx.controller, cx.valid_offset, false, nullptr, cx.cancel);
   std::vector<Cause> skip = screened_out;
   skip.push_back(top.cause);
-  std::vector<Finding> second = fit_and_assess(cx, before_val, skip);
+  std::vector<Candidate> candidates;
+  std::vector<Finding> second = fit_and_assess(cx, before_val, skip, &candidates);
   const Finding* best = nullptr;
   for (const Finding& f : second)
     if (verdict(cx.options, f) == Verdict::kConfirmed && (best == nullptr || f.rank_gain > best->rank_gain)) best = &f;
   if (best == nullptr) return;
   Finding f = *best;
+  final_estimate(cx, candidates, before_val, &f);
   f.status = FindingStatus::kConfirmed;
   f.evidence = std::string("on top of ") + to_string(top.cause) + " (a second effect; gain over that extension): " +
                f.evidence + "; significance on the identification data: " + f.significance + "; " + f.held_out;
@@ -570,8 +611,9 @@ DiagnosisResult diagnose(const StateSpace& baseline, const std::string& baseline
   res.residual_summary = cx.residual.summary;
 
   // Every cause, in table order, measured on the validation data; ranked.
-  res.findings = fit_and_assess(cx, before_val, screened_out);
-  rank(cx, &res);
+  std::vector<Candidate> candidates;
+  res.findings = fit_and_assess(cx, before_val, screened_out, &candidates);
+  rank(cx, candidates, before_val, &res);
   res.extended_model = res.findings.front().model;
   res.fit_percent_after = res.findings.front().fit_percent_after;
   res.input_fit_percent_after = res.findings.front().input_fit_percent_after;

@@ -126,8 +126,22 @@ Fitted fit_family(const Family& f, const DiagnosisContext& cx, int max_iteration
   return best;
 }
 
+double innovation_log_det(const ExtendedModel& model, const DiagnosisContext& cx, const StateBasis* basis) {
+  const Eigen::Index rows = cx.q + (cx.closed ? cx.m : 0);
+  const Eigen::VectorXd r = evaluate(model, cx.ident, cx.controller, 0, false, basis, cx.cancel).residual;
+  if (r.size() != rows * cx.N || !r.allFinite()) return kInf;
+  const Whitening w = joint_whitening(r.reshaped(rows, cx.N), kWhiteningOrder);
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(w.colouring * w.colouring.transpose(),
+                                                          Eigen::EigenvaluesOnly);
+  const Eigen::VectorXd lambda = es.eigenvalues();
+  double ld = 0.0;
+  for (Eigen::Index i = 0; i < lambda.size(); ++i)
+    if (lambda(i) > kJointRankTolerance * lambda.maxCoeff()) ld += std::log(lambda(i));
+  return static_cast<double>(cx.N) * ld;
+}
+
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
-                      int max_iterations) {
+                      int max_iterations, WhitenedChoice choice) {
   // In closed-loop simulation from r the plain estimate is already
   // consistent (r does not see the noise: the indirect method), unless the
   // extension's input is built from the measured outputs.
@@ -149,8 +163,23 @@ Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, c
     const auto whiten = [&](const Eigen::VectorXd& x) -> Eigen::VectorXd {
       return wf.apply(x.reshaped(rows, cx.N)).reshaped();
     };
+    // kLikelihood: each residual through its own AR model (the noise model
+    // concentrated out), its prediction errors weighted by this round's
+    // normaliser: the prediction-error criterion itself. The fixed
+    // filter's rounds creep to its optimum when the noise shares the
+    // effect's pole (a tenth to a fifth of the remaining way per round on a
+    // lightly damped mode the process noise excites).
+    const Eigen::MatrixXd W0 = wf.colouring.completeOrthogonalDecomposition().pseudoInverse();
+    const auto own_model = [&](const Eigen::VectorXd& x) -> Eigen::VectorXd {
+      const Eigen::MatrixXd X = x.reshaped(rows, cx.N);
+      const Whitening w = joint_whitening(X, kWhiteningOrder);
+      return (W0 * (w.colouring * w.apply(X))).reshaped();
+    };
     const Eigen::VectorXd before = refit.theta;
-    levenberg_marquardt(f, cx, iterations, basis, whiten, &refit, &r);
+    if (choice == WhitenedChoice::kLikelihood)
+      levenberg_marquardt(f, cx, iterations, basis, own_model, &refit, &r);
+    else
+      levenberg_marquardt(f, cx, iterations, basis, whiten, &refit, &r);
     const Eigen::VectorXd scale = before.cwiseAbs().cwiseMax(f.typical);
     if (!((refit.theta - before).cwiseQuotient(scale).cwiseAbs().maxCoeff() >= 1e-4)) break;
     cx.check();
@@ -163,6 +192,11 @@ Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, c
   // baseline's cost (on closed-loop data simulated on the measured u the
   // plain estimate is biased toward the baseline: a strong gain change's
   // ratio 1.30 for 1.42, the refit's 1.425, at 85 % of the plain reduction).
+  if (choice == WhitenedChoice::kLikelihood) {
+    if (!(innovation_log_det(refit.model, cx, basis) <= innovation_log_det(fit.model, cx, basis))) return fit;
+    refit.whitened = true;
+    return refit;
+  }
   const double gained = cx.before.fit.cost - fit.cost;
   if (std::isfinite(gained) && gained > 0 && !(refit.cost <= fit.cost + 0.1 * gained)) {
     if (!(refit.cost < cx.before.fit.cost)) return fit;

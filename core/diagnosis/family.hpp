@@ -77,8 +77,23 @@ constexpr int kWhitenedRounds = 4;
 /// baseline's than the plain fit did and still lowers the baseline's cost
 /// (the plain estimate's feedback bias points toward the baseline); else
 /// `fit` is returned as it was.
+///
+/// With WhitenedChoice::kLikelihood the refit is kept instead when its
+/// prediction-error criterion is lower than the plain fit's: N log det of
+/// the innovation covariance of the channels' joint AR model fitted to each
+/// one's own residual (innovation_log_det), the concentrated likelihood of
+/// the model with an AR noise model. When the noise also runs through the
+/// effect (process noise on an added mode's states, which rings with it),
+/// the consistent estimate can simulate the identification data worse than
+/// the baseline does, and the plain-cost rule above rejects it.
+enum class WhitenedChoice { kPlainCost, kLikelihood };
 Fitted whitened_refit(const Family& f, const DiagnosisContext& cx, Fitted fit, const StateBasis* shared,
-                      int max_iterations = -1);
+                      int max_iterations = -1, WhitenedChoice choice = WhitenedChoice::kPlainCost);
+
+/// N log det of the innovation covariance of the channels' joint AR model
+/// (joint_whitening, order kWhiteningOrder) of `model`'s residual on the
+/// identification data (directions without innovation left out).
+double innovation_log_det(const ExtendedModel& model, const DiagnosisContext& cx, const StateBasis* basis);
 
 /// Sets the noise levels at a nonlinearity's input on a model (ExtendedModel::
 /// input_noise, output_noise), computed from a fit's evaluation.

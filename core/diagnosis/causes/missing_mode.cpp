@@ -1,8 +1,11 @@
 // Cause `missing_mode`: a mode the baseline lacks, added in parallel to the
 // plant. Seeds: the identified model's modes that the baseline lacks (its
 // modal input and output matrices), and a lightly damped mode at the largest
-// line of the residual spectrum; each is fitted (pole and input matrix) by
-// Levenberg–Marquardt, the best kept.
+// line of the residual spectrum; each is fitted (pole and input matrix, the
+// output matrix held at the seed's) by Levenberg–Marquardt, the best kept.
+// The finding's final estimate, once the ranking has kept it, has the output
+// matrix free but for one row and its whitened refit chosen by the
+// prediction-error criterion (Candidate::refine).
 
 #include <algorithm>
 #include <cmath>
@@ -136,18 +139,26 @@ std::vector<Seed> seeds(const DiagnosisContext& c) {
   return out;
 }
 
-// θ = [λ; vec Bm] for a real pole, [log|λ|; arg λ; vec Bm] for a pair; Cm fixed.
+// θ = [λ; vec Bm] for a real pole, [log|λ|; arg λ; vec Bm] for a pair, with
+// Cm held at the seed's; with `free_direction`, θ continues with vec Cm', Cm'
+// the rows of Cm but one. The block's transfer Cm (zI − Am)⁻¹ Bm is
+// unchanged by Cm T, T⁻¹ Bm for any T that commutes with Am (a scalar for a
+// real pole, a I + b J for a pair: a complex scalar), so one nonzero row of
+// Cm, the seed's largest, is held and fixes that freedom; for one output
+// nothing is added.
 std::complex<double> pole_of(const Eigen::VectorXd& th, bool real) {
   return real ? std::complex<double>(th(0), 0.0) : std::polar(std::exp(th(0)), th(1));
 }
 
-Family mode_family(const DiagnosisContext& c, const Seed& s) {
+Family mode_family(const DiagnosisContext& c, const Seed& s, bool free_direction = false) {
   const bool real = s.Bm.rows() == 1;
-  const int m = c.m;
+  const int m = c.m, q = c.q;
+  const Eigen::Index k = real ? 1 : 2, nb = s.Bm.size(), nc = free_direction ? (q - 1) * k : 0;
+  Eigen::Index held = 0;
+  s.Cm.rowwise().squaredNorm().maxCoeff(&held);
   Family f;
   f.cause = Cause::kMissingMode;
-  const Eigen::Index nb = s.Bm.size();
-  f.theta0.resize((real ? 1 : 2) + nb);
+  f.theta0.resize(k + nb + nc);
   f.typical.resize(f.theta0.size());
   if (real) {
     f.theta0(0) = s.lambda.real();
@@ -158,23 +169,43 @@ Family mode_family(const DiagnosisContext& c, const Seed& s) {
     f.typical(0) = 0.01;
     f.typical(1) = 0.01;
   }
-  f.theta0.tail(nb) = s.Bm.reshaped();
-  f.typical.tail(nb).setConstant(std::max(s.Bm.cwiseAbs().maxCoeff(), 1e-6));
-  const Eigen::MatrixXd Cm = s.Cm;
-  f.make = [&base = c.base, real, nb, m, Cm](const Eigen::VectorXd& th) {
+  f.theta0.segment(k, nb) = s.Bm.reshaped();
+  f.typical.segment(k, nb).setConstant(std::max(s.Bm.cwiseAbs().maxCoeff(), 1e-6));
+  Eigen::MatrixXd rest(nc / k, k);
+  for (Eigen::Index i = 0, r = 0; nc > 0 && i < q; ++i)
+    if (i != held) rest.row(r++) = s.Cm.row(i);
+  f.theta0.tail(nc) = rest.reshaped();
+  f.typical.tail(nc).setConstant(std::max(s.Cm.cwiseAbs().maxCoeff(), 1e-6));
+  f.make = [&base = c.base, real, k, nb, nc, m, held, Cm0 = s.Cm](const Eigen::VectorXd& th) {
     ExtendedModel e = base;
     const std::complex<double> l = pole_of(th, real);
-    const Eigen::MatrixXd Bm = th.tail(nb).reshaped(real ? 1 : 2, m);
+    const Eigen::MatrixXd Bm = th.segment(k, nb).reshaped(k, m);
+    Eigen::MatrixXd Cm = Cm0;
+    const Eigen::MatrixXd others = th.tail(nc).reshaped(nc / k, k);
+    for (Eigen::Index i = 0, r = 0; nc > 0 && i < Cm.rows(); ++i)
+      if (i != held) Cm.row(i) = others.row(r++);
     e.plant = add_parallel(base.plant, mode_block(l, !real), Bm, Cm);
     return e;
   };
   return f;
 }
 
-// The evidence of the fitted mode λ (`md`: its frequency and damping).
-std::string mode_evidence(const DiagnosisContext& c, const Seed& seed, std::complex<double> l, const Mode& md) {
+// The seed that starts the fit with the output direction free from the
+// held-direction fit's optimum `th`: its pole and input matrix, the seed's Cm.
+Seed from_fit(const Seed& seed, const Eigen::VectorXd& th) {
+  const bool real = seed.Bm.rows() == 1;
+  Seed s = seed;
+  s.lambda = pole_of(th, real);
+  if (s.lambda.imag() < 0) s.lambda = std::conj(s.lambda);
+  s.Bm = th.segment(real ? 1 : 2, seed.Bm.size()).reshaped(seed.Bm.rows(), seed.Bm.cols());
+  return s;
+}
+
+// The evidence of the fitted mode λ (its frequency and damping).
+std::string mode_evidence(const DiagnosisContext& c, const Seed& seed, std::complex<double> l, double frequency_hz,
+                          double damping_ratio) {
   std::ostringstream ev;
-  ev << seed.origin << ": " << fmt(md.frequency_hz, 4) << " Hz, damping ratio " << fmt(md.damping_ratio, 3)
+  ev << seed.origin << ": " << fmt(frequency_hz, 4) << " Hz, damping ratio " << fmt(damping_ratio, 3)
      << " (|z| = " << fmt(std::abs(l), 4) << ")";
   const std::vector<Mode> bm = modes(c.baseline);
   double nearest = kInf;
@@ -194,6 +225,32 @@ std::string mode_evidence(const DiagnosisContext& c, const Seed& seed, std::comp
   return ev.str();
 }
 
+// Frequency and damping of the pole at θ alone.
+std::map<std::string, std::vector<double>> mode_parameters(const Eigen::VectorXd& th, bool real, double dt) {
+  StateSpace one;
+  one.dt = dt;
+  one.A = mode_block(pole_of(th, real), !real);
+  one.B = Eigen::MatrixXd::Zero(one.A.rows(), 1);
+  one.C = Eigen::MatrixXd::Zero(1, one.A.rows());
+  one.D = Eigen::MatrixXd::Zero(1, 1);
+  const Mode md = modes(one).back();
+  return {{"frequency_hz", {md.frequency_hz}}, {"damping_ratio", {md.damping_ratio}}};
+}
+
+// The estimate of fit `r` of family `f` from `seed`: model, cost, parameters,
+// evidence, intervals.
+Estimate mode_estimate(const DiagnosisContext& c, const Seed& seed, const Family& f, const Fitted& r,
+                       const char* direction) {
+  const bool real = seed.Bm.rows() == 1;
+  const double dt = c.dt;
+  const std::complex<double> l = pole_of(r.theta, real);
+  const std::map<std::string, std::vector<double>> p = mode_parameters(r.theta, real, dt);
+  Estimate e{r.model, r.cost, p, mode_evidence(c, seed, l, p.at("frequency_hz")[0], p.at("damping_ratio")[0])};
+  if (c.q > 1) e.evidence += std::string("; output direction ") + direction;
+  e.intervals = family_intervals(c, f, r, [real, dt](const Eigen::VectorXd& th) { return mode_parameters(th, real, dt); });
+  return e;
+}
+
 }  // namespace
 
 std::vector<Probe> probe_missing_mode(const DiagnosisContext& c) {
@@ -209,6 +266,9 @@ std::vector<Probe> probe_missing_mode(const DiagnosisContext& c) {
 }
 
 std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
+  // The seeds are fitted with the output direction held at theirs (which
+  // the significance test and the ranking see); the kept finding's final
+  // estimate has it free (Candidate::refine).
   const std::vector<Seed> all = seeds(c);
   Fitted best;
   Family best_family;
@@ -226,34 +286,25 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   }
   if (best_seed == nullptr) return {};
   best = whitened_refit(best_family, c, std::move(best), nullptr);
-  const bool real = best_seed->Bm.rows() == 1;
-  const std::complex<double> l = pole_of(best.theta, real);
-  // Frequency and damping of λ alone.
-  StateSpace one;
-  one.dt = c.dt;
-  one.A = mode_block(l, !real);
-  one.B = Eigen::MatrixXd::Zero(one.A.rows(), 1);
-  one.C = Eigen::MatrixXd::Zero(1, one.A.rows());
-  one.D = Eigen::MatrixXd::Zero(1, 1);
-  const std::vector<Mode> mm = modes(one);
-  const Mode& md = mm.back();
-  Candidate cand{Cause::kMissingMode, best.model, best.cost,
-                 {{"frequency_hz", {md.frequency_hz}}, {"damping_ratio", {md.damping_ratio}}}, "",
-                 mode_evidence(c, *best_seed, l, md)};
+  Estimate held = mode_estimate(c, *best_seed, best_family, best, "held at the seed's in the ranking");
+  Candidate cand{Cause::kMissingMode, held.model, held.ident_cost, held.parameters, "", held.evidence};
   // The seeds come from a scan of the whole band (N/2 independent frequencies).
   cand.search_multiplicity = std::max(1.0, 0.5 * static_cast<double>(c.N));
-  const double dt = c.dt;
-  cand.intervals = family_intervals(c, best_family, best, [real, dt](const Eigen::VectorXd& th) {
-    StateSpace m1;
-    m1.dt = dt;
-    m1.A = mode_block(pole_of(th, real), !real);
-    m1.B = Eigen::MatrixXd::Zero(m1.A.rows(), 1);
-    m1.C = Eigen::MatrixXd::Zero(1, m1.A.rows());
-    m1.D = Eigen::MatrixXd::Zero(1, 1);
-    const Mode mode = modes(m1).back();
-    return std::map<std::string, std::vector<double>>{{"frequency_hz", {mode.frequency_hz}},
-                                                      {"damping_ratio", {mode.damping_ratio}}};
-  });
+  // The final estimate, with the finding's intervals. With several outputs
+  // the direction is free: the seed's is the identified model's, an
+  // estimate from the same record, and held, its scatter moves the pole
+  // while the intervals (conditional on it) leave that out. The whitened
+  // refit is chosen by the prediction-error criterion: a mode that the
+  // process noise excites rings with it, and the consistent estimate can
+  // then simulate the data worse than the biased plain one (the ranking's
+  // fit keeps the plain-cost rule).
+  cand.refine = [&c, seed = from_fit(*best_seed, best.theta), held = std::move(held)]() {
+    Family f = mode_family(c, seed, true);
+    Fitted r = fit_family(f, c, c.options.max_iterations);
+    r = whitened_refit(f, c, std::move(r), nullptr, -1, WhitenedChoice::kLikelihood);
+    if (!std::isfinite(r.cost)) return held;
+    return mode_estimate(c, seed, f, r, "estimated (held at the seed's in the ranking)");
+  };
   return {cand};
 }
 
