@@ -19,6 +19,9 @@
 //    baseline, as the true model does). The final estimate minimises the
 //    prediction-error criterion: the damping within 30 % of the truth, and
 //    the frequency and damping inside their intervals.
+// 4. The same mode with fresh noise: the plain cost's best seed sat in the
+//    wrong basin, and the final estimate now starts from every seed's
+//    distinct optimum.
 // (The difference steps of the continuous parameters, core/diagnosis/
 // intervals.hpp linear_step, have their own families in
 // test_core_difference_step.cpp.)
@@ -77,5 +80,30 @@ TEST_CASE("diagnosis intervals: a missing mode the noise excites has its predict
       CHECK(in.low[0] <= truth);
       CHECK(truth <= in.high[0]);
     }
+  }
+}
+
+TEST_CASE("diagnosis intervals: a missing mode's final estimate is the least criterion over its seeds' optima",
+          "[diagnose][broad]") {
+  // Seed 98 with fresh noise (noise draw 1001): the plain cost's best seed
+  // ends at a near-undamped 42.2 Hz mode (the closed loop's resonance) for
+  // the true 39.0 Hz, ζ 0.028; the final estimate from every seed's
+  // distinct optimum reaches 38.9 Hz, ζ 0.027 (its prediction-error
+  // criterion N log det lower by 900). The frequency within 2 % (the 42 Hz
+  // basin is 8 % off) and both inside their intervals.
+  const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kMissingMode}, HiddenPlant::kMimo, 98, 1001));
+  INFO(summary(r));
+  REQUIRE_FALSE(r.dx.findings.empty());
+  const Finding& top = r.dx.findings.front();
+  REQUIRE(top.cause == Cause::kMissingMode);
+  const double f = r.hc.parameters.at("frequency_hz").at(0);
+  CHECK(std::abs(top.parameters.at("frequency_hz").at(0) - f) <= 0.02 * f);
+  for (const char* key : {"frequency_hz", "damping_ratio"}) {
+    const double truth = r.hc.parameters.at(key).at(0);
+    const ParameterInterval& in = top.parameter_intervals.at(key);
+    INFO(key << ": truth " << truth << ", estimate " << top.parameters.at(key).at(0) << ", interval [" << in.low[0]
+              << ", " << in.high[0] << "]");
+    CHECK(in.low[0] <= truth);
+    CHECK(truth <= in.high[0]);
   }
 }

@@ -39,7 +39,8 @@ struct Entry {
 // LOOPID_REDRAW_KIND (a plant kind as the board prints it, default
 // "unstable SISO"), LOOPID_REDRAW_SEEDS (the board's seeds, default 50-53),
 // LOOPID_REDRAW_DRAWS (noise draws per case, default 16), LOOPID_REDRAW_FIRST
-// (the first noise_redraw, default 1000). Prints per case and entry the
+// (the first noise_redraw, default 1000), LOOPID_REDRAW_VERBOSE=1 (each
+// draw's estimate, interval and truth). Prints per case and entry the
 // spread and mean error in units of the claimed σ (rms over the draws) and
 // the coverage; passes when the pooled coverage's Wilson 95 % interval
 // reaches [92 %, 98 %].
@@ -62,6 +63,7 @@ TEST_CASE("diagnosis intervals over fresh noise on fixed broad cases: long mode"
   const std::uint64_t first = std::strtoull(env_or("LOOPID_REDRAW_FIRST", "1000").c_str(), nullptr, 10);
   REQUIRE(draws >= 2);
   REQUIRE(first >= 2);
+  const bool verbose = env_or("LOOPID_REDRAW_VERBOSE", "0") != "0";
   int covered = 0, judged = 0, other = 0;
   for (std::uint64_t seed : parse_seeds(env_or("LOOPID_REDRAW_SEEDS", "50-53"))) {
     std::map<std::string, Entry> entries;
@@ -91,6 +93,9 @@ TEST_CASE("diagnosis intervals over fresh noise on fixed broad cases: long mode"
           e.error.push_back(est->second[i] - truth[i]);
           e.sigma.push_back((hi - lo) / (2 * 1.959963984540054));
           const bool in = lo <= truth[i] && truth[i] <= hi;
+          if (verbose)
+            std::cout << "    draw " << k << " " << key << "[" << i << "]: " << std::setprecision(6) << est->second[i]
+                      << " in [" << lo << ", " << hi << "], truth " << truth[i] << (in ? "" : "  (outside)") << "\n";
           e.covered += in;
           covered += in;
           ++judged;

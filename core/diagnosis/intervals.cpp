@@ -27,6 +27,37 @@ Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
 
 }  // namespace
 
+// The Schur complement of the noise model's block (intervals.hpp): with
+// w_t = A_0 (r_t − Σ_l Φ_l r_{t−l}), ∂w_t/∂Φ_l spans {A_0 M φ_t}, on the
+// rows with innovation every M φ_t, so each whitened channel's row of J is
+// residualised on the φ_t by least squares.
+void profile_noise_model(const Eigen::MatrixXd& r, Eigen::Index p, bool joint, Eigen::MatrixXd* Jw) {
+  const Eigen::Index rows = r.rows(), Nw = r.cols() - p, P = Jw->cols();
+  const Eigen::Index lags = joint ? rows : 1;  // a filter per channel regresses on its own past only
+  if (p <= 0 || Nw <= lags * p) return;
+  Eigen::MatrixXd phi;
+  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr;
+  for (Eigen::Index ch = 0; ch < rows; ++ch) {
+    if (!joint || ch == 0) {
+      Eigen::MatrixXd Phi(Nw, lags * p);
+      for (Eigen::Index t = 0; t < Nw; ++t)
+        for (Eigen::Index l = 1; l <= p; ++l) {
+          if (joint)
+            Phi.block(t, rows * (l - 1), 1, rows) = r.col(p + t - l).transpose();
+          else
+            Phi(t, l - 1) = r(ch, p + t - l);
+        }
+      qr.compute(Phi);
+      phi = std::move(Phi);
+    }
+    for (Eigen::Index i = 0; i < P; ++i) {
+      Eigen::Map<Eigen::MatrixXd> Ji(Jw->col(i).data(), rows, Nw);
+      const Eigen::VectorXd row = Ji.row(ch).transpose();
+      if (row.squaredNorm() > 0) Ji.row(ch) = (row - phi * qr.solve(row)).transpose();
+    }
+  }
+}
+
 // Xᵀ Σ X for Σ = cov r under a filter's colouring model (r_t = Σ_l Φ_l
 // r_{t−l} + C ε_t, ε white in time with cov(ε_a, ε_b) = R_ab at lag 0), X
 // with sample t's d rows at d·t: from the model's spectrum S(ω) = Y R Yᴴ,
@@ -203,17 +234,29 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
       return true;
     };
     Eigen::MatrixXd H, Hinv, meat, null;
+    // The directions the data leave undetermined before the noise model is
+    // profiled out stay so (the Schur complement only loses information),
+    // judged on the unprofiled information: profiling can remove most of a
+    // derivative built from the measured outputs, and the rounding left of
+    // two collinear columns (a rank-1 B's two friction levels) would then
+    // pass the relative threshold as information.
+    Eigen::MatrixXd keep;
     if (ok && whitened_estimate) {
       // θ̂ minimises ‖W r‖²: cov θ̂ = τ H⁻¹ (Σ R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J,
       // H = J_wᵀ J_w (τ H⁻¹ s² when the channels are independent).
       Eigen::MatrixXd Jw(w0.size(), P);
       for (Eigen::Index i = 0; i < P; ++i) Jw.col(i) = wf.apply(J.col(i).reshaped(rows, c.N)).reshaped();
       const Eigen::Index Nw = w0.cols();
+      Eigen::MatrixXd unused, null0;
+      if (pinv(Jw.transpose() * Jw, &unused, &null0) && null0.cols() > 0)
+        keep = Eigen::MatrixXd::Identity(P, P) - null0 * null0.transpose();
+      if (Nw > 0) profile_noise_model(r0, c.N - Nw, !wf.A.empty(), &Jw);
       std::vector<Eigen::MatrixXd> X(static_cast<size_t>(rows));
       for (Eigen::Index ch = 0; ch < rows; ++ch)
         X[static_cast<size_t>(ch)] =
             Strided(Jw.data() + ch, Nw, P, Eigen::Stride<Eigen::Dynamic, Eigen::Dynamic>(Jw.rows(), rows));
       H = Jw.transpose() * Jw;
+      if (keep.size() > 0) H = keep * H * keep;
       meat = paired(X);
     } else if (ok) {
       // θ̂ minimises ‖r‖²: cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r from

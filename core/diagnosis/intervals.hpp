@@ -11,7 +11,9 @@
 /// filter), R the covariance of W r(θ̂) at the same sample (about the
 /// identity) and τ the remaining correlation time of W r(θ̂) (about 1):
 ///  - an estimate of the whitened criterion (family.hpp whitened_refit):
-///    cov θ̂ = τ H⁻¹ (Σ_ab R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J, H = J_wᵀ J_w;
+///    cov θ̂ = τ H⁻¹ (Σ_ab R_ab J_w,aᵀ J_w,b) H⁻¹, J_w = W J with the
+///    filter's own directions profiled out (profile_noise_model: W is
+///    estimated from the same record), H = J_wᵀ J_w;
 ///  - an estimate of the plain ‖r‖² (a closed-form fit): the sandwich
 ///    cov θ̂ = τ H⁻¹ (Jᵀ Σ J) H⁻¹, H = JᵀJ, Σ = cov r = (WᵀW)⁻¹,
 ///    Jᵀ Σ J = Σ_ab R_ab K_aᵀ K_b, K = W⁻ᵀ J (the block filter run backwards
@@ -56,6 +58,26 @@ std::map<std::string, ParameterInterval> fisher_intervals(const DiagnosisContext
 /// `change` fails at h0.
 bool linear_step(const std::function<bool(double, Eigen::VectorXd*)>& change, double h0, double cap, double* h,
                  Eigen::VectorXd* dr);
+
+/// The whitened Jacobian `Jw` (rows·(N − p) × P: W ∂r/∂θ, sample t's rows
+/// at rows·t) with the directions of the noise model profiled out: the
+/// filter's AR coefficients are estimated from the same residual `r`
+/// (rows × N, p its order; `joint`: one vector AR model, else one per row,
+/// each on its own past), so the information of θ is the Schur complement
+/// H_θθ − H_θΦ H_ΦΦ⁻¹ H_Φθ, which is JᵀJ of J with each whitened channel's
+/// projection on the lagged residuals φ_t = [r_{t−1}; …; r_{t−p}] removed.
+/// Under feedback the cross term is not zero: the measured u carries the
+/// past noise, so a derivative driven by u correlates with the past
+/// residuals. Held known, the noise model lets the noise-driven part of u
+/// count as excitation; estimated, only the part the reference drives
+/// informs the plant (the direct method's asymptotic covariance: Forssell
+/// and Ljung, "Closed-loop identification revisited", Automatica 35, 1999).
+/// Open-loop data and a simulation from r leave J nearly orthogonal to the
+/// φ_t. A missing mode at 39 Hz on a 2×2 plant under an observer
+/// controller (broad family, 2×2 seed 98) had intervals 2.4 (damping) and
+/// 2.6 (frequency) times narrower with the noise model held, and fresh
+/// draws of its noise spread as the wider ones say.
+void profile_noise_model(const Eigen::MatrixXd& r, Eigen::Index p, bool joint, Eigen::MatrixXd* Jw);
 
 /// Xᵀ Σ X for Σ = cov r under the colouring model of `wf` (r_t = Σ_l Φ_l
 /// r_{t−l} + C ε_t, ε white in time, cov(ε_t) = R), X with sample t's d rows

@@ -5,11 +5,14 @@
 // output matrix held at the seed's) by Levenberg–Marquardt, the best kept.
 // The finding's final estimate, once the ranking has kept it, has the output
 // matrix free but for one row and its whitened refit chosen by the
-// prediction-error criterion (Candidate::refine).
+// prediction-error criterion, the least over the seeds' distinct optima
+// (Candidate::refine).
 
 #include <algorithm>
 #include <cmath>
 #include <complex>
+#include <optional>
+#include <tuple>
 #include <sstream>
 #include <utility>
 
@@ -251,6 +254,28 @@ Estimate mode_estimate(const DiagnosisContext& c, const Seed& seed, const Family
   return e;
 }
 
+// The final estimate's starts: the held-direction fit's optimum `first`,
+// then each other seed's optimum unless its pole is within 2 % of the
+// half-power half-width 1 − |λ| of an earlier start's (the same optimum
+// reached from two seeds). Farther, the free direction's fits can part:
+// on 2×2 seed 98 (noise draw 1001) optima 0.3 Hz apart, a fifth of the
+// half-width, ended at 42.2 and 38.9 Hz.
+using Start = std::pair<Seed, Eigen::VectorXd>;
+std::vector<Start> distinct_starts(Start first, std::vector<Start> others) {
+  std::vector<Start> out{std::move(first)};
+  for (Start& o : others) {
+    const bool real = o.first.Bm.rows() == 1;
+    bool near = false;
+    for (const Start& s : out)
+      if ((s.first.Bm.rows() == 1) == real) {
+        const std::complex<double> a = pole_of(s.second, real), b = pole_of(o.second, real);
+        near = near || std::abs(a - b) < 0.02 * std::max(1.0 - std::abs(a), 1e-6);
+      }
+    if (!near) out.push_back(std::move(o));
+  }
+  return out;
+}
+
 }  // namespace
 
 std::vector<Probe> probe_missing_mode(const DiagnosisContext& c) {
@@ -270,6 +295,7 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   // the significance test and the ranking see); the kept finding's final
   // estimate has it free (Candidate::refine).
   const std::vector<Seed> all = seeds(c);
+  std::vector<Start> optima;  // each seed's held-direction optimum
   Fitted best;
   Family best_family;
   const Seed* best_seed = nullptr;
@@ -277,6 +303,7 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
     // The added states change the basis: each fit computes its own.
     Family f = mode_family(c, s);
     Fitted r = fit_family(f, c, c.options.max_iterations);
+    if (std::isfinite(r.cost) && r.cost < c.before.fit.cost) optima.push_back({s, r.theta});
     if (r.cost < best.cost) {
       best = std::move(r);
       best_family = std::move(f);
@@ -298,11 +325,27 @@ std::vector<Candidate> fit_missing_mode(const DiagnosisContext& c) {
   // process noise excites rings with it, and the consistent estimate can
   // then simulate the data worse than the biased plain one (the ranking's
   // fit keeps the plain-cost rule).
-  cand.refine = [&c, seed = from_fit(*best_seed, best.theta), held = std::move(held)]() {
-    Family f = mode_family(c, seed, true);
-    Fitted r = fit_family(f, c, c.options.max_iterations);
-    r = whitened_refit(f, c, std::move(r), nullptr, -1, WhitenedChoice::kLikelihood);
-    if (!std::isfinite(r.cost)) return held;
+  // From every seed's optimum that is a basin of its own (distinct_starts),
+  // the least criterion kept: under feedback the plain cost's best seed can
+  // sit in the wrong basin (2×2 seed 98, fresh noise: a near-undamped mode
+  // at 42 Hz, the closed loop's resonance, for the true 39 Hz, ζ 0.028).
+  cand.refine = [&c, starts = distinct_starts({*best_seed, best.theta}, std::move(optima)), held = std::move(held)]() {
+    double least = kInf;
+    std::optional<std::tuple<Seed, Family, Fitted>> chosen;
+    for (const auto& [s0, th] : starts) {
+      Seed seed = from_fit(s0, th);
+      Family f = mode_family(c, seed, true);
+      Fitted r = fit_family(f, c, c.options.max_iterations);
+      r = whitened_refit(f, c, std::move(r), nullptr, -1, WhitenedChoice::kLikelihood);
+      const double ld = std::isfinite(r.cost) ? innovation_log_det(r.model, c, nullptr) : kInf;
+      if (ld < least) {
+        least = ld;
+        chosen.emplace(std::move(seed), std::move(f), std::move(r));
+      }
+      c.check();
+    }
+    if (!chosen) return held;
+    const auto& [seed, f, r] = *chosen;
     return mode_estimate(c, seed, f, r, "estimated (held at the seed's in the ranking)");
   };
   return {cand};
