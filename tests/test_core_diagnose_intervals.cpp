@@ -89,7 +89,7 @@ TEST_CASE("diagnosis intervals: a missing mode's final estimate is the least cri
   // ends at a near-undamped 42.2 Hz mode (the closed loop's resonance) for
   // the true 39.0 Hz, ζ 0.028; the final estimate from every seed's
   // distinct optimum reaches 38.9 Hz, ζ 0.027 (its prediction-error
-  // criterion N log det lower by 900). The frequency within 2 % (the 42 Hz
+  // criterion N log det lower by 57). The frequency within 2 % (the 42 Hz
   // basin is 8 % off) and both inside their intervals.
   const DiagnosisRun r = run_diagnosis_case(broad_hidden_case({Cause::kMissingMode}, HiddenPlant::kMimo, 98, 1001));
   INFO(summary(r));
