@@ -110,3 +110,52 @@ TEST_CASE("whitened intervals under feedback profile the estimated noise model",
   REQUIRE(noise_driven > 0);
   CHECK(held_narrow == noise_driven);
 }
+
+TEST_CASE("profiling the noise model is the projection off the lagged residuals", "[diagnosis][intervals]") {
+  // Exact algebra against a dense least-squares projection: 3 channels, the
+  // third a multiple of the first one sample late (collinear lags, as a
+  // command residual in closed-loop simulation), 9 000 samples (three of
+  // the blocks the normal equations are accumulated in), p = 6, P = 2; the
+  // joint filter and the per-row one. Agreement to 1e-9 of the Jacobian's
+  // size (rounding of normal equations on regressors of condition ~1e3).
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> g(0.0, 1.0);
+  const Eigen::Index rows = 3, N = 9000, p = 6, P = 2, Nw = N - p;
+  Eigen::MatrixXd r(rows, N);
+  double a = 0, b = 0;
+  for (Eigen::Index t = 0; t < N; ++t) {
+    a = 0.8 * a + g(rng);
+    b = -0.5 * b + g(rng) + 0.3 * a;
+    r(0, t) = a;
+    r(1, t) = b;
+    r(2, t) = t > 0 ? -0.7 * r(0, t - 1) : 0.0;
+  }
+  Eigen::MatrixXd J(rows * Nw, P);
+  for (Eigen::Index i = 0; i < J.size(); ++i) J.data()[i] = g(rng) + 0.5 * r.data()[i % r.size()];
+  for (bool joint : {true, false}) {
+    Eigen::MatrixXd got = J;
+    profile_noise_model(r, p, joint, &got);
+    double worst = 0;
+    for (Eigen::Index ch = 0; ch < rows; ++ch) {
+      const Eigen::Index lags = joint ? rows : 1;
+      Eigen::MatrixXd Phi(Nw, lags * p);
+      for (Eigen::Index t = 0; t < Nw; ++t)
+        for (Eigen::Index l = 1; l <= p; ++l)
+          for (Eigen::Index c = 0; c < lags; ++c) Phi(t, lags * (l - 1) + c) = r(joint ? c : ch, p + t - l);
+      const Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd> cod(Phi);
+      for (Eigen::Index i = 0; i < P; ++i) {
+        Eigen::VectorXd row(Nw), out(Nw);
+        for (Eigen::Index t = 0; t < Nw; ++t) {
+          row(t) = J(ch + rows * t, i);
+          out(t) = got(ch + rows * t, i);
+        }
+        const Eigen::VectorXd expect = row - Phi * cod.solve(row);
+        worst = std::max(worst, (out - expect).cwiseAbs().maxCoeff());
+        // The profiled row is orthogonal to every lagged regressor.
+        CHECK((Phi.transpose() * out).cwiseAbs().maxCoeff() <= 1e-7 * row.norm() * Phi.norm());
+      }
+    }
+    INFO("joint " << joint);
+    CHECK(worst <= 1e-9 * J.cwiseAbs().maxCoeff());
+  }
+}

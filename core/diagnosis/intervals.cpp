@@ -30,31 +30,44 @@ Eigen::VectorXd flatten(const std::map<std::string, std::vector<double>>& p) {
 // The Schur complement of the noise model's block (intervals.hpp): with
 // w_t = A_0 (r_t − Σ_l Φ_l r_{t−l}), ∂w_t/∂Φ_l spans {A_0 M φ_t}, on the
 // rows with innovation every M φ_t, so each whitened channel's row of J is
-// residualised on the φ_t by least squares.
+// residualised on the φ_t by least squares: normal equations accumulated in
+// blocks of samples (residuals.hpp lagged_regressors), solved by a complete
+// orthogonal decomposition (in closed-loop simulation the command's lags
+// are the controller's response to the output's: collinear regressors,
+// whose projection is still defined).
 void profile_noise_model(const Eigen::MatrixXd& r, Eigen::Index p, bool joint, Eigen::MatrixXd* Jw) {
   const Eigen::Index rows = r.rows(), Nw = r.cols() - p, P = Jw->cols();
-  const Eigen::Index lags = joint ? rows : 1;  // a filter per channel regresses on its own past only
-  if (p <= 0 || Nw <= lags * p) return;
-  Eigen::MatrixXd phi;
-  Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr;
-  for (Eigen::Index ch = 0; ch < rows; ++ch) {
-    if (!joint || ch == 0) {
-      Eigen::MatrixXd Phi(Nw, lags * p);
-      for (Eigen::Index t = 0; t < Nw; ++t)
-        for (Eigen::Index l = 1; l <= p; ++l) {
-          if (joint)
-            Phi.block(t, rows * (l - 1), 1, rows) = r.col(p + t - l).transpose();
-          else
-            Phi(t, l - 1) = r(ch, p + t - l);
-        }
-      qr.compute(Phi);
-      phi = std::move(Phi);
+  if (p <= 0 || Nw <= (joint ? rows : 1) * p) return;
+  const int order = static_cast<int>(p);
+  // Row `ch` of column i of Jw, samples t0 … t0 + len − 1.
+  const auto segment = [&](Eigen::Index i, Eigen::Index ch, Eigen::Index t0, Eigen::Index len) {
+    return Eigen::Map<Eigen::RowVectorXd, 0, Eigen::InnerStride<>>(Jw->col(i).data() + ch + rows * t0, len,
+                                                                   Eigen::InnerStride<>(rows));
+  };
+  // Channels [first, first + count) against the lags of `x` (a filter per
+  // channel: one channel against its own past).
+  const auto residualise = [&](const Eigen::MatrixXd& x, Eigen::Index first, Eigen::Index count) {
+    const Eigen::Index k = x.rows() * p, K = count * P;
+    Eigen::MatrixXd G = Eigen::MatrixXd::Zero(k, k), rhs = Eigen::MatrixXd::Zero(k, K);
+    for (Eigen::Index t0 = 0; t0 < Nw; t0 += kRegressorBlock) {
+      const Eigen::Index len = std::min(kRegressorBlock, Nw - t0);
+      const Eigen::MatrixXd Z = lagged_regressors(x, order, t0, len);
+      G.noalias() += Z * Z.transpose();
+      for (Eigen::Index c = 0; c < count; ++c)
+        for (Eigen::Index i = 0; i < P; ++i) rhs.col(c * P + i).noalias() += Z * segment(i, first + c, t0, len).transpose();
     }
-    for (Eigen::Index i = 0; i < P; ++i) {
-      Eigen::Map<Eigen::MatrixXd> Ji(Jw->col(i).data(), rows, Nw);
-      const Eigen::VectorXd row = Ji.row(ch).transpose();
-      if (row.squaredNorm() > 0) Ji.row(ch) = (row - phi * qr.solve(row)).transpose();
+    const Eigen::MatrixXd coef = G.completeOrthogonalDecomposition().solve(rhs);
+    for (Eigen::Index t0 = 0; t0 < Nw; t0 += kRegressorBlock) {
+      const Eigen::Index len = std::min(kRegressorBlock, Nw - t0);
+      const Eigen::MatrixXd fitted = coef.transpose() * lagged_regressors(x, order, t0, len);
+      for (Eigen::Index c = 0; c < count; ++c)
+        for (Eigen::Index i = 0; i < P; ++i) segment(i, first + c, t0, len) -= fitted.row(c * P + i);
     }
+  };
+  if (joint) {
+    residualise(r, 0, rows);
+  } else {
+    for (Eigen::Index ch = 0; ch < rows; ++ch) residualise(r.row(ch), ch, 1);
   }
 }
 

@@ -208,6 +208,13 @@ Whitening whitening(const Eigen::MatrixXd& e, int order) {
   return wf;
 }
 
+Eigen::MatrixXd lagged_regressors(const Eigen::MatrixXd& x, int p, Eigen::Index t0, Eigen::Index len) {
+  const Eigen::Index d = x.rows();
+  Eigen::MatrixXd Z(d * p, len);
+  for (int l = 1; l <= p; ++l) Z.middleRows((l - 1) * d, d) = x.middleCols(p + t0 - l, len);
+  return Z;
+}
+
 Whitening joint_whitening(const Eigen::MatrixXd& e, int order) {
   const Eigen::Index d = e.rows(), N = e.cols();
   if (d <= 1) return whitening(e, order);
@@ -216,18 +223,13 @@ Whitening joint_whitening(const Eigen::MatrixXd& e, int order) {
   const int p = wf.order;
   const Eigen::MatrixXd x = e.colwise() - e.rowwise().mean();
   const Eigen::Index T = N - p;
-  // r_t = Σ_l Φ_l r_{t−l} + η_t over t = p … N−1, by least squares; the
-  // regressors z_t = [r_{t−1}; …; r_{t−p}] in blocks of samples (a long
-  // record's d p × N regressor matrix would not fit in memory).
+  // r_t = Σ_l Φ_l r_{t−l} + η_t over t = p … N−1, by least squares on the
+  // lagged regressors, in blocks of samples.
   Eigen::MatrixXd Phi = Eigen::MatrixXd::Zero(d, d * p);
   Eigen::MatrixXd eta = x.middleCols(p, T);
   if (p > 0 && T > d * p) {
-    constexpr Eigen::Index kBlock = 4096;
-    const auto regressors = [&](Eigen::Index t0, Eigen::Index len) {
-      Eigen::MatrixXd Z(d * p, len);
-      for (int l = 1; l <= p; ++l) Z.middleRows((l - 1) * d, d) = x.middleCols(p + t0 - l, len);
-      return Z;
-    };
+    constexpr Eigen::Index kBlock = kRegressorBlock;
+    const auto regressors = [&](Eigen::Index t0, Eigen::Index len) { return lagged_regressors(x, p, t0, len); };
     Eigen::MatrixXd G = Eigen::MatrixXd::Zero(d * p, d * p), rhs = Eigen::MatrixXd::Zero(d * p, d);
     for (Eigen::Index t0 = 0; t0 < T; t0 += kBlock) {
       const Eigen::Index len = std::min(kBlock, T - t0);

@@ -88,6 +88,13 @@ Whitening whitening(const Eigen::MatrixXd& e, int order);
 constexpr double kJointRankTolerance = 1e-9;
 Whitening joint_whitening(const Eigen::MatrixXd& e, int order);
 
+/// The lagged regressors of `x` (d rows) for the samples t = p + t0 …
+/// p + t0 + len − 1: column j is z_t = [x_{t−1}; …; x_{t−p}] (d·p rows).
+/// Long records are regressed in blocks of kRegressorBlock samples: a
+/// d·p × N regressor matrix would not fit in memory.
+constexpr Eigen::Index kRegressorBlock = 4096;
+Eigen::MatrixXd lagged_regressors(const Eigen::MatrixXd& x, int p, Eigen::Index t0, Eigen::Index len);
+
 /// Significance of a candidate's cost reduction on the identification data.
 struct Significance {
   double p_value = 1.0;

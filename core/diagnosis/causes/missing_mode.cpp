@@ -12,8 +12,8 @@
 #include <cmath>
 #include <complex>
 #include <optional>
-#include <tuple>
 #include <sstream>
+#include <tuple>
 #include <utility>
 
 #include "core/diagnosis/causes.hpp"
